@@ -1,0 +1,88 @@
+"""Batched filter kernels: whole-day prediction and gated measurement update (Eq. 2-3).
+
+Pure functions of arrays, in the spirit of dynamax's ``hmm_filter``: they see beliefs
+``(K, 43)``, a ``Chain`` and likelihood rows; sensor tables and gating live in
+``sensors``.  Rows are independent cells, so every function is vectorised over rows.
+
+Normalisation: the posterior is ``prior * likelihood / z``.  Every default likelihood is
+positive and the uncertainty mixture keeps every prior entry positive, so ``z > 0``.  With
+user parameters an observation can have zero likelihood under all states that carry
+mass (``z`` below ``_TINY``, or not finite): such an observation is treated as
+uninformative and the belief stays as predicted (with the uncertainty mixed in).  No row
+ever becomes NaN, infinite or all zero.
+"""
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from . import states as S
+from .transition import Chain, predict_one_day
+
+_TINY = 1e-30
+
+
+def predict_days(beliefs: jnp.ndarray, days: jnp.ndarray, chain: Chain,
+                 max_days: int | None = None) -> jnp.ndarray:
+    """Predict every row by its own whole number of days (Eq. 2 applied ``days[i]`` times).
+
+    The loop runs ``max(days)`` one-day steps over the rows, each row frozen once its own
+    count is reached, so memory stays ``O(K x 43)`` whatever the mix of gaps.
+
+    Args:
+        beliefs: ``(K, 43)``.
+        days: ``(K,)`` non-negative integers.
+        chain: the transition model.
+        max_days: a static bound on ``days`` (needed for reverse-mode differentiation,
+            which cannot pass a loop of data-dependent length); ``None`` loops
+            ``max(days)`` times.
+
+    Returns:
+        ``(K, 43)`` predicted beliefs.
+    """
+    def body(d, b):
+        return jnp.where((d < days)[:, None], predict_one_day(b, chain), b)
+
+    if max_days is None:
+        return jax.lax.fori_loop(0, jnp.max(days, initial=0), body, beliefs)
+    return jax.lax.fori_loop(0, max_days, body, beliefs)
+
+
+class Update(NamedTuple):
+    """Result of ``update``.
+
+    Attributes:
+        beliefs: ``(K, 43)`` posterior (or the unchanged prior where not integrated).
+        log_normalizer: ``(K,)`` ``log p(z | past)`` of integrated rows, 0 elsewhere.
+    """
+
+    beliefs: jnp.ndarray
+    log_normalizer: jnp.ndarray
+
+
+def add_uncertainty(beliefs: jnp.ndarray, weight) -> jnp.ndarray:
+    """Mix ``weight`` of the uniform distribution into each row ("5% uncertainty", §4.4.1)."""
+    return (1.0 - weight) * beliefs + weight / S.NUM_STATES
+
+
+def update(prior: jnp.ndarray, likelihood: jnp.ndarray, integrate: jnp.ndarray,
+           uncertainty) -> Update:
+    """Measurement update (Eq. 3) with the uncertainty mixture, for the rows in ``integrate``.
+
+    Args:
+        prior: ``(K, 43)`` predicted beliefs.
+        likelihood: ``(K, 43)`` ``p(z | state)`` per row.
+        integrate: ``(K,)`` bool; rows that are False are returned unchanged.
+        uncertainty: weight of the uniform mixture.
+    """
+    mixed = add_uncertainty(prior, uncertainty)
+    joint = mixed * likelihood
+    z = jnp.sum(joint, axis=-1)
+    ok = jnp.isfinite(z) & (z > _TINY)
+    safe_z = jnp.where(ok, z, 1.0)
+    post = jnp.where(ok[:, None], joint / safe_z[:, None], mixed)
+    post = jnp.where(integrate[:, None], post, prior)
+    log_z = jnp.where(integrate & ok, jnp.log(safe_z), 0.0)
+    return Update(post, log_z)

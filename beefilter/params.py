@@ -1,0 +1,207 @@
+"""Named parameters of the brood model and their readable JSON file.
+
+``ModelParams`` holds every number of the transition model (§4.4.1) and the three sensor
+models (§5.5, Tables 6-8) in their natural, readable space.  It is a frozen dataclass
+registered as a JAX pytree, so it can be passed through ``jit``/``grad``/``vmap``.
+
+Sensor tables are parameterised as *classifier confusion rates before noise* plus the
+noise weight, because that is how §5.5.1-5.5.2 build them ("a normalised confusion matrix
+... we incorporated 20% of uniformly distributed noise"):
+
+    p(open brood | egg or larva) = (1 - b_noise) * b_open_given_brood + b_noise / 2
+
+The defaults are solved from the published tables so that the noisy rates equal Tables
+6 and 7 exactly (0.848 / 0.257 for B, 0.872 / 0.166 for C).  Table 7 prints
+``otherwise | capped = 0.127``; its column then sums to 0.999, a rounding in the paper:
+we use the complement 0.128.
+
+The gating thresholds of §5.5.2-5.5.3 are not parameters of the likelihood but decision
+rules; they live in ``Gates`` and are never differentiated.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import jax
+
+_NOISE_B = 0.2
+_NOISE_C = 0.2
+
+
+def _denoise(p: float, noise: float) -> float:
+    return (p - noise / 2.0) / (1.0 - noise)
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class ModelParams:
+    """All numeric parameters of the brood filter (natural space).
+
+    Attributes (defaults from the paper):
+        egg_cannibalism: total probability that an egg is removed during its 3-day stage (0.05, §4.4.1).
+        larva_cannibalism: same for the larval stage (0.01).
+        capped_cannibalism: same for the capped stage (0.001).
+        egg_emergence: per-day probability that an *other* cell receives an egg (0.05).
+        worker_drone_ratio: worker:drone odds at the egg→larva branch (20:1).
+        uncertainty: weight of the uniform mixture added before each update ("5% uncertainty").
+        b_open_given_brood: sensor B's pre-noise rate of "open brood" for egg/larva cells.
+        b_open_given_other: sensor B's pre-noise rate of "open brood" for *other* cells.
+        b_noise: uniform noise mixed into sensor B's 2x2 table (0.2, §5.5.1).
+        b_given_capped: likelihood of either B outcome for a capped cell (bracketed 0.001, Table 6).
+        c_capped_given_capped: sensor C's pre-noise rate of "capped" for capped cells.
+        c_capped_given_other: sensor C's pre-noise rate of "capped" for egg/larva/other cells.
+        c_noise: uniform noise mixed into sensor C's table (0.2, §5.5.2).
+        e_correct: p(egg-laying, correct position | egg day 1) (0.808, Table 8).
+        e_incorrect: p(egg-laying, incorrect position | egg day 1) (0.023, Table 8).
+        e_given_other: p(egg-laying | any other state) (bracketed 0.001, Table 8).
+    """
+
+    egg_cannibalism: Any = 0.05
+    larva_cannibalism: Any = 0.01
+    capped_cannibalism: Any = 0.001
+    egg_emergence: Any = 0.05
+    worker_drone_ratio: Any = 20.0
+    uncertainty: Any = 0.05
+    b_open_given_brood: Any = _denoise(0.848, _NOISE_B)
+    b_open_given_other: Any = _denoise(0.257, _NOISE_B)
+    b_noise: Any = _NOISE_B
+    b_given_capped: Any = 0.001
+    c_capped_given_capped: Any = _denoise(0.872, _NOISE_C)
+    c_capped_given_other: Any = _denoise(0.166, _NOISE_C)
+    c_noise: Any = _NOISE_C
+    e_correct: Any = 0.808
+    e_incorrect: Any = 0.023
+    e_given_other: Any = 0.001
+
+    def replace(self, **changes: Any) -> "ModelParams":
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict[str, float]:
+        return {f.name: float(getattr(self, f.name)) for f in dataclasses.fields(self)}
+
+
+@dataclasses.dataclass(frozen=True)
+class Gates:
+    """Decision thresholds on network scores (§5.5.2-5.5.3); fixed, not differentiable.
+
+    Attributes:
+        b_positive: a B score above this is the outcome "open brood", otherwise "other".
+        c_if_larva: C is integrated when the current estimate is larva and the score exceeds this.
+        c_otherwise: C is integrated when the estimate is not capped brood and the score exceeds this.
+        e_positive: an E event is integrated (and resets the clock) only above this score.
+    """
+
+    b_positive: float = 0.5
+    c_if_larva: float = 0.5
+    c_otherwise: float = 0.8
+    e_positive: float = 0.5
+
+
+# Allowed closed/open ranges: (low, high, low_inclusive, high_inclusive).
+_RANGES: dict[str, tuple[float, float, bool, bool]] = {
+    "egg_cannibalism": (0.0, 1.0, True, False),
+    "larva_cannibalism": (0.0, 1.0, True, False),
+    "capped_cannibalism": (0.0, 1.0, True, False),
+    "egg_emergence": (0.0, 1.0, True, True),
+    "worker_drone_ratio": (0.0, math.inf, False, False),
+    "uncertainty": (0.0, 1.0, True, False),
+    "b_open_given_brood": (0.0, 1.0, True, True),
+    "b_open_given_other": (0.0, 1.0, True, True),
+    "b_noise": (0.0, 1.0, True, True),
+    "b_given_capped": (0.0, 1.0, True, True),
+    "c_capped_given_capped": (0.0, 1.0, True, True),
+    "c_capped_given_other": (0.0, 1.0, True, True),
+    "c_noise": (0.0, 1.0, True, True),
+    "e_correct": (0.0, 1.0, True, True),
+    "e_incorrect": (0.0, 1.0, True, True),
+    "e_given_other": (0.0, 1.0, True, True),
+}
+PARAM_NAMES = tuple(f.name for f in dataclasses.fields(ModelParams))
+assert set(_RANGES) == set(PARAM_NAMES)
+
+FORMAT = "beefilter.params"
+VERSION = 1
+
+
+def _check_value(name: str, value: Any, where: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ValueError(f"{where}: parameter {name!r} must be a number, got {value!r}")
+    v = float(value)
+    lo, hi, lo_in, hi_in = _RANGES[name]
+    ok = math.isfinite(v) or (hi == math.inf and v < hi)
+    ok = ok and (v >= lo if lo_in else v > lo) and (v <= hi if hi_in else v < hi)
+    if not ok:
+        lb, rb = ("[" if lo_in else "("), ("]" if hi_in else ")")
+        raise ValueError(f"{where}: parameter {name!r} = {v!r} is outside {lb}{lo}, {hi}{rb}")
+    return v
+
+
+def params_from_dict(d: dict[str, Any], where: str = "parameters") -> ModelParams:
+    """Validated ``ModelParams`` from a mapping; missing keys keep the paper's defaults.
+
+    Raises:
+        ValueError: on an unknown key or a value out of its range, naming both.
+    """
+    unknown = sorted(set(d) - set(PARAM_NAMES))
+    if unknown:
+        raise ValueError(f"{where}: unknown parameter(s) {', '.join(map(repr, unknown))}; "
+                         f"known: {', '.join(PARAM_NAMES)}")
+    values = {k: _check_value(k, v, where) for k, v in d.items()}
+    p = ModelParams(**values)
+    if p.e_correct + p.e_incorrect > 1.0 + 1e-9:
+        raise ValueError(f"{where}: e_correct + e_incorrect = {p.e_correct + p.e_incorrect} exceeds 1")
+    return p
+
+
+def save_params(params: ModelParams, path: str | os.PathLike, extra: dict[str, Any] | None = None) -> None:
+    """Write ``params`` as a readable JSON file, atomically (temporary file then rename)."""
+    doc = {"format": FORMAT, "version": VERSION, "parameters": params.to_dict()}
+    if extra:
+        doc.update(extra)
+    text = json.dumps(doc, indent=2) + "\n"
+    atomic_write_text(Path(path), text)
+
+
+def load_params(path: str | os.PathLike) -> ModelParams:
+    """Read a parameter file written by ``save_params`` (or by hand).
+
+    The file is either ``{"format": "beefilter.params", "version": 1, "parameters": {...}}``
+    or a flat ``{name: value}`` mapping.  Keys left out keep the paper's defaults.
+    """
+    path = Path(path)
+    try:
+        doc = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise ValueError(f"{path}: parameter file not found") from None
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{path}: not valid JSON ({e})") from None
+    if not isinstance(doc, dict):
+        raise ValueError(f"{path}: expected a JSON object at the top level")
+    if "parameters" in doc:
+        if doc.get("format", FORMAT) != FORMAT:
+            raise ValueError(f"{path}: format {doc.get('format')!r} is not {FORMAT!r}")
+        if doc.get("version", VERSION) != VERSION:
+            raise ValueError(f"{path}: version {doc.get('version')!r} not supported (expected {VERSION})")
+        doc = doc["parameters"]
+        if not isinstance(doc, dict):
+            raise ValueError(f"{path}: 'parameters' must be an object")
+    return params_from_dict(doc, where=str(path))
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    """Write text to ``path`` through a temporary file in the same folder, then rename."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise

@@ -1,0 +1,177 @@
+"""Host-side planning of a replay: the event stream cut into waves and padded chunks.
+
+Cells are independent, so the result of applying events one at a time only depends on
+the order of each cell's own events.  The ``w``-th event of every cell forms wave ``w``;
+a wave has each cell at most once and can be applied as one batched step.  Waves are cut
+into chunks of a fixed size (padded), which a ``lax.scan`` walks in order.
+
+The per-event day counts (how many whole-day predictions precede each event) depend only
+on times and on which E events reset the clock, never on beliefs, so they are computed
+here in float64 with exactly the paper's recurrence (``k = floor(t - t_last)``,
+``t_last += k``, ``t_last = t`` after an integrated E), one vectorised step per wave.
+Daily snapshots are extra events that predict without writing back.
+"""
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+
+from .observations import Observations
+from .params import Gates
+from .sensors import SENSOR_E
+
+
+class Chunks(NamedTuple):
+    """Padded event chunks, each field ``(num_chunks, chunk_size)``.
+
+    Attributes:
+        cell: cell row to gather/scatter (padding points at the dummy row ``num_cells``).
+        days: whole days to predict before the event.
+        first: the cell's first event: initialise it uniformly.
+        is_obs: an observation (False: a daily snapshot or padding).
+        sensor, score, confidence: the observation's fields (zeros elsewhere).
+    """
+
+    cell: np.ndarray
+    days: np.ndarray
+    first: np.ndarray
+    is_obs: np.ndarray
+    sensor: np.ndarray
+    score: np.ndarray
+    confidence: np.ndarray
+
+
+class Plan(NamedTuple):
+    """Everything the device replay needs, plus how to scatter its outputs back.
+
+    Attributes:
+        chunks: the padded chunks.
+        out_index: ``(num_chunks * chunk_size,)`` where each slot's output goes: ``m`` for
+            observation ``m``, ``M + d * N + i`` for snapshot ``d`` of cell ``i``, -1 for padding.
+        num_cells, num_obs, num_days: N, M, D.
+        final_clock: ``(N,)`` float64 time of each cell's last prediction (NaN if never seen).
+        first_time: ``(N,)`` float64 time of each cell's first event (inf if never seen).
+    """
+
+    chunks: Chunks
+    out_index: np.ndarray
+    num_cells: int
+    num_obs: int
+    num_days: int
+    final_clock: np.ndarray
+    first_time: np.ndarray
+
+
+def default_days(t: np.ndarray) -> np.ndarray:
+    """Day boundaries of a season: every integer day after the first observation up to
+    the first one after the last observation."""
+    if t.size == 0:
+        return np.zeros(0)
+    return np.arange(math.floor(t[0]) + 1, math.floor(t[-1]) + 2, dtype=np.float64)
+
+
+def _bucket(n: int) -> int:
+    """Round ``n`` up to a coarse grid (<= 12.5% larger) so that similar seasons share a compile."""
+    if n <= 8:
+        return max(n, 1)
+    step = 1 << max(0, (n - 1).bit_length() - 4)
+    return -(-n // step) * step
+
+
+def _stable_argsort(keys: np.ndarray) -> np.ndarray:
+    return np.argsort(keys, kind="stable")
+
+
+def plan_replay(obs: Observations, num_cells: int, days: np.ndarray | None = None,
+                gates: Gates = Gates(), chunk_size: int | None = None) -> Plan:
+    """Cut a validated stream (plus daily snapshots at ``days``) into waves and chunks."""
+    m, n = len(obs), num_cells
+    days = np.zeros(0) if days is None else np.asarray(days, dtype=np.float64)
+    first_time = np.full(n, np.inf)
+    np.minimum.at(first_time, obs.cell, obs.t)
+    # Snapshot events: day d for every cell seen strictly before d.
+    seen_before = first_time[None, :] < days[:, None] if days.size else np.zeros((0, n), bool)
+    snap_day, snap_cell = np.nonzero(seen_before)
+    snap_t = days[snap_day]
+    # Merge into one time-ordered stream; a snapshot at tau precedes observations at t >= tau.
+    pos_in_obs = np.searchsorted(obs.t, snap_t, side="left")
+    ev_time = np.concatenate([obs.t, snap_t])
+    ev_cell = np.concatenate([obs.cell, snap_cell.astype(np.int64)])
+    merge_key = np.concatenate([np.arange(m) * 2 + 1, pos_in_obs * 2])  # snapshots sort before obs[pos]
+    order = _stable_argsort(merge_key)
+    order = order[_stable_argsort(ev_cell[order])]  # per cell, in stream order
+    ev_cell, ev_time = ev_cell[order], ev_time[order]
+    is_obs = order < m
+    obs_row = np.where(is_obs, order, 0)
+    out_index = np.where(is_obs, order, m + snap_day[np.clip(order - m, 0, None)] * n
+                         + ev_cell if snap_day.size else order)
+    num_ev = ev_cell.size
+    starts = np.ones(num_ev, dtype=bool)
+    starts[1:] = ev_cell[1:] != ev_cell[:-1]
+    group_start = np.maximum.accumulate(np.where(starts, np.arange(num_ev), 0))
+    rank = np.arange(num_ev) - group_start
+    resets = is_obs & (obs.sensor[obs_row] == SENSOR_E) & (obs.score[obs_row] > gates.e_positive)
+
+    # Clock recurrence, one vectorised step per wave (cells are distinct within a wave).
+    by_wave = _stable_argsort(rank)
+    wave_sizes = np.bincount(rank, minlength=1) if num_ev else np.zeros(0, np.int64)
+    wave_edges = np.concatenate([[0], np.cumsum(wave_sizes)])
+    k = np.zeros(num_ev, dtype=np.int64)
+    clock = np.full(n, np.nan)
+    for w in range(wave_sizes.size):
+        idx = by_wave[wave_edges[w]:wave_edges[w + 1]]
+        c, t = ev_cell[idx], ev_time[idx]
+        if w == 0:
+            clock[c] = t  # first event: uniform initialisation, clock starts here
+            continue
+        kk = np.floor(t - clock[c])
+        k[idx] = kk
+        ob = is_obs[idx]
+        clock[c[ob]] = clock[c[ob]] + kk[ob]
+        r = resets[idx]
+        clock[c[r]] = t[r]
+    if (k < 0).any():
+        raise AssertionError("negative day count: the stream was not time-sorted")
+
+    # Chunks: each wave split into chunk_size pieces, largest day counts together.
+    if chunk_size is None:
+        chunk_size = int(min(8192, max(256, 1 << max(0, (max(n, 1) // 4 - 1).bit_length()))))
+    kk = k[by_wave]
+    wave_of = rank[by_wave]
+    by_wave = by_wave[np.lexsort((-kk, wave_of))]
+    chunks_per_wave = -(-wave_sizes // chunk_size)
+    first_chunk = np.concatenate([[0], np.cumsum(chunks_per_wave)])
+    num_chunks = _bucket(int(first_chunk[-1]))
+    slot = (first_chunk[rank[by_wave]] * chunk_size
+            + (np.arange(num_ev) - wave_edges[rank[by_wave]]))
+    total = num_chunks * chunk_size
+
+    def lay(values, fill, dtype):
+        a = np.full(total, fill, dtype=dtype)
+        a[slot] = values[by_wave]
+        return a.reshape(num_chunks, chunk_size)
+
+    ob_rows = obs_row[by_wave]
+    sensor = np.where(is_obs[by_wave], obs.sensor[ob_rows], 0)
+    score = np.where(is_obs[by_wave], obs.score[ob_rows], 0.0)
+    conf = np.where(is_obs[by_wave], obs.position_confidence[ob_rows], 1.0)
+    chunks = Chunks(
+        cell=lay(ev_cell, n, np.int32),
+        days=lay(k, 0, np.int32),
+        first=lay(rank == 0, False, bool),
+        is_obs=lay(is_obs, False, bool),
+        sensor=_lay_sorted(sensor, slot, total, chunk_size, 0, np.int32),
+        score=_lay_sorted(score, slot, total, chunk_size, 0.0, np.float32),
+        confidence=_lay_sorted(conf, slot, total, chunk_size, 1.0, np.float32),
+    )
+    out = np.full(total, -1, dtype=np.int64)
+    out[slot] = out_index[by_wave]
+    return Plan(chunks, out, n, m, int(days.size), clock, first_time)
+
+
+def _lay_sorted(values, slot, total, chunk_size, fill, dtype):
+    a = np.full(total, fill, dtype=dtype)
+    a[slot] = values
+    return a.reshape(-1, chunk_size)

@@ -1,0 +1,141 @@
+"""A deliberately simple reference filter, written straight from the paper.
+
+One cell, one event at a time, numpy float64, readable over fast.  It shares nothing
+with the engine but the documented state order and the documented choices of
+``beefilter.sensors`` (outcome thresholds, C's gate on the predicted belief, the
+uncertainty as a uniform mixture over 43 states).  Paper: §4.4.1 Eq. 2-5, §5.5.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+# State layout of Table 2 (same documented order as beefilter.states).
+LAYOUT = [("other", 1), ("egg", 3), ("larva_w", 5), ("larva_d", 7), ("capped_w", 13), ("capped_d", 14)]
+START = {}
+_i = 0
+for _name, _n in LAYOUT:
+    START[_name] = _i
+    _i += _n
+N_STATES = _i
+CLASS_OF = np.zeros(N_STATES, dtype=int)
+for _name, _cls in (("egg", 1), ("larva_w", 2), ("larva_d", 2), ("capped_w", 3), ("capped_d", 3)):
+    CLASS_OF[START[_name]:START[_name] + dict(LAYOUT)[_name]] = _cls
+
+
+def transition_matrix(p) -> np.ndarray:
+    """Dense 43x43 chain of §4.4.1, rows = from, columns = to."""
+    T = np.zeros((N_STATES, N_STATES))
+    T[0, 0] = 1.0 - p["egg_emergence"]
+    T[0, START["egg"]] = p["egg_emergence"]
+
+    def stage(name, n, total, next_states):
+        c = 1.0 - (1.0 - total) ** (1.0 / n)  # Eq. 5: 1 - (1 - c)^n = total
+        s = START[name]
+        for d in range(n):
+            T[s + d, 0] += c
+            if d < n - 1:
+                T[s + d, s + d + 1] += 1.0 - c
+            else:
+                for target, share in next_states:
+                    T[s + d, target] += (1.0 - c) * share
+
+    r = p["worker_drone_ratio"]
+    stage("egg", 3, p["egg_cannibalism"], [(START["larva_w"], r / (r + 1)), (START["larva_d"], 1 / (r + 1))])
+    stage("larva_w", 5, p["larva_cannibalism"], [(START["capped_w"], 1.0)])
+    stage("larva_d", 7, p["larva_cannibalism"], [(START["capped_d"], 1.0)])
+    stage("capped_w", 13, p["capped_cannibalism"], [(0, 1.0)])  # emergence of the adult
+    stage("capped_d", 14, p["capped_cannibalism"], [(0, 1.0)])
+    return T
+
+
+def class_probs(b: np.ndarray) -> np.ndarray:
+    return np.array([b[CLASS_OF == k].sum() for k in range(4)])
+
+
+# Scores are float32 in the season file; thresholds are compared at that precision.
+HALF, HIGH = np.float32(0.5), np.float32(0.8)
+
+
+def likelihood(p, sensor: int, score: np.float32, conf: float) -> np.ndarray:
+    """p(z | state) for one observation (Tables 6-8 with the documented choices)."""
+    per_class = np.zeros(4)  # other, egg, larva, capped
+    if sensor == 0:  # B: open brood vs other, capped cells get the "no observation" leak
+        n = p["b_noise"]
+        brood = (1 - n) * p["b_open_given_brood"] + n / 2
+        other = (1 - n) * p["b_open_given_other"] + n / 2
+        if score > HALF:
+            per_class[:] = [other, brood, brood, p["b_given_capped"]]
+        else:
+            per_class[:] = [1 - other, 1 - brood, 1 - brood, p["b_given_capped"]]
+        return per_class[CLASS_OF]
+    if sensor == 1:  # C: capped vs otherwise
+        n = p["c_noise"]
+        cap = (1 - n) * p["c_capped_given_capped"] + n / 2
+        oth = (1 - n) * p["c_capped_given_other"] + n / 2
+        per_class[:] = [oth, oth, oth, cap] if score > HALF else [1 - oth, 1 - oth, 1 - oth, 1 - cap]
+        return per_class[CLASS_OF]
+    row = np.full(N_STATES, p["e_given_other"])
+    row[START["egg"]] = conf * p["e_correct"] + (1 - conf) * p["e_incorrect"]
+    return row
+
+
+class ReferenceCell:
+    """One map cell: its belief and its clock (time of the last prediction)."""
+
+    def __init__(self):
+        self.belief = None
+        self.clock = None
+
+    def predicted(self, t: float, T: np.ndarray) -> np.ndarray:
+        b = self.belief.copy()
+        for _ in range(math.floor(t - self.clock)):
+            b = b @ T
+        return b
+
+    def observe(self, p, T, t, sensor, score, conf) -> np.ndarray:
+        if self.belief is None:  # uniform initialisation at the first observation
+            self.belief = np.full(N_STATES, 1.0 / N_STATES)
+            self.clock = t
+        k = math.floor(t - self.clock)
+        for _ in range(k):  # Eq. 2 once per whole day
+            self.belief = self.belief @ T
+        self.clock = self.clock + k
+        cls = int(np.argmax(class_probs(self.belief)))
+        if sensor == 0:
+            use = True
+        elif sensor == 1:
+            use = (cls == 2 and score > HALF) or (cls != 3 and score > HIGH)
+        else:
+            use = score > HALF
+        if use:
+            u = p["uncertainty"]
+            b = (1 - u) * self.belief + u / N_STATES
+            post = b * likelihood(p, sensor, score, conf)  # Eq. 3
+            self.belief = post / post.sum() if post.sum() > 1e-300 else b
+            if sensor == 2:
+                self.clock = t  # egg-laying resets the clock (§5.5.3)
+        return class_probs(self.belief)
+
+
+def reference_replay(p: dict, num_cells: int, t, cell, sensor, score, conf, days):
+    """Events in global time order; snapshots at each day boundary from obs strictly before."""
+    T = transition_matrix(p)
+    cells = [ReferenceCell() for _ in range(num_cells)]
+    posts = np.zeros((len(t), 4))
+    daily = np.full((len(days), num_cells, 4), 0.25)
+    d = 0
+    for m in range(len(t)):
+        while d < len(days) and days[d] <= t[m]:
+            for i, c in enumerate(cells):
+                if c.belief is not None:
+                    daily[d, i] = class_probs(c.predicted(days[d], T))
+            d += 1
+        posts[m] = cells[cell[m]].observe(p, T, t[m], int(sensor[m]), np.float32(score[m]), float(conf[m]))
+    for d in range(d, len(days)):
+        for i, c in enumerate(cells):
+            if c.belief is not None:
+                daily[d, i] = class_probs(c.predicted(days[d], T))
+    final = np.array([c.belief if c.belief is not None else np.full(N_STATES, 1 / N_STATES) for c in cells])
+    return posts, daily, final

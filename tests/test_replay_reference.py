@@ -1,0 +1,36 @@
+"""The batched replay equals the one-event-at-a-time reference on random streams."""
+import numpy as np
+from hypothesis import given, settings, strategies as st
+
+from beefilter import ModelParams, Observations, replay
+from reference import reference_replay
+
+
+@st.composite
+def streams(draw):
+    num_cells = draw(st.integers(1, 6))
+    m = draw(st.integers(0, 40))
+    # gaps: zero (same time), fractions of a day, whole days and long jumps
+    gap = st.one_of(st.just(0.0), st.floats(0.0, 0.99), st.integers(1, 3).map(float),
+                    st.floats(3.0, 25.0))
+    gaps = draw(st.lists(gap, min_size=m, max_size=m))
+    t = draw(st.floats(0, 5)) + np.cumsum(gaps) if m else np.zeros(0)
+    cell = draw(st.lists(st.integers(0, num_cells - 1), min_size=m, max_size=m))
+    sensor = draw(st.lists(st.integers(0, 2), min_size=m, max_size=m))
+    score = draw(st.lists(st.one_of(st.floats(0, 1), st.sampled_from([0.0, 0.5, 0.8, 0.95, 1.0])),
+                          min_size=m, max_size=m))
+    conf = draw(st.lists(st.floats(0, 1), min_size=m, max_size=m))
+    return num_cells, Observations.from_arrays(t, cell, sensor, score, conf)
+
+
+@settings(max_examples=60, deadline=None)
+@given(streams(), st.sampled_from([None, 2, 7]))
+def test_replay_matches_reference(stream, chunk):
+    num_cells, obs = stream
+    params = ModelParams()
+    result = replay(obs, num_cells, params, chunk_size=chunk)
+    posts, daily, final = reference_replay(params.to_dict(), num_cells, obs.t, obs.cell, obs.sensor,
+                                           obs.score, obs.position_confidence, result.daily_t)
+    np.testing.assert_allclose(result.posterior_class_prob, posts, atol=1e-5)
+    np.testing.assert_allclose(result.daily_class_prob, daily, atol=1e-5)
+    np.testing.assert_allclose(result.final_state, final, atol=1e-5)

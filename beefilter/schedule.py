@@ -143,6 +143,9 @@ def plan_replay(obs: Observations, num_cells: int, days: np.ndarray | None = Non
     by_wave = by_wave[np.lexsort((-kk, wave_of))]
     chunks_per_wave = -(-wave_sizes // chunk_size)
     first_chunk = np.concatenate([[0], np.cumsum(chunks_per_wave)])
+    # Within a chunk, visit cells in memory order: the gather/scatter then streams.
+    chunk_of = first_chunk[rank[by_wave]] + (np.arange(num_ev) - wave_edges[rank[by_wave]]) // chunk_size
+    by_wave = by_wave[np.lexsort((ev_cell[by_wave], chunk_of))]
     num_chunks = _bucket(int(first_chunk[-1]))
     slot = (first_chunk[rank[by_wave]] * chunk_size
             + (np.arange(num_ev) - wave_edges[rank[by_wave]]))

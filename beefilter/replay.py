@@ -82,39 +82,70 @@ def _scan_chunks(params: ModelParams, gates: Gates, beliefs: jnp.ndarray, chunks
 _scan_chunks_jit = jax.jit(_scan_chunks, static_argnames=("gates",), donate_argnums=(2,))
 
 
+def pad_plan(plan: Plan, num_chunks: int) -> Plan:
+    """``plan`` with empty chunks appended up to ``num_chunks`` (to share one compiled shape)."""
+    extra = num_chunks - plan.chunks.cell.shape[0]
+    if extra <= 0:
+        return plan
+    k = plan.chunks.cell.shape[1]
+    fill = Chunks(plan.num_cells, 0, False, False, 0, 0.0, 1.0)
+    chunks = Chunks(*(np.concatenate([a, np.full((extra, k), f, a.dtype)]) for a, f in zip(plan.chunks, fill)))
+    out = np.concatenate([plan.out_index, np.full(extra * k, -1, plan.out_index.dtype)])
+    return plan._replace(chunks=chunks, out_index=out)
+
+
 def run_plan(plan: Plan, params: ModelParams = ModelParams(), gates: Gates = Gates(),
-             init_state: np.ndarray | None = None) -> ReplayResult:
-    """Execute a ``Plan`` on the device and scatter its outputs back (see ``replay``)."""
+             init_state: np.ndarray | None = None, rows: int | None = None,
+             segments: int = 1, progress=None) -> ReplayResult:
+    """Execute a ``Plan`` on the device and scatter its outputs back (see ``replay``).
+
+    Args:
+        rows: size of the device belief array (>= N + 1; default rounded up to 64) so that
+            several seasons can share one compiled shape.
+        segments: split the scan into this many equal pieces (one compiled shape), calling
+            ``progress(done_fraction)`` between them; an interrupt lands between pieces.
+    """
     n, m, d = plan.num_cells, plan.num_obs, plan.num_days
-    rows = -(-(n + 1) // 64) * 64  # dummy row at index n; coarse size so seasons share compiles
+    rows = rows or -(-(n + 1) // 64) * 64  # dummy row at index n
     beliefs = np.full((rows, S.NUM_STATES), 1.0 / S.NUM_STATES, dtype=np.float32)
     if init_state is not None:
         beliefs[:n] = init_state
-    chunks = Chunks(*(jnp.asarray(a) for a in plan.chunks))
-    final, (cls, integ, log_z) = _scan_chunks_jit(params, gates, jnp.asarray(beliefs), chunks)
-    cls = np.asarray(cls).reshape(-1, S.NUM_CLASSES)
-    integ = np.asarray(integ).reshape(-1)
-    log_z = np.asarray(log_z).reshape(-1)
+    segments = max(1, min(segments, plan.chunks.cell.shape[0]))
+    per = -(-plan.chunks.cell.shape[0] // segments)
+    plan = pad_plan(plan, per * segments)
+    state = jnp.asarray(beliefs)
+    outs = []
+    for s in range(segments):
+        piece = Chunks(*(jnp.asarray(a[s * per:(s + 1) * per]) for a in plan.chunks))
+        state, out = _scan_chunks_jit(params, gates, state, piece)
+        outs.append(out)
+        if progress is not None:
+            jax.block_until_ready(state)
+            progress((s + 1) / segments)
+    cls = np.concatenate([np.asarray(o[0]) for o in outs]).reshape(-1, S.NUM_CLASSES)
+    integ = np.concatenate([np.asarray(o[1]) for o in outs]).reshape(-1)
+    log_z = np.concatenate([np.asarray(o[2]) for o in outs]).reshape(-1)
     slots = plan.out_index >= 0
     dest = plan.out_index[slots]
+    cls, integ, log_z = cls[slots], integ[slots], log_z[slots]
+    is_obs = dest < m
     posterior = np.empty((m, S.NUM_CLASSES), np.float32)
     integrated = np.zeros(m, bool)
     log_norm = np.zeros(m, np.float32)
-    obs_slots = dest < m
-    posterior[dest[obs_slots]] = cls[slots][obs_slots]
-    integrated[dest[obs_slots]] = integ[slots][obs_slots]
-    log_norm[dest[obs_slots]] = log_z[slots][obs_slots]
+    posterior[dest[is_obs]] = cls[is_obs]
+    integrated[dest[is_obs]] = integ[is_obs]
+    log_norm[dest[is_obs]] = log_z[is_obs]
     daily = np.full((d * n, S.NUM_CLASSES), 0.25, np.float32)
     daily_seen = np.zeros(d * n, bool)
-    daily[dest[~obs_slots] - m] = cls[slots][~obs_slots]
-    daily_seen[dest[~obs_slots] - m] = True
+    daily[dest[~is_obs] - m] = cls[~is_obs]
+    daily_seen[dest[~is_obs] - m] = True
     return ReplayResult(posterior, integrated, log_norm, np.zeros(0), daily.reshape(d, n, 4),
-                        daily_seen.reshape(d, n), np.asarray(final)[:n], plan.final_clock)
+                        daily_seen.reshape(d, n), np.asarray(state)[:n], plan.final_clock)
 
 
 def replay(obs: Observations, num_cells: int, params: ModelParams = ModelParams(),
            days: np.ndarray | None | str = "auto", gates: Gates = Gates(),
-           chunk_size: int | None = None) -> ReplayResult:
+           chunk_size: int | None = None, **run_options) -> ReplayResult:
     """Replay a season through the filter.
 
     Args:
@@ -125,6 +156,7 @@ def replay(obs: Observations, num_cells: int, params: ModelParams = ModelParams(
             (``schedule.default_days``), ``None`` for no snapshots.
         gates: the integration thresholds.
         chunk_size: events per batched step (default: chosen from ``num_cells``).
+        run_options: passed to ``run_plan`` (``rows``, ``segments``, ``progress``).
 
     Returns:
         ``ReplayResult`` with posteriors ``(M, 4)``, daily snapshots ``(D, N, 4)`` and the
@@ -137,7 +169,7 @@ def replay(obs: Observations, num_cells: int, params: ModelParams = ModelParams(
     if days_arr.size > 1 and (np.diff(days_arr) <= 0).any():
         raise ValueError("days: snapshot times must be strictly increasing")
     plan = plan_replay(obs, num_cells, days_arr, gates, chunk_size)
-    result = run_plan(plan, params, gates)
+    result = run_plan(plan, params, gates, **run_options)
     return dataclasses.replace(result, daily_t=days_arr)
 
 

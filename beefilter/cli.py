@@ -1,0 +1,207 @@
+"""The ``beefilter`` command line: simulate, replay, report, demo, params.
+
+Exit codes: 0 success, 2 bad input (the message names the file, dataset and row),
+130 interrupted (no output file is left half-written: every write is atomic).
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+import time
+from pathlib import Path
+
+from tqdm import tqdm
+
+EXIT_OK, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 2, 130
+
+
+def _cmd_params(args) -> int:
+    from .params import ModelParams, load_params, save_params
+
+    if args.check:
+        p = load_params(args.check)
+        print(f"{args.check}: valid; {sum(1 for _ in p.to_dict())} parameters")
+        return EXIT_OK
+    save_params(ModelParams(), args.output, extra={"source": "Janota et al., §4.4.1 and Tables 6-8"})
+    print(f"wrote the paper's default parameters to {args.output}")
+    return EXIT_OK
+
+
+def _cmd_simulate(args) -> int:
+    from .season import write_season
+    from .simulate import SeasonConfig, simulate_season, write_truth
+
+    cfg = SeasonConfig(days=args.days, full_scans=args.scans, eggs_per_day=args.eggs_per_day)
+    season, truth = simulate_season(cfg, seed=args.seed)
+    season = dataclasses.replace(season, side=season.side * 0 + args.side)
+    write_season(args.output, season)
+    truth_path = args.truth or Path(args.output).with_suffix(".truth.h5")
+    write_truth(truth_path, truth)
+    print(f"wrote {args.output} ({season.num_cells} cells, {len(season.observations)} observations) "
+          f"and {truth_path}")
+    return EXIT_OK
+
+
+def replay_files(seasons: list[Path], outputs: list[Path], params_path: Path | None,
+                 include_unobserved: bool = True, quiet: bool = False) -> None:
+    """Replay several season files, each to its own beliefs file, with one compiled shape."""
+    from .params import ModelParams, load_params
+    from .replay import daily_counts, run_plan
+    from .schedule import default_days, plan_replay
+    from .season import read_season, write_beliefs
+
+    params = load_params(params_path) if params_path else ModelParams()
+    loaded = [read_season(p) for p in seasons]  # validate everything before any work
+    max_cells = max(s.num_cells for s in loaded)
+    chunk = int(min(4096, max(256, 1 << max(0, (max(max_cells, 1) // 4 - 1).bit_length()))))
+    plans = [plan_replay(s.observations, s.num_cells, default_days(s.observations.t), chunk_size=chunk)
+             for s in loaded]
+    num_chunks = max(p.chunks.cell.shape[0] for p in plans)
+    segments = 8
+    num_chunks = -(-num_chunks // segments) * segments
+    rows = -(-(max_cells + 1) // 64) * 64
+    from .replay import pad_plan
+
+    bar = tqdm(total=len(plans) * segments, desc="replay", unit="piece", disable=quiet)
+    for season, plan, path, out in zip(loaded, plans, seasons, outputs):
+        plan = pad_plan(plan, num_chunks)
+        result = run_plan(plan, params, rows=rows, segments=segments, progress=lambda f: bar.update(1))
+        result = dataclasses.replace(result, daily_t=default_days(season.observations.t))
+        counts, std = daily_counts(result, include_unobserved)
+        write_beliefs(out, result, counts, std, params.to_dict(), season_path=str(path))
+    bar.close()
+
+
+def _cmd_replay(args) -> int:
+    seasons = [Path(p) for p in args.seasons]
+    if args.output and len(args.output) == len(seasons):
+        outputs = [Path(o) for o in args.output]
+    elif args.out_dir:
+        outputs = [Path(args.out_dir) / f"{p.stem}.beliefs.h5" for p in seasons]
+    else:
+        raise ValueError(f"give one -o per season ({len(seasons)}) or --out-dir")
+    t0 = time.perf_counter()
+    replay_files(seasons, outputs, args.params, not args.exclude_unobserved, args.quiet)
+    for o in outputs:
+        print(f"wrote {o}")
+    print(f"replayed {len(seasons)} season(s) in {time.perf_counter() - t0:.1f} s")
+    return EXIT_OK
+
+
+def report_files(beliefs_path: Path, season_path: Path | None, truth_path: Path | None, out_dir: Path) -> str:
+    """Write totals.png, comb_map.png and summary.txt for a beliefs file; return the summary."""
+    import h5py
+
+    from .params import atomic_write_text
+    from .report import plot_comb_map, plot_totals, summary_text
+    from .season import read_beliefs, read_season
+
+    beliefs = read_beliefs(beliefs_path)
+    season_path = season_path or (Path(beliefs.season) if beliefs.season else None)
+    if season_path is None:
+        raise ValueError(f"{beliefs_path}: no season recorded; pass --season")
+    season = read_season(season_path)
+    if season.num_cells != beliefs.final_state.shape[0]:
+        raise ValueError(f"{beliefs_path}: /final/state has {beliefs.final_state.shape[0]} cells but "
+                         f"{season_path} has {season.num_cells}")
+    truth_t = truth_counts = None
+    if truth_path is not None and Path(truth_path).exists():
+        with h5py.File(truth_path, "r") as f:
+            truth_t, truth_counts = f["daily/t"][()], f["daily/counts"][()]
+    out_dir.mkdir(parents=True, exist_ok=True)
+    plot_totals(beliefs, out_dir / "totals.png", truth_t, truth_counts)
+    plot_comb_map(beliefs, season, out_dir / "comb_map.png")
+    text = summary_text(beliefs, season)
+    atomic_write_text(out_dir / "summary.txt", text)
+    return text
+
+
+def _cmd_report(args) -> int:
+    text = report_files(Path(args.beliefs), args.season, args.truth, Path(args.out_dir))
+    print(text, end="")
+    print(f"figures and summary in {args.out_dir}/")
+    return EXIT_OK
+
+
+def _cmd_demo(args) -> int:
+    from .season import write_season
+    from .simulate import SeasonConfig, simulate_season, write_truth
+
+    out = Path(args.out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    steps = tqdm(total=3, desc="demo", unit="step")
+    t0 = time.perf_counter()
+    season, truth = simulate_season(SeasonConfig(), seed=args.seed)
+    write_season(out / "season.h5", season)
+    write_truth(out / "season.truth.h5", truth)
+    steps.update(1)
+    replay_files([out / "season.h5"], [out / "beliefs.h5"], None, quiet=True)
+    steps.update(1)
+    text = report_files(out / "beliefs.h5", out / "season.h5", out / "season.truth.h5", out)
+    steps.update(1)
+    steps.close()
+    print(text, end="")
+    print(f"true egg-cannibalism rate of the simulated season: {truth.egg_cannibalism_rate:.3f}")
+    print(f"done in {time.perf_counter() - t0:.1f} s: {out}/season.h5, beliefs.h5, totals.png, "
+          f"comb_map.png, summary.txt")
+    return EXIT_OK
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="beefilter", description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="command", required=True)
+
+    s = sub.add_parser("simulate", help="simulate a season: season file + ground-truth file")
+    s.add_argument("-o", "--output", default="season.h5", help="season file to write (default season.h5)")
+    s.add_argument("--truth", type=Path, help="truth file (default: OUTPUT with .truth.h5)")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--days", type=float, default=25.0, help="season length in days (default 25, §3.4)")
+    s.add_argument("--scans", type=int, default=73, help="full scans in the season (73 side 0, 103 side 1)")
+    s.add_argument("--eggs-per-day", type=float, default=75.0, help="queen's laying rate on this side")
+    s.add_argument("--side", type=int, default=0, help="comb side recorded in /cells/side")
+    s.set_defaults(func=_cmd_simulate)
+
+    r = sub.add_parser("replay", help="replay season file(s) through the filter into beliefs file(s)")
+    r.add_argument("seasons", nargs="+", help="season file(s)")
+    r.add_argument("-o", "--output", action="append", help="beliefs file, once per season")
+    r.add_argument("--out-dir", help="write DIR/<season>.beliefs.h5 for each season instead")
+    r.add_argument("--params", type=Path, help="parameter JSON (see 'beefilter params')")
+    r.add_argument("--exclude-unobserved", action="store_true",
+                   help="daily totals without cells not yet observed (default: counted as uniform, §5.7.2)")
+    r.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    r.set_defaults(func=_cmd_replay)
+
+    q = sub.add_parser("report", help="figures (totals, comb map) and a summary from a beliefs file")
+    q.add_argument("beliefs")
+    q.add_argument("--season", type=Path, help="season file (default: the one recorded in the beliefs file)")
+    q.add_argument("--truth", type=Path, help="simulator truth file to overlay")
+    q.add_argument("-o", "--out-dir", default="report")
+    q.set_defaults(func=_cmd_report)
+
+    d = sub.add_parser("demo", help="simulate, replay and report into one folder")
+    d.add_argument("-o", "--out-dir", default="demo")
+    d.add_argument("--seed", type=int, default=0)
+    d.set_defaults(func=_cmd_demo)
+
+    a = sub.add_parser("params", help="write the paper's default parameters as JSON, or check a file")
+    a.add_argument("-o", "--output", default="params.json")
+    a.add_argument("--check", type=Path, help="validate this parameter file instead")
+    a.set_defaults(func=_cmd_params)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except ValueError as e:
+        print(f"beefilter {args.command}: error: {e}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print(f"beefilter {args.command}: interrupted; no partial output was written", file=sys.stderr)
+        return EXIT_INTERRUPTED
+
+
+if __name__ == "__main__":
+    sys.exit(main())

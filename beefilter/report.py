@@ -1,0 +1,71 @@
+"""Figures and a text summary from a beliefs file (Fig. 14 and Fig. 16 of the paper)."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from .season import Beliefs, Season  # noqa: E402
+from .states import CLASS_NAMES, class_probs  # noqa: E402
+
+CLASS_COLORS = ("#d62728", "#1f77b4", "#9467bd", "#2ca02c")  # other, egg, larva, capped (Fig. 14)
+
+
+def plot_totals(beliefs: Beliefs, path: Path, truth_t=None, truth_counts=None) -> None:
+    """Expected totals per class with +-2 sd bands over time (Fig. 16), log scale."""
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    for k, name in enumerate(CLASS_NAMES):
+        mu, sd = beliefs.counts[:, k], beliefs.counts_std[:, k]
+        ax.plot(beliefs.daily_t, mu, color=CLASS_COLORS[k], label=name)
+        ax.fill_between(beliefs.daily_t, np.maximum(mu - 2 * sd, 0.5), mu + 2 * sd, color=CLASS_COLORS[k], alpha=0.25)
+        if truth_counts is not None:
+            ax.plot(truth_t, truth_counts[:, k], color=CLASS_COLORS[k], ls=":", lw=1)
+    ax.set_yscale("log")
+    ax.set_xlabel("day of season")
+    ax.set_ylabel("expected number of cells")
+    title = "Comb state over time (bands: ±2 sd, Eq. 8)"
+    ax.set_title(title + ("; dotted: simulator truth" if truth_counts is not None else ""))
+    ax.legend(loc="lower right", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def plot_comb_map(beliefs: Beliefs, season: Season, path: Path) -> None:
+    """Final comb map: each cell coloured by its most likely class (Fig. 14)."""
+    cls = np.asarray(class_probs(beliefs.final_state)).argmax(axis=1)
+    observed = np.isfinite(beliefs.final_clock)
+    fig, ax = plt.subplots(figsize=(9, 5))
+    for k, name in enumerate(CLASS_NAMES):
+        m = (cls == k) & observed
+        ax.scatter(season.xy[m, 0], season.xy[m, 1], s=6, color=CLASS_COLORS[k], label=f"{name} ({m.sum()})")
+    ax.scatter(season.xy[~observed, 0], season.xy[~observed, 1], s=6, color="#bbbbbb", label="never observed")
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [mm]")
+    ax.set_ylabel("y [mm]")
+    ax.set_title("Final comb map: most likely class per cell")
+    ax.legend(loc="upper right", fontsize=7, markerscale=2)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def summary_text(beliefs: Beliefs, season: Season) -> str:
+    """A short plain-text summary of a replay."""
+    obs = season.observations
+    lines = [f"cells: {season.num_cells}, observations: {len(obs)} "
+             f"(B {int((obs.sensor == 0).sum())}, C {int((obs.sensor == 1).sum())}, E {int((obs.sensor == 2).sum())})",
+             f"season: day {obs.t[0]:.2f} to {obs.t[-1]:.2f}" if len(obs) else "season: empty",
+             "", "expected totals (± sd) at the last day boundary:"]
+    if beliefs.daily_t.size:
+        for k, name in enumerate(CLASS_NAMES):
+            lines.append(f"  {name:<13} {beliefs.counts[-1, k]:8.1f} ± {beliefs.counts_std[-1, k]:.1f}")
+    cls = np.asarray(class_probs(beliefs.final_state)).argmax(axis=1)
+    lines.append("")
+    lines.append("final map, most likely class: " + ", ".join(
+        f"{name} {int((cls == k).sum())}" for k, name in enumerate(CLASS_NAMES)))
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,243 @@
+"""Season files and beliefs files (HDF5), as specified in docs/formats.md.
+
+A *season file* holds the map's cells and the observation stream (and optionally
+annotations); a *beliefs file* holds what a replay computed from it.  Reading validates
+everything (dataset present, shape, dtype, sorted times, indices in range, scores in
+[0, 1], known sensor codes) and names the file, the dataset and the first bad row.
+Writing goes to a temporary file in the target folder and is renamed into place, so an
+interrupted run never leaves a half-written file.
+"""
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Iterator
+
+import h5py
+import numpy as np
+
+from .observations import Observations
+
+SEASON_FORMAT = "beefilter.season"
+BELIEFS_FORMAT = "beefilter.beliefs"
+VERSION = 1
+ANNOTATION_LABELS = ("other", "egg", "larva", "capped_brood", "any_open_brood")
+
+
+@dataclasses.dataclass(frozen=True)
+class Annotations:
+    """Expert labels of observations: ``t`` (A,) float64, ``cell`` (A,) int64, ``label`` (A,) uint8."""
+
+    t: np.ndarray
+    cell: np.ndarray
+    label: np.ndarray
+
+
+@dataclasses.dataclass(frozen=True)
+class Season:
+    """One comb side's map and observation stream.
+
+    Attributes:
+        xy: ``(N, 2)`` float64 cell centres in mm (hive frame).
+        radius: ``(N,)`` float64 cell radii in mm.
+        observations: the time-sorted stream.
+        side: ``(N,)`` int8 comb side of each cell, or None.
+        t0: ISO-8601 start of the season (time 0), or None.
+        annotations: optional expert labels.
+    """
+
+    xy: np.ndarray
+    radius: np.ndarray
+    observations: Observations
+    side: np.ndarray | None = None
+    t0: str | None = None
+    annotations: Annotations | None = None
+
+    @property
+    def num_cells(self) -> int:
+        return int(self.xy.shape[0])
+
+
+@contextlib.contextmanager
+def atomic_h5(path: str | os.PathLike) -> Iterator[h5py.File]:
+    """An HDF5 file opened for writing at a temporary name, renamed to ``path`` on success."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        with h5py.File(tmp, "w") as f:
+            yield f
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def write_season(path: str | os.PathLike, season: Season) -> None:
+    """Write ``season`` to ``path`` (atomically)."""
+    obs = season.observations
+    with atomic_h5(path) as f:
+        f.attrs.update(format=SEASON_FORMAT, version=VERSION, time_unit="day")
+        if season.t0 is not None:
+            f.attrs["t0"] = season.t0
+        f["cells/xy"] = np.asarray(season.xy, np.float64)
+        f["cells/radius"] = np.asarray(season.radius, np.float64)
+        if season.side is not None:
+            f["cells/side"] = np.asarray(season.side, np.int8)
+        f["observations/t"] = obs.t.astype(np.float64)
+        f["observations/cell"] = obs.cell.astype(np.int64)
+        f["observations/sensor"] = obs.sensor.astype(np.uint8)
+        f["observations/score"] = obs.score.astype(np.float32)
+        f["observations/position_confidence"] = obs.position_confidence.astype(np.float32)
+        if season.annotations is not None:
+            a = season.annotations
+            f["annotations/t"] = a.t.astype(np.float64)
+            f["annotations/cell"] = a.cell.astype(np.int64)
+            f["annotations/label"] = a.label.astype(np.uint8)
+
+
+def _read(f: h5py.File, name: str, dtype, shape_tail: tuple = (), length: int | None = None) -> np.ndarray:
+    where = f"{f.filename}: /{name}"
+    if name not in f:
+        raise ValueError(f"{where}: dataset is missing")
+    ds = f[name]
+    if not isinstance(ds, h5py.Dataset):
+        raise ValueError(f"{where}: is a group, expected a dataset")
+    if ds.dtype != np.dtype(dtype):
+        raise ValueError(f"{where}: dtype {ds.dtype}, expected {np.dtype(dtype)}")
+    if ds.ndim != 1 + len(shape_tail) or tuple(ds.shape[1:]) != shape_tail:
+        want = ("N",) + shape_tail if length is None else (length,) + shape_tail
+        raise ValueError(f"{where}: shape {ds.shape}, expected {want}")
+    if length is not None and ds.shape[0] != length:
+        raise ValueError(f"{where}: {ds.shape[0]} rows, expected {length}")
+    return ds[()]
+
+
+def _check_attrs(f: h5py.File, fmt: str) -> None:
+    got = f.attrs.get("format")
+    got = got.decode() if isinstance(got, bytes) else got
+    if got != fmt:
+        raise ValueError(f"{f.filename}: attribute 'format' is {got!r}, expected {fmt!r}")
+    if int(f.attrs.get("version", -1)) != VERSION:
+        raise ValueError(f"{f.filename}: version {f.attrs.get('version')!r} not supported (expected {VERSION})")
+
+
+def read_season(path: str | os.PathLike) -> Season:
+    """Read and validate a season file.
+
+    Raises:
+        ValueError: naming the file, the dataset and the first bad row.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise ValueError(f"{path}: season file not found")
+    try:
+        f = h5py.File(path, "r")
+    except OSError as e:
+        raise ValueError(f"{path}: not a readable HDF5 file ({e})") from None
+    with f:
+        _check_attrs(f, SEASON_FORMAT)
+        unit = f.attrs.get("time_unit", "day")
+        if (unit.decode() if isinstance(unit, bytes) else unit) != "day":
+            raise ValueError(f"{path}: time_unit {unit!r} not supported (expected 'day')")
+        xy = _read(f, "cells/xy", np.float64, (2,))
+        n = xy.shape[0]
+        radius = _read(f, "cells/radius", np.float64, (), n)
+        side = _read(f, "cells/side", np.int8, (), n) if "cells/side" in f else None
+        t = _read(f, "observations/t", np.float64)
+        m = t.shape[0]
+        obs = Observations(
+            t=t,
+            cell=_read(f, "observations/cell", np.int64, (), m),
+            sensor=_read(f, "observations/sensor", np.uint8, (), m),
+            score=_read(f, "observations/score", np.float32, (), m),
+            position_confidence=_read(f, "observations/position_confidence", np.float32, (), m),
+        )
+        obs.validate(n, source=f"{path}: /observations")
+        ann = None
+        if "annotations" in f:
+            at = _read(f, "annotations/t", np.float64)
+            ann = Annotations(at, _read(f, "annotations/cell", np.int64, (), at.shape[0]),
+                              _read(f, "annotations/label", np.uint8, (), at.shape[0]))
+            src = f"{path}: /annotations"
+            _bad_row(src, "cell", (ann.cell < 0) | (ann.cell >= n), f"cell index out of range [0, {n})")
+            _bad_row(src, "label", ann.label >= len(ANNOTATION_LABELS), "unknown label (expected 0-4)")
+            _bad_row(src, "t", ~np.isfinite(ann.t), "time is not finite")
+        t0 = f.attrs.get("t0")
+        t0 = t0.decode() if isinstance(t0, bytes) else t0
+    return Season(xy, radius, obs, side, t0, ann)
+
+
+def _bad_row(source: str, name: str, bad: np.ndarray, what: str) -> None:
+    if bad.any():
+        raise ValueError(f"{source}/{name}: row {int(np.argmax(bad))}: {what}")
+
+
+def write_beliefs(path: str | os.PathLike, result, counts: np.ndarray, counts_std: np.ndarray,
+                  params: dict, season_path: str | None = None, smoothed: np.ndarray | None = None) -> None:
+    """Write a replay's outputs (a ``ReplayResult`` and its daily totals) atomically."""
+    with atomic_h5(path) as f:
+        f.attrs.update(format=BELIEFS_FORMAT, version=VERSION, time_unit="day",
+                       parameters=json.dumps(params, sort_keys=True))
+        if season_path is not None:
+            f.attrs["season"] = str(season_path)
+        f["posterior/class_prob"] = result.posterior_class_prob.astype(np.float32)
+        f["posterior/integrated"] = result.integrated.astype(bool)
+        f["posterior/log_normalizer"] = result.log_normalizer.astype(np.float32)
+        f["daily/t"] = result.daily_t.astype(np.float64)
+        f.create_dataset("daily/class_prob", data=result.daily_class_prob.astype(np.float32),
+                         compression="gzip", compression_opts=1)
+        f["daily/observed"] = result.daily_observed.astype(bool)
+        f["daily/counts"] = counts.astype(np.float64)
+        f["daily/counts_std"] = counts_std.astype(np.float64)
+        f["final/state"] = result.final_state.astype(np.float32)
+        f["final/clock"] = result.final_clock.astype(np.float64)
+        if smoothed is not None:
+            f["smoothed/class_prob"] = smoothed.astype(np.float32)
+
+
+@dataclasses.dataclass(frozen=True)
+class Beliefs:
+    """A beliefs file in memory (see ``write_beliefs``)."""
+
+    posterior_class_prob: np.ndarray
+    daily_t: np.ndarray
+    daily_class_prob: np.ndarray
+    daily_observed: np.ndarray
+    counts: np.ndarray
+    counts_std: np.ndarray
+    final_state: np.ndarray
+    final_clock: np.ndarray
+    parameters: dict
+    season: str | None
+
+
+def read_beliefs(path: str | os.PathLike) -> Beliefs:
+    """Read and validate a beliefs file written by ``beefilter replay``."""
+    path = Path(path)
+    if not path.exists():
+        raise ValueError(f"{path}: beliefs file not found")
+    try:
+        f = h5py.File(path, "r")
+    except OSError as e:
+        raise ValueError(f"{path}: not a readable HDF5 file ({e})") from None
+    with f:
+        _check_attrs(f, BELIEFS_FORMAT)
+        post = _read(f, "posterior/class_prob", np.float32, (4,))
+        dt = _read(f, "daily/t", np.float64)
+        d = dt.shape[0]
+        state = _read(f, "final/state", np.float32, (43,))
+        n = state.shape[0]
+        daily = _read(f, "daily/class_prob", np.float32, (n, 4), d)
+        seen = _read(f, "daily/observed", np.bool_, (n,), d)
+        counts = _read(f, "daily/counts", np.float64, (4,), d)
+        std = _read(f, "daily/counts_std", np.float64, (4,), d)
+        clock = _read(f, "final/clock", np.float64, (), n)
+        params = json.loads(f.attrs.get("parameters", "{}"))
+        season = f.attrs.get("season")
+    return Beliefs(post, dt, daily, seen, counts, std, state, clock, params, season)

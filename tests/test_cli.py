@@ -1,0 +1,39 @@
+"""The command line end to end on a small season."""
+import json
+
+import pytest
+
+from beefilter.cli import main
+from beefilter.season import read_beliefs
+
+
+def test_simulate_replay_report(tmp_path, capsys):
+    s = tmp_path / "s.h5"
+    assert main(["simulate", "-o", str(s), "--days", "6", "--scans", "12", "--seed", "1"]) == 0
+    s2 = tmp_path / "s2.h5"
+    assert main(["simulate", "-o", str(s2), "--days", "5", "--scans", "10", "--seed", "2"]) == 0
+    p = tmp_path / "p.json"
+    assert main(["params", "-o", str(p)]) == 0
+    assert json.loads(p.read_text())["parameters"]["egg_cannibalism"] == 0.05
+    assert main(["replay", str(s), str(s2), "--out-dir", str(tmp_path / "b"), "--params", str(p), "-q"]) == 0
+    b = read_beliefs(tmp_path / "b" / "s.beliefs.h5")
+    assert b.final_state.shape[1] == 43 and b.counts.shape[1] == 4
+    assert main(["report", str(tmp_path / "b" / "s.beliefs.h5"), "-o", str(tmp_path / "r")]) == 0
+    for name in ("totals.png", "comb_map.png", "summary.txt"):
+        assert (tmp_path / "r" / name).stat().st_size > 0
+
+
+def test_bad_input_exit_code(tmp_path, capsys):
+    p = tmp_path / "p.json"
+    p.write_text('{"egg_cannibalism": 2}')
+    assert main(["params", "--check", str(p)]) == 2
+    assert "egg_cannibalism" in capsys.readouterr().err
+    assert main(["replay", str(tmp_path / "missing.h5"), "-o", str(tmp_path / "b.h5")]) == 2
+    assert not (tmp_path / "b.h5").exists()
+
+
+@pytest.mark.parametrize("cmd", ["simulate", "replay", "report", "demo", "params"])
+def test_help(cmd, capsys):
+    with pytest.raises(SystemExit) as e:
+        main([cmd, "--help"])
+    assert e.value.code == 0 and "usage" in capsys.readouterr().out

@@ -1,0 +1,55 @@
+"""Season and beliefs files: round trips and atomic writes."""
+import os
+
+import numpy as np
+import pytest
+
+from beefilter import ModelParams, replay
+from beefilter.replay import daily_counts
+from beefilter.season import (Annotations, Season, atomic_h5, read_beliefs, read_season, write_beliefs,
+                              write_season)
+from beefilter.simulate import SeasonConfig, simulate_season
+
+
+@pytest.fixture(scope="module")
+def small_season():
+    return simulate_season(SeasonConfig(days=6, full_scans=12, burn_in_days=25), seed=3)
+
+
+def test_season_round_trip(tmp_path, small_season):
+    season, _ = small_season
+    ann = Annotations(season.observations.t[:5], season.observations.cell[:5], np.array([0, 1, 2, 3, 4], np.uint8))
+    season = Season(season.xy, season.radius, season.observations, season.side, season.t0, ann)
+    write_season(tmp_path / "s.h5", season)
+    back = read_season(tmp_path / "s.h5")
+    np.testing.assert_array_equal(back.xy, season.xy)
+    for f in ("t", "cell", "sensor", "score", "position_confidence"):
+        a, b = getattr(back.observations, f), getattr(season.observations, f)
+        np.testing.assert_array_equal(a, b)
+        assert a.dtype == b.dtype
+    np.testing.assert_array_equal(back.annotations.label, ann.label)
+    assert back.t0 == season.t0
+
+
+def test_beliefs_round_trip(tmp_path, small_season):
+    season, _ = small_season
+    r = replay(season.observations, season.num_cells)
+    counts, std = daily_counts(r)
+    write_beliefs(tmp_path / "b.h5", r, counts, std, ModelParams().to_dict(), "s.h5")
+    b = read_beliefs(tmp_path / "b.h5")
+    np.testing.assert_array_equal(b.posterior_class_prob, r.posterior_class_prob)
+    np.testing.assert_array_equal(b.daily_class_prob, r.daily_class_prob)
+    np.testing.assert_array_equal(b.final_state, r.final_state)
+    np.testing.assert_array_equal(b.counts, counts)
+    assert b.parameters == ModelParams().to_dict() and b.season == "s.h5"
+
+
+def test_interrupted_write_leaves_nothing(tmp_path):
+    target = tmp_path / "out.h5"
+    target.write_bytes(b"previous")
+    with pytest.raises(KeyboardInterrupt):
+        with atomic_h5(target) as f:
+            f["x"] = np.zeros(10)
+            raise KeyboardInterrupt
+    assert target.read_bytes() == b"previous"  # the old file is untouched
+    assert os.listdir(tmp_path) == ["out.h5"]  # and no temporary file is left behind

@@ -80,7 +80,10 @@ def _bucket(n: int) -> int:
     return -(-n // step) * step
 
 
-def _stable_argsort(keys: np.ndarray) -> np.ndarray:
+def _small_stable_argsort(keys: np.ndarray) -> np.ndarray:
+    """Stable argsort of small non-negative integers (numpy radix-sorts 16-bit keys)."""
+    if keys.size and keys.max() < 1 << 16:
+        keys = keys.astype(np.uint16)
     return np.argsort(keys, kind="stable")
 
 
@@ -100,8 +103,9 @@ def plan_replay(obs: Observations, num_cells: int, days: np.ndarray | None = Non
     ev_time = np.concatenate([obs.t, snap_t])
     ev_cell = np.concatenate([obs.cell, snap_cell.astype(np.int64)])
     merge_key = np.concatenate([np.arange(m) * 2 + 1, pos_in_obs * 2])  # snapshots sort before obs[pos]
-    order = _stable_argsort(merge_key)
-    order = order[_stable_argsort(ev_cell[order])]  # per cell, in stream order
+    # Per cell, in stream order: one sort on a unique combined key (a snapshot's key is unique
+    # within its cell because days are distinct).
+    order = np.argsort(ev_cell * (2 * m + 2) + merge_key)
     ev_cell, ev_time = ev_cell[order], ev_time[order]
     is_obs = order < m
     obs_row = np.where(is_obs, order, 0)
@@ -115,7 +119,7 @@ def plan_replay(obs: Observations, num_cells: int, days: np.ndarray | None = Non
     resets = is_obs & (obs.sensor[obs_row] == SENSOR_E) & (obs.score[obs_row] > gates.e_positive)
 
     # Clock recurrence, one vectorised step per wave (cells are distinct within a wave).
-    by_wave = _stable_argsort(rank)
+    by_wave = _small_stable_argsort(rank)
     wave_sizes = np.bincount(rank, minlength=1) if num_ev else np.zeros(0, np.int64)
     wave_edges = np.concatenate([[0], np.cumsum(wave_sizes)])
     k = np.zeros(num_ev, dtype=np.int64)
@@ -140,12 +144,12 @@ def plan_replay(obs: Observations, num_cells: int, days: np.ndarray | None = Non
         chunk_size = int(min(8192, max(256, 1 << max(0, (max(n, 1) // 4 - 1).bit_length()))))
     kk = k[by_wave]
     wave_of = rank[by_wave]
-    by_wave = by_wave[np.lexsort((-kk, wave_of))]
+    by_wave = by_wave[np.argsort(wave_of * (int(kk.max(initial=0)) + 1) + (kk.max(initial=0) - kk))]
     chunks_per_wave = -(-wave_sizes // chunk_size)
     first_chunk = np.concatenate([[0], np.cumsum(chunks_per_wave)])
     # Within a chunk, visit cells in memory order: the gather/scatter then streams.
     chunk_of = first_chunk[rank[by_wave]] + (np.arange(num_ev) - wave_edges[rank[by_wave]]) // chunk_size
-    by_wave = by_wave[np.lexsort((ev_cell[by_wave], chunk_of))]
+    by_wave = by_wave[np.argsort(chunk_of * (n + 1) + ev_cell[by_wave])]  # unique keys
     num_chunks = _bucket(int(first_chunk[-1]))
     slot = (first_chunk[rank[by_wave]] * chunk_size
             + (np.arange(num_ev) - wave_edges[rank[by_wave]]))

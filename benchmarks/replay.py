@@ -1,0 +1,89 @@
+"""Replay throughput: observations integrated per second at N = 4 000, 40 000, 400 000 cells.
+
+About 50 observations per cell over 25 days (B/C/E mixed, irregular times), with daily
+snapshots, the way `beefilter replay` runs.  Times: `plan` (host: waves, clocks, chunks),
+`device` (the jitted scan, compiled beforehand) and `total` (plan + device + scatter back).
+The per-cell float64 reference of the tests runs on a subset in the same process; the
+ratio is engine total throughput over the reference's.  Ends with one JSON line.
+
+    python benchmarks/replay.py [--sizes 4000 40000 400000]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from common import best_of, machine  # noqa: E402
+from reference import reference_replay  # noqa: E402
+
+from beefilter import ModelParams, Observations  # noqa: E402
+from beefilter.replay import _scan_chunks_jit, run_plan  # noqa: E402
+from beefilter.schedule import Chunks, default_days, plan_replay  # noqa: E402
+
+
+def stream(n: int, per_cell: int = 50, days: float = 25.0, seed: int = 0) -> Observations:
+    rng = np.random.default_rng(seed)
+    m = n * per_cell
+    t = np.sort(rng.uniform(0, days, m))
+    sensor = rng.choice(3, m, p=[0.5, 0.47, 0.03])
+    return Observations.from_arrays(t, rng.integers(0, n, m), sensor, rng.random(m), rng.random(m))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--sizes", type=int, nargs="+", default=[4000, 40000, 400000])
+    ap.add_argument("--reference-cells", type=int, default=100)
+    args = ap.parse_args()
+    params = ModelParams()
+    rows = []
+    # The reference: one cell, one event at a time, float64.
+    ref_obs = stream(args.reference_cells, seed=1)
+    t = time.perf_counter()
+    reference_replay(params.to_dict(), args.reference_cells, ref_obs.t, ref_obs.cell, ref_obs.sensor,
+                     ref_obs.score, ref_obs.position_confidence, default_days(ref_obs.t))
+    ref_rate = len(ref_obs) / (time.perf_counter() - t)
+    for n in args.sizes:
+        obs = stream(n)
+        days = default_days(obs.t)
+        t = time.perf_counter()
+        plan = plan_replay(obs, n, days)
+        plan_s = time.perf_counter() - t
+        chunks = Chunks(*(jax.numpy.asarray(a) for a in plan.chunks))
+        b0 = np.full((-(-(n + 1) // 64) * 64, 43), 1 / 43, np.float32)
+
+        def device():
+            jax.block_until_ready(_scan_chunks_jit(params, __import__("beefilter").Gates(), jax.numpy.asarray(b0), chunks))
+
+        device()  # compile
+        device_s = best_of(device, 2)
+        t = time.perf_counter()
+        run_plan(plan, params)
+        run_s = time.perf_counter() - t
+        m = len(obs)
+        rows.append({"cells": n, "observations": m, "events_with_snapshots": int((plan.out_index >= 0).sum()),
+                     "plan_s": plan_s, "device_s": device_s, "total_s": plan_s + run_s,
+                     "device_obs_per_s": m / device_s, "total_obs_per_s": m / (plan_s + run_s),
+                     "ratio_total_vs_reference": m / (plan_s + run_s) / ref_rate})
+        print(f"done N={n}", file=sys.stderr, flush=True)
+    print(f"machine: {machine()}")
+    print(f"reference (per cell, float64, {args.reference_cells} cells): {ref_rate:.3g} obs/s")
+    print(f"{'cells':>8} {'obs':>10} {'plan s':>7} {'device s':>9} {'total s':>8} "
+          f"{'device obs/s':>13} {'total obs/s':>12} {'x reference':>11}")
+    for r in rows:
+        print(f"{r['cells']:>8} {r['observations']:>10} {r['plan_s']:>7.2f} {r['device_s']:>9.2f} "
+              f"{r['total_s']:>8.2f} {r['device_obs_per_s']:>13.3g} {r['total_obs_per_s']:>12.3g} "
+              f"{r['ratio_total_vs_reference']:>11.0f}")
+    print(json.dumps({"benchmark": "replay", "machine": machine(), "reference_obs_per_s": ref_rate,
+                      "results": rows}))
+
+
+if __name__ == "__main__":
+    main()

@@ -60,19 +60,20 @@ class Observations:
         _first_bad(source, "t", ~np.isfinite(self.t), "time is not finite")
         if m > 1:
             _first_bad(source, "t", np.concatenate([[False], np.diff(self.t) < 0]),
-                       "times are not sorted (earlier than the previous row)")
+                       "times are not sorted (earlier than the previous row)", self.t)
         _first_bad(source, "cell", (self.cell < 0) | (self.cell >= num_cells),
-                   f"cell index out of range [0, {num_cells})")
+                   f"cell index out of range [0, {num_cells})", self.cell)
         _first_bad(source, "sensor", self.sensor >= len(SENSOR_NAMES),
-                   "unknown sensor code (expected 0 = B, 1 = C, 2 = E)")
+                   "unknown sensor code (expected 0 = B, 1 = C, 2 = E)", self.sensor)
         for name in ("score", "position_confidence"):
             a = getattr(self, name)
-            _first_bad(source, name, ~np.isfinite(a), "value is NaN or infinite")
-            _first_bad(source, name, (a < 0) | (a > 1), "value is outside [0, 1]")
+            _first_bad(source, name, ~np.isfinite(a), "value is NaN or infinite", a)
+            _first_bad(source, name, (a < 0) | (a > 1), "value is outside [0, 1]", a)
         return self
 
 
-def _first_bad(source: str, name: str, bad: np.ndarray, what: str) -> None:
+def _first_bad(source: str, name: str, bad: np.ndarray, what: str, values: np.ndarray | None = None) -> None:
     if bad.any():
         row = int(np.argmax(bad))
-        raise ValueError(f"{source}/{name}: row {row}: {what}")
+        shown = "" if values is None else f" (value {values[row]!r})"
+        raise ValueError(f"{source}/{name}: row {row}: {what}{shown}")

@@ -118,6 +118,22 @@ def _read(f: h5py.File, name: str, dtype, shape_tail: tuple = (), length: int | 
     return ds[()]
 
 
+def _open_checked(path: Path, fmt: str, what: str) -> h5py.File:
+    """Open ``path`` for reading and check its format attributes (clear errors otherwise)."""
+    if not path.exists():
+        raise ValueError(f"{path}: {what} file not found")
+    try:
+        f = h5py.File(path, "r")
+    except OSError as e:
+        raise ValueError(f"{path}: not a readable HDF5 file ({e})") from None
+    try:
+        _check_attrs(f, fmt)
+    except ValueError:
+        f.close()
+        raise
+    return f
+
+
 def _check_attrs(f: h5py.File, fmt: str) -> None:
     got = f.attrs.get("format")
     got = got.decode() if isinstance(got, bytes) else got
@@ -134,14 +150,7 @@ def read_season(path: str | os.PathLike) -> Season:
         ValueError: naming the file, the dataset and the first bad row.
     """
     path = Path(path)
-    if not path.exists():
-        raise ValueError(f"{path}: season file not found")
-    try:
-        f = h5py.File(path, "r")
-    except OSError as e:
-        raise ValueError(f"{path}: not a readable HDF5 file ({e})") from None
-    with f:
-        _check_attrs(f, SEASON_FORMAT)
+    with _open_checked(path, SEASON_FORMAT, "season") as f:
         unit = f.attrs.get("time_unit", "day")
         if (unit.decode() if isinstance(unit, bytes) else unit) != "day":
             raise ValueError(f"{path}: time_unit {unit!r} not supported (expected 'day')")
@@ -220,14 +229,7 @@ class Beliefs:
 def read_beliefs(path: str | os.PathLike) -> Beliefs:
     """Read and validate a beliefs file written by ``beefilter replay``."""
     path = Path(path)
-    if not path.exists():
-        raise ValueError(f"{path}: beliefs file not found")
-    try:
-        f = h5py.File(path, "r")
-    except OSError as e:
-        raise ValueError(f"{path}: not a readable HDF5 file ({e})") from None
-    with f:
-        _check_attrs(f, BELIEFS_FORMAT)
+    with _open_checked(path, BELIEFS_FORMAT, "beliefs") as f:
         post = _read(f, "posterior/class_prob", np.float32, (4,))
         dt = _read(f, "daily/t", np.float64)
         d = dt.shape[0]

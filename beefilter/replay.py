@@ -42,8 +42,10 @@ class ReplayResult:
         daily_class_prob: ``(D, N, 4)`` predicted class probabilities at each day boundary;
             0.25 each for cells not observed before that day.
         daily_observed: ``(D, N)`` whether the cell had been observed before that day.
-        final_state: ``(N, 43)`` filter state after the last event (uniform if never observed).
-        final_clock: ``(N,)`` time of each cell's last whole-day prediction (NaN if never observed).
+        final_state: ``(N, 43)`` filter state at ``final_clock``: after the cell's last event,
+            which is the last daily snapshot when there are snapshots (uniform if never observed).
+        final_clock: ``(N,)`` time of each cell's last whole-day prediction (NaN if never observed);
+            ``forecast`` continues from here.
     """
 
     posterior_class_prob: np.ndarray
@@ -72,8 +74,9 @@ def _scan_chunks(params: ModelParams, gates: Gates, beliefs: jnp.ndarray, chunks
         integrate = integrate_mask(ch.sensor, ch.score, prior_class, gates) & ch.is_obs
         lik = likelihood_rows(params, ch.sensor, ch.score, ch.confidence, gates, beliefs.dtype)
         post, log_z = update(prior, lik, integrate, params.uncertainty)
-        # Snapshots report the prediction but leave the filter as it was.
-        beliefs = beliefs.at[ch.cell].set(jnp.where(ch.is_obs[:, None], post, b))
+        # A snapshot keeps its prediction: the next event predicts only the remaining days,
+        # the same one-day steps in the same order, so the filter is not disturbed.
+        beliefs = beliefs.at[ch.cell].set(post)
         return beliefs, (S.class_probs(post), integrate, log_z)
 
     return jax.lax.scan(step, beliefs, chunks)
@@ -91,7 +94,8 @@ def pad_plan(plan: Plan, num_chunks: int) -> Plan:
     fill = Chunks(plan.num_cells, 0, False, False, 0, 0.0, 1.0)
     chunks = Chunks(*(np.concatenate([a, np.full((extra, k), f, a.dtype)]) for a, f in zip(plan.chunks, fill)))
     out = np.concatenate([plan.out_index, np.full(extra * k, -1, plan.out_index.dtype)])
-    return plan._replace(chunks=chunks, out_index=out)
+    grid = np.concatenate([plan.grid_start, np.zeros(extra * k)])
+    return plan._replace(chunks=chunks, out_index=out, grid_start=grid)
 
 
 def run_plan(plan: Plan, params: ModelParams = ModelParams(), gates: Gates = Gates(),

@@ -9,7 +9,7 @@ The per-event day counts (how many whole-day predictions precede each event) dep
 on times and on which E events reset the clock, never on beliefs, so they are computed
 here in float64 with exactly the paper's recurrence (``k = floor(t - t_last)``,
 ``t_last += k``, ``t_last = t`` after an integrated E), one vectorised step per wave.
-Daily snapshots are extra events that predict without writing back.
+Daily snapshots are extra events that predict and report, with no observation.
 """
 from __future__ import annotations
 
@@ -51,12 +51,15 @@ class Plan(NamedTuple):
         out_index: ``(num_chunks * chunk_size,)`` where each slot's output goes: ``m`` for
             observation ``m``, ``M + d * N + i`` for snapshot ``d`` of cell ``i``, -1 for padding.
         num_cells, num_obs, num_days: N, M, D.
+        grid_start: ``(num_chunks * chunk_size,)`` time of the cell's last prediction before each
+            slot's event (its whole-day steps land on ``grid_start + 1, + 2, ...``).
         final_clock: ``(N,)`` float64 time of each cell's last prediction (NaN if never seen).
         first_time: ``(N,)`` float64 time of each cell's first event (inf if never seen).
     """
 
     chunks: Chunks
     out_index: np.ndarray
+    grid_start: np.ndarray
     num_cells: int
     num_obs: int
     num_days: int
@@ -102,10 +105,11 @@ def plan_replay(obs: Observations, num_cells: int, days: np.ndarray | None = Non
     pos_in_obs = np.searchsorted(obs.t, snap_t, side="left")
     ev_time = np.concatenate([obs.t, snap_t])
     ev_cell = np.concatenate([obs.cell, snap_cell.astype(np.int64)])
-    merge_key = np.concatenate([np.arange(m) * 2 + 1, pos_in_obs * 2])  # snapshots sort before obs[pos]
-    # Per cell, in stream order: one sort on a unique combined key (a snapshot's key is unique
-    # within its cell because days are distinct).
-    order = np.argsort(ev_cell * (2 * m + 2) + merge_key)
+    # Snapshot d sorts before obs[pos] and after snapshots d' < d: the keys are unique per cell.
+    nd = days.size + 1
+    merge_key = np.concatenate([np.arange(m) * nd + days.size, pos_in_obs * nd + snap_day])
+    # Per cell, in stream order: one sort on a unique combined key.
+    order = np.argsort(ev_cell * ((m + 1) * nd) + merge_key)
     ev_cell, ev_time = ev_cell[order], ev_time[order]
     is_obs = order < m
     obs_row = np.where(is_obs, order, 0)
@@ -118,26 +122,34 @@ def plan_replay(obs: Observations, num_cells: int, days: np.ndarray | None = Non
     rank = np.arange(num_ev) - group_start
     resets = is_obs & (obs.sensor[obs_row] == SENSOR_E) & (obs.score[obs_row] > gates.e_positive)
 
-    # Clock recurrence, one vectorised step per wave (cells are distinct within a wave).
+    # Clock recurrence, one vectorised step per wave (cells are distinct within a wave).  The
+    # time of a cell's last prediction is kept as anchor + whole days, so day counts are exact
+    # integers: k = floor(t - anchor) - days_done.  A snapshot predicts and writes back like any
+    # event (splitting a k-day prediction in two leaves the result unchanged, bit for bit).
     by_wave = _small_stable_argsort(rank)
     wave_sizes = np.bincount(rank, minlength=1) if num_ev else np.zeros(0, np.int64)
     wave_edges = np.concatenate([[0], np.cumsum(wave_sizes)])
     k = np.zeros(num_ev, dtype=np.int64)
-    clock = np.full(n, np.nan)
+    grid_start = np.zeros(num_ev)  # time of the cell's last prediction before this event
+    anchor = np.full(n, np.nan)
+    done = np.zeros(n, dtype=np.int64)
     for w in range(wave_sizes.size):
         idx = by_wave[wave_edges[w]:wave_edges[w + 1]]
         c, t = ev_cell[idx], ev_time[idx]
         if w == 0:
-            clock[c] = t  # first event: uniform initialisation, clock starts here
-            continue
-        kk = np.floor(t - clock[c])
-        k[idx] = kk
-        ob = is_obs[idx]
-        clock[c[ob]] = clock[c[ob]] + kk[ob]
+            anchor[c] = t  # first event: uniform initialisation, the clock starts here
+            grid_start[idx] = t
+        else:
+            total = np.floor(t - anchor[c]).astype(np.int64)
+            k[idx] = total - done[c]
+            grid_start[idx] = anchor[c] + done[c]
+            done[c] = total
         r = resets[idx]
-        clock[c[r]] = t[r]
+        anchor[c[r]] = t[r]
+        done[c[r]] = 0
     if (k < 0).any():
         raise AssertionError("negative day count: the stream was not time-sorted")
+    clock = anchor + done
 
     # Chunks: each wave split into chunk_size pieces, largest day counts together.
     if chunk_size is None:
@@ -175,7 +187,9 @@ def plan_replay(obs: Observations, num_cells: int, days: np.ndarray | None = Non
     )
     out = np.full(total, -1, dtype=np.int64)
     out[slot] = out_index[by_wave]
-    return Plan(chunks, out, n, m, int(days.size), clock, first_time)
+    grid = np.zeros(total)
+    grid[slot] = grid_start[by_wave]
+    return Plan(chunks, out, grid, n, m, int(days.size), clock, first_time)
 
 
 def _lay_sorted(values, slot, total, chunk_size, fill, dtype):

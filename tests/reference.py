@@ -82,26 +82,34 @@ def likelihood(p, sensor: int, score: np.float32, conf: float) -> np.ndarray:
 
 
 class ReferenceCell:
-    """One map cell: its belief and its clock (time of the last prediction)."""
+    """One map cell: its belief and its clock.
+
+    The time of the last prediction is ``anchor + days_done``: the anchor is the first
+    observation or the last egg-laying reset, and whole days are counted from it.
+    """
 
     def __init__(self):
         self.belief = None
-        self.clock = None
+        self.anchor = None
+        self.days_done = 0
+
+    def days_to(self, t: float) -> int:
+        return math.floor(t - self.anchor) - self.days_done
 
     def predicted(self, t: float, T: np.ndarray) -> np.ndarray:
         b = self.belief.copy()
-        for _ in range(math.floor(t - self.clock)):
+        for _ in range(self.days_to(t)):
             b = b @ T
         return b
 
     def observe(self, p, T, t, sensor, score, conf) -> np.ndarray:
         if self.belief is None:  # uniform initialisation at the first observation
             self.belief = np.full(N_STATES, 1.0 / N_STATES)
-            self.clock = t
-        k = math.floor(t - self.clock)
+            self.anchor, self.days_done, self.first_t = t, 0, t
+        k = self.days_to(t)
         for _ in range(k):  # Eq. 2 once per whole day
             self.belief = self.belief @ T
-        self.clock = self.clock + k
+        self.days_done += k
         cls = int(np.argmax(class_probs(self.belief)))
         if sensor == 0:
             use = True
@@ -115,7 +123,7 @@ class ReferenceCell:
             post = b * likelihood(p, sensor, score, conf)  # Eq. 3
             self.belief = post / post.sum() if post.sum() > 1e-300 else b
             if sensor == 2:
-                self.clock = t  # egg-laying resets the clock (§5.5.3)
+                self.anchor, self.days_done = t, 0  # egg-laying resets the clock (§5.5.3)
         return class_probs(self.belief)
 
 
@@ -137,5 +145,15 @@ def reference_replay(p: dict, num_cells: int, t, cell, sensor, score, conf, days
         for i, c in enumerate(cells):
             if c.belief is not None:
                 daily[d, i] = class_probs(c.predicted(days[d], T))
-    final = np.array([c.belief if c.belief is not None else np.full(N_STATES, 1 / N_STATES) for c in cells])
+    # The final state is the filter's at its clock: after the last event, which is the last
+    # day boundary for cells observed before it.
+    final = []
+    for c in cells:
+        if c.belief is None:
+            final.append(np.full(N_STATES, 1 / N_STATES))
+        elif len(days) and c.first_t < days[-1]:
+            final.append(c.predicted(days[-1], T))
+        else:
+            final.append(c.belief)
+    final = np.array(final)
     return posts, daily, final

@@ -56,10 +56,12 @@ class Update(NamedTuple):
     Attributes:
         beliefs: ``(K, 43)`` posterior (or the unchanged prior where not integrated).
         log_normalizer: ``(K,)`` ``log p(z | past)`` of integrated rows, 0 elsewhere.
+        used: ``(K,)`` rows whose likelihood entered the posterior (integrated and not zero).
     """
 
     beliefs: jnp.ndarray
     log_normalizer: jnp.ndarray
+    used: jnp.ndarray
 
 
 def add_uncertainty(beliefs: jnp.ndarray, weight) -> jnp.ndarray:
@@ -85,4 +87,4 @@ def update(prior: jnp.ndarray, likelihood: jnp.ndarray, integrate: jnp.ndarray,
     post = jnp.where(ok[:, None], joint / safe_z[:, None], mixed)
     post = jnp.where(integrate[:, None], post, prior)
     log_z = jnp.where(integrate & ok, jnp.log(safe_z), 0.0)
-    return Update(post, log_z)
+    return Update(post, log_z, integrate & ok)

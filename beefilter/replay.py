@@ -63,26 +63,31 @@ class ReplayResult:
         return np.isfinite(self.final_clock)
 
 
-def _scan_chunks(params: ModelParams, gates: Gates, beliefs: jnp.ndarray, chunks: Chunks):
+def _scan_chunks(params: ModelParams, gates: Gates, beliefs: jnp.ndarray, chunks: Chunks,
+                 keep_beliefs: bool = False, max_days: int | None = None):
+    """Walk the chunks; per slot: class probs, integrated, log normaliser, likelihood used
+    (and, with ``keep_beliefs``, the ``(43,)`` belief right after the event, for smoothing)."""
     chain = build_chain(params, beliefs.dtype)
     uniform = jnp.full((S.NUM_STATES,), 1.0 / S.NUM_STATES, beliefs.dtype)
 
     def step(beliefs, ch: Chunks):
         b = jnp.where(ch.first[:, None], uniform, beliefs[ch.cell])
-        prior = predict_days(b, ch.days, chain)
+        prior = predict_days(b, ch.days, chain, max_days)
         prior_class = jnp.argmax(S.class_probs(prior), axis=-1)
         integrate = integrate_mask(ch.sensor, ch.score, prior_class, gates) & ch.is_obs
         lik = likelihood_rows(params, ch.sensor, ch.score, ch.confidence, gates, beliefs.dtype)
-        post, log_z = update(prior, lik, integrate, params.uncertainty)
+        post, log_z, used = update(prior, lik, integrate, params.uncertainty)
         # A snapshot keeps its prediction: the next event predicts only the remaining days,
         # the same one-day steps in the same order, so the filter is not disturbed.
         beliefs = beliefs.at[ch.cell].set(post)
-        return beliefs, (S.class_probs(post), integrate, log_z)
+        out = (S.class_probs(post), integrate, log_z, used)
+        return beliefs, out + (post,) if keep_beliefs else out
 
     return jax.lax.scan(step, beliefs, chunks)
 
 
-_scan_chunks_jit = jax.jit(_scan_chunks, static_argnames=("gates",), donate_argnums=(2,))
+_scan_chunks_jit = jax.jit(_scan_chunks, static_argnames=("gates", "keep_beliefs", "max_days"),
+                           donate_argnums=(2,))
 
 
 def pad_plan(plan: Plan, num_chunks: int) -> Plan:
@@ -122,29 +127,32 @@ def run_plan(plan: Plan, params: ModelParams = ModelParams(), gates: Gates = Gat
     for s in range(segments):
         piece = Chunks(*(jnp.asarray(a[s * per:(s + 1) * per]) for a in plan.chunks))
         state, out = _scan_chunks_jit(params, gates, state, piece)
+        out = out[:3]
         outs.append(out)
         if progress is not None:
             jax.block_until_ready(state)
             progress((s + 1) / segments)
-    cls = np.concatenate([np.asarray(o[0]) for o in outs]).reshape(-1, S.NUM_CLASSES)
-    integ = np.concatenate([np.asarray(o[1]) for o in outs]).reshape(-1)
-    log_z = np.concatenate([np.asarray(o[2]) for o in outs]).reshape(-1)
+    cls, integ, log_z = (np.concatenate([np.asarray(o[i]) for o in outs]) for i in range(3))
+    posterior, daily = scatter_slots(plan, cls.reshape(-1, S.NUM_CLASSES), 0.25)
+    integrated, _ = scatter_slots(plan, integ.reshape(-1), False)
+    log_norm, _ = scatter_slots(plan, log_z.reshape(-1), 0.0)
+    _, seen = scatter_slots(plan, np.ones(integ.size, bool), False)
+    return ReplayResult(posterior, integrated, log_norm, np.zeros(0), daily, seen,
+                        np.asarray(state)[:n], plan.final_clock)
+
+
+def scatter_slots(plan: Plan, values: np.ndarray, fill) -> tuple[np.ndarray, np.ndarray]:
+    """Per-slot outputs ``(num_slots, ...)`` back to ``(M, ...)`` per observation and
+    ``(D, N, ...)`` per daily snapshot (``fill`` where a cell had no snapshot)."""
+    m, n, d = plan.num_obs, plan.num_cells, plan.num_days
     slots = plan.out_index >= 0
-    dest = plan.out_index[slots]
-    cls, integ, log_z = cls[slots], integ[slots], log_z[slots]
+    dest, vals = plan.out_index[slots], values[slots]
     is_obs = dest < m
-    posterior = np.empty((m, S.NUM_CLASSES), np.float32)
-    integrated = np.zeros(m, bool)
-    log_norm = np.zeros(m, np.float32)
-    posterior[dest[is_obs]] = cls[is_obs]
-    integrated[dest[is_obs]] = integ[is_obs]
-    log_norm[dest[is_obs]] = log_z[is_obs]
-    daily = np.full((d * n, S.NUM_CLASSES), 0.25, np.float32)
-    daily_seen = np.zeros(d * n, bool)
-    daily[dest[~is_obs] - m] = cls[~is_obs]
-    daily_seen[dest[~is_obs] - m] = True
-    return ReplayResult(posterior, integrated, log_norm, np.zeros(0), daily.reshape(d, n, 4),
-                        daily_seen.reshape(d, n), np.asarray(state)[:n], plan.final_clock)
+    per_obs = np.empty((m,) + values.shape[1:], values.dtype)
+    per_obs[dest[is_obs]] = vals[is_obs]
+    per_day = np.full((d * n,) + values.shape[1:], fill, values.dtype)
+    per_day[dest[~is_obs] - m] = vals[~is_obs]
+    return per_obs, per_day.reshape((d, n) + values.shape[1:])
 
 
 def replay(obs: Observations, num_cells: int, params: ModelParams = ModelParams(),
@@ -191,3 +199,21 @@ def daily_counts(result: ReplayResult, include_unobserved: bool = True) -> tuple
     if not include_unobserved:
         p = p * result.daily_observed[..., None]
     return p.sum(axis=1), np.sqrt((p * (1.0 - p)).sum(axis=1))
+
+
+def season_log_likelihood(params: ModelParams, chunks: Chunks, num_rows: int, max_days: int,
+                          gates: Gates = Gates(), dtype=jnp.float32) -> jnp.ndarray:
+    """``log p(integrated observations)`` of a planned season, differentiable in ``params``.
+
+    The same kernels as ``replay`` with a static bound ``max_days`` on the prediction loop
+    (reverse-mode differentiation cannot pass a loop of data-dependent length); the gate
+    decisions are taken in the forward pass and are not differentiated.
+
+    Args:
+        chunks: ``Plan.chunks`` (as arrays).
+        num_rows: size of the belief array (> number of cells: the last row is padding).
+        max_days: at least ``chunks.days.max()``.
+    """
+    beliefs = jnp.full((num_rows, S.NUM_STATES), 1.0 / S.NUM_STATES, dtype)
+    _, (_, _, log_z, _) = _scan_chunks(params, gates, beliefs, chunks, max_days=max_days)
+    return jnp.sum(log_z)

@@ -59,6 +59,21 @@ def _predecessors() -> np.ndarray:
 
 
 PREDECESSOR = _predecessors()
+_ONE_HOT_OTHER = np.eye(S.NUM_STATES, dtype=np.float32)[S.OTHER]
+
+
+def _successor_columns() -> tuple[np.ndarray, np.ndarray]:
+    """Each state's path successors as two index columns (0 = none: entry_weight[0] is 0)."""
+    a = np.where(_SUCCESSOR >= 0, _SUCCESSOR, 0)
+    b = np.zeros(S.NUM_STATES, dtype=np.int64)
+    a[S.EGG_LAST], b[S.EGG_LAST] = S.LARVA_FIRST[S.WORKER], S.LARVA_FIRST[S.DRONE]
+    a[S.OTHER] = S.EGG_FIRST
+    for sex in (S.WORKER, S.DRONE):
+        a[S.CAPPED_LAST[sex]] = 0  # emergence goes to *other*, counted in to_other
+    return a, b
+
+
+_SUCCESSOR_A, _SUCCESSOR_B = _successor_columns()
 
 
 def stage_duration(state: int) -> int:
@@ -127,9 +142,24 @@ def predict_one_day(beliefs: jnp.ndarray, chain: Chain) -> jnp.ndarray:
         ``(..., 43)`` beliefs one day later.
     """
     moving = beliefs * chain.advance
+    # entry_weight[OTHER] is 0, so column 0 of `entered` is empty and *other* is added in.
     entered = jnp.take(moving, jnp.asarray(PREDECESSOR), axis=-1) * chain.entry_weight
-    other = jnp.sum(beliefs * chain.to_other, axis=-1)
-    return entered.at[..., S.OTHER].set(other)
+    other = jnp.sum(beliefs * chain.to_other, axis=-1, keepdims=True)
+    return entered + other * jnp.asarray(_ONE_HOT_OTHER, beliefs.dtype)
+
+
+def retrodict_one_day(values: jnp.ndarray, chain: Chain) -> jnp.ndarray:
+    """The backward step ``T @ v`` (column vectors): ``v`` one day earlier.
+
+    ``(T v)_i = advance_i * sum_{j entered from i} entry_j v_j + to_other_i * v_other``.
+
+    Args:
+        values: ``(..., 43)`` a function of the state (e.g. a backward message).
+    """
+    weighted = values * chain.entry_weight
+    onward = (jnp.take(weighted, jnp.asarray(_SUCCESSOR_A), axis=-1)
+              + jnp.take(weighted, jnp.asarray(_SUCCESSOR_B), axis=-1))
+    return chain.advance * onward + chain.to_other * values[..., S.OTHER:S.OTHER + 1]
 
 
 def transition_matrix(chain: Chain) -> jnp.ndarray:

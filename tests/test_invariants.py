@@ -47,7 +47,8 @@ def test_predict_and_forecast_keep_distributions(p, days):
 def test_zero_likelihood_keeps_the_prior_and_never_nans():
     prior = jnp.asarray(np.eye(43)[[0, 5]], jnp.float32)
     lik = jnp.zeros((2, 43)).at[1, 5].set(1.0)
-    post, log_z = update(prior, lik, jnp.array([True, True]), 0.0)
+    post, log_z, used = update(prior, lik, jnp.array([True, True]), 0.0)
+    assert list(np.asarray(used)) == [False, True]
     np.testing.assert_allclose(np.asarray(post), np.asarray(prior))  # row 0: z = 0 -> prior kept
     assert np.isfinite(np.asarray(log_z)).all()
 

@@ -1,0 +1,130 @@
+"""The smoother against brute-force enumeration, its last step against the filter, and the
+season log-likelihood's gradient against finite differences."""
+import itertools
+import math
+import os
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+from hypothesis import given, settings, strategies as st
+
+from beefilter import ModelParams, Observations
+from beefilter.smoother import smooth
+from reference import N_STATES, class_probs, likelihood, transition_matrix, HALF, HIGH
+
+
+def brute_force(p: dict, t, sensor, score, conf, days):
+    """Smoothed class probs of one cell's observations and snapshots by enumerating every
+    assignment of states to its events (the days in between summed out by powers of T)."""
+    T = transition_matrix(p)
+    u = p["uncertainty"]
+    M = (1 - u) * np.eye(N_STATES) + u / N_STATES
+    # Events in the replay's order: snapshot d before observations at t >= d.
+    events = [(float(t[i]), 1, i) for i in range(len(t))]
+    events += [(float(d), 0, j) for j, d in enumerate(days) if len(t) and d > t[0]]
+    events.sort(key=lambda e: (e[0], e[1]))
+    mats, liks, kinds = [], [], []
+    anchor, done, b = None, 0, None
+    for time, is_obs, i in events:
+        if anchor is None:
+            anchor, done, b = time, 0, np.full(N_STATES, 1 / N_STATES)
+        k = math.floor(time - anchor) - done
+        done += k
+        A = np.linalg.matrix_power(T, k)
+        b = b @ A
+        lik = np.ones(N_STATES)
+        if is_obs:
+            cls = int(np.argmax(class_probs(b)))
+            s = np.float32(score[i])
+            use = (sensor[i] == 0 or (sensor[i] == 1 and ((cls == 2 and s > HALF) or (cls != 3 and s > HIGH)))
+                   or (sensor[i] == 2 and s > HALF))
+            if use:
+                A = A @ M
+                lik = likelihood(p, int(sensor[i]), s, float(conf[i]))
+                b = ((1 - u) * b + u / N_STATES) * lik
+                b /= b.sum()
+                if sensor[i] == 2:
+                    anchor, done = time, 0
+        mats.append(A)
+        liks.append(lik)
+        kinds.append((is_obs, i))
+    n = len(events)
+    prior = np.full(N_STATES, 1 / N_STATES)
+    marg = np.zeros((n, N_STATES))
+    for path in itertools.product(range(N_STATES), repeat=n):
+        w = (prior @ mats[0])[path[0]] * liks[0][path[0]]
+        for e in range(1, n):
+            w *= mats[e][path[e - 1], path[e]] * liks[e][path[e]]
+        for e in range(n):
+            marg[e, path[e]] += w
+    marg /= marg.sum(1, keepdims=True)
+    return [(kind, class_probs(marg[e])) for e, kind in enumerate(kinds)]
+
+
+@settings(max_examples=12, deadline=None)
+@given(st.data())
+def test_smoothed_marginals_equal_enumeration(data):
+    m = data.draw(st.integers(1, 2))
+    t = np.cumsum(data.draw(st.lists(st.sampled_from([0.0, 0.4, 1.3, 2.0, 4.5]), min_size=m, max_size=m)))
+    t = t + data.draw(st.floats(0.0, 0.9))
+    sensor = np.array(data.draw(st.lists(st.integers(0, 2), min_size=m, max_size=m)))
+    score = np.array(data.draw(st.lists(st.sampled_from([0.1, 0.6, 0.9]), min_size=m, max_size=m)), np.float32)
+    conf = np.array(data.draw(st.lists(st.floats(0, 1), min_size=m, max_size=m)), np.float32)
+    days = np.array([math.floor(t[0]) + 1.0])  # one snapshot: at most 3 events, 43^3 paths
+    p = ModelParams(egg_emergence=0.2, egg_cannibalism=0.3)
+    obs = Observations.from_arrays(t, np.zeros(m, int), sensor, score, conf)
+    r = smooth(obs, 1, p, days=days)
+    for (is_obs, i), expected in brute_force(p.to_dict(), t, sensor, score, conf, days):
+        got = r.smoothed_class_prob[i] if is_obs else r.smoothed_daily_class_prob[i, 0]
+        np.testing.assert_allclose(got, expected, atol=2e-5)
+
+
+def test_last_event_smoothed_equals_filtered():
+    rng = np.random.default_rng(0)
+    m, n = 400, 20
+    obs = Observations.from_arrays(np.sort(rng.uniform(0, 20, m)), rng.integers(0, n, m), rng.integers(0, 3, m),
+                                   rng.random(m), rng.random(m))
+    r = smooth(obs, n, days=None)
+    last = np.array([np.flatnonzero(obs.cell == c)[-1] for c in range(n) if (obs.cell == c).any()])
+    np.testing.assert_allclose(r.smoothed_class_prob[last], r.filtered.posterior_class_prob[last], atol=1e-5)
+    r = smooth(obs, n)  # with snapshots the last event is the last day boundary
+    np.testing.assert_allclose(r.smoothed_daily_class_prob[-1], r.filtered.daily_class_prob[-1], atol=1e-5)
+    assert np.isfinite(r.smoothed_class_prob).all()
+    np.testing.assert_allclose(r.smoothed_class_prob.sum(1), 1, atol=1e-5)
+
+
+FD_SCRIPT = textwrap.dedent("""
+    import jax, jax.numpy as jnp, numpy as np
+    from beefilter import ModelParams, Observations
+    from beefilter.replay import season_log_likelihood
+    from beefilter.schedule import Chunks, plan_replay
+    rng = np.random.default_rng(1)
+    m, n = 120, 6
+    obs = Observations.from_arrays(np.sort(rng.uniform(0, 15, m)), rng.integers(0, n, m),
+                                   rng.choice(3, m, p=[.5, .3, .2]), rng.random(m), rng.random(m))
+    plan = plan_replay(obs, n, np.arange(1.0, 16.0))
+    chunks = Chunks(*(jnp.asarray(a) for a in plan.chunks))
+    kmax = int(plan.chunks.days.max())
+    names = ["egg_cannibalism", "larva_cannibalism", "egg_emergence", "worker_drone_ratio",
+             "uncertainty", "b_open_given_brood", "c_capped_given_other", "e_correct"]
+    base = ModelParams(egg_emergence=0.1, egg_cannibalism=0.2, larva_cannibalism=0.1)
+    x0 = jnp.asarray([getattr(base, k) for k in names], jnp.float64)
+    def f(x):
+        return season_log_likelihood(base.replace(**dict(zip(names, x))), chunks, n + 1, kmax,
+                                     dtype=jnp.float64)
+    g = np.asarray(jax.grad(f)(x0))
+    h = 1e-6
+    fd = np.array([(f(x0.at[i].add(h)) - f(x0.at[i].add(-h))) / (2 * h) for i in range(len(names))])
+    np.testing.assert_allclose(g, fd, rtol=1e-5, atol=1e-6)
+    assert np.abs(g).max() > 1e-3
+    print("ok", g)
+""")
+
+
+def test_log_likelihood_gradient_matches_finite_differences():
+    env = dict(os.environ, JAX_ENABLE_X64="1")  # float64 needs its own process
+    out = subprocess.run([sys.executable, "-c", FD_SCRIPT], env=env, capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert out.stdout.startswith("ok")

@@ -1,0 +1,193 @@
+"""Most likely state path of every cell (Viterbi, max-product over the replay's chain).
+
+The chain is the smoother's (see ``smoother``): whole-day steps of ``T``, the uncertainty
+mixture before each integrated observation, the observation's likelihood; gate decisions
+from the forward filter.  The forward max-product pass runs in the batched chunks on
+log-scores.  A one-day step needs a back-pointer only for *other* (every other state has
+a single predecessor), and the mixture needs one argmax and a "jumped" flag per state, so
+the pass keeps ``max_days + 44`` bytes per event.  Backtracking walks the waves in reverse
+on the host, vectorised over the cells of each chunk.
+
+``timeline`` turns the daily path into brood episodes: laying, capping and end times, sex
+and fate, the per-cell table a finished season is summarised by.
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import states as S
+from .params import Gates, ModelParams
+from .replay import _scan_chunks_jit
+from .schedule import Chunks, Plan
+from .sensors import likelihood_rows
+from .transition import PREDECESSOR, build_chain
+
+_NEG = -1e30
+
+
+def _viterbi_forward(params: ModelParams, gates: Gates, scores: jnp.ndarray, chunks: Chunks,
+                     integrated: jnp.ndarray, used: jnp.ndarray, max_days: int):
+    chain = build_chain(params, jnp.float32)
+    log_step = jnp.log(jnp.maximum(jnp.take(chain.advance, jnp.asarray(PREDECESSOR)) * chain.entry_weight, 0.0) + 0.0)
+    log_step = jnp.where(jnp.arange(S.NUM_STATES) == S.OTHER, _NEG, jnp.maximum(log_step, _NEG))
+    log_to_other = jnp.maximum(jnp.log(chain.to_other), _NEG)
+    u = params.uncertainty
+    log_stay = jnp.log(1.0 - u + u / S.NUM_STATES)
+    log_jump = jnp.maximum(jnp.log(u / S.NUM_STATES), _NEG)
+    pred = jnp.asarray(PREDECESSOR)
+
+    def day(carry, d):
+        delta, days = carry
+        cand = delta + log_to_other
+        bp = jnp.argmax(cand, axis=-1)
+        new = jnp.take(delta, pred, axis=-1) + log_step
+        new = new.at[:, S.OTHER].set(jnp.max(cand, axis=-1))
+        delta = jnp.where((d < days)[:, None], new, delta)
+        return (delta, days), bp.astype(jnp.int8)
+
+    def step(scores, x):
+        ch, integ, use = x
+        delta = jnp.where(ch.first[:, None], 0.0, scores[ch.cell])
+        (delta, _), bp_days = jax.lax.scan(day, (delta, ch.days), jnp.arange(max_days))
+        best = jnp.max(delta, axis=-1, keepdims=True)
+        bp_mix = jnp.argmax(delta, axis=-1)
+        jumped = (best + log_jump) > (delta + log_stay)
+        mixed = jnp.where(jumped, best + log_jump, delta + log_stay)
+        delta = jnp.where(integ[:, None], mixed, delta)
+        lik = likelihood_rows(params, ch.sensor, ch.score, ch.confidence, gates)
+        delta = jnp.where(use[:, None], delta + jnp.maximum(jnp.log(lik), _NEG), delta)
+        delta = delta - jnp.max(delta, axis=-1, keepdims=True)
+        scores = scores.at[ch.cell].set(delta)
+        return scores, (bp_days.T, bp_mix.astype(jnp.int8), jumped & integ[:, None])
+
+    return jax.lax.scan(step, scores, (chunks, integrated, used))
+
+
+_viterbi_forward_jit = jax.jit(_viterbi_forward, static_argnames=("gates", "max_days"))
+
+
+@dataclasses.dataclass(frozen=True)
+class ViterbiPath:
+    """The most likely path.
+
+    Attributes:
+        node_state: ``(num_slots,)`` state at each planned event (-1 for padding).
+        cell, t, state: ``(P,)`` the path as rows sorted by (cell, time): every event and every
+            whole-day step in between, with its time.
+    """
+
+    node_state: np.ndarray
+    cell: np.ndarray
+    t: np.ndarray
+    state: np.ndarray
+
+
+def viterbi(plan: Plan, params: ModelParams = ModelParams(), gates: Gates = Gates()) -> ViterbiPath:
+    """Most likely state path of every cell of a planned season."""
+    n = plan.num_cells
+    rows = -(-(n + 1) // 64) * 64
+    chunks = Chunks(*(jnp.asarray(a) for a in plan.chunks))
+    beliefs = jnp.full((rows, S.NUM_STATES), 1.0 / S.NUM_STATES, jnp.float32)
+    _, (_, integ, _, used) = _scan_chunks_jit(params, gates, beliefs, chunks)
+    max_days = max(1, int(plan.chunks.days.max(initial=0)))
+    final, (bp_days, bp_mix, jumped) = _viterbi_forward_jit(
+        params, gates, jnp.zeros((rows, S.NUM_STATES), jnp.float32), chunks, integ, used, max_days)
+    final = np.asarray(final)
+    bp_days, bp_mix, jumped = np.asarray(bp_days), np.asarray(bp_mix), np.asarray(jumped)
+    cell, days = plan.chunks.cell, plan.chunks.days
+    c_count, k_size = cell.shape
+    grid = plan.grid_start.reshape(c_count, k_size)
+    current = np.argmax(final, axis=1)  # state at each cell's last event
+    node_state = np.full(cell.shape, -1, np.int64)
+    out_cell, out_t, out_state = [], [], []
+    pred = PREDECESSOR
+    for c in range(c_count - 1, -1, -1):
+        live = cell[c] < n
+        if not live.any():
+            continue
+        cc = cell[c][live]
+        s = current[cc]
+        node_state[c, live] = s
+        out_cell.append(cc)
+        out_t.append(grid[c][live] + days[c][live])
+        out_state.append(s)
+        jm = jumped[c][live][np.arange(len(s)), s]
+        s = np.where(jm, bp_mix[c][live], s)
+        k = days[c][live]
+        for d in range(int(k.max(initial=0)) - 1, -1, -1):
+            active = d < k
+            if d < k.max():
+                out_cell.append(cc[active])
+                out_t.append(grid[c][live][active] + d + 1)
+                out_state.append(s[active])
+            back = np.where(s == S.OTHER, bp_days[c][live][:, d], pred[s])
+            s = np.where(active, back, s)
+        current[cc] = s
+    cell_a = np.concatenate(out_cell) if out_cell else np.zeros(0, np.int64)
+    t_a = np.concatenate(out_t) if out_t else np.zeros(0)
+    st_a = np.concatenate(out_state) if out_state else np.zeros(0, np.int64)
+    # Rows at the same (cell, time): the day step precedes the event, keep the event's state.
+    order = np.lexsort((np.arange(len(t_a))[::-1], t_a, cell_a))
+    return ViterbiPath(node_state.reshape(-1), cell_a[order], t_a[order], st_a[order])
+
+
+def state_age(state: np.ndarray) -> np.ndarray:
+    """Days since laying at the start of each state's day (0 for egg day 1; -1 for *other*)."""
+    cls, sex, day = S.STATE_CLASS[state], S.STATE_SEX[state], S.STATE_DAY[state]
+    larva_len = np.where(sex == S.DRONE, S.LARVA_DAYS[S.DRONE], S.LARVA_DAYS[S.WORKER])
+    age = np.where(cls == S.EGG, day - 1, np.where(cls == S.LARVA, S.EGG_DAYS + day - 1,
+                                                   S.EGG_DAYS + larva_len + day - 1))
+    return np.where(cls == S.OTHER, -1, age)
+
+
+TIMELINE_FIELDS = ("cell", "laying_t", "capping_t", "end_t", "drone", "fate")
+FATES = ("ongoing", "emerged", "removed")
+
+
+def timeline(path: ViterbiPath) -> dict[str, np.ndarray]:
+    """Brood episodes of the most likely path, one row each.
+
+    A new episode starts where the path enters a brood state from *other*, or where the
+    laying time implied by the state's age jumps by more than half a day (the uncertainty
+    mixture let the path jump).  ``laying_t`` is implied by the first brood state's age,
+    ``capping_t`` by the first capped state's (NaN if never capped), ``end_t`` is the time of
+    the first step back to *other* (NaN while ongoing at the cell's last event); ``fate`` is
+    ``emerged`` after the last capped day, ``removed`` otherwise, ``ongoing`` at the end.
+    """
+    cell, t, state = path.cell, path.t, path.state
+    brood = state != S.OTHER
+    implied = t - state_age(state)
+    prev_same = np.concatenate([[False], cell[1:] == cell[:-1]])
+    prev_brood = np.concatenate([[False], brood[:-1]]) & prev_same
+    prev_implied = np.concatenate([[np.nan], implied[:-1]])
+    start = brood & (~prev_brood | (np.abs(implied - prev_implied) > 0.5))
+    episode = np.cumsum(start) - 1
+    rows = np.flatnonzero(start)
+    ep_of = np.where(brood, episode, -1)
+    num = len(rows)
+    laying = implied[rows]
+    capping = np.full(num, np.nan)
+    capped = brood & (S.STATE_CLASS[state] == S.CAPPED)
+    idx = np.flatnonzero(capped)
+    if idx.size:
+        earliest = np.full(num, np.iinfo(np.int64).max)
+        np.minimum.at(earliest, ep_of[idx], idx)
+        has = earliest < np.iinfo(np.int64).max
+        e_rows = earliest[has]
+        capping[has] = t[e_rows] - (S.STATE_DAY[state[e_rows]] - 1)
+    last_row = np.full(num, -1)
+    b_idx = np.flatnonzero(brood)
+    np.maximum.at(last_row, ep_of[b_idx], b_idx)
+    nxt = last_row + 1
+    has_next = (nxt < len(cell)) & (cell[np.minimum(nxt, len(cell) - 1)] == cell[last_row])
+    end_t = np.where(has_next, t[np.minimum(nxt, len(cell) - 1)], np.nan)
+    last_state = state[last_row]
+    terminal = np.isin(last_state, [S.CAPPED_LAST[S.WORKER], S.CAPPED_LAST[S.DRONE]])
+    fate = np.where(~has_next, 0, np.where(terminal, 1, 2))
+    sex = S.STATE_SEX[state[last_row]]
+    return {"cell": cell[rows], "laying_t": laying, "capping_t": capping, "end_t": end_t,
+            "drone": sex == S.DRONE, "fate": fate}

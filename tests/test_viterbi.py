@@ -1,0 +1,88 @@
+"""Viterbi: the path's score equals the best score by enumeration; timelines on clear cases."""
+import itertools
+import math
+
+import numpy as np
+from hypothesis import given, settings, strategies as st
+
+from beefilter import ModelParams, Observations, states as S
+from beefilter.schedule import plan_replay
+from beefilter.viterbi import timeline, viterbi
+from reference import N_STATES, class_probs, likelihood, transition_matrix, HALF, HIGH
+
+
+def maxplus(a, b):
+    return np.max(a[:, :, None] + b[None, :, :], axis=1)
+
+
+def node_model(p, t, sensor, score, conf):
+    """Per event: the max-plus transition matrix from the previous event and the log-likelihood."""
+    logT = np.log(np.maximum(transition_matrix(p), 1e-300))
+    u = p["uncertainty"]
+    logM = np.log((1 - u) * np.eye(N_STATES) + u / N_STATES)
+    eye = np.where(np.eye(N_STATES) > 0, 0.0, -np.inf)
+    T = transition_matrix(p)
+    anchor, done, b = t[0], 0, np.full(N_STATES, 1 / N_STATES)
+    mats, liks = [], []
+    for i in range(len(t)):
+        k = math.floor(t[i] - anchor) - done
+        done += k
+        A = eye
+        for _ in range(k):
+            A = maxplus(A, logT)
+        b = b @ np.linalg.matrix_power(T, k)
+        cls, s = int(np.argmax(class_probs(b))), np.float32(score[i])
+        use = (sensor[i] == 0 or (sensor[i] == 1 and ((cls == 2 and s > HALF) or (cls != 3 and s > HIGH)))
+               or (sensor[i] == 2 and s > HALF))
+        lik = np.zeros(N_STATES)
+        if use:
+            A = maxplus(A, logM)
+            L = likelihood(p, int(sensor[i]), s, float(conf[i]))
+            lik = np.log(L)
+            b = ((1 - u) * b + u / N_STATES) * L
+            b /= b.sum()
+            if sensor[i] == 2:
+                anchor, done = t[i], 0
+        mats.append(A)
+        liks.append(lik)
+    return mats, liks
+
+
+def path_score(mats, liks, states):
+    score = liks[0][states[0]]  # the first event starts uniform (a constant under any mixing)
+    for e in range(1, len(states)):
+        score += mats[e][states[e - 1], states[e]] + liks[e][states[e]]
+    return score
+
+
+@settings(max_examples=15, deadline=None)
+@given(st.data())
+def test_viterbi_path_is_optimal(data):
+    m = data.draw(st.integers(1, 3))
+    t = np.cumsum(data.draw(st.lists(st.sampled_from([0.0, 0.6, 1.0, 2.5, 6.0]), min_size=m, max_size=m))) + 0.3
+    sensor = np.array(data.draw(st.lists(st.integers(0, 2), min_size=m, max_size=m)))
+    score = np.array(data.draw(st.lists(st.sampled_from([0.2, 0.7, 0.95]), min_size=m, max_size=m)), np.float32)
+    conf = np.full(m, 0.9, np.float32)
+    p = ModelParams(egg_emergence=0.2)
+    obs = Observations.from_arrays(t, np.zeros(m, int), sensor, score, conf)
+    plan = plan_replay(obs, 1, None)
+    path = viterbi(plan, p)
+    live = plan.chunks.cell.reshape(-1) < 1
+    order = np.argsort(plan.out_index[live])
+    got = path.node_state[live][order]
+    mats, liks = node_model(p.to_dict(), t, sensor, score, conf)
+    best = max(path_score(mats, liks, s) for s in itertools.product(range(N_STATES), repeat=m))
+    assert np.isclose(path_score(mats, liks, got), best, atol=1e-3)
+
+
+def test_timeline_of_a_clear_worker_cell():
+    # An egg-laying event, open-brood sightings, then capped sightings from day 9 on.
+    t = np.array([0.2, 1.5, 3.5, 5.5, 7.0, 9.5, 11.5, 14.5, 18.5, 21.5, 22.5])
+    sensor = np.array([2, 0, 0, 0, 0, 1, 1, 1, 1, 0, 0])
+    score = np.array([0.99, 0.9, 0.9, 0.9, 0.9, 0.95, 0.95, 0.95, 0.95, 0.1, 0.1], np.float32)
+    obs = Observations.from_arrays(t, np.zeros(len(t), int), sensor, score, np.ones(len(t)))
+    tl = timeline(viterbi(plan_replay(obs, 1, np.arange(1.0, 24.0))))
+    assert len(tl["cell"]) == 1
+    assert abs(tl["laying_t"][0] - 0.2) < 1e-6  # the clock was reset at the laying event
+    assert abs(tl["capping_t"][0] - 8.2) < 1e-6  # 3 egg + 5 larval days on the worker path
+    assert abs(tl["end_t"][0] - 21.2) < 1e-6 and tl["fate"][0] == 1 and not tl["drone"][0]

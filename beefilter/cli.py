@@ -11,6 +11,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 from tqdm import tqdm
 
 EXIT_OK, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 2, 130
@@ -44,8 +45,13 @@ def _cmd_simulate(args) -> int:
 
 
 def replay_files(seasons: list[Path], outputs: list[Path], params_path: Path | None,
-                 include_unobserved: bool = True, quiet: bool = False) -> None:
-    """Replay several season files, each to its own beliefs file, with one compiled shape."""
+                 include_unobserved: bool = True, quiet: bool = False, smooth: bool = False,
+                 timelines: list[Path] | None = None) -> None:
+    """Replay several season files, each to its own beliefs file, with one compiled shape.
+
+    With ``smooth`` the beliefs files also get ``/smoothed`` (class probabilities given the
+    whole season) and ``/timeline`` (Viterbi brood episodes); ``timelines`` writes the latter
+    as CSV tables too."""
     from .params import ModelParams, load_params
     from .replay import daily_counts, run_plan
     from .schedule import default_days, plan_replay
@@ -64,13 +70,45 @@ def replay_files(seasons: list[Path], outputs: list[Path], params_path: Path | N
     from .replay import pad_plan
 
     bar = tqdm(total=len(plans) * segments, desc="replay", unit="piece", disable=quiet)
-    for season, plan, path, out in zip(loaded, plans, seasons, outputs):
+    for i, (season, plan, path, out) in enumerate(zip(loaded, plans, seasons, outputs)):
         plan = pad_plan(plan, num_chunks)
-        result = run_plan(plan, params, rows=rows, segments=segments, progress=lambda f: bar.update(1))
-        result = dataclasses.replace(result, daily_t=default_days(season.observations.t))
+        days = default_days(season.observations.t)
+        smoothed = table = None
+        if smooth:
+            from .smoother import run_smoother
+            from .viterbi import timeline, viterbi
+
+            sm = run_smoother(plan, params)
+            result = sm.filtered
+            bar.update(segments // 2)
+            table = timeline(viterbi(plan, params))
+            sm_daily = dataclasses.replace(result, daily_class_prob=sm.smoothed_daily_class_prob)
+            s_counts, s_std = daily_counts(sm_daily, include_unobserved)
+            smoothed = {"class_prob": sm.smoothed_class_prob, "daily_class_prob": sm.smoothed_daily_class_prob,
+                        "daily_counts": s_counts, "daily_counts_std": s_std}
+            bar.update(segments - segments // 2)
+        else:
+            result = run_plan(plan, params, rows=rows, segments=segments, progress=lambda f: bar.update(1))
+        result = dataclasses.replace(result, daily_t=days)
         counts, std = daily_counts(result, include_unobserved)
-        write_beliefs(out, result, counts, std, params.to_dict(), season_path=str(path))
+        write_beliefs(out, result, counts, std, params.to_dict(), season_path=str(path),
+                      smoothed=smoothed, timeline=table)
+        if table is not None and timelines:
+            write_timeline_csv(timelines[i], table)
     bar.close()
+
+
+def write_timeline_csv(path: Path, table: dict) -> None:
+    """The Viterbi brood episodes as a CSV table (atomically)."""
+    from .params import atomic_write_text
+    from .viterbi import FATES, TIMELINE_FIELDS
+
+    lines = [",".join(TIMELINE_FIELDS)]
+    for row in zip(*(table[k] for k in TIMELINE_FIELDS)):
+        cell, lay, cap, end, drone, fate = row
+        lines.append(f"{cell},{lay:.3f},{'' if np.isnan(cap) else f'{cap:.3f}'},"
+                     f"{'' if np.isnan(end) else f'{end:.3f}'},{int(drone)},{FATES[fate]}")
+    atomic_write_text(Path(path), "\n".join(lines) + "\n")
 
 
 def _cmd_replay(args) -> int:
@@ -81,8 +119,14 @@ def _cmd_replay(args) -> int:
         outputs = [Path(args.out_dir) / f"{p.stem}.beliefs.h5" for p in seasons]
     else:
         raise ValueError(f"give one -o per season ({len(seasons)}) or --out-dir")
+    timelines = None
+    if args.timeline:
+        if len(args.timeline) != len(seasons):
+            raise ValueError(f"give one --timeline per season ({len(seasons)})")
+        timelines = [Path(p) for p in args.timeline]
     t0 = time.perf_counter()
-    replay_files(seasons, outputs, args.params, not args.exclude_unobserved, args.quiet)
+    replay_files(seasons, outputs, args.params, not args.exclude_unobserved, args.quiet,
+                 smooth=args.smooth or timelines is not None, timelines=timelines)
     for o in outputs:
         print(f"wrote {o}")
     print(f"replayed {len(seasons)} season(s) in {time.perf_counter() - t0:.1f} s")
@@ -169,6 +213,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--params", type=Path, help="parameter JSON (see 'beefilter params')")
     r.add_argument("--exclude-unobserved", action="store_true",
                    help="daily totals without cells not yet observed (default: counted as uniform, §5.7.2)")
+    r.add_argument("--smooth", action="store_true",
+                   help="also smooth (beliefs given the whole season) and write Viterbi brood timelines")
+    r.add_argument("--timeline", action="append", help="write the Viterbi timeline CSV (implies --smooth), once per season")
     r.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     r.set_defaults(func=_cmd_replay)
 

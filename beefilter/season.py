@@ -188,8 +188,14 @@ def _bad_row(source: str, name: str, bad: np.ndarray, what: str) -> None:
 
 
 def write_beliefs(path: str | os.PathLike, result, counts: np.ndarray, counts_std: np.ndarray,
-                  params: dict, season_path: str | None = None, smoothed: np.ndarray | None = None) -> None:
-    """Write a replay's outputs (a ``ReplayResult`` and its daily totals) atomically."""
+                  params: dict, season_path: str | None = None, smoothed: dict | None = None,
+                  timeline: dict | None = None) -> None:
+    """Write a replay's outputs (a ``ReplayResult`` and its daily totals) atomically.
+
+    ``smoothed`` (optional) maps ``class_prob``, ``daily_class_prob``, ``daily_counts`` and
+    ``daily_counts_std`` to arrays for the ``/smoothed`` group; ``timeline`` the columns of
+    the Viterbi brood table for ``/timeline``.
+    """
     with atomic_h5(path) as f:
         f.attrs.update(format=BELIEFS_FORMAT, version=VERSION, time_unit="day",
                        parameters=json.dumps(params, sort_keys=True))
@@ -206,8 +212,10 @@ def write_beliefs(path: str | os.PathLike, result, counts: np.ndarray, counts_st
         f["daily/counts_std"] = counts_std.astype(np.float64)
         f["final/state"] = result.final_state.astype(np.float32)
         f["final/clock"] = result.final_clock.astype(np.float64)
-        if smoothed is not None:
-            f["smoothed/class_prob"] = smoothed.astype(np.float32)
+        for name, value in (smoothed or {}).items():
+            f.create_dataset(f"smoothed/{name}", data=value, compression="gzip" if value.ndim == 3 else None)
+        for name, value in (timeline or {}).items():
+            f[f"timeline/{name}"] = value
 
 
 @dataclasses.dataclass(frozen=True)
@@ -224,6 +232,8 @@ class Beliefs:
     final_clock: np.ndarray
     parameters: dict
     season: str | None
+    smoothed: dict | None = None  # the /smoothed group, where the replay smoothed
+    timeline: dict | None = None  # the /timeline group (Viterbi brood episodes)
 
 
 def read_beliefs(path: str | os.PathLike) -> Beliefs:
@@ -242,4 +252,13 @@ def read_beliefs(path: str | os.PathLike) -> Beliefs:
         clock = _read(f, "final/clock", np.float64, (), n)
         params = json.loads(f.attrs.get("parameters", "{}"))
         season = f.attrs.get("season")
-    return Beliefs(post, dt, daily, seen, counts, std, state, clock, params, season)
+        smoothed = timeline = None
+        if "smoothed" in f:
+            smoothed = {
+                "class_prob": _read(f, "smoothed/class_prob", np.float32, (4,), post.shape[0]),
+                "daily_class_prob": _read(f, "smoothed/daily_class_prob", np.float32, (n, 4), d),
+                "daily_counts": _read(f, "smoothed/daily_counts", np.float64, (4,), d),
+                "daily_counts_std": _read(f, "smoothed/daily_counts_std", np.float64, (4,), d)}
+        if "timeline" in f:
+            timeline = {k: f[f"timeline/{k}"][()] for k in f["timeline"]}
+    return Beliefs(post, dt, daily, seen, counts, std, state, clock, params, season, smoothed, timeline)

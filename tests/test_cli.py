@@ -19,6 +19,11 @@ def test_simulate_replay_report(tmp_path, capsys):
     b = read_beliefs(tmp_path / "b" / "s.beliefs.h5")
     assert b.final_state.shape[1] == 43 and b.counts.shape[1] == 4
     assert main(["report", str(tmp_path / "b" / "s.beliefs.h5"), "-o", str(tmp_path / "r")]) == 0
+    assert main(["replay", str(s), "-o", str(tmp_path / "sm.h5"), "--timeline", str(tmp_path / "tl.csv"), "-q"]) == 0
+    sm = read_beliefs(tmp_path / "sm.h5")
+    assert sm.smoothed["class_prob"].shape == b.posterior_class_prob.shape
+    header = (tmp_path / "tl.csv").read_text().splitlines()[0]
+    assert header == "cell,laying_t,capping_t,end_t,drone,fate" and len(sm.timeline["cell"]) > 0
     for name in ("totals.png", "comb_map.png", "summary.txt"):
         assert (tmp_path / "r" / name).stat().st_size > 0
 

@@ -97,6 +97,8 @@ class Truth:
     Attributes:
         obs_class: ``(M,)`` true class (0-3) of the observed cell at each observation.
         obs_correct_cell: ``(M,)`` for E rows, whether the event was positioned on the right cell.
+        obs_visible: ``(M,)`` for B and C rows, whether no bee occluded the cell (what a human
+            annotator of the image could see); False for E rows.
         cell_drone, cell_zone: ``(N,)`` cell type and zone.
         layings: dict of ``(L,)`` arrays, one row per egg: cell, t_lay, drone, t_larva,
             t_capped, t_end, fate (``FATE_NAMES``), detected (an E row was emitted).
@@ -106,6 +108,7 @@ class Truth:
 
     obs_class: np.ndarray
     obs_correct_cell: np.ndarray
+    obs_visible: np.ndarray
     cell_drone: np.ndarray
     cell_zone: np.ndarray
     layings: dict
@@ -304,6 +307,7 @@ def simulate_season(cfg: SeasonConfig = SeasonConfig(), seed: int = 0) -> tuple[
     score = np.concatenate([b_score[b_rows], c_score[c_rows], e_score, f_score])
     conf = np.concatenate([np.ones(b_rows.sum() + c_rows.sum(), np.float32), e_conf, f_conf])
     correct = np.concatenate([np.ones(b_rows.sum() + c_rows.sum(), bool), right, np.zeros(len(f_t), bool)])
+    seen_clearly = np.concatenate([visible[b_rows], visible[c_rows], np.zeros(len(e_t) + len(f_t), bool)])
     order = np.argsort(t, kind="stable")
     new_index = np.full(n_all, -1)
     new_index[mapped] = np.arange(len(mapped))
@@ -322,8 +326,8 @@ def simulate_season(cfg: SeasonConfig = SeasonConfig(), seed: int = 0) -> tuple[
     counts = np.stack([np.bincount(row, minlength=4) for row in grid_cls.reshape(len(days), -1)])
     window = (lay["t_lay"] >= 0) & (lay["t_lay"] <= cfg.days - 13.0)
     rate = float(np.mean(lay["fate"][window] <= FATE_LARVA)) if window.any() else float("nan")
-    truth = Truth(class_at(lay, obs.cell, obs.t), correct[order], drone[mapped], zone[mapped], lay,
-                  days, counts.astype(np.float64), rate, _config_dict(cfg))
+    truth = Truth(class_at(lay, obs.cell, obs.t), correct[order], seen_clearly[order], drone[mapped],
+                  zone[mapped], lay, days, counts.astype(np.float64), rate, _config_dict(cfg))
     return season, truth
 
 
@@ -344,6 +348,7 @@ def write_truth(path, truth: Truth) -> None:
                        config=json.dumps(truth.config), fate_names=json.dumps(FATE_NAMES))
         f["observations/class"] = truth.obs_class.astype(np.uint8)
         f["observations/correct_cell"] = truth.obs_correct_cell.astype(bool)
+        f["observations/visible"] = truth.obs_visible.astype(bool)
         f["cells/drone"] = truth.cell_drone.astype(bool)
         f["cells/zone"] = truth.cell_zone.astype(np.int8)
         for k, v in truth.layings.items():

@@ -91,7 +91,8 @@ def capping_delay(daily_t: np.ndarray, daily_class_prob: np.ndarray, starts: dic
                 diffs.append(daily_t[near[0]] - tc)
     d = np.asarray(diffs)
     ok = np.abs(d) <= hit
-    return {"sequences": total, "detected_share": float(ok.sum() / total) if total else float("nan"),
+    return {"sequences": total, "diffs": d[ok].tolist(),
+            "detected_share": float(ok.sum() / total) if total else float("nan"),
             "mean_diff": float(d[ok].mean()) if ok.any() else float("nan"),
             "sd_diff": float(d[ok].std()) if ok.any() else float("nan")}
 

@@ -69,7 +69,8 @@ def run_seed(seed: int, params: ModelParams) -> dict:
         "table9": {k: table9[k].tolist() for k in ("precision", "recall", "f1", "support")},
         "ablation_f1": {k: v["f1"].tolist() for k, v in abl.items()},
         "perm_delta_f1": perm["delta_f1"].tolist(), "perm_p": perm["p_value"].tolist(), "perm_n": perm["n"].tolist(),
-        "capping_delay": delay,
+        "capping_delay": {k: v for k, v in delay.items() if k != "diffs"}, "_delay_diffs": delay["diffs"],
+        "_interval": (events["capping_t"][developed] - events["t"][developed]).tolist(),
         "forecast": {h: {k: v[k] for k in ("n", "hit_ratio", "mean_error")} for h, v in fc.items()},
         "forecast_errors": {h: v["errors"] for h, v in fc.items()},
         "layings_outcomes": np.bincount(events["outcome"], minlength=4).tolist(),
@@ -177,6 +178,22 @@ def figures(runs: list[dict]) -> None:
     b.set_ylabel("error [days]")
     fig.tight_layout()
     fig.savefig(RESULTS / "forecast.png", dpi=110)
+    plt.close(fig)
+    fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4))
+    oc = np.array([r["layings_outcomes"] for r in runs])
+    a.bar(K.OUTCOMES, oc.mean(0), yerr=oc.std(0))
+    a.set_title("Egg-laying events by outcome (Fig. 15), per season")
+    b.hist(np.concatenate([r["_interval"] for r in runs]), bins=np.arange(6.5, 13.25, 0.25))
+    b.set_xlabel("laying to estimated capping [days], developed eggs")
+    fig.tight_layout()
+    fig.savefig(RESULTS / "cannibalism.png", dpi=110)
+    plt.close(fig)
+    fig, ax = plt.subplots(figsize=(6, 4))
+    ax.hist(np.concatenate([r["_delay_diffs"] for r in runs]), bins=np.arange(-3, 3.25, 0.25))
+    ax.set_xlabel("first estimated − first observed capping [days]")
+    ax.set_title("Capping delay (§5.6.3)")
+    fig.tight_layout()
+    fig.savefig(RESULTS / "capping_delay.png", dpi=110)
     plt.close(fig)
     days, counts, true, xy, cls = runs[0]["_plot"]
     fig, (a, b) = plt.subplots(1, 2, figsize=(13, 4.5))

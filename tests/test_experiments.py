@@ -1,0 +1,74 @@
+"""The analysis functions of experiments/ on small constructed cases."""
+import numpy as np
+
+from beefilter import Observations, states as S
+from experiments import annotation as A
+from experiments import cannibalism as K
+from experiments.comb_state import brood_compactness
+from experiments.evaluation import capping_delay, permutation_test
+from experiments.metrics import per_class_metrics
+
+
+def test_metrics_and_permutation_test():
+    true = np.array([0, 0, 1, 1, 2, 2, 3, 3] * 20)
+    prob = np.eye(4)[true]
+    m = per_class_metrics(true, prob)
+    np.testing.assert_allclose(m["f1"], 1.0)
+    same = permutation_test(true, true, true, num_perm=200)
+    np.testing.assert_allclose(same["delta_f1"], 0.0)
+    assert (same["p_value"] == 1.0).all()
+    worse = true.copy()
+    worse[true == 2] = 0  # system b never finds larvae
+    diff = permutation_test(true, true, worse, num_perm=500)
+    assert diff["delta_f1"][2] == 1.0 and diff["p_value"][2] < 0.01 and diff["p_value"][3] == 1.0
+
+
+def _obs(rows):
+    t, cell, sensor, score = map(np.array, zip(*rows))
+    return Observations.from_arrays(t, cell, sensor, score.astype(np.float32))
+
+
+def test_annotation_scheme_cases():
+    rows = [(0.5, 0, 2, 0.99)]  # (b) laying at 0.5, capping sighted at 8.7
+    rows += [(d + 0.6, 0, 0, 0.5) for d in range(8)] + [(8.7, 0, 1, 0.9), (9.7, 0, 1, 0.9)]
+    rows += [(d + 0.2, 1, 0, 0.5) for d in range(12)] + [(12.5, 1, 1, 0.9)]  # (a) no laying
+    rows += [(3.0, 2, 2, 0.99), (3.5, 2, 0, 0.5), (5.5, 2, 0, 0.5), (6.5, 2, 0, 0.5)]  # (c) no capping
+    order = np.argsort([r[0] for r in rows], kind="stable")
+    obs = _obs([rows[i] for i in order])
+    sighting = obs.sensor == 1
+    ann, idx = A.annotate(obs, sighting)
+    lab = {(int(c), round(float(t), 2)): int(l) for c, t, l in zip(ann.cell, ann.t, ann.label)}
+    assert lab[(0, 0.6)] == A.EGG and lab[(0, 3.6)] == A.ANY_OPEN and lab[(0, 5.6)] == A.LARVA
+    assert lab[(0, 8.7)] == A.CAPPED
+    assert (1, 3.2) not in lab  # 9.3 days before capping: excluded (drone ambiguity)
+    assert lab[(1, 2.2)] == A.OTHER and lab[(1, 5.2)] == A.EGG and lab[(1, 10.2)] == A.LARVA
+    assert lab[(2, 3.5)] == A.EGG and (2, 5.5) not in lab and lab[(2, 6.5)] == A.OTHER
+
+
+def test_cannibalism_classification():
+    days = np.arange(1.0, 31.0)
+    d, n = len(days), 3
+    prob = np.tile(np.eye(4)[S.OTHER], (d, n, 1)).astype(np.float32)
+    prob[(days >= 9) & (days < 22), 0] = np.eye(4)[S.CAPPED]  # cell 0: capped from day 9
+    prob[(days >= 11) & (days < 25), 2] = np.eye(4)[S.CAPPED]  # cell 2: 14 capped days, a drone
+    obs = _obs([(0.8, 0, 2, 0.9), (1.0, 1, 2, 0.9), (1.5, 2, 2, 0.9), (2.6, 2, 2, 0.9), (2.9, 2, 2, 0.9),
+                (20.0, 1, 2, 0.9)])
+    out = K.classify_layings(obs, days, prob, end_t=30.0)
+    # cell 2: of three layings before one drone capping, the one closest to 10 days developed,
+    # the later two are false positives; the laying 10 days before the end is excluded.
+    assert list(out["outcome"]) == [K.DEVELOPED, K.CANNIBALISED, K.DEVELOPED, K.FALSE_POSITIVE,
+                                    K.FALSE_POSITIVE, K.EXCLUDED]
+    assert np.isclose(K.cannibalism_rate(out["outcome"]), 1 / 3)
+
+
+def test_capping_delay_and_compactness():
+    days = np.arange(1.0, 21.0)
+    prob = np.tile(np.eye(4)[S.LARVA], (20, 2, 1))
+    prob[days >= 10, 0] = np.eye(4)[S.CAPPED]
+    prob[days >= 15, 1] = np.eye(4)[S.CAPPED]
+    res = capping_delay(days, prob, {0: np.array([9.4]), 1: np.array([10.0])})
+    assert res["sequences"] == 2 and res["detected_share"] == 0.5 and np.isclose(res["mean_diff"], 0.6)
+    xy = np.stack(np.meshgrid(np.arange(10) * 5.3, np.arange(10) * 5.3), -1).reshape(-1, 2)
+    solid = np.where(xy[:, 0] < 26, S.CAPPED, S.OTHER)
+    scattered = np.where(np.arange(100) % 2 == 0, S.CAPPED, S.OTHER)
+    assert brood_compactness(xy, solid) > 0.7 > brood_compactness(xy, scattered)

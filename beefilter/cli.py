@@ -30,12 +30,19 @@ def _cmd_params(args) -> int:
 
 
 def _cmd_simulate(args) -> int:
+    from .annotate import annotate
     from .season import write_season
     from .simulate import SeasonConfig, simulate_season, write_truth
 
     cfg = SeasonConfig(days=args.days, full_scans=args.scans, eggs_per_day=args.eggs_per_day)
     season, truth = simulate_season(cfg, seed=args.seed)
     season = dataclasses.replace(season, side=season.side * 0 + args.side)
+    if args.annotate > 0:  # §5.4's scheme on a share of the cells, capped sightings from the truth
+        obs = season.observations
+        rng = np.random.default_rng(args.seed)
+        cells = rng.choice(season.num_cells, int(round(args.annotate * season.num_cells)), replace=False)
+        sighting = (obs.sensor == 1) & (truth.obs_class == 3) & truth.obs_visible
+        season = dataclasses.replace(season, annotations=annotate(obs, sighting, cells)[0])
     write_season(args.output, season)
     truth_path = args.truth or Path(args.output).with_suffix(".truth.h5")
     write_truth(truth_path, truth)
@@ -133,6 +140,40 @@ def _cmd_replay(args) -> int:
     return EXIT_OK
 
 
+def _cmd_fit(args) -> int:
+    from .constrain import DEFAULT_TRAINABLE
+    from .fit import FitConfig, fit, season_labels
+    from .params import ModelParams, PARAM_NAMES, load_params, save_params
+    from .season import read_season
+    from .states import CLASS_NAMES
+
+    init = load_params(args.params) if args.params else ModelParams()
+    frozen = set(args.freeze or [])
+    unknown = sorted(frozen - set(PARAM_NAMES))
+    if unknown:
+        raise ValueError(f"--freeze: unknown parameter(s) {', '.join(unknown)}")
+    trainable = tuple(n for n in DEFAULT_TRAINABLE if n not in frozen)
+    seasons = []
+    for path in args.seasons:
+        s = read_season(path)
+        seasons.append((s.observations, s.num_cells, season_labels(s.observations, s.annotations)))
+    cfg = FitConfig(objective=args.objective, trainable=trainable, steps=args.steps, patience=args.patience,
+                    learning_rate=args.learning_rate, val_fraction=args.val_fraction,
+                    class_weighted=args.class_weighted, seed=args.seed)
+    res = fit(seasons, cfg, init, progress=not args.quiet)
+    save_params(res.params, args.output, extra={"fit": {
+        "seasons": [str(p) for p in args.seasons], "objective": cfg.objective, "best_step": res.best_step,
+        "validation_before": res.before, "validation_after": res.after}})
+    print(f"validation ({cfg.val_fraction:.0%} of cells), before -> after, best step {res.best_step}:")
+    print(f"  log-likelihood per observation: {res.before['loglik_per_obs']:.4f} -> {res.after['loglik_per_obs']:.4f}")
+    if "cross_entropy" in res.before:
+        print(f"  cross-entropy at annotations:   {res.before['cross_entropy']:.4f} -> {res.after['cross_entropy']:.4f}")
+        for k, name in enumerate(CLASS_NAMES):
+            print(f"  F1 {name:<13} {res.before['f1'][k]:.3f} -> {res.after['f1'][k]:.3f}")
+    print(f"wrote {args.output}")
+    return EXIT_OK
+
+
 def report_files(beliefs_path: Path, season_path: Path | None, truth_path: Path | None, out_dir: Path) -> str:
     """Write totals.png, comb_map.png and summary.txt for a beliefs file; return the summary."""
     import h5py
@@ -204,6 +245,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--scans", type=int, default=73, help="full scans in the season (73 side 0, 103 side 1)")
     s.add_argument("--eggs-per-day", type=float, default=75.0, help="queen's laying rate on this side")
     s.add_argument("--side", type=int, default=0, help="comb side recorded in /cells/side")
+    s.add_argument("--annotate", type=float, default=0.0, metavar="SHARE",
+                   help="annotate this share of the cells as §5.4 does (for 'beefilter fit')")
     s.set_defaults(func=_cmd_simulate)
 
     r = sub.add_parser("replay", help="replay season file(s) through the filter into beliefs file(s)")
@@ -230,6 +273,21 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("-o", "--out-dir", default="demo")
     d.add_argument("--seed", type=int, default=0)
     d.set_defaults(func=_cmd_demo)
+
+    f = sub.add_parser("fit", help="fit the model's parameters by gradient on season file(s)")
+    f.add_argument("seasons", nargs="+", help="season file(s); the supervised objective needs /annotations")
+    f.add_argument("-o", "--output", required=True, help="parameter JSON to write (what --params reads)")
+    f.add_argument("--objective", choices=("supervised", "unsupervised"), default="supervised")
+    f.add_argument("--params", type=Path, help="starting parameters (default: the paper's)")
+    f.add_argument("--freeze", nargs="*", help="parameters to keep fixed (noise weights are always fixed)")
+    f.add_argument("--steps", type=int, default=300)
+    f.add_argument("--patience", type=int, default=40, help="early stopping on the validation loss")
+    f.add_argument("--learning-rate", type=float, default=0.05, help="Adam's step size")
+    f.add_argument("--val-fraction", type=float, default=0.3, help="share of cells held out")
+    f.add_argument("--class-weighted", action="store_true", help="weight labels by inverse frequency")
+    f.add_argument("--seed", type=int, default=0)
+    f.add_argument("-q", "--quiet", action="store_true")
+    f.set_defaults(func=_cmd_fit)
 
     a = sub.add_parser("params", help="write the paper's default parameters as JSON, or check a file")
     a.add_argument("-o", "--output", default="params.json")

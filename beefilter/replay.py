@@ -100,7 +100,8 @@ def pad_plan(plan: Plan, num_chunks: int) -> Plan:
     chunks = Chunks(*(np.concatenate([a, np.full((extra, k), f, a.dtype)]) for a, f in zip(plan.chunks, fill)))
     out = np.concatenate([plan.out_index, np.full(extra * k, -1, plan.out_index.dtype)])
     grid = np.concatenate([plan.grid_start, np.zeros(extra * k)])
-    return plan._replace(chunks=chunks, out_index=out, grid_start=grid)
+    rank = np.concatenate([plan.rank, np.full(extra * k, -1, plan.rank.dtype)])
+    return plan._replace(chunks=chunks, out_index=out, grid_start=grid, rank=rank)
 
 
 def run_plan(plan: Plan, params: ModelParams = ModelParams(), gates: Gates = Gates(),

@@ -53,6 +53,8 @@ class Plan(NamedTuple):
         num_cells, num_obs, num_days: N, M, D.
         grid_start: ``(num_chunks * chunk_size,)`` time of the cell's last prediction before each
             slot's event (its whole-day steps land on ``grid_start + 1, + 2, ...``).
+        rank: ``(num_chunks * chunk_size,)`` each slot's position in its cell's event sequence
+            (its wave); -1 for padding.
         final_clock: ``(N,)`` float64 time of each cell's last prediction (NaN if never seen).
         first_time: ``(N,)`` float64 time of each cell's first event (inf if never seen).
     """
@@ -60,6 +62,7 @@ class Plan(NamedTuple):
     chunks: Chunks
     out_index: np.ndarray
     grid_start: np.ndarray
+    rank: np.ndarray
     num_cells: int
     num_obs: int
     num_days: int
@@ -189,7 +192,9 @@ def plan_replay(obs: Observations, num_cells: int, days: np.ndarray | None = Non
     out[slot] = out_index[by_wave]
     grid = np.zeros(total)
     grid[slot] = grid_start[by_wave]
-    return Plan(chunks, out, grid, n, m, int(days.size), clock, first_time)
+    ranks = np.full(total, -1, dtype=np.int32)
+    ranks[slot] = rank[by_wave]
+    return Plan(chunks, out, grid, ranks, n, m, int(days.size), clock, first_time)
 
 
 def _lay_sorted(values, slot, total, chunk_size, fill, dtype):

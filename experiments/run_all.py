@@ -29,7 +29,7 @@ from beefilter.schedule import default_days, plan_replay  # noqa: E402
 from beefilter.simulate import SeasonConfig, simulate_season  # noqa: E402
 from beefilter.states import CLASS_NAMES, class_probs  # noqa: E402
 
-from . import annotation as A  # noqa: E402
+from beefilter import annotate as A  # noqa: E402
 from . import cannibalism as K  # noqa: E402
 from .comb_state import brood_compactness, laying_rate, totals_error  # noqa: E402
 from .evaluation import ABLATIONS, ablation, capping_delay, daily_beliefs, forecast_capping, permutation_test  # noqa: E402

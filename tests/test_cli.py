@@ -42,3 +42,16 @@ def test_help(cmd, capsys):
     with pytest.raises(SystemExit) as e:
         main([cmd, "--help"])
     assert e.value.code == 0 and "usage" in capsys.readouterr().out
+
+
+def test_fit_writes_params_replay_reads(tmp_path, capsys):
+    s = tmp_path / "s.h5"
+    assert main(["simulate", "-o", str(s), "--days", "8", "--scans", "16", "--annotate", "0.5"]) == 0
+    p = tmp_path / "fitted.json"
+    assert main(["fit", str(s), "-o", str(p), "--steps", "5", "-q", "--freeze", "worker_drone_ratio"]) == 0
+    out = capsys.readouterr().out
+    assert "cross-entropy at annotations" in out and "F1 egg" in out
+    doc = json.loads(p.read_text())
+    assert doc["parameters"]["worker_drone_ratio"] == 20.0 and doc["fit"]["objective"] == "supervised"
+    assert main(["replay", str(s), "-o", str(tmp_path / "b.h5"), "--params", str(p), "-q"]) == 0
+    assert main(["fit", str(s), "-o", str(p), "--freeze", "no_such_param"]) == 2

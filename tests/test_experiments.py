@@ -2,7 +2,7 @@
 import numpy as np
 
 from beefilter import Observations, states as S
-from experiments import annotation as A
+from beefilter import annotate as A
 from experiments import cannibalism as K
 from experiments.comb_state import brood_compactness
 from experiments.evaluation import capping_delay, permutation_test

@@ -22,9 +22,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from beefilter.observations import Observations
-from beefilter.season import Annotations
-from beefilter.sensors import SENSOR_B, SENSOR_C, SENSOR_E
+from .observations import Observations
+from .season import Annotations
+from .sensors import SENSOR_B, SENSOR_C, SENSOR_E
 
 OTHER, EGG, LARVA, CAPPED, ANY_OPEN = 0, 1, 2, 3, 4
 EXCLUDED = -1

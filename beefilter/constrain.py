@@ -1,0 +1,53 @@
+"""Parameters in an unconstrained space, for gradient fitting.
+
+Every trainable ``ModelParams`` field maps to one real number: probabilities through a
+logit, the worker:drone ratio through a log, and ``e_incorrect`` as a logit of its share of
+``1 - e_correct`` so that the egg-laying table stays a distribution.  Any subset can be
+trained; the rest stays at its value, untouched by gradients (it is not a leaf of what the
+optimiser sees).  The gating thresholds (``Gates``) are decisions, not parameters: they are
+never fitted.  The noise weights of B and C are frozen by default because they cannot be
+told apart from the base rates they are mixed with (the likelihood only sees the mixture).
+"""
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from .params import PARAM_NAMES, ModelParams
+
+_LOG = {"worker_drone_ratio"}
+DEFAULT_FROZEN = ("b_noise", "c_noise", "b_given_capped", "e_given_other")
+DEFAULT_TRAINABLE = tuple(n for n in PARAM_NAMES if n not in DEFAULT_FROZEN)
+_EPS = 1e-6
+
+
+def _logit(p):
+    p = jnp.clip(p, _EPS, 1.0 - _EPS)
+    return jnp.log(p) - jnp.log1p(-p)
+
+
+def to_unconstrained(params: ModelParams, names=DEFAULT_TRAINABLE) -> dict[str, jnp.ndarray]:
+    """``{name: real}`` for the trainable ``names`` of ``params``."""
+    out = {}
+    for name in names:
+        v = jnp.asarray(getattr(params, name), jnp.float32)
+        if name in _LOG:
+            out[name] = jnp.log(v)
+        elif name == "e_incorrect":
+            out[name] = _logit(v / (1.0 - jnp.asarray(params.e_correct)))
+        else:
+            out[name] = _logit(v)
+    return out
+
+
+def from_unconstrained(free: dict[str, jnp.ndarray], base: ModelParams) -> ModelParams:
+    """``base`` with the fields in ``free`` replaced by their constrained values (differentiable)."""
+    values = {}
+    for name, x in free.items():
+        if name in _LOG:
+            values[name] = jnp.exp(x)
+        elif name != "e_incorrect":
+            values[name] = 1.0 / (1.0 + jnp.exp(-x))
+    e_correct = values.get("e_correct", base.e_correct)
+    if "e_incorrect" in free:
+        values["e_incorrect"] = (1.0 - e_correct) / (1.0 + jnp.exp(-free["e_incorrect"]))
+    return base.replace(**values)

@@ -1,0 +1,164 @@
+"""Fitting the brood model by gradient on annotated (or unannotated) seasons.
+
+``fit`` splits each season's cells into training and validation sequences (by cell, seeded),
+lays them out with ``sequences.build_sequences`` and minimises the chosen objective
+(``objectives``) over the unconstrained parameters (``constrain``) with any optax
+optimiser (Adam by default), stopping early when the validation loss has not improved for
+``patience`` steps and returning the best parameters seen.  Deterministic under its seed.
+"""
+from __future__ import annotations
+
+import dataclasses
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from tqdm import tqdm
+
+from .constrain import DEFAULT_TRAINABLE, from_unconstrained, to_unconstrained
+from .objectives import filter_sequences, supervised_loss, unsupervised_loss
+from .observations import Observations
+from .params import Gates, ModelParams
+from .sequences import Sequences, build_sequences, concatenate
+
+
+@dataclasses.dataclass(frozen=True)
+class FitConfig:
+    """Knobs of ``fit``.
+
+    Attributes:
+        objective: ``"supervised"`` (annotations) or ``"unsupervised"`` (observations only).
+        trainable: parameter names to fit; every other keeps its initial value.
+        steps: maximum optimiser steps; patience: early-stopping window (validation loss).
+        learning_rate: Adam's step size (ignored when ``optimizer`` is given).
+        optimizer: any ``optax.GradientTransformation``.
+        val_fraction: share of each season's cells held out for validation.
+        class_weighted: weight the supervised loss by inverse label frequency (Table A.10's imbalance).
+        seed: the train/validation split.
+    """
+
+    objective: str = "supervised"
+    trainable: tuple[str, ...] = DEFAULT_TRAINABLE
+    steps: int = 300
+    patience: int = 40
+    learning_rate: float = 0.05
+    optimizer: optax.GradientTransformation | None = None
+    val_fraction: float = 0.3
+    class_weighted: bool = False
+    seed: int = 0
+
+
+@dataclasses.dataclass(frozen=True)
+class FitResult:
+    params: ModelParams
+    history: list[dict]
+    before: dict
+    after: dict
+    best_step: int
+
+
+def season_labels(obs: Observations, annotations) -> np.ndarray:
+    """``(M,)`` label of each observation row from a season's annotations (-1 where none);
+    an annotation applies to the observation of the same cell at the same time."""
+    labels = np.full(len(obs), -1, np.int8)
+    if annotations is None or annotations.t.size == 0:
+        return labels
+    key_obs = obs.cell.astype(np.float64) * 1e6 + obs.t
+    order = np.argsort(key_obs, kind="stable")
+    key_ann = annotations.cell.astype(np.float64) * 1e6 + annotations.t
+    pos = np.clip(np.searchsorted(key_obs[order], key_ann), 0, len(obs) - 1)
+    hit = key_obs[order][pos] == key_ann
+    labels[order[pos[hit]]] = annotations.label[hit]
+    return labels
+
+
+def split_cells(num_cells: int, labels: np.ndarray, cell: np.ndarray, val_fraction: float,
+                rng: np.random.Generator, annotated_only: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Training and validation cells (annotated cells only for the supervised objective)."""
+    pool = np.unique(cell[labels >= 0]) if annotated_only else np.arange(num_cells)
+    pool = pool[rng.permutation(pool.size)]
+    k = int(round(val_fraction * pool.size))
+    return np.sort(pool[k:]), np.sort(pool[:k])
+
+
+def evaluate(params: ModelParams, seq: Sequences, num_bits: int, gates: Gates = Gates()) -> dict:
+    """Validation metrics: per-class F1 and cross-entropy at annotated events (the gated filter),
+    and the unsupervised objective's log-likelihood per observation (every outcome integrated)."""
+    cls, _ = jax.jit(filter_sequences, static_argnums=(2, 3))(params, seq, num_bits, gates)
+    cls = np.asarray(cls)
+    loglik = -float(jax.jit(unsupervised_loss, static_argnums=(2, 3))(params, seq, num_bits, gates))
+    lab = seq.label
+    f1 = []
+    sel = lab >= 0
+    pred, true = cls[sel].argmax(-1), lab[sel]
+    for k in range(4):
+        tp = np.sum((pred == k) & (true == k))
+        denom = np.sum(pred == k) + np.sum(true == k)
+        f1.append(float(2 * tp / denom) if denom else float("nan"))
+    out = {"loglik_per_obs": loglik, "f1": f1}
+    if sel.any():
+        out["cross_entropy"] = float(supervised_loss(params, seq, num_bits, None, gates))
+    return out
+
+
+def fit(seasons: list[tuple[Observations, int, np.ndarray]], config: FitConfig = FitConfig(),
+        init: ModelParams = ModelParams(), gates: Gates = Gates(), progress: bool = True,
+        callback: Callable[[int, dict], None] | None = None) -> FitResult:
+    """Fit ``config.trainable`` parameters on seasons of ``(observations, num_cells, labels)``."""
+    rng = np.random.default_rng(config.seed)
+    supervised = config.objective == "supervised"
+    if config.objective not in ("supervised", "unsupervised"):
+        raise ValueError(f"objective {config.objective!r}: expected 'supervised' or 'unsupervised'")
+    train, val = [], []
+    for obs, n, labels in seasons:
+        if supervised and not (labels >= 0).any():
+            raise ValueError("the supervised objective needs annotations (/annotations in the season file)")
+        tr, va = split_cells(n, labels, obs.cell, config.val_fraction, rng, supervised)
+        train.append(build_sequences(obs, n, tr, labels, gates))
+        val.append(build_sequences(obs, n, va, labels, gates))
+    train, val = concatenate(train), concatenate(val)
+    num_bits = max(1, int(max(train.days.max(), val.days.max())).bit_length())
+    weights = None
+    if supervised and config.class_weighted:
+        counts = np.bincount(train.label[train.label >= 0], minlength=5).astype(float)
+        weights = np.where(counts > 0, counts.sum() / np.maximum(counts, 1) / 5.0, 0.0)
+
+    def loss_fn(free, seq):
+        p = from_unconstrained(free, init)
+        if supervised:
+            return supervised_loss(p, seq, num_bits, weights, gates)
+        return unsupervised_loss(p, seq, num_bits, gates)
+
+    opt = config.optimizer or optax.adam(config.learning_rate)
+    free = to_unconstrained(init, config.trainable)
+    state = opt.init(free)
+    train_j = jax.tree_util.tree_map(jnp.asarray, train)
+    val_j = jax.tree_util.tree_map(jnp.asarray, val)
+
+    @jax.jit
+    def step(free, state):
+        loss, grads = jax.value_and_grad(loss_fn)(free, train_j)
+        updates, state = opt.update(grads, state, free)
+        return optax.apply_updates(free, updates), state, loss
+
+    val_loss = jax.jit(loss_fn)
+    before = evaluate(init, val, num_bits, gates)
+    best, best_loss, best_step, history = free, float(val_loss(free, val_j)), 0, []
+    bar = tqdm(range(1, config.steps + 1), desc=f"fit ({config.objective})", disable=not progress)
+    for i in bar:
+        free, state, loss = step(free, state)
+        v = float(val_loss(free, val_j))
+        history.append({"step": i, "train_loss": float(loss), "val_loss": v})
+        if callback:
+            callback(i, history[-1])
+        if v < best_loss - 1e-6:
+            best, best_loss, best_step = free, v, i
+        bar.set_postfix(train=f"{float(loss):.4f}", val=f"{v:.4f}")
+        if i - best_step >= config.patience:
+            break
+    bar.close()
+    params = from_unconstrained(best, init)
+    params = ModelParams(**{k: float(v) for k, v in params.to_dict().items()})
+    return FitResult(params, history, before, evaluate(params, val, num_bits, gates), best_step)

@@ -1,0 +1,105 @@
+"""Fitting: the parameter transform, gradients of both objectives against finite differences,
+and recovery of transition parameters from sequences sampled from the model itself."""
+import os
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+
+from beefilter import ModelParams, Observations
+from beefilter.constrain import DEFAULT_TRAINABLE, from_unconstrained, to_unconstrained
+from beefilter.fit import FitConfig, fit, season_labels
+from beefilter.season import Annotations
+from reference import N_STATES, likelihood, transition_matrix
+
+
+def test_unconstrained_round_trip_and_frozen_fields():
+    p = ModelParams(egg_cannibalism=0.3, worker_drone_ratio=7.0, e_correct=0.7, e_incorrect=0.2)
+    back = from_unconstrained(to_unconstrained(p), p.replace(b_noise=0.2))
+    for name in DEFAULT_TRAINABLE:
+        assert np.isclose(float(getattr(back, name)), float(getattr(p, name)), rtol=1e-5), name
+    free = to_unconstrained(p, ("egg_cannibalism",))
+    assert set(free) == {"egg_cannibalism"}
+    moved = from_unconstrained({"egg_cannibalism": free["egg_cannibalism"] + 1.0}, p)
+    assert float(moved.egg_cannibalism) > 0.3 and moved.larva_cannibalism == p.larva_cannibalism
+
+
+def test_season_labels_match_annotations_to_rows():
+    obs = Observations.from_arrays([0.0, 1.0, 1.0, 2.0], [0, 0, 1, 1], [0, 0, 0, 1], [0.5] * 4)
+    ann = Annotations(np.array([1.0, 2.0]), np.array([1, 1]), np.array([4, 3], np.uint8))
+    assert list(season_labels(obs, ann)) == [-1, -1, 4, 3]
+
+
+FD_SCRIPT = textwrap.dedent("""
+    import jax, jax.numpy as jnp, numpy as np
+    from beefilter import ModelParams, Observations
+    from beefilter.constrain import from_unconstrained, to_unconstrained
+    from beefilter.objectives import supervised_loss, unsupervised_loss
+    from beefilter.sequences import build_sequences
+    rng = np.random.default_rng(3)
+    m, n = 150, 8
+    obs = Observations.from_arrays(np.sort(rng.uniform(0, 12, m)), rng.integers(0, n, m),
+                                   rng.choice(3, m, p=[.5, .35, .15]), rng.random(m), rng.random(m))
+    labels = rng.integers(-1, 5, m).astype(np.int8)
+    seq = build_sequences(obs, n, np.arange(n), labels)
+    bits = int(seq.days.max()).bit_length()
+    base = ModelParams(egg_cannibalism=0.2, egg_emergence=0.1)
+    free = to_unconstrained(base)
+    names = sorted(free)
+    x0 = jnp.asarray([free[k] for k in names], jnp.float64)
+    for loss in (supervised_loss, unsupervised_loss):
+        f = lambda x: loss(from_unconstrained(dict(zip(names, x)), base), seq, bits)
+        g = np.asarray(jax.grad(f)(x0))
+        h = 1e-6
+        fd = np.array([(f(x0.at[i].add(h)) - f(x0.at[i].add(-h))) / (2 * h) for i in range(len(names))])
+        np.testing.assert_allclose(g, fd, rtol=1e-5, atol=1e-8)
+        assert np.abs(g).max() > 1e-4
+    print("ok")
+""")
+
+
+def test_objective_gradients_match_finite_differences():
+    env = dict(os.environ, JAX_ENABLE_X64="1")
+    out = subprocess.run([sys.executable, "-c", FD_SCRIPT], env=env, capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr[-3000:]
+
+
+def sample_from_model(p: dict, num_cells: int, days: float, rng):
+    """Observation rows drawn from the filter's own model: the chain, the uncertainty jump, and
+    B/C outcomes from Tables 6-7 (capped cells give C rows; open cells B rows 60% of the time)."""
+    T = transition_matrix(p)
+    u = p["uncertainty"]
+    times = np.arange(0.3, days, 0.5)
+    rows = []
+    for c in range(num_cells):
+        s = rng.integers(N_STATES)
+        last = times[0]
+        for t in times:
+            for _ in range(int(np.floor(t - times[0])) - int(np.floor(last - times[0]))):
+                s = rng.choice(N_STATES, p=T[s])
+            last = t
+            if rng.random() < u:
+                s = rng.integers(N_STATES)
+            capped = s >= 16
+            sensor = 1 if capped or rng.random() < 0.4 else 0
+            pos = likelihood(p, sensor, np.float32(0.9), 1.0)[s]
+            score = 0.9 if rng.random() < pos else 0.1
+            rows.append((t, c, sensor, score))
+    rows.sort(key=lambda r: r[0])
+    t, cell, sensor, score = map(np.array, zip(*rows))
+    return Observations.from_arrays(t, cell, sensor, score)
+
+
+def test_unsupervised_fit_recovers_transition_parameters():
+    truth = ModelParams(egg_cannibalism=0.35, worker_drone_ratio=8.0, egg_emergence=0.15)
+    obs = sample_from_model(truth.to_dict(), 250, 40.0, np.random.default_rng(0))
+    names = ("egg_cannibalism", "worker_drone_ratio", "egg_emergence")
+    cfg = FitConfig(objective="unsupervised", trainable=names, steps=250, patience=60, learning_rate=0.1)
+    res = fit([(obs, 250, np.full(len(obs), -1, np.int8))], cfg, progress=False)
+    for name in names:
+        got, want, start = (float(getattr(x, name)) for x in (res.params, truth, ModelParams()))
+        assert abs(got - want) < abs(start - want), (name, got)  # every estimate moves toward the truth
+        if name != "worker_drone_ratio":  # the sex ratio is weakly identified by durations alone
+            assert abs(got - want) < 0.25 * want, (name, got)
+    assert res.after["loglik_per_obs"] > res.before["loglik_per_obs"]

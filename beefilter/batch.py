@@ -1,0 +1,84 @@
+"""Many replays at once: a batch of seasons sharded over devices, and parameter sweeps.
+
+``replay_seasons`` pads the plans of several seasons to one shape, stacks them on a leading
+*season* axis and runs the replay scan under ``vmap``; with more than one device the season
+axis is sharded over a 1-D ``jax.sharding.Mesh`` (``NamedSharding``), so each device replays
+its share of seasons and nothing crosses devices.  ``replay_sweep`` replays one season under
+a batch of parameter sets at once (``vmap`` over a ``ModelParams`` whose leaves are ``(B,)``
+arrays), the sweep a researcher runs while tuning.
+
+Both return exactly what ``replay.run_plan`` returns per season / parameter set (the
+tests compare them).
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from . import states as S
+from .params import Gates, ModelParams
+from .replay import ReplayResult, _scan_chunks, pad_plan, scatter_slots
+from .schedule import Chunks, Plan
+
+
+def _results(plan: Plan, cls, integ, log_z, final) -> ReplayResult:
+    posterior, daily = scatter_slots(plan, cls.reshape(-1, S.NUM_CLASSES), 0.25)
+    integrated, _ = scatter_slots(plan, integ.reshape(-1), False)
+    log_norm, _ = scatter_slots(plan, log_z.reshape(-1), 0.0)
+    _, seen = scatter_slots(plan, np.ones(integ.size, bool), False)
+    return ReplayResult(posterior, integrated, log_norm, np.zeros(0), daily, seen,
+                        final[:plan.num_cells], plan.final_clock)
+
+
+def _rows(plans: list[Plan]) -> int:
+    return -(-(max(p.num_cells for p in plans) + 1) // 64) * 64
+
+
+def replay_seasons(plans: list[Plan], params: ModelParams = ModelParams(), gates: Gates = Gates(),
+                   devices=None) -> list[ReplayResult]:
+    """Replay planned seasons together, the season axis sharded over ``devices`` (default: all).
+
+    The plans must share a chunk size (plan them with the same ``chunk_size``).
+    """
+    if len({p.chunks.cell.shape[1] for p in plans}) != 1:
+        raise ValueError("plans must share one chunk_size")
+    devices = list(jax.devices() if devices is None else devices)
+    num = -(-len(plans) // len(devices)) * len(devices)  # a multiple of the device count
+    chunks_n = max(p.chunks.cell.shape[0] for p in plans)
+    rows = _rows(plans)
+    padded = [pad_plan(p, chunks_n) for p in plans]
+    # Seasons that only fill the last device's share: every slot is padding (the dummy row).
+    empty = Chunks(rows - 1, 0, False, False, 0, 0.0, 1.0)
+    filler = Chunks(*(np.full_like(a, f) for a, f in zip(padded[0].chunks, empty)))
+    stacked = [p.chunks for p in padded] + [filler] * (num - len(padded))
+    chunks = Chunks(*(np.stack(field) for field in zip(*stacked)))
+    beliefs = np.full((num, rows, S.NUM_STATES), 1.0 / S.NUM_STATES, np.float32)
+    mesh = Mesh(np.asarray(devices), ("seasons",))
+    shard = NamedSharding(mesh, PartitionSpec("seasons"))
+    chunks = jax.device_put(Chunks(*(jnp.asarray(a) for a in chunks)), shard)
+    beliefs = jax.device_put(jnp.asarray(beliefs), shard)
+    run = jax.jit(jax.vmap(lambda b, c: _scan_chunks(params, gates, b, c)))
+    final, (cls, integ, log_z, _) = run(beliefs, chunks)
+    final, cls, integ, log_z = (np.asarray(a) for a in (final, cls, integ, log_z))
+    return [_results(padded[i], cls[i], integ[i], log_z[i], final[i]) for i in range(len(plans))]
+
+
+def stack_params(param_sets: list[ModelParams]) -> ModelParams:
+    """One ``ModelParams`` whose leaves are ``(B,)`` arrays, for ``replay_sweep``."""
+    fields = [f.name for f in dataclasses.fields(ModelParams)]
+    return ModelParams(**{k: jnp.asarray([float(getattr(p, k)) for p in param_sets], jnp.float32) for k in fields})
+
+
+def replay_sweep(plan: Plan, param_sets: list[ModelParams], gates: Gates = Gates()) -> list[ReplayResult]:
+    """Replay one planned season under every parameter set at once (``vmap`` over parameters)."""
+    rows = _rows([plan])
+    chunks = Chunks(*(jnp.asarray(a) for a in plan.chunks))
+    beliefs = jnp.full((rows, S.NUM_STATES), 1.0 / S.NUM_STATES, jnp.float32)
+    run = jax.jit(jax.vmap(lambda p: _scan_chunks(p, gates, beliefs, chunks)))
+    final, (cls, integ, log_z, _) = run(stack_params(param_sets))
+    final, cls, integ, log_z = (np.asarray(a) for a in (final, cls, integ, log_z))
+    return [_results(plan, cls[i], integ[i], log_z[i], final[i]) for i in range(len(param_sets))]

@@ -1,0 +1,58 @@
+"""Batched replays: seasons sharded over 4 (host) devices and parameter sweeps equal the
+single replay of each, within float32 rounding."""
+import os
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+
+from beefilter import ModelParams, Observations
+from beefilter.batch import replay_sweep
+from beefilter.replay import run_plan
+from beefilter.schedule import default_days, plan_replay
+
+SCRIPT = textwrap.dedent("""
+    import jax, numpy as np
+    assert len(jax.devices()) == 4, jax.devices()
+    from beefilter import Observations
+    from beefilter.batch import replay_seasons
+    from beefilter.replay import run_plan
+    from beefilter.schedule import default_days, plan_replay
+    rng = np.random.default_rng(0)
+    plans = []
+    for s in range(5):  # 5 seasons on 4 devices: the last device's share is padded
+        n, m = 40 + 15 * s, 800 + 100 * s
+        t = np.sort(rng.uniform(0, 12, m))
+        obs = Observations.from_arrays(t, rng.integers(0, n, m), rng.integers(0, 3, m), rng.random(m), rng.random(m))
+        plans.append(plan_replay(obs, n, default_days(t), chunk_size=32))
+    results = replay_seasons(plans)
+    for plan, got in zip(plans, results):
+        want = run_plan(plan)
+        for f in ("posterior_class_prob", "daily_class_prob", "final_state"):
+            np.testing.assert_allclose(getattr(got, f), getattr(want, f), atol=1e-5)
+        np.testing.assert_array_equal(got.integrated, want.integrated)
+    print("ok")
+""")
+
+
+def test_seasons_sharded_over_four_devices_equal_single_runs():
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4")
+    out = subprocess.run([sys.executable, "-c", SCRIPT], env=env, capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert out.stdout.strip().endswith("ok")
+
+
+def test_parameter_sweep_equals_single_runs():
+    rng = np.random.default_rng(1)
+    n, m = 30, 600
+    t = np.sort(rng.uniform(0, 10, m))
+    obs = Observations.from_arrays(t, rng.integers(0, n, m), rng.integers(0, 3, m), rng.random(m), rng.random(m))
+    plan = plan_replay(obs, n, default_days(t))
+    sets = [ModelParams(), ModelParams(egg_cannibalism=0.4, uncertainty=0.1), ModelParams(worker_drone_ratio=3.0)]
+    for p, got in zip(sets, replay_sweep(plan, sets)):
+        want = run_plan(plan, p)
+        np.testing.assert_allclose(got.posterior_class_prob, want.posterior_class_prob, atol=1e-5)
+        np.testing.assert_allclose(got.final_state, want.final_state, atol=1e-5)
+    assert not np.allclose(replay_sweep(plan, sets)[0].posterior_class_prob,
+                           replay_sweep(plan, sets)[1].posterior_class_prob)

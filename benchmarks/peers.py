@@ -1,0 +1,183 @@
+"""The engine against its peers on one fixed-step workload, side by side in one run.
+
+Workload: B cells x T days, every cell observed every day, the paper's transition matrix,
+random likelihood rows.  Each peer runs in this process and produces the full filtered
+beliefs; each is checked against a float64 reference on 50 cells before timing.  Peers:
+dynamax's ``hmm_filter`` under ``jit(vmap)`` (its public API), hmmlearn's C++ forward pass
+(``_hmmc.forward_scaling``, per cell), a batched numpy loop and a per-cell numpy loop (the
+slow per-cell peers are timed on a subset: their rate does not depend on B).  Ceilings of
+this machine, measured in the same run: a large float32 matmul (flops) and a large copy
+(memory bandwidth), turned into cell-steps per second of a dense (B,43)@(43,43) step.
+Gradients: the log-likelihood's gradient with respect to the transition parameters, the
+engine (path form) vs dynamax (w.r.t. its transition matrix).
+
+    python benchmarks/peers.py [--cells 100000 --steps 20]
+
+Needs the benchmark extras: pip install dynamax hmmlearn.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from common import best_of, machine  # noqa: E402
+
+from beefilter import ModelParams  # noqa: E402
+from beefilter.fixed_step import filter_fixed_step  # noqa: E402
+from beefilter.transition import build_chain, transition_matrix  # noqa: E402
+
+K = 43
+
+
+def reference(init, T, lik):
+    """float64, one cell at a time."""
+    out = np.zeros(lik.shape, np.float64)
+    for i in range(lik.shape[1]):
+        b = init[i] * lik[0, i]
+        out[0, i] = b / b.sum()
+        for t in range(1, lik.shape[0]):
+            b = (out[t - 1, i] @ T) * lik[t, i]
+            out[t, i] = b / b.sum()
+    return out
+
+
+def per_cell_numpy(init, T, lik):
+    out = np.empty(lik.shape, np.float32)
+    for i in range(lik.shape[1]):
+        b = init[i] * lik[0, i]
+        b /= b.sum()
+        out[0, i] = b
+        for t in range(1, lik.shape[0]):
+            b = (b @ T) * lik[t, i]
+            b /= b.sum()
+            out[t, i] = b
+    return out
+
+
+def batched_numpy(init, T, lik):
+    out = np.empty(lik.shape, np.float32)
+    b = init * lik[0]
+    b /= b.sum(1, keepdims=True)
+    out[0] = b
+    for t in range(1, lik.shape[0]):
+        b = (b @ T) * lik[t]
+        b /= b.sum(1, keepdims=True)
+        out[t] = b
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--cells", type=int, default=100_000)
+    ap.add_argument("--steps", type=int, default=20)
+    ap.add_argument("--slow-cells", type=int, default=2000, help="subset for the per-cell peers")
+    args = ap.parse_args()
+    from dynamax.hidden_markov_model.inference import hmm_filter
+    from hmmlearn import _hmmc
+
+    B, T_ = args.cells, args.steps
+    rng = np.random.default_rng(0)
+    params = ModelParams()
+    chain = build_chain(params)
+    T = np.asarray(transition_matrix(chain), np.float32)
+    lik = rng.uniform(0.05, 1.0, (T_, B, K)).astype(np.float32)
+    init = np.full((B, K), 1.0 / K, np.float32)
+    rates, check = {}, {}
+    ref = reference(init[:50].astype(np.float64), T.astype(np.float64), lik[:, :50].astype(np.float64))
+
+    # the engine
+    lik_j, init_j = jnp.asarray(lik), jnp.asarray(init)
+    run = lambda: jax.block_until_ready(filter_fixed_step(init_j, chain, lik_j))  # noqa: E731
+    out = np.asarray(run()[0])
+    check["engine"] = float(np.abs(out[:, :50] - ref).max())
+    rates["engine"] = B * T_ / best_of(run, 3)
+    del out
+
+    # dynamax, vmapped over cells (its layout: (B, T, K) log-likelihoods)
+    log_lik = jnp.asarray(np.log(lik).transpose(1, 0, 2))
+    dyn = jax.jit(jax.vmap(lambda ll: hmm_filter(jnp.ones(K) / K, jnp.asarray(T), ll).filtered_probs))
+    d = np.asarray(jax.block_until_ready(dyn(log_lik)))
+    check["dynamax"] = float(np.abs(d[:50].transpose(1, 0, 2) - ref).max())
+    rates["dynamax"] = B * T_ / best_of(lambda: jax.block_until_ready(dyn(log_lik)), 2)
+    del d
+
+    # hmmlearn, per cell (C++ forward pass with scaling)
+    sub = args.slow_cells
+    lik64 = lik[:, :sub].astype(np.float64)
+    start, T64 = np.full(K, 1.0 / K), T.astype(np.float64)
+
+    def hmml():
+        return [_hmmc.forward_scaling(start, T64, lik64[:, i].copy())[1] for i in range(sub)]
+
+    h = hmml()
+    check["hmmlearn"] = float(np.abs(np.stack(h[:50], 1) - ref).max())
+    rates["hmmlearn"] = sub * T_ / best_of(hmml, 2)
+    rates["per_cell_numpy"] = sub * T_ / best_of(lambda: per_cell_numpy(init[:sub], T, lik[:, :sub]), 1)
+    check["per_cell_numpy"] = float(np.abs(per_cell_numpy(init[:50], T, lik[:, :50]) - ref).max())
+    rates["batched_numpy"] = B * T_ / best_of(lambda: batched_numpy(init, T, lik), 2)
+    check["batched_numpy"] = float(np.abs(batched_numpy(init[:50], T, lik[:, :50]) - ref).max())
+
+    # gradients of the log-likelihood w.r.t. the transition parameters
+    from beefilter.constrain import from_unconstrained, to_unconstrained
+
+    free = to_unconstrained(params, ("egg_cannibalism", "larva_cannibalism", "capped_cannibalism",
+                                      "egg_emergence", "worker_drone_ratio"))
+
+    def eng_ll(fr):
+        return jnp.sum(filter_fixed_step(init_j, build_chain(from_unconstrained(fr, params)), lik_j, keep="last")[1])
+
+    eg = jax.jit(jax.grad(eng_ll))
+    jax.block_until_ready(eg(free))
+    rates["engine_grad"] = B * T_ / best_of(lambda: jax.block_until_ready(eg(free)), 2)
+    dyn_ll = jax.jit(jax.grad(lambda A: jnp.sum(jax.vmap(lambda ll: hmm_filter(jnp.ones(K) / K, A, ll).marginal_loglik)(log_lik))))
+    A = jnp.asarray(T)
+    jax.block_until_ready(dyn_ll(A))
+    rates["dynamax_grad"] = B * T_ / best_of(lambda: jax.block_until_ready(dyn_ll(A)), 2)
+
+    # ceilings of this machine
+    n = 4096
+    a = jnp.ones((n, n), jnp.float32)
+    mm = jax.jit(lambda x: x @ x)
+    jax.block_until_ready(mm(a))
+    flops = 2 * n ** 3 / best_of(lambda: jax.block_until_ready(mm(a)), 3)
+    big = np.ones(256 * 1024 * 1024 // 4, np.float32)
+    dst = np.empty_like(big)
+    bandwidth = 2 * big.nbytes / best_of(lambda: np.copyto(dst, big), 3)
+    dense_ceiling = flops / (2 * K * K)
+    memory_ceiling = bandwidth / (3 * K * 4)  # read belief and likelihood, write belief
+    figures = {
+        "cells": B, "steps": T_, "cell_steps_per_s": rates, "max_abs_error_vs_float64": check,
+        "ratio_vs_dynamax": rates["engine"] / rates["dynamax"],
+        "ratio_vs_hmmlearn": rates["engine"] / rates["hmmlearn"],
+        "ratio_vs_batched_numpy": rates["engine"] / rates["batched_numpy"],
+        "ratio_vs_per_cell": rates["engine"] / rates["per_cell_numpy"],
+        "grad_ratio_vs_dynamax": rates["engine_grad"] / rates["dynamax_grad"],
+        "sgemm_gflops": flops / 1e9, "copy_gb_per_s": bandwidth / 1e9,
+        "dense_ceiling_cell_steps_per_s": dense_ceiling, "memory_ceiling_cell_steps_per_s": memory_ceiling,
+        "fraction_of_dense_ceiling": rates["engine"] / dense_ceiling,
+        "fraction_of_memory_ceiling": rates["engine"] / memory_ceiling,
+    }
+    print(f"machine: {machine()}")
+    print(f"workload: {B} cells x {T_} days, full filtered beliefs")
+    print(f"{'peer':<16} {'cell-steps/s':>13} {'engine x':>9} {'max err':>9}")
+    for k in ("engine", "dynamax", "hmmlearn", "batched_numpy", "per_cell_numpy"):
+        print(f"{k:<16} {rates[k]:>13.3g} {rates['engine'] / rates[k]:>9.1f} {check[k]:>9.1e}")
+    print(f"{'engine grad':<16} {rates['engine_grad']:>13.3g} {rates['engine_grad'] / rates['dynamax_grad']:>9.1f}  (vs dynamax grad)")
+    print(f"{'dynamax grad':<16} {rates['dynamax_grad']:>13.3g}")
+    print(f"ceilings: sgemm {flops / 1e9:.0f} GFLOP/s -> dense step {dense_ceiling:.3g} cell-steps/s; "
+          f"copy {bandwidth / 1e9:.0f} GB/s -> {memory_ceiling:.3g} cell-steps/s")
+    print(f"engine: {figures['fraction_of_dense_ceiling']:.0%} of the dense ceiling, "
+          f"{figures['fraction_of_memory_ceiling']:.0%} of the memory ceiling")
+    print(json.dumps({"benchmark": "peers", "machine": machine(), **figures}))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,30 @@
+"""The fixed-step filter equals a float64 per-cell loop; its log-likelihood is the sum of logs."""
+import jax.numpy as jnp
+import numpy as np
+
+from beefilter import ModelParams
+from beefilter.fixed_step import filter_fixed_step
+from beefilter.transition import build_chain
+from reference import transition_matrix
+
+
+def test_fixed_step_matches_per_cell_reference():
+    rng = np.random.default_rng(0)
+    t_steps, cells = 12, 7
+    lik = rng.uniform(0.01, 1.0, (t_steps, cells, 43))
+    init = rng.dirichlet(np.ones(43), cells)
+    p = ModelParams(egg_emergence=0.2)
+    T = transition_matrix(p.to_dict())
+    filt, ll = filter_fixed_step(jnp.asarray(init, jnp.float32), build_chain(p), jnp.asarray(lik, jnp.float32))
+    last, ll_last = filter_fixed_step(jnp.asarray(init, jnp.float32), build_chain(p), jnp.asarray(lik, jnp.float32),
+                                      keep="last")
+    for i in range(cells):
+        b, total = init[i], 0.0
+        for t in range(t_steps):
+            b = (b if t == 0 else b @ T) * lik[t, i]
+            total += np.log(b.sum())
+            b = b / b.sum()
+            np.testing.assert_allclose(np.asarray(filt)[t, i], b, atol=1e-5)
+        np.testing.assert_allclose(float(ll[i]), total, rtol=1e-5)
+    np.testing.assert_allclose(np.asarray(last), np.asarray(filt)[-1], atol=1e-6)
+    np.testing.assert_allclose(np.asarray(ll_last), np.asarray(ll), rtol=1e-6)

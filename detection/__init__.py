@@ -1,0 +1,1 @@
+"""Front end: open-cell detection in comb images (and, later, registration into the map)."""

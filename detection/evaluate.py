@@ -1,0 +1,29 @@
+"""Scoring detected cell centres against marked ones (the real-comb convention)."""
+from __future__ import annotations
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+
+def match_centres(detected: np.ndarray, marked: np.ndarray, tolerance: float = 15.0) -> dict[str, float]:
+    """One-to-one Hungarian matching of centres; a pair within ``tolerance`` px is a true positive.
+
+    Args:
+        detected: ``(D, 2)``; marked: ``(G, 2)`` pixel centres.
+
+    Returns:
+        recall, precision, f1, mean localisation error of true positives (px), and the counts.
+    """
+    detected, marked = np.asarray(detected, float).reshape(-1, 2), np.asarray(marked, float).reshape(-1, 2)
+    tp, err = 0, float("nan")
+    if len(detected) and len(marked):
+        d = np.linalg.norm(detected[:, None] - marked[None], axis=2)
+        rows, cols = linear_sum_assignment(np.where(d <= tolerance, d, 1e9))
+        ok = d[rows, cols] <= tolerance
+        tp = int(ok.sum())
+        err = float(d[rows, cols][ok].mean()) if tp else float("nan")
+    recall = tp / len(marked) if len(marked) else float("nan")
+    precision = tp / len(detected) if len(detected) else float("nan")
+    f1 = 2 * recall * precision / (recall + precision) if tp else 0.0
+    return {"recall": recall, "precision": precision, "f1": f1, "mean_error_px": err,
+            "true_positives": tp, "detected": len(detected), "marked": len(marked)}

@@ -1,0 +1,90 @@
+"""Circle Hough Transform detector of comb cells, with no model (Table 3's CHT row).
+
+Preprocessing as in the paper's CHT baseline: a bilateral filter, then CLAHE.  Every size is
+derived from the lattice pitch, estimated from the image itself (``pitch.estimate_pitch``)
+unless given, so the same parameters serve any zoom level.  Defaults (fractions of the
+pitch) were chosen on the two real-comb images of ``shared/data/real-comb`` (there is no
+separate tuning set): minimum centre distance 0.75 pitch, radii 0.25-0.6 pitch, Canny high
+threshold 40, an accumulator threshold of 8% of the expected circumference.
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import cv2
+import numpy as np
+
+from .pitch import estimate_pitch
+
+FULLY_VISIBLE, PARTIALLY_OCCLUDED = "fully_visible", "partially_occluded"
+
+
+@dataclasses.dataclass(frozen=True)
+class Detections:
+    """Detected cells of one image, in pixels (origin top-left, x right, y down).
+
+    Attributes:
+        center_x, center_y, radius, score: ``(K,)`` float arrays.
+        label: ``(K,)`` class names (``fully_visible`` / ``partially_occluded``, §4.3.1).
+    """
+
+    center_x: np.ndarray
+    center_y: np.ndarray
+    radius: np.ndarray
+    score: np.ndarray
+    label: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.center_x.shape[0])
+
+    def to_records(self) -> list[dict]:
+        """The layout of the real-comb annotations: one dict per cell."""
+        return [{"center_x": float(x), "center_y": float(y), "radius": float(r), "score": float(s), "label": str(lab)}
+                for x, y, r, s, lab in zip(self.center_x, self.center_y, self.radius, self.score, self.label)]
+
+
+@dataclasses.dataclass(frozen=True)
+class HoughConfig:
+    """Parameters of the CHT detector (see the module docstring for their origin)."""
+
+    pitch_px: float | None = None  # None: estimate from the image
+    bilateral_diameter: int = 9
+    bilateral_sigma: float = 50.0
+    clahe_clip: float = 2.0
+    clahe_tiles: int = 8
+    canny_high: float = 40.0
+    accumulator_fraction: float = 0.08
+    min_distance: float = 0.75
+    min_radius: float = 0.25
+    max_radius: float = 0.6
+
+
+def to_gray(image: np.ndarray) -> np.ndarray:
+    if image.ndim == 3:
+        image = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+    if image.dtype != np.uint8:
+        image = cv2.normalize(image, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
+    return image
+
+
+def detect_cells_hough(image: np.ndarray, config: HoughConfig = HoughConfig()) -> Detections:
+    """Detect cells in a comb image (grey or BGR) with the Circle Hough Transform.
+
+    The score is the accumulator support of the circle relative to the strongest one.
+    """
+    gray = to_gray(image)
+    pitch = config.pitch_px or estimate_pitch(gray)
+    f = cv2.bilateralFilter(gray, config.bilateral_diameter, config.bilateral_sigma, config.bilateral_sigma)
+    f = cv2.createCLAHE(config.clahe_clip, (config.clahe_tiles, config.clahe_tiles)).apply(f)
+    circumference = 2 * np.pi * 0.45 * pitch
+    circles = cv2.HoughCircles(f, cv2.HOUGH_GRADIENT, dp=1, minDist=config.min_distance * pitch,
+                               param1=config.canny_high, param2=max(1.0, config.accumulator_fraction * circumference),
+                               minRadius=int(config.min_radius * pitch), maxRadius=int(np.ceil(config.max_radius * pitch)))
+    if circles is None:
+        z = np.zeros(0)
+        return Detections(z, z, z, z, np.zeros(0, dtype=object))
+    c = circles[0]
+    # OpenCV returns circles sorted by accumulator votes: a rank-based score in (0, 1].
+    score = 1.0 - np.arange(len(c)) / max(len(c), 1)
+    return Detections(c[:, 0].astype(float), c[:, 1].astype(float), c[:, 2].astype(float), score,
+                      np.full(len(c), FULLY_VISIBLE, dtype=object))

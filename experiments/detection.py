@@ -3,7 +3,7 @@ LICENSE; read in place, never copied).  Centres matched one-to-one (Hungarian) w
 
     python -m experiments.detection
 
-Writes experiments/results/detection.md and detection.png (detections over the first image).
+Writes experiments/results/detection.md (no image is written: the images stay in shared/).
 """
 from __future__ import annotations
 
@@ -22,7 +22,7 @@ RESULTS = Path(__file__).resolve().parent / "results"
 
 
 def main() -> None:
-    rows, first = [], None
+    rows = []
     for image_path in sorted(REAL.glob("*.png")):
         image = cv2.imread(str(image_path), cv2.IMREAD_GRAYSCALE)
         marked = np.array([[c["center_x"], c["center_y"]] for c in json.loads(image_path.with_suffix(".json").read_text())])
@@ -30,8 +30,6 @@ def main() -> None:
         centres = np.stack([det.center_x, det.center_y], 1)
         m = match_centres(centres, marked, tolerance=15)
         rows.append((image_path.name, estimate_pitch(image), m))
-        if first is None:
-            first = (image, centres, marked)
     lines = ["# CHT detector on the real-comb images", "", "Command: `python -m experiments.detection`; match within 15 px.", "",
              "| image | pitch estimate (px) | marked | detected | recall | precision | F1 | mean error (px) |",
              "|---|---|---|---|---|---|---|---|"]
@@ -41,13 +39,6 @@ def main() -> None:
     lines += ["", "Reference: a published untuned CHT recipe reaches about 0.80 recall / 0.85 precision on these images.", ""]
     RESULTS.mkdir(exist_ok=True)
     (RESULTS / "detection.md").write_text("\n".join(lines))
-    image, centres, marked = first
-    vis = cv2.cvtColor(image, cv2.COLOR_GRAY2BGR)
-    for x, y in marked:
-        cv2.circle(vis, (int(x), int(y)), 4, (0, 200, 0), -1)
-    for x, y in centres:
-        cv2.circle(vis, (int(x), int(y)), 22, (0, 0, 255), 2)
-    cv2.imwrite(str(RESULTS / "detection.png"), cv2.resize(vis, None, fx=0.5, fy=0.5))
     print("\n".join(lines))
 
 

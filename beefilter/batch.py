@@ -13,6 +13,7 @@ tests compare them).
 from __future__ import annotations
 
 import dataclasses
+from functools import partial
 
 import jax
 import jax.numpy as jnp
@@ -32,6 +33,16 @@ def _results(plan: Plan, cls, integ, log_z, final) -> ReplayResult:
     _, seen = scatter_slots(plan, np.ones(integ.size, bool), False)
     return ReplayResult(posterior, integrated, log_norm, np.zeros(0), daily, seen,
                         final[:plan.num_cells], plan.final_clock)
+
+
+@partial(jax.jit, static_argnames=("gates",))
+def _seasons_jit(params: ModelParams, gates: Gates, beliefs, chunks):
+    return jax.vmap(lambda b, c: _scan_chunks(params, gates, b, c))(beliefs, chunks)
+
+
+@partial(jax.jit, static_argnames=("gates",))
+def _sweep_jit(param_batch: ModelParams, gates: Gates, beliefs, chunks):
+    return jax.vmap(lambda p: _scan_chunks(p, gates, beliefs, chunks))(param_batch)
 
 
 def _rows(plans: list[Plan]) -> int:
@@ -61,8 +72,7 @@ def replay_seasons(plans: list[Plan], params: ModelParams = ModelParams(), gates
     shard = NamedSharding(mesh, PartitionSpec("seasons"))
     chunks = jax.device_put(Chunks(*(jnp.asarray(a) for a in chunks)), shard)
     beliefs = jax.device_put(jnp.asarray(beliefs), shard)
-    run = jax.jit(jax.vmap(lambda b, c: _scan_chunks(params, gates, b, c)))
-    final, (cls, integ, log_z, _) = run(beliefs, chunks)
+    final, (cls, integ, log_z, _) = _seasons_jit(params, gates, beliefs, chunks)
     final, cls, integ, log_z = (np.asarray(a) for a in (final, cls, integ, log_z))
     return [_results(padded[i], cls[i], integ[i], log_z[i], final[i]) for i in range(len(plans))]
 
@@ -78,7 +88,6 @@ def replay_sweep(plan: Plan, param_sets: list[ModelParams], gates: Gates = Gates
     rows = _rows([plan])
     chunks = Chunks(*(jnp.asarray(a) for a in plan.chunks))
     beliefs = jnp.full((rows, S.NUM_STATES), 1.0 / S.NUM_STATES, jnp.float32)
-    run = jax.jit(jax.vmap(lambda p: _scan_chunks(p, gates, beliefs, chunks)))
-    final, (cls, integ, log_z, _) = run(stack_params(param_sets))
+    final, (cls, integ, log_z, _) = _sweep_jit(stack_params(param_sets), gates, beliefs, chunks)
     final, cls, integ, log_z = (np.asarray(a) for a in (final, cls, integ, log_z))
     return [_results(plan, cls[i], integ[i], log_z[i], final[i]) for i in range(len(param_sets))]

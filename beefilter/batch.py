@@ -22,17 +22,8 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from . import states as S
 from .params import Gates, ModelParams
-from .replay import ReplayResult, _scan_chunks, pad_plan, scatter_slots
+from .replay import ReplayResult, _scan_chunks, pad_plan, result_from_slots
 from .schedule import Chunks, Plan
-
-
-def _results(plan: Plan, cls, integ, log_z, final) -> ReplayResult:
-    posterior, daily = scatter_slots(plan, cls.reshape(-1, S.NUM_CLASSES), 0.25)
-    integrated, _ = scatter_slots(plan, integ.reshape(-1), False)
-    log_norm, _ = scatter_slots(plan, log_z.reshape(-1), 0.0)
-    _, seen = scatter_slots(plan, np.ones(integ.size, bool), False)
-    return ReplayResult(posterior, integrated, log_norm, np.zeros(0), daily, seen,
-                        final[:plan.num_cells], plan.final_clock)
 
 
 @partial(jax.jit, static_argnames=("gates",))
@@ -74,7 +65,7 @@ def replay_seasons(plans: list[Plan], params: ModelParams = ModelParams(), gates
     beliefs = jax.device_put(jnp.asarray(beliefs), shard)
     final, (cls, integ, log_z, _) = _seasons_jit(params, gates, beliefs, chunks)
     final, cls, integ, log_z = (np.asarray(a) for a in (final, cls, integ, log_z))
-    return [_results(padded[i], cls[i], integ[i], log_z[i], final[i]) for i in range(len(plans))]
+    return [result_from_slots(padded[i], cls[i], integ[i], log_z[i], final[i]) for i in range(len(plans))]
 
 
 def stack_params(param_sets: list[ModelParams]) -> ModelParams:
@@ -90,4 +81,4 @@ def replay_sweep(plan: Plan, param_sets: list[ModelParams], gates: Gates = Gates
     beliefs = jnp.full((rows, S.NUM_STATES), 1.0 / S.NUM_STATES, jnp.float32)
     final, (cls, integ, log_z, _) = _sweep_jit(stack_params(param_sets), gates, beliefs, chunks)
     final, cls, integ, log_z = (np.asarray(a) for a in (final, cls, integ, log_z))
-    return [_results(plan, cls[i], integ[i], log_z[i], final[i]) for i in range(len(param_sets))]
+    return [result_from_slots(plan, cls[i], integ[i], log_z[i], final[i]) for i in range(len(param_sets))]

@@ -14,7 +14,6 @@ disturbing the filter, §5.6.3); the expected total per class and its standard d
 from __future__ import annotations
 
 import dataclasses
-from functools import partial
 
 import jax
 import jax.numpy as jnp
@@ -115,7 +114,7 @@ def run_plan(plan: Plan, params: ModelParams = ModelParams(), gates: Gates = Gat
         segments: split the scan into this many equal pieces (one compiled shape), calling
             ``progress(done_fraction)`` between them; an interrupt lands between pieces.
     """
-    n, m, d = plan.num_cells, plan.num_obs, plan.num_days
+    n = plan.num_cells
     rows = rows or -(-(n + 1) // 64) * 64  # dummy row at index n
     beliefs = np.full((rows, S.NUM_STATES), 1.0 / S.NUM_STATES, dtype=np.float32)
     if init_state is not None:
@@ -134,12 +133,18 @@ def run_plan(plan: Plan, params: ModelParams = ModelParams(), gates: Gates = Gat
             jax.block_until_ready(state)
             progress((s + 1) / segments)
     cls, integ, log_z = (np.concatenate([np.asarray(o[i]) for o in outs]) for i in range(3))
+    return result_from_slots(plan, cls, integ, log_z, np.asarray(state))
+
+
+def result_from_slots(plan: Plan, cls: np.ndarray, integ: np.ndarray, log_z: np.ndarray,
+                      final: np.ndarray) -> ReplayResult:
+    """A ``ReplayResult`` from the scan's per-slot outputs and final belief array."""
     posterior, daily = scatter_slots(plan, cls.reshape(-1, S.NUM_CLASSES), 0.25)
     integrated, _ = scatter_slots(plan, integ.reshape(-1), False)
     log_norm, _ = scatter_slots(plan, log_z.reshape(-1), 0.0)
     _, seen = scatter_slots(plan, np.ones(integ.size, bool), False)
     return ReplayResult(posterior, integrated, log_norm, np.zeros(0), daily, seen,
-                        np.asarray(state)[:n], plan.final_clock)
+                        final[:plan.num_cells], plan.final_clock)
 
 
 def scatter_slots(plan: Plan, values: np.ndarray, fill) -> tuple[np.ndarray, np.ndarray]:

@@ -170,20 +170,15 @@ def plan_replay(obs: Observations, num_cells: int, days: np.ndarray | None = Non
             + (np.arange(num_ev) - wave_edges[rank[by_wave]]))
     total = num_chunks * chunk_size
 
-    def lay(values, fill, dtype):
-        a = np.full(total, fill, dtype=dtype)
-        a[slot] = values[by_wave]
-        return a.reshape(num_chunks, chunk_size)
-
     ob_rows = obs_row[by_wave]
     sensor = np.where(is_obs[by_wave], obs.sensor[ob_rows], 0)
     score = np.where(is_obs[by_wave], obs.score[ob_rows], 0.0)
     conf = np.where(is_obs[by_wave], obs.position_confidence[ob_rows], 1.0)
     chunks = Chunks(
-        cell=lay(ev_cell, n, np.int32),
-        days=lay(k, 0, np.int32),
-        first=lay(rank == 0, False, bool),
-        is_obs=lay(is_obs, False, bool),
+        cell=_lay_sorted(ev_cell[by_wave], slot, total, chunk_size, n, np.int32),
+        days=_lay_sorted(k[by_wave], slot, total, chunk_size, 0, np.int32),
+        first=_lay_sorted(rank[by_wave] == 0, slot, total, chunk_size, False, bool),
+        is_obs=_lay_sorted(is_obs[by_wave], slot, total, chunk_size, False, bool),
         sensor=_lay_sorted(sensor, slot, total, chunk_size, 0, np.int32),
         score=_lay_sorted(score, slot, total, chunk_size, 0.0, np.float32),
         confidence=_lay_sorted(conf, slot, total, chunk_size, 1.0, np.float32),
@@ -198,6 +193,7 @@ def plan_replay(obs: Observations, num_cells: int, days: np.ndarray | None = Non
 
 
 def _lay_sorted(values, slot, total, chunk_size, fill, dtype):
+    """``values`` (already in slot order) placed at ``slot`` of a padded ``(-1, chunk_size)`` array."""
     a = np.full(total, fill, dtype=dtype)
     a[slot] = values
     return a.reshape(-1, chunk_size)

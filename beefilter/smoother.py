@@ -34,7 +34,7 @@ import numpy as np
 from . import states as S
 from .observations import Observations
 from .params import Gates, ModelParams
-from .replay import ReplayResult, _scan_chunks_jit, scatter_slots
+from .replay import ReplayResult, _scan_chunks_jit, result_from_slots, scatter_slots
 from .schedule import Chunks, Plan, default_days, plan_replay
 from .sensors import likelihood_rows
 from .transition import Chain, build_chain, retrodict_one_day
@@ -106,15 +106,10 @@ def run_smoother(plan: Plan, params: ModelParams = ModelParams(), gates: Gates =
     messages = jnp.ones((rows, S.NUM_STATES), jnp.float32)
     _, smoothed = _backward_jit(params, gates, messages, reverse(chunks), post[::-1], integ[::-1], used[::-1])
     smoothed = np.asarray(smoothed)[::-1].reshape(-1, S.NUM_CLASSES)
-    cls, integ, log_z = (np.asarray(a) for a in (cls, integ, log_z))
-    posterior, daily = scatter_slots(plan, cls.reshape(-1, S.NUM_CLASSES), 0.25)
-    integrated, _ = scatter_slots(plan, integ.reshape(-1), False)
-    log_norm, _ = scatter_slots(plan, log_z.reshape(-1), 0.0)
-    _, seen = scatter_slots(plan, np.ones(integ.size, bool), False)
-    filtered = ReplayResult(posterior, integrated, log_norm, np.zeros(0), daily, seen,
-                            np.asarray(final)[:n], plan.final_clock)
+    filtered = result_from_slots(plan, *(np.asarray(a) for a in (cls, integ, log_z, final)))
     smoothed_obs, smoothed_daily = scatter_slots(plan, smoothed, 0.25)
-    return SmoothResult(filtered, smoothed_obs, smoothed_daily, float(log_norm.astype(np.float64).sum()))
+    return SmoothResult(filtered, smoothed_obs, smoothed_daily,
+                        float(filtered.log_normalizer.astype(np.float64).sum()))
 
 
 def smooth(obs: Observations, num_cells: int, params: ModelParams = ModelParams(),

@@ -14,7 +14,6 @@ Writes experiments/results/fitting.md.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import time
 from pathlib import Path
@@ -27,7 +26,7 @@ from beefilter.annotate import annotate
 from beefilter.comb import CombLayout
 from beefilter.fit import FitConfig, evaluate, fit
 from beefilter.sequences import build_sequences
-from beefilter.simulate import FATE_EMERGED, SeasonConfig, simulate_season
+from beefilter.simulate import SeasonConfig, simulate_season
 from beefilter.states import CLASS_NAMES
 
 RESULTS = Path(__file__).resolve().parent / "results"

@@ -5,7 +5,7 @@ import math
 import numpy as np
 from hypothesis import given, settings, strategies as st
 
-from beefilter import ModelParams, Observations, states as S
+from beefilter import ModelParams, Observations
 from beefilter.schedule import plan_replay
 from beefilter.viterbi import timeline, viterbi
 from reference import N_STATES, class_probs, likelihood, transition_matrix, HALF, HIGH

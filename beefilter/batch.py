@@ -23,7 +23,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from . import states as S
 from .params import Gates, ModelParams
 from .replay import ReplayResult, _scan_chunks, pad_plan, result_from_slots
-from .schedule import Chunks, Plan
+from .schedule import Chunks, Plan, belief_rows
 
 
 @partial(jax.jit, static_argnames=("gates",))
@@ -34,10 +34,6 @@ def _seasons_jit(params: ModelParams, gates: Gates, beliefs, chunks):
 @partial(jax.jit, static_argnames=("gates",))
 def _sweep_jit(param_batch: ModelParams, gates: Gates, beliefs, chunks):
     return jax.vmap(lambda p: _scan_chunks(p, gates, beliefs, chunks))(param_batch)
-
-
-def _rows(plans: list[Plan]) -> int:
-    return -(-(max(p.num_cells for p in plans) + 1) // 64) * 64
 
 
 def replay_seasons(plans: list[Plan], params: ModelParams = ModelParams(), gates: Gates = Gates(),
@@ -51,7 +47,7 @@ def replay_seasons(plans: list[Plan], params: ModelParams = ModelParams(), gates
     devices = list(jax.devices() if devices is None else devices)
     num = -(-len(plans) // len(devices)) * len(devices)  # a multiple of the device count
     chunks_n = max(p.chunks.cell.shape[0] for p in plans)
-    rows = _rows(plans)
+    rows = belief_rows(max(p.num_cells for p in plans))
     padded = [pad_plan(p, chunks_n) for p in plans]
     # Seasons that only fill the last device's share: every slot is padding (the dummy row).
     empty = Chunks(rows - 1, 0, False, False, 0, 0.0, 1.0)
@@ -76,7 +72,7 @@ def stack_params(param_sets: list[ModelParams]) -> ModelParams:
 
 def replay_sweep(plan: Plan, param_sets: list[ModelParams], gates: Gates = Gates()) -> list[ReplayResult]:
     """Replay one planned season under every parameter set at once (``vmap`` over parameters)."""
-    rows = _rows([plan])
+    rows = belief_rows(plan.num_cells)
     chunks = Chunks(*(jnp.asarray(a) for a in plan.chunks))
     beliefs = jnp.full((rows, S.NUM_STATES), 1.0 / S.NUM_STATES, jnp.float32)
     final, (cls, integ, log_z, _) = _sweep_jit(stack_params(param_sets), gates, beliefs, chunks)

@@ -61,19 +61,19 @@ def replay_files(seasons: list[Path], outputs: list[Path], params_path: Path | N
     as CSV tables too."""
     from .params import ModelParams, load_params
     from .replay import daily_counts, run_plan
-    from .schedule import default_days, plan_replay
+    from .schedule import belief_rows, default_chunk_size, default_days, plan_replay
     from .season import read_season, write_beliefs
 
     params = load_params(params_path) if params_path else ModelParams()
     loaded = [read_season(p) for p in seasons]  # validate everything before any work
     max_cells = max(s.num_cells for s in loaded)
-    chunk = int(min(4096, max(256, 1 << max(0, (max(max_cells, 1) // 4 - 1).bit_length()))))
+    chunk = default_chunk_size(max_cells)
     plans = [plan_replay(s.observations, s.num_cells, default_days(s.observations.t), chunk_size=chunk)
              for s in loaded]
     num_chunks = max(p.chunks.cell.shape[0] for p in plans)
     segments = 8
     num_chunks = -(-num_chunks // segments) * segments
-    rows = -(-(max_cells + 1) // 64) * 64
+    rows = belief_rows(max_cells)
     from .replay import pad_plan
 
     bar = tqdm(total=len(plans) * segments, desc="replay", unit="piece", disable=quiet)

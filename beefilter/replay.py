@@ -23,7 +23,7 @@ from . import states as S
 from .filter import predict_days, update
 from .observations import Observations
 from .params import Gates, ModelParams
-from .schedule import Chunks, Plan, default_days, plan_replay
+from .schedule import Chunks, Plan, belief_rows, default_days, plan_replay
 from .sensors import integrate_mask, likelihood_rows
 from .transition import build_chain
 
@@ -115,7 +115,7 @@ def run_plan(plan: Plan, params: ModelParams = ModelParams(), gates: Gates = Gat
             ``progress(done_fraction)`` between them; an interrupt lands between pieces.
     """
     n = plan.num_cells
-    rows = rows or -(-(n + 1) // 64) * 64  # dummy row at index n
+    rows = rows or belief_rows(n)
     beliefs = np.full((rows, S.NUM_STATES), 1.0 / S.NUM_STATES, dtype=np.float32)
     if init_state is not None:
         beliefs[:n] = init_state
@@ -181,14 +181,21 @@ def replay(obs: Observations, num_cells: int, params: ModelParams = ModelParams(
         final state ``(N, 43)``.
     """
     obs.validate(num_cells)
-    if isinstance(days, str):
-        days = default_days(obs.t)
-    days_arr = np.zeros(0) if days is None else np.asarray(days, dtype=np.float64)
-    if days_arr.size > 1 and (np.diff(days_arr) <= 0).any():
-        raise ValueError("days: snapshot times must be strictly increasing")
+    days_arr = snapshot_days(obs, days)
     plan = plan_replay(obs, num_cells, days_arr, gates, chunk_size)
     result = run_plan(plan, params, gates, **run_options)
     return dataclasses.replace(result, daily_t=days_arr)
+
+
+def snapshot_days(obs: Observations, days: np.ndarray | None | str) -> np.ndarray:
+    """The snapshot times a replay uses: ``"auto"`` for every day boundary of the season,
+    ``None`` for none, else ``days`` itself, which must be strictly increasing."""
+    if isinstance(days, str):
+        return default_days(obs.t)
+    days_arr = np.zeros(0) if days is None else np.asarray(days, dtype=np.float64)
+    if days_arr.size > 1 and (np.diff(days_arr) <= 0).any():
+        raise ValueError("days: snapshot times must be strictly increasing")
+    return days_arr
 
 
 def daily_counts(result: ReplayResult, include_unobserved: bool = True) -> tuple[np.ndarray, np.ndarray]:

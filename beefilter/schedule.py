@@ -78,6 +78,17 @@ def default_days(t: np.ndarray) -> np.ndarray:
     return np.arange(math.floor(t[0]) + 1, math.floor(t[-1]) + 2, dtype=np.float64)
 
 
+def belief_rows(num_cells: int) -> int:
+    """Rows of the device belief array for ``num_cells`` cells: one dummy row for padding
+    slots, rounded up to 64 so that seasons of similar size share one compiled shape."""
+    return -(-(num_cells + 1) // 64) * 64
+
+
+def default_chunk_size(num_cells: int) -> int:
+    """Events per batched step: about a quarter of the cells, a power of two in [256, 8192]."""
+    return int(min(8192, max(256, 1 << max(0, (max(num_cells, 1) // 4 - 1).bit_length()))))
+
+
 def _bucket(n: int) -> int:
     """Round ``n`` up to a coarse grid (<= 12.5% larger) so that similar seasons share a compile."""
     if n <= 8:
@@ -156,7 +167,7 @@ def plan_replay(obs: Observations, num_cells: int, days: np.ndarray | None = Non
 
     # Chunks: each wave split into chunk_size pieces, largest day counts together.
     if chunk_size is None:
-        chunk_size = int(min(8192, max(256, 1 << max(0, (max(n, 1) // 4 - 1).bit_length()))))
+        chunk_size = default_chunk_size(n)
     kk = k[by_wave]
     wave_of = rank[by_wave]
     by_wave = by_wave[np.argsort(wave_of * (int(kk.max(initial=0)) + 1) + (kk.max(initial=0) - kk))]

@@ -34,8 +34,8 @@ import numpy as np
 from . import states as S
 from .observations import Observations
 from .params import Gates, ModelParams
-from .replay import ReplayResult, _scan_chunks_jit, result_from_slots, scatter_slots
-from .schedule import Chunks, Plan, default_days, plan_replay
+from .replay import ReplayResult, _scan_chunks_jit, result_from_slots, scatter_slots, snapshot_days
+from .schedule import Chunks, Plan, belief_rows, plan_replay
 from .sensors import likelihood_rows
 from .transition import Chain, build_chain, retrodict_one_day
 
@@ -98,7 +98,7 @@ _backward_jit = jax.jit(_backward, static_argnames=("gates",), donate_argnums=(2
 def run_smoother(plan: Plan, params: ModelParams = ModelParams(), gates: Gates = Gates()) -> SmoothResult:
     """Forward and backward pass over a ``Plan`` (see the module docstring)."""
     n = plan.num_cells
-    rows = -(-(n + 1) // 64) * 64
+    rows = belief_rows(n)
     beliefs = jnp.full((rows, S.NUM_STATES), 1.0 / S.NUM_STATES, jnp.float32)
     chunks = Chunks(*(jnp.asarray(a) for a in plan.chunks))
     final, (cls, integ, log_z, used, post) = _scan_chunks_jit(params, gates, beliefs, chunks, keep_beliefs=True)
@@ -117,7 +117,6 @@ def smooth(obs: Observations, num_cells: int, params: ModelParams = ModelParams(
            chunk_size: int | None = None) -> SmoothResult:
     """Filter and smooth a season (arguments as ``replay.replay``)."""
     obs.validate(num_cells)
-    days = default_days(obs.t) if isinstance(days, str) else days
-    days_arr = np.zeros(0) if days is None else np.asarray(days, dtype=np.float64)
+    days_arr = snapshot_days(obs, days)
     result = run_smoother(plan_replay(obs, num_cells, days_arr, gates, chunk_size), params, gates)
     return dataclasses.replace(result, filtered=dataclasses.replace(result.filtered, daily_t=days_arr))

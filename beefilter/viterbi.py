@@ -22,7 +22,7 @@ import numpy as np
 from . import states as S
 from .params import Gates, ModelParams
 from .replay import _scan_chunks_jit
-from .schedule import Chunks, Plan
+from .schedule import Chunks, Plan, belief_rows
 from .sensors import likelihood_rows
 from .transition import PREDECESSOR, build_chain
 
@@ -32,13 +32,14 @@ _NEG = -1e30
 def _viterbi_forward(params: ModelParams, gates: Gates, scores: jnp.ndarray, chunks: Chunks,
                      integrated: jnp.ndarray, used: jnp.ndarray, max_days: int):
     chain = build_chain(params, jnp.float32)
-    log_step = jnp.log(jnp.maximum(jnp.take(chain.advance, jnp.asarray(PREDECESSOR)) * chain.entry_weight, 0.0) + 0.0)
-    log_step = jnp.where(jnp.arange(S.NUM_STATES) == S.OTHER, _NEG, jnp.maximum(log_step, _NEG))
+    pred = jnp.asarray(PREDECESSOR)
+    # log T[pred[j], j] for every state entered along a path; *other* is handled by its own max.
+    log_step = jnp.maximum(jnp.log(jnp.take(chain.advance, pred) * chain.entry_weight), _NEG)
+    log_step = jnp.where(jnp.arange(S.NUM_STATES) == S.OTHER, _NEG, log_step)
     log_to_other = jnp.maximum(jnp.log(chain.to_other), _NEG)
     u = params.uncertainty
     log_stay = jnp.log(1.0 - u + u / S.NUM_STATES)
     log_jump = jnp.maximum(jnp.log(u / S.NUM_STATES), _NEG)
-    pred = jnp.asarray(PREDECESSOR)
 
     def day(carry, d):
         delta, days = carry
@@ -89,7 +90,7 @@ class ViterbiPath:
 def viterbi(plan: Plan, params: ModelParams = ModelParams(), gates: Gates = Gates()) -> ViterbiPath:
     """Most likely state path of every cell of a planned season."""
     n = plan.num_cells
-    rows = -(-(n + 1) // 64) * 64
+    rows = belief_rows(n)
     chunks = Chunks(*(jnp.asarray(a) for a in plan.chunks))
     beliefs = jnp.full((rows, S.NUM_STATES), 1.0 / S.NUM_STATES, jnp.float32)
     _, (_, integ, _, used) = _scan_chunks_jit(params, gates, beliefs, chunks)

@@ -26,7 +26,7 @@ from reference import reference_replay  # noqa: E402
 
 from beefilter import ModelParams, Observations  # noqa: E402
 from beefilter.replay import _scan_chunks_jit, run_plan  # noqa: E402
-from beefilter.schedule import Chunks, default_days, plan_replay  # noqa: E402
+from beefilter.schedule import Chunks, belief_rows, default_days, plan_replay  # noqa: E402
 
 
 def stream(n: int, per_cell: int = 50, days: float = 25.0, seed: int = 0) -> Observations:
@@ -57,7 +57,7 @@ def main() -> None:
         plan = plan_replay(obs, n, days)
         plan_s = time.perf_counter() - t
         chunks = Chunks(*(jax.numpy.asarray(a) for a in plan.chunks))
-        b0 = np.full((-(-(n + 1) // 64) * 64, 43), 1 / 43, np.float32)
+        b0 = np.full((belief_rows(n), 43), 1 / 43, np.float32)
 
         def device():
             jax.block_until_ready(_scan_chunks_jit(params, __import__("beefilter").Gates(), jax.numpy.asarray(b0), chunks))

@@ -12,7 +12,7 @@ from beefilter.forecast import forecast
 from beefilter.observations import Observations
 from beefilter.params import Gates, ModelParams
 from beefilter.replay import _scan_chunks_jit, replay, scatter_slots
-from beefilter.schedule import Chunks, Plan
+from beefilter.schedule import Chunks, Plan, belief_rows
 from beefilter.sensors import SENSOR_C
 
 from .metrics import per_class_metrics
@@ -64,7 +64,7 @@ def permutation_test(true: np.ndarray, pred_a: np.ndarray, pred_b: np.ndarray, n
 
 def daily_beliefs(plan: Plan, params: ModelParams = ModelParams(), gates: Gates = Gates()) -> np.ndarray:
     """``(D, N, 43)`` the filter's full state at each day boundary (uniform where unobserved)."""
-    rows = -(-(plan.num_cells + 1) // 64) * 64
+    rows = belief_rows(plan.num_cells)
     b0 = jnp.full((rows, S.NUM_STATES), 1.0 / S.NUM_STATES, jnp.float32)
     chunks = Chunks(*(jnp.asarray(a) for a in plan.chunks))
     _, out = _scan_chunks_jit(params, gates, b0, chunks, keep_beliefs=True)

@@ -83,12 +83,17 @@ def split_cells(num_cells: int, labels: np.ndarray, cell: np.ndarray, val_fracti
     return np.sort(pool[k:]), np.sort(pool[:k])
 
 
+_filter_jit = jax.jit(filter_sequences, static_argnums=(2, 3))
+_unsupervised_jit = jax.jit(unsupervised_loss, static_argnums=(2, 3))
+_supervised_jit = jax.jit(supervised_loss, static_argnums=(2, 4))
+
+
 def evaluate(params: ModelParams, seq: Sequences, num_bits: int, gates: Gates = Gates()) -> dict:
     """Validation metrics: per-class F1 and cross-entropy at annotated events (the gated filter),
     and the unsupervised objective's log-likelihood per observation (every outcome integrated)."""
-    cls, _ = jax.jit(filter_sequences, static_argnums=(2, 3))(params, seq, num_bits, gates)
+    cls, _ = _filter_jit(params, seq, num_bits, gates)
     cls = np.asarray(cls)
-    loglik = -float(jax.jit(unsupervised_loss, static_argnums=(2, 3))(params, seq, num_bits, gates))
+    loglik = -float(_unsupervised_jit(params, seq, num_bits, gates))
     lab = seq.label
     f1 = []
     sel = lab >= 0
@@ -99,7 +104,7 @@ def evaluate(params: ModelParams, seq: Sequences, num_bits: int, gates: Gates = 
         f1.append(float(2 * tp / denom) if denom else float("nan"))
     out = {"loglik_per_obs": loglik, "f1": f1}
     if sel.any():
-        out["cross_entropy"] = float(supervised_loss(params, seq, num_bits, None, gates))
+        out["cross_entropy"] = float(_supervised_jit(params, seq, num_bits, None, gates))
     return out
 
 

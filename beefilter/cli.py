@@ -1,4 +1,4 @@
-"""The ``beefilter`` command line: simulate, replay, report, demo, params.
+"""The ``beefilter`` command line: simulate, replay, report, demo, params, fit, detect, map.
 
 Exit codes: 0 success, 2 bad input (the message names the file, dataset and row),
 130 interrupted (no output file is left half-written: every write is atomic).
@@ -174,27 +174,6 @@ def _cmd_fit(args) -> int:
     return EXIT_OK
 
 
-def _cmd_detect(args) -> int:
-    import json
-
-    import cv2
-
-    from detection.hough import HoughConfig, detect_cells_hough
-    from .params import atomic_write_text
-
-    out = {}
-    for path in args.images:
-        image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-        if image is None:
-            raise ValueError(f"{path}: not a readable image")
-        det = detect_cells_hough(image, HoughConfig(pitch_px=args.pitch))
-        out[str(path)] = det.to_records()
-        print(f"{path}: {len(det)} cells")
-    atomic_write_text(Path(args.output), json.dumps(out, indent=1) + "\n")
-    print(f"wrote {args.output}")
-    return EXIT_OK
-
-
 def report_files(beliefs_path: Path, season_path: Path | None, truth_path: Path | None, out_dir: Path) -> str:
     """Write totals.png, comb_map.png and summary.txt for a beliefs file; return the summary."""
     import h5py
@@ -310,13 +289,9 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("-q", "--quiet", action="store_true")
     f.set_defaults(func=_cmd_fit)
 
-    t = sub.add_parser("detect", help="detect comb cells in image(s) with the Circle Hough Transform")
-    t.add_argument("images", nargs="+", type=Path)
-    t.add_argument("-o", "--output", required=True, help="JSON: {image: [{center_x, center_y, radius, score, label}]}")
-    t.add_argument("--detector", choices=("hough",), default="hough",
-                   help="hough: no model needed (the ONNX detector is not part of this version)")
-    t.add_argument("--pitch", type=float, help="cell pitch in pixels (default: estimated from each image)")
-    t.set_defaults(func=_cmd_detect)
+    from detection.cli import add_commands
+
+    add_commands(sub)
 
     a = sub.add_parser("params", help="write the paper's default parameters as JSON, or check a file")
     a.add_argument("-o", "--output", default="params.json")

@@ -21,6 +21,10 @@ import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
 
+PRESCREEN = 16  # sample size of the pair-count prescreen (only with pair_share > 0)
+NEAR = 4  # candidate partners per point (Algorithm 1 line 8), nearest first
+
+
 class Registration(NamedTuple):
     """Result of ``register``.
 
@@ -37,41 +41,75 @@ class Registration(NamedTuple):
 
 
 def register(moving: np.ndarray, fixed: np.ndarray, cell_size: float, max_iterations: int = 200,
-             seed: int = 0) -> Registration:
-    """Algorithm 1 between ``moving`` ``(m, 2)`` and ``fixed`` ``(n, 2)`` point sets (same units)."""
+             seed: int = 0, shift_resolution: float | None = None, fixed_tree: cKDTree | None = None,
+             refinements: int = 5, pair_share: float = 0.0) -> Registration:
+    """Algorithm 1 between ``moving`` ``(m, 2)`` and ``fixed`` ``(n, 2)`` point sets (same units).
+
+    Args:
+        cell_size: ``G``; candidates pair points closer than ``G``, correspondences ``G / 2``.
+        max_iterations: cap on the candidate points of ``moving`` tried (in a seeded shuffle).
+        shift_resolution: when set, candidate translations that fall in the same square bin
+            of this size are tried once (the first of them): candidates a detection-noise
+            apart give the same correspondences, and the mapping tries thousands of pairs.
+            ``None`` tries every candidate, as Algorithm 1 does.
+        fixed_tree: a KD-tree of ``fixed`` when the caller already has one.
+        refinements: fixed-point refinements after the search (0: Algorithm 1 exactly).
+        pair_share: beyond Algorithm 1: only candidates pairing at least this share of the
+            best-supported candidate's pairs compete on ``V``.  With 0 (Algorithm 1) a
+            candidate that pairs a few detections with stray map cells between true ones
+            can win on a small ``V`` when the true translation is over a third of a cell.
+
+    Line 8 of Algorithm 1 pairs a point with every point of ``fixed`` within ``G``; here with
+    the ``NEAR`` = 4 nearest of them (a hexagonal lattice with pitch above ``G`` has one).
+    """
     moving, fixed = np.asarray(moving, float).reshape(-1, 2), np.asarray(fixed, float).reshape(-1, 2)
     empty = Registration(np.zeros(2), np.zeros((0, 2), np.int64), float("inf"))
     if not len(moving) or not len(fixed):
         return empty
-    tree = cKDTree(fixed)
-    near = tree.query_ball_point(moving, cell_size)
-    candidates = np.flatnonzero([len(n) > 0 for n in near])
+    tree = fixed_tree if fixed_tree is not None else cKDTree(fixed)
+    # The (up to) NEAR nearest points of ``fixed`` within G of each point: with the lattice
+    # pitch above G only one true cell is in range, the rest are false detections.
+    d, near = tree.query(moving, k=min(NEAR, len(fixed)), distance_upper_bound=cell_size)
+    d, near = d.reshape(len(moving), -1), near.reshape(len(moving), -1)
     rng = np.random.default_rng(seed)
-    candidates = candidates[rng.permutation(len(candidates))][:max_iterations]
-    best = empty
-    for i in candidates:
-        for j in near[i]:
-            shift = moving[i] - fixed[j]
-            d, k = tree.query(moving - shift, distance_upper_bound=cell_size / 2)
-            ok = np.isfinite(d)
-            if not ok.any():
-                continue
-            pairs = np.stack([np.flatnonzero(ok), k[ok]], 1)
-            mean = (moving[pairs[:, 0]] - fixed[pairs[:, 1]]).mean(0)
-            v = float(np.linalg.norm(mean))
-            # Algorithm 1 keeps the candidate with the smallest V; ties go to more correspondences.
-            if v < best.residual - 1e-9 or (abs(v - best.residual) <= 1e-9 and len(pairs) > len(best.pairs)):
-                best = Registration(mean, pairs, v)
+    order = rng.permutation(len(moving))
+    order = order[np.isfinite(d[order, 0])][:max_iterations]
+    if not len(order):
+        return empty
+    ok = np.isfinite(d[order])
+    shifts = (moving[order][:, None] - fixed[np.where(ok, near[order], 0)])[ok]
+    if shift_resolution:
+        key = np.floor(shifts / shift_resolution).astype(np.int64)
+        _, first = np.unique(key[:, 0] * 1_000_003 + key[:, 1], return_index=True)
+        shifts = shifts[np.sort(first)]
+    if pair_share > 0 and len(shifts) > 4 and len(moving) > 2 * PRESCREEN:
+        # Pair counts on a sample of ``moving`` first: candidates far below the best cannot
+        # reach ``pair_share`` of it, and the full (K, m) evaluation is the expensive part.
+        sample = moving[rng.choice(len(moving), PRESCREEN, replace=False)]
+        d = tree.query((sample[None] - shifts[:, None]).reshape(-1, 2), distance_upper_bound=cell_size / 2)[0]
+        hits = np.isfinite(d).reshape(len(shifts), PRESCREEN).sum(1)
+        shifts = shifts[hits >= 0.5 * pair_share * hits.max()]
+    # Every candidate translation at once: (K, m) nearest neighbours within G / 2.
+    d, k = tree.query((moving[None] - shifts[:, None]).reshape(-1, 2), distance_upper_bound=cell_size / 2)
+    ok = np.isfinite(d).reshape(len(shifts), len(moving))
+    k = np.where(ok, k.reshape(ok.shape), 0)
+    n_pairs = ok.sum(1)
+    offsets = np.where(ok[..., None], moving[None] - fixed[k], 0.0).sum(1) / np.maximum(n_pairs, 1)[:, None]
+    v = np.where((n_pairs > 0) & (n_pairs >= pair_share * n_pairs.max()), np.linalg.norm(offsets, axis=1), np.inf)
+    if not np.isfinite(v).any():
+        return empty
+    # Algorithm 1 keeps the candidate with the smallest V; ties go to more correspondences.
+    tied = np.flatnonzero(v <= v.min() + 1e-9)
+    c = tied[np.argmax(n_pairs[tied])]
+    best = Registration(offsets[c], np.stack([np.flatnonzero(ok[c]), k[c][ok[c]]], 1), float(v[c]))
     # Beyond Algorithm 1: a few fixed-point refinements (recompute the pairs under the refined
     # translation, re-average), which removes the bias of a candidate's partial pair set.
-    for _ in range(5):
-        if not len(best.pairs):
-            break
+    for _ in range(refinements):
         d, k = tree.query(moving - best.translation, distance_upper_bound=cell_size / 2)
         ok = np.isfinite(d)
         pairs = np.stack([np.flatnonzero(ok), k[ok]], 1)
         mean = (moving[pairs[:, 0]] - fixed[pairs[:, 1]]).mean(0)
-        done = np.allclose(mean, best.translation, atol=1e-9)
+        done = len(pairs) == len(best.pairs) and np.array_equal(pairs, best.pairs)
         best = Registration(mean, pairs, float(np.linalg.norm(mean)))
         if done:
             break
@@ -93,22 +131,59 @@ def circle_iou(c1: np.ndarray, r1: float, c2: np.ndarray, r2: float) -> float:
     return float(inter / (np.pi * r1 ** 2 + np.pi * r2 ** 2 - inter))
 
 
-def nms_cells(centres: np.ndarray, radii: np.ndarray, counts: np.ndarray, iou: float = 0.3) -> np.ndarray:
+def circle_ious(c1: np.ndarray, r1: np.ndarray, c2: np.ndarray, r2: np.ndarray) -> np.ndarray:
+    """Vectorised ``circle_iou``: ``(K, 2)`` centres and ``(K,)`` radii per side -> ``(K,)``."""
+    d = np.linalg.norm(np.asarray(c1, float) - np.asarray(c2, float), axis=-1)
+    r1, r2 = np.broadcast_to(np.asarray(r1, float), d.shape), np.broadcast_to(np.asarray(r2, float), d.shape)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        a1 = r1 ** 2 * np.arccos(np.clip((d ** 2 + r1 ** 2 - r2 ** 2) / (2 * d * r1), -1, 1))
+        a2 = r2 ** 2 * np.arccos(np.clip((d ** 2 + r2 ** 2 - r1 ** 2) / (2 * d * r2), -1, 1))
+        a3 = 0.5 * np.sqrt(np.maximum((-d + r1 + r2) * (d + r1 - r2) * (d - r1 + r2) * (d + r1 + r2), 0.0))
+    inter = np.where(d >= r1 + r2, 0.0, np.where(d <= np.abs(r1 - r2), np.pi * np.minimum(r1, r2) ** 2, a1 + a2 - a3))
+    return inter / (np.pi * r1 ** 2 + np.pi * r2 ** 2 - inter)
+
+
+def nms_cells(centres: np.ndarray, radii: np.ndarray, counts: np.ndarray, iou: float = 0.3,
+              return_winner: bool = False):
     """Non-maximum suppression of overlapping map cells (IoU > ``iou``), keeping the cell with
-    more detections (§4.3.3).  Returns the indices kept, in input order."""
-    centres = np.asarray(centres, float)
+    more detections (§4.3.3).
+
+    Returns:
+        the indices kept, in input order; with ``return_winner`` also ``(N,)`` the index of
+        the kept cell that suppressed each cell (itself for a kept cell).
+    """
+    centres, radii = np.asarray(centres, float).reshape(-1, 2), np.asarray(radii, float)
+    winner = np.arange(len(centres))
+    if not len(centres):
+        keep = np.zeros(0, np.int64)
+        return (keep, winner) if return_winner else keep
     order = np.lexsort((np.arange(len(counts)), -np.asarray(counts)))
-    tree = cKDTree(centres)
+    # Only pairs closer than r1 + r2 can overlap: their IoU, vectorised, then a greedy pass.
+    pairs = cKDTree(centres).query_pairs(2 * float(np.max(radii)), output_type="ndarray")
+    over = pairs[circle_ious(centres[pairs[:, 0]], radii[pairs[:, 0]], centres[pairs[:, 1]], radii[pairs[:, 1]]) > iou]
+    neighbours: list[list[int]] = [[] for _ in range(len(centres))]
+    for a, b in over.tolist():
+        neighbours[a].append(b)
+        neighbours[b].append(a)
     suppressed = np.zeros(len(centres), bool)
-    keep = []
-    for i in order:
+    for i in order.tolist():
         if suppressed[i]:
             continue
-        keep.append(i)
-        for j in tree.query_ball_point(centres[i], 2 * float(np.max(radii))):
-            if j != i and not suppressed[j] and circle_iou(centres[i], radii[i], centres[j], radii[j]) > iou:
+        # A kept neighbour earlier in the order would have suppressed i already.
+        for j in neighbours[i]:
+            if not suppressed[j]:
                 suppressed[j] = True
-    return np.sort(np.asarray(keep, np.int64))
+                winner[j] = i
+    keep = np.flatnonzero(~suppressed)
+    return (keep, winner) if return_winner else keep
+
+
+def correspondence_from_new_of_old(new_of_old: np.ndarray, num_new: int) -> sp.csr_matrix:
+    """``A_{s-1,s}`` from ``(N_old,)`` the new index of each old cell (-1: removed); several old
+    cells may share a new one (merged)."""
+    new_of_old = np.asarray(new_of_old)
+    i = np.flatnonzero(new_of_old >= 0)
+    return sp.csr_matrix((np.ones(i.size), (i, new_of_old[i])), shape=(new_of_old.size, num_new))
 
 
 def correspondence_matrix(old_of_new: np.ndarray, num_old: int) -> sp.csr_matrix:

@@ -9,6 +9,12 @@ arrays), the sweep a researcher runs while tuning.
 
 Both return exactly what ``replay.run_plan`` returns per season / parameter set (the
 tests compare them).
+
+Several hosts: after ``jax.distributed.initialize`` (and, on CPUs, the ``gloo`` collectives),
+``jax.devices()`` lists every process's devices; each process calls ``replay_seasons`` with
+the same plans, supplies only its own shards (``jax.make_array_from_callback``), and the
+results are gathered to every process (``multihost_utils.process_allgather``).
+``examples/multihost_replay.py`` is a runnable example.
 """
 from __future__ import annotations
 
@@ -57,9 +63,14 @@ def replay_seasons(plans: list[Plan], params: ModelParams = ModelParams(), gates
     beliefs = np.full((num, rows, S.NUM_STATES), 1.0 / S.NUM_STATES, np.float32)
     mesh = Mesh(np.asarray(devices), ("seasons",))
     shard = NamedSharding(mesh, PartitionSpec("seasons"))
-    chunks = jax.device_put(Chunks(*(jnp.asarray(a) for a in chunks)), shard)
-    beliefs = jax.device_put(jnp.asarray(beliefs), shard)
+    # Each process hands over only the shards of its own devices (all of them on one host).
+    put = lambda a: jax.make_array_from_callback(a.shape, shard, lambda index: a[index])  # noqa: E731
+    chunks, beliefs = Chunks(*(put(np.asarray(a)) for a in chunks)), put(beliefs)
     final, (cls, integ, log_z, _) = _seasons_jit(params, gates, beliefs, chunks)
+    if jax.process_count() > 1:
+        from jax.experimental import multihost_utils
+
+        final, cls, integ, log_z = multihost_utils.process_allgather((final, cls, integ, log_z), tiled=True)
     final, cls, integ, log_z = (np.asarray(a) for a in (final, cls, integ, log_z))
     return [result_from_slots(padded[i], cls[i], integ[i], log_z[i], final[i]) for i in range(len(plans))]
 

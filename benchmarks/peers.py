@@ -13,6 +13,11 @@ engine (path form) vs dynamax (w.r.t. its transition matrix).
 
     python benchmarks/peers.py [--cells 100000 --steps 20]
 
+The engine is also run with its history written into a reused buffer
+(``filter_fixed_step_into``: no fresh pages to fault in), and, in a child process started with
+``XLA_FLAGS=--xla_force_host_platform_device_count=<cores>``, with the cells sharded over one
+host device per core (``jax.sharding``), the way ``beefilter.batch`` spreads seasons.
+
 Needs the benchmark extras: pip install dynamax hmmlearn.
 """
 from __future__ import annotations
@@ -30,7 +35,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import best_of, machine  # noqa: E402
 
 from beefilter import ModelParams  # noqa: E402
-from beefilter.fixed_step import filter_fixed_step  # noqa: E402
+from beefilter.fixed_step import filter_fixed_step, filter_fixed_step_into  # noqa: E402
 from beefilter.transition import build_chain, transition_matrix  # noqa: E402
 
 K = 43
@@ -73,12 +78,38 @@ def batched_numpy(init, T, lik):
     return out
 
 
+def sharded_engine(B: int, T_: int) -> dict:
+    """Child mode: the engine into a reused buffer, cells sharded over all (host) devices."""
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+    mesh = Mesh(np.asarray(jax.devices()), ("cells",))
+    rows, steps = NamedSharding(mesh, PartitionSpec("cells", None)), NamedSharding(mesh, PartitionSpec(None, "cells", None))
+    rng = np.random.default_rng(0)
+    chain = build_chain(ModelParams())
+    lik = jax.device_put(rng.uniform(0.05, 1.0, (T_, B, K)).astype(np.float32), steps)
+    init = jax.device_put(np.full((B, K), 1.0 / K, np.float32), rows)
+    holder = [jax.device_put(np.zeros((T_, B, K), np.float32), steps)]
+
+    def run_into():
+        holder[0], _ = filter_fixed_step_into(init, chain, lik, holder[0])
+        jax.block_until_ready(holder[0])
+
+    run_into()
+    full = np.asarray(filter_fixed_step(init, chain, lik)[0])
+    return {"devices": len(jax.devices()), "rate": B * T_ / best_of(run_into, 3),
+            "max_diff_vs_unsharded": float(np.abs(np.asarray(holder[0]) - full).max())}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--cells", type=int, default=100_000)
     ap.add_argument("--steps", type=int, default=20)
     ap.add_argument("--slow-cells", type=int, default=2000, help="subset for the per-cell peers")
+    ap.add_argument("--sharded-engine-only", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.sharded_engine_only:
+        print(json.dumps(sharded_engine(args.cells, args.steps)))
+        return
     from dynamax.hidden_markov_model.inference import hmm_filter
     from hmmlearn import _hmmc
 
@@ -99,6 +130,27 @@ def main() -> None:
     check["engine"] = float(np.abs(out[:, :50] - ref).max())
     rates["engine"] = B * T_ / best_of(run, 3)
     del out
+    # the engine writing into its previous output (a batch loop's steady state: no fresh pages)
+    holder = [jnp.zeros((T_, B, K), jnp.float32)]
+
+    def run_into():
+        holder[0], ll = filter_fixed_step_into(init_j, chain, lik_j, holder[0])
+        jax.block_until_ready(holder[0])
+
+    run_into()
+    check["engine_reused_buffer"] = float(np.abs(np.asarray(holder[0])[:, :50] - ref).max())
+    rates["engine_reused_buffer"] = B * T_ / best_of(run_into, 3)
+    del holder
+    import os
+    import subprocess
+
+    cores = os.cpu_count() or 1
+    child = subprocess.run([sys.executable, __file__, "--sharded-engine-only", "--cells", str(B), "--steps", str(T_)],
+                           env=dict(os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={cores}"),
+                           capture_output=True, text=True, check=True)
+    sharded = json.loads(child.stdout.strip().splitlines()[-1])
+    rates["engine_sharded_reused_buffer"] = sharded["rate"]
+    check["engine_sharded_reused_buffer"] = check["engine_reused_buffer"] + sharded["max_diff_vs_unsharded"]
 
     # dynamax, vmapped over cells (its layout: (B, T, K) log-likelihoods)
     log_lik = jnp.asarray(np.log(lik).transpose(1, 0, 2))
@@ -155,6 +207,13 @@ def main() -> None:
     figures = {
         "cells": B, "steps": T_, "cell_steps_per_s": rates, "max_abs_error_vs_float64": check,
         "ratio_vs_dynamax": rates["engine"] / rates["dynamax"],
+        "ratio_vs_dynamax_reused_buffer": rates["engine_reused_buffer"] / rates["dynamax"],
+        "ratio_vs_per_cell_reused_buffer": rates["engine_reused_buffer"] / rates["per_cell_numpy"],
+        "fraction_of_dense_ceiling_reused_buffer": rates["engine_reused_buffer"] / (flops / (2 * K * K)),
+        "ratio_vs_dynamax_sharded": rates["engine_sharded_reused_buffer"] / rates["dynamax"],
+        "ratio_vs_per_cell_sharded": rates["engine_sharded_reused_buffer"] / rates["per_cell_numpy"],
+        "fraction_of_dense_ceiling_sharded": rates["engine_sharded_reused_buffer"] / (flops / (2 * K * K)),
+        "sharded_devices": sharded["devices"],
         "ratio_vs_hmmlearn": rates["engine"] / rates["hmmlearn"],
         "ratio_vs_batched_numpy": rates["engine"] / rates["batched_numpy"],
         "ratio_vs_per_cell": rates["engine"] / rates["per_cell_numpy"],
@@ -166,15 +225,19 @@ def main() -> None:
     }
     print(f"machine: {machine()}")
     print(f"workload: {B} cells x {T_} days, full filtered beliefs")
-    print(f"{'peer':<16} {'cell-steps/s':>13} {'engine x':>9} {'max err':>9}")
-    for k in ("engine", "dynamax", "hmmlearn", "batched_numpy", "per_cell_numpy"):
-        print(f"{k:<16} {rates[k]:>13.3g} {rates['engine'] / rates[k]:>9.1f} {check[k]:>9.1e}")
+    print(f"{'peer':<28} {'cell-steps/s':>13} {'engine x':>9} {'max err':>9}")
+    for k in ("engine", "engine_reused_buffer", "engine_sharded_reused_buffer", "dynamax", "hmmlearn", "batched_numpy", "per_cell_numpy"):
+        print(f"{k:<28} {rates[k]:>13.3g} {rates['engine'] / rates[k]:>9.1f} {check[k]:>9.1e}")
     print(f"{'engine grad':<16} {rates['engine_grad']:>13.3g} {rates['engine_grad'] / rates['dynamax_grad']:>9.1f}  (vs dynamax grad)")
     print(f"{'dynamax grad':<16} {rates['dynamax_grad']:>13.3g}")
     print(f"ceilings: sgemm {flops / 1e9:.0f} GFLOP/s -> dense step {dense_ceiling:.3g} cell-steps/s; "
           f"copy {bandwidth / 1e9:.0f} GB/s -> {memory_ceiling:.3g} cell-steps/s")
     print(f"engine: {figures['fraction_of_dense_ceiling']:.0%} of the dense ceiling, "
-          f"{figures['fraction_of_memory_ceiling']:.0%} of the memory ceiling")
+          f"{figures['fraction_of_memory_ceiling']:.0%} of the memory ceiling; into a reused buffer "
+          f"{figures['fraction_of_dense_ceiling_reused_buffer']:.0%} of the dense ceiling, "
+          f"{figures['ratio_vs_dynamax_reused_buffer']:.1f}x dynamax; sharded over {sharded['devices']} host devices "
+          f"{figures['fraction_of_dense_ceiling_sharded']:.0%} of the dense ceiling, "
+          f"{figures['ratio_vs_dynamax_sharded']:.1f}x dynamax, {figures['ratio_vs_per_cell_sharded']:.0f}x the per-cell loop")
     print(json.dumps({"benchmark": "peers", "machine": machine(), **figures}))
 
 

@@ -56,3 +56,18 @@ def test_parameter_sweep_equals_single_runs():
         np.testing.assert_allclose(got.final_state, want.final_state, atol=1e-5)
     assert not np.allclose(replay_sweep(plan, sets)[0].posterior_class_prob,
                            replay_sweep(plan, sets)[1].posterior_class_prob)
+
+
+def test_multihost_example_two_processes_equal_single_runs():
+    import socket
+    from pathlib import Path
+
+    with socket.socket() as s:  # a free port for the coordinator
+        s.bind(("localhost", 0))
+        port = s.getsockname()[1]
+    example = Path(__file__).resolve().parents[1] / "examples" / "multihost_replay.py"
+    out = subprocess.run([sys.executable, str(example), "--launch-local", "2", "--port", str(port), "--seasons", "3",
+                          "--days", "4"], capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-3000:]
+    lines = [line for line in out.stdout.splitlines() if line.startswith("process")]
+    assert len(lines) == 2 and all("3 seasons on 4 devices (2 here)" in line for line in lines)

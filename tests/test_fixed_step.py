@@ -3,7 +3,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from beefilter import ModelParams
-from beefilter.fixed_step import filter_fixed_step
+from beefilter.fixed_step import filter_fixed_step, filter_fixed_step_into
 from beefilter.transition import build_chain
 from reference import transition_matrix
 
@@ -28,3 +28,10 @@ def test_fixed_step_matches_per_cell_reference():
         np.testing.assert_allclose(float(ll[i]), total, rtol=1e-5)
     np.testing.assert_allclose(np.asarray(last), np.asarray(filt)[-1], atol=1e-6)
     np.testing.assert_allclose(np.asarray(ll_last), np.asarray(ll), rtol=1e-6)
+    # into a reused buffer: the same history, twice over the same (donated, returned) buffer
+    buf = jnp.full((t_steps, cells, 43), jnp.nan, jnp.float32)
+    for _ in range(2):
+        buf, ll_into = filter_fixed_step_into(jnp.asarray(init, jnp.float32), build_chain(p),
+                                              jnp.asarray(lik, jnp.float32), buf)
+        np.testing.assert_allclose(np.asarray(buf), np.asarray(filt), atol=1e-6)
+        np.testing.assert_allclose(np.asarray(ll_into), np.asarray(ll), rtol=1e-6)

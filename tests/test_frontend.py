@@ -78,6 +78,7 @@ def test_map_command_without_models_then_with_them(tmp_path):
     e = obs.sensor == 2
     assert k[obs.cell[e]][0] == laying and obs.position_confidence[e][0] > 0.5
     assert json.loads(report.read_text())["unavailable"] == []
+    assert main(["replay", str(out), "-o", str(tmp_path / "beliefs.h5"), "-q"]) == 0  # the engine reads it
 
 
 def _edit_row(path, line, **changes):

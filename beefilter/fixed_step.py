@@ -21,6 +21,15 @@ import jax.numpy as jnp
 from .transition import Chain, transition_matrix
 
 
+def _observe(beliefs: jnp.ndarray, lik: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:
+    """Weight ``(B, 43)`` beliefs by likelihood rows and normalise (an all-zero row stays zero);
+    returns the beliefs and each row's log normaliser."""
+    joint = beliefs * lik
+    z = jnp.sum(joint, axis=-1, keepdims=True)
+    safe = jnp.where(z > 0, z, 1.0)
+    return joint / safe, jnp.log(safe[:, 0])
+
+
 @partial(jax.jit, static_argnames=("keep",))
 def filter_fixed_step(initial_probs: jnp.ndarray, chain: Chain, likelihoods: jnp.ndarray, keep: str = "all"):
     """Filter ``B`` cells over ``T`` daily steps.
@@ -35,18 +44,12 @@ def filter_fixed_step(initial_probs: jnp.ndarray, chain: Chain, likelihoods: jnp
     Returns:
         ``(filtered, marginal_loglik)``: ``(T, B, 43)`` (or ``(B, 43)``) and ``(B,)``.
     """
-    def observe(b, lik):
-        joint = b * lik
-        z = jnp.sum(joint, axis=-1, keepdims=True)
-        safe = jnp.where(z > 0, z, 1.0)
-        return joint / safe, jnp.log(safe[:, 0])
-
     matrix = transition_matrix(chain).astype(initial_probs.dtype)
-    first, ll0 = observe(initial_probs, likelihoods[0])
+    first, ll0 = _observe(initial_probs, likelihoods[0])
 
     def step(carry, lik):
         b, ll = carry
-        b, lz = observe(b @ matrix, lik)
+        b, lz = _observe(b @ matrix, lik)
         return (b, ll + lz), (b if keep == "all" else None)
 
     (last, ll), hist = jax.lax.scan(step, (first, ll0), likelihoods[1:])
@@ -62,19 +65,13 @@ def filter_fixed_step_into(initial_probs: jnp.ndarray, chain: Chain, likelihoods
     ``out`` is donated: do not use it after the call; use the returned buffer (for instance as
     the next call's ``out``).  Returns ``(filtered, marginal_loglik)`` like ``filter_fixed_step``.
     """
-    def observe(b, lik):
-        joint = b * lik
-        z = jnp.sum(joint, axis=-1, keepdims=True)
-        safe = jnp.where(z > 0, z, 1.0)
-        return joint / safe, jnp.log(safe[:, 0])
-
     matrix = transition_matrix(chain).astype(initial_probs.dtype)
-    first, ll0 = observe(initial_probs, likelihoods[0])
+    first, ll0 = _observe(initial_probs, likelihoods[0])
     out = jax.lax.dynamic_update_slice(out, first[None].astype(out.dtype), (0, 0, 0))
 
     def step(t, carry):
         b, ll, buf = carry
-        b, lz = observe(b @ matrix, likelihoods[t])
+        b, lz = _observe(b @ matrix, likelihoods[t])
         return b, ll + lz, jax.lax.dynamic_update_slice(buf, b[None], (t, 0, 0))
 
     _, ll, out = jax.lax.fori_loop(1, likelihoods.shape[0], step, (first, ll0, out))

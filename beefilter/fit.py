@@ -111,13 +111,15 @@ def evaluate(params: ModelParams, seq: Sequences, num_bits: int, gates: Gates = 
 def fit(seasons: list[tuple[Observations, int, np.ndarray]], config: FitConfig = FitConfig(),
         init: ModelParams = ModelParams(), gates: Gates = Gates(), progress: bool = True,
         callback: Callable[[int, dict], None] | None = None) -> FitResult:
-    """Fit ``config.trainable`` parameters on seasons of ``(observations, num_cells, labels)``."""
+    """Fit ``config.trainable`` parameters on seasons of ``(observations, num_cells, labels)``
+    (``labels``: ``(M,)`` int8 per observation, -1 where unannotated; ``None`` for none)."""
     rng = np.random.default_rng(config.seed)
     supervised = config.objective == "supervised"
     if config.objective not in ("supervised", "unsupervised"):
         raise ValueError(f"objective {config.objective!r}: expected 'supervised' or 'unsupervised'")
     train, val = [], []
     for obs, n, labels in seasons:
+        labels = np.full(len(obs), -1, np.int8) if labels is None else np.asarray(labels)
         if supervised and not (labels >= 0).any():
             raise ValueError("the supervised objective needs annotations (/annotations in the season file)")
         tr, va = split_cells(n, labels, obs.cell, config.val_fraction, rng, supervised)

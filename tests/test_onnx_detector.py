@@ -80,3 +80,21 @@ def test_wrong_layout_is_a_clear_error(tmp_path):
 def test_nms_is_class_agnostic_and_greedy():
     xyxy = np.array([[0, 0, 10, 10], [1, 1, 11, 11], [20, 20, 30, 30], [0, 0, 10, 9]], float)
     assert list(nms(xyxy, np.array([0.5, 0.9, 0.7, 0.4]), 0.3)) == [1, 2]
+
+
+def test_detect_command_with_an_onnx_model(tmp_path):
+    import json
+
+    import cv2
+
+    from beefilter.cli import main
+
+    model = constant_head(tmp_path / "m.onnx", v5_output(), metadata={"stride": "64", "names": "['fully_visible', 'partially_occluded']"})
+    image = tmp_path / "tile.png"
+    cv2.imwrite(str(image), IMAGE)
+    out = tmp_path / "cells.json"
+    assert main(["detect", str(image), "--detector", "onnx", "--model", str(model), "-o", str(out)]) == 0
+    cells = json.loads(out.read_text())[str(image)]
+    assert [c["label"] for c in cells] == ["fully_visible", "partially_occluded"]
+    assert abs(cells[0]["center_x"] - 300) < 1e-3 and set(cells[0]) == {"center_x", "center_y", "radius", "score", "label"}
+    assert main(["detect", str(image), "--detector", "onnx", "-o", str(out)]) == 2  # no --model: a clear error

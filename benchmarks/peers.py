@@ -140,7 +140,7 @@ def main() -> None:
     run_into()
     check["engine_reused_buffer"] = float(np.abs(np.asarray(holder[0])[:, :50] - ref).max())
     rates["engine_reused_buffer"] = B * T_ / best_of(run_into, 3)
-    del holder
+    holder.clear()  # frees the buffer
     import os
     import subprocess
 

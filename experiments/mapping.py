@@ -17,7 +17,6 @@ Writes experiments/results/mapping.md and mapping_distances.png.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import time
 from pathlib import Path
 

@@ -14,6 +14,7 @@ disturbing the filter, §5.6.3); the expected total per class and its standard d
 from __future__ import annotations
 
 import dataclasses
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -118,7 +119,7 @@ def run_plan(plan: Plan, params: ModelParams = ModelParams(), gates: Gates = Gat
     rows = rows or belief_rows(n)
     beliefs = np.full((rows, S.NUM_STATES), 1.0 / S.NUM_STATES, dtype=np.float32)
     if init_state is not None:
-        beliefs[:n] = init_state
+        beliefs[plan.row_of_cell] = init_state
     segments = max(1, min(segments, plan.chunks.cell.shape[0]))
     per = -(-plan.chunks.cell.shape[0] // segments)
     plan = pad_plan(plan, per * segments)
@@ -139,26 +140,46 @@ def run_plan(plan: Plan, params: ModelParams = ModelParams(), gates: Gates = Gat
 def result_from_slots(plan: Plan, cls: np.ndarray, integ: np.ndarray, log_z: np.ndarray,
                       final: np.ndarray) -> ReplayResult:
     """A ``ReplayResult`` from the scan's per-slot outputs and final belief array."""
-    posterior, daily = scatter_slots(plan, cls.reshape(-1, S.NUM_CLASSES), 0.25)
-    integrated, _ = scatter_slots(plan, integ.reshape(-1), False)
-    log_norm, _ = scatter_slots(plan, log_z.reshape(-1), 0.0)
-    _, seen = scatter_slots(plan, np.ones(integ.size, bool), False)
+    index = slot_index(plan)
+    posterior, daily = scatter_slots(plan, cls.reshape(-1, S.NUM_CLASSES), 0.25, index)
+    integrated = integ.reshape(-1)[index.obs]
+    log_norm = log_z.reshape(-1)[index.obs]
+    seen = (index.day >= 0).reshape(plan.num_days, plan.num_cells)
     return ReplayResult(posterior, integrated, log_norm, np.zeros(0), daily, seen,
-                        final[:plan.num_cells], plan.final_clock)
+                        final[plan.row_of_cell], plan.final_clock)
 
 
-def scatter_slots(plan: Plan, values: np.ndarray, fill) -> tuple[np.ndarray, np.ndarray]:
+class SlotIndex(NamedTuple):
+    """Where each output comes from: ``obs`` ``(M,)`` the slot of observation ``m``; ``day``
+    ``(D * N,)`` the slot of snapshot ``(d, i)``, -1 where the cell had none."""
+
+    obs: np.ndarray
+    day: np.ndarray
+
+
+def slot_index(plan: Plan) -> SlotIndex:
+    """The inverse of ``plan.out_index``, computed once for all of a replay's outputs."""
+    m, n, d = plan.num_obs, plan.num_cells, plan.num_days
+    slots = np.flatnonzero(plan.out_index >= 0)
+    dest = plan.out_index[slots]
+    is_obs = dest < m
+    obs = np.empty(m, np.int64)
+    obs[dest[is_obs]] = slots[is_obs]
+    day = np.full(d * n, -1, np.int64)
+    day[dest[~is_obs] - m] = slots[~is_obs]
+    return SlotIndex(obs, day)
+
+
+def scatter_slots(plan: Plan, values: np.ndarray, fill, index: SlotIndex | None = None
+                  ) -> tuple[np.ndarray, np.ndarray]:
     """Per-slot outputs ``(num_slots, ...)`` back to ``(M, ...)`` per observation and
     ``(D, N, ...)`` per daily snapshot (``fill`` where a cell had no snapshot)."""
-    m, n, d = plan.num_obs, plan.num_cells, plan.num_days
-    slots = plan.out_index >= 0
-    dest, vals = plan.out_index[slots], values[slots]
-    is_obs = dest < m
-    per_obs = np.empty((m,) + values.shape[1:], values.dtype)
-    per_obs[dest[is_obs]] = vals[is_obs]
-    per_day = np.full((d * n,) + values.shape[1:], fill, values.dtype)
-    per_day[dest[~is_obs] - m] = vals[~is_obs]
-    return per_obs, per_day.reshape((d, n) + values.shape[1:])
+    index = slot_index(plan) if index is None else index
+    per_obs = values[index.obs]
+    has = index.day >= 0
+    per_day = np.full((index.day.size,) + values.shape[1:], fill, values.dtype)
+    per_day[has] = values[index.day[has]]
+    return per_obs, per_day.reshape((plan.num_days, plan.num_cells) + values.shape[1:])
 
 
 def replay(obs: Observations, num_cells: int, params: ModelParams = ModelParams(),

@@ -10,6 +10,10 @@ on times and on which E events reset the clock, never on beliefs, so they are co
 here in float64 with exactly the paper's recurrence (``k = floor(t - t_last)``,
 ``t_last += k``, ``t_last = t`` after an integrated E), one vectorised step per wave.
 Daily snapshots are extra events that predict and report, with no observation.
+
+Rows of the device belief array are the cells renumbered by decreasing event count
+(``Plan.row_of_cell``): the cells of wave ``w`` are then exactly rows ``[0, n_w)``, so every
+chunk is a block of contiguous rows and its gather and scatter stream through memory.
 """
 from __future__ import annotations
 
@@ -57,6 +61,7 @@ class Plan(NamedTuple):
             (its wave); -1 for padding.
         final_clock: ``(N,)`` float64 time of each cell's last prediction (NaN if never seen).
         first_time: ``(N,)`` float64 time of each cell's first event (inf if never seen).
+        row_of_cell: ``(N,)`` the device row of each cell (``chunks.cell`` holds rows).
     """
 
     chunks: Chunks
@@ -68,6 +73,13 @@ class Plan(NamedTuple):
     num_days: int
     final_clock: np.ndarray
     first_time: np.ndarray
+    row_of_cell: np.ndarray
+
+    def cell_of_row(self) -> np.ndarray:
+        """``(N + 1,)`` the cell of each device row, ``N`` for the padding row ``N``."""
+        out = np.full(self.num_cells + 1, self.num_cells, np.int64)
+        out[self.row_of_cell] = np.arange(self.num_cells)
+        return out
 
 
 def default_days(t: np.ndarray) -> np.ndarray:
@@ -122,8 +134,11 @@ def plan_replay(obs: Observations, num_cells: int, days: np.ndarray | None = Non
     # Snapshot d sorts before obs[pos] and after snapshots d' < d: the keys are unique per cell.
     nd = days.size + 1
     merge_key = np.concatenate([np.arange(m) * nd + days.size, pos_in_obs * nd + snap_day])
-    # Per cell, in stream order: one sort on a unique combined key.
-    order = np.argsort(ev_cell * ((m + 1) * nd) + merge_key)
+    # Rows: cells by decreasing event count, so that wave w is rows [0, n_w).
+    row_of_cell = np.empty(n, np.int64)
+    row_of_cell[np.argsort(-np.bincount(ev_cell, minlength=n), kind="stable")] = np.arange(n)
+    # Per row, in stream order: one sort on a unique combined key.
+    order = np.argsort(row_of_cell[ev_cell] * ((m + 1) * nd) + merge_key)
     ev_cell, ev_time = ev_cell[order], ev_time[order]
     is_obs = order < m
     obs_row = np.where(is_obs, order, 0)
@@ -165,20 +180,15 @@ def plan_replay(obs: Observations, num_cells: int, days: np.ndarray | None = Non
         raise AssertionError("negative day count: the stream was not time-sorted")
     clock = anchor + done
 
-    # Chunks: each wave split into chunk_size pieces, largest day counts together.
+    # Chunks: each wave cut into blocks of chunk_size consecutive rows (by_wave lists each
+    # wave's events by increasing row, and wave w holds rows 0 .. n_w - 1).
     if chunk_size is None:
         chunk_size = default_chunk_size(n)
-    kk = k[by_wave]
-    wave_of = rank[by_wave]
-    by_wave = by_wave[np.argsort(wave_of * (int(kk.max(initial=0)) + 1) + (kk.max(initial=0) - kk))]
     chunks_per_wave = -(-wave_sizes // chunk_size)
     first_chunk = np.concatenate([[0], np.cumsum(chunks_per_wave)])
-    # Within a chunk, visit cells in memory order: the gather/scatter then streams.
-    chunk_of = first_chunk[rank[by_wave]] + (np.arange(num_ev) - wave_edges[rank[by_wave]]) // chunk_size
-    by_wave = by_wave[np.argsort(chunk_of * (n + 1) + ev_cell[by_wave])]  # unique keys
     num_chunks = _bucket(int(first_chunk[-1]))
-    slot = (first_chunk[rank[by_wave]] * chunk_size
-            + (np.arange(num_ev) - wave_edges[rank[by_wave]]))
+    wave = rank[by_wave]
+    slot = first_chunk[wave] * chunk_size + (np.arange(num_ev) - wave_edges[wave])
     total = num_chunks * chunk_size
 
     ob_rows = obs_row[by_wave]
@@ -186,7 +196,7 @@ def plan_replay(obs: Observations, num_cells: int, days: np.ndarray | None = Non
     score = np.where(is_obs[by_wave], obs.score[ob_rows], 0.0)
     conf = np.where(is_obs[by_wave], obs.position_confidence[ob_rows], 1.0)
     chunks = Chunks(
-        cell=_lay_sorted(ev_cell[by_wave], slot, total, chunk_size, n, np.int32),
+        cell=_lay_sorted(row_of_cell[ev_cell[by_wave]], slot, total, chunk_size, n, np.int32),
         days=_lay_sorted(k[by_wave], slot, total, chunk_size, 0, np.int32),
         first=_lay_sorted(rank[by_wave] == 0, slot, total, chunk_size, False, bool),
         is_obs=_lay_sorted(is_obs[by_wave], slot, total, chunk_size, False, bool),
@@ -200,7 +210,7 @@ def plan_replay(obs: Observations, num_cells: int, days: np.ndarray | None = Non
     grid[slot] = grid_start[by_wave]
     ranks = np.full(total, -1, dtype=np.int32)
     ranks[slot] = rank[by_wave]
-    return Plan(chunks, out, grid, ranks, n, m, int(days.size), clock, first_time)
+    return Plan(chunks, out, grid, ranks, n, m, int(days.size), clock, first_time, row_of_cell)
 
 
 def _lay_sorted(values, slot, total, chunk_size, fill, dtype):

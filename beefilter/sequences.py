@@ -48,7 +48,7 @@ def build_sequences(obs: Observations, num_cells: int, cells: np.ndarray, labels
     plan = plan_replay(obs, num_cells, None, gates)
     seq_of = np.full(num_cells + 1, -1)
     seq_of[cells] = np.arange(cells.size)
-    cell_slot = plan.chunks.cell.reshape(-1)
+    cell_slot = plan.cell_of_row()[plan.chunks.cell.reshape(-1)]
     live = (plan.out_index >= 0) & (seq_of[np.minimum(cell_slot, num_cells)] >= 0)
     s = seq_of[cell_slot[live]]
     j = plan.rank[live]

@@ -106,6 +106,7 @@ def viterbi(plan: Plan, params: ModelParams = ModelParams(), gates: Gates = Gate
     node_state = np.full(cell.shape, -1, np.int64)
     out_cell, out_t, out_state = [], [], []
     pred = PREDECESSOR
+    cell_of_row = plan.cell_of_row()
     for c in range(c_count - 1, -1, -1):
         live = cell[c] < n
         if not live.any():
@@ -113,7 +114,7 @@ def viterbi(plan: Plan, params: ModelParams = ModelParams(), gates: Gates = Gate
         cc = cell[c][live]
         s = current[cc]
         node_state[c, live] = s
-        out_cell.append(cc)
+        out_cell.append(cell_of_row[cc])
         out_t.append(grid[c][live] + days[c][live])
         out_state.append(s)
         jm = jumped[c][live][np.arange(len(s)), s]
@@ -122,7 +123,7 @@ def viterbi(plan: Plan, params: ModelParams = ModelParams(), gates: Gates = Gate
         for d in range(int(k.max(initial=0)) - 1, -1, -1):
             active = d < k
             if d < k.max():
-                out_cell.append(cc[active])
+                out_cell.append(cell_of_row[cc[active]])
                 out_t.append(grid[c][live][active] + d + 1)
                 out_state.append(s[active])
             back = np.where(s == S.OTHER, bp_days[c][live][:, d], pred[s])

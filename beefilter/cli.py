@@ -88,7 +88,7 @@ def replay_files(seasons: list[Path], outputs: list[Path], params_path: Path | N
             sm = run_smoother(plan, params)
             result = sm.filtered
             bar.update(segments // 2)
-            table = timeline(viterbi(plan, params))
+            table = timeline(viterbi(plan, params, slot_gates=sm.slot_gates))
             sm_daily = dataclasses.replace(result, daily_class_prob=sm.smoothed_daily_class_prob)
             s_counts, s_std = daily_counts(sm_daily, include_unobserved)
             smoothed = {"class_prob": sm.smoothed_class_prob, "daily_class_prob": sm.smoothed_daily_class_prob,

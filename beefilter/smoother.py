@@ -52,12 +52,15 @@ class SmoothResult:
         smoothed_daily_class_prob: ``(D, N, 4)`` the same at each day boundary (0.25 where unobserved).
         log_likelihood: ``log p(all integrated observations)`` under the model (sum of the filter's
             log normalisers), the quantity whose gradients give the same marginals.
+        slot_gates: the forward pass's per-slot ``(integrated, used)`` flags, ``(num_chunks,
+            chunk_size)`` each, which ``viterbi.viterbi`` can take instead of filtering again.
     """
 
     filtered: ReplayResult
     smoothed_class_prob: np.ndarray
     smoothed_daily_class_prob: np.ndarray
     log_likelihood: float
+    slot_gates: tuple[np.ndarray, np.ndarray] | None = None
 
 
 def retrodict_days(values: jnp.ndarray, days: jnp.ndarray, chain: Chain) -> jnp.ndarray:
@@ -109,7 +112,7 @@ def run_smoother(plan: Plan, params: ModelParams = ModelParams(), gates: Gates =
     filtered = result_from_slots(plan, *(np.asarray(a) for a in (cls, integ, log_z, final)))
     smoothed_obs, smoothed_daily = scatter_slots(plan, smoothed, 0.25)
     return SmoothResult(filtered, smoothed_obs, smoothed_daily,
-                        float(filtered.log_normalizer.astype(np.float64).sum()))
+                        float(filtered.log_normalizer.astype(np.float64).sum()), (np.asarray(integ), np.asarray(used)))
 
 
 def smooth(obs: Observations, num_cells: int, params: ModelParams = ModelParams(),

@@ -87,13 +87,22 @@ class ViterbiPath:
     state: np.ndarray
 
 
-def viterbi(plan: Plan, params: ModelParams = ModelParams(), gates: Gates = Gates()) -> ViterbiPath:
-    """Most likely state path of every cell of a planned season."""
+def viterbi(plan: Plan, params: ModelParams = ModelParams(), gates: Gates = Gates(),
+            slot_gates: tuple[np.ndarray, np.ndarray] | None = None) -> ViterbiPath:
+    """Most likely state path of every cell of a planned season.
+
+    Args:
+        slot_gates: the filter's per-slot ``(integrated, used)`` flags for this plan and these
+            parameters (``SmoothResult.slot_gates``); ``None`` runs the filter to get them.
+    """
     n = plan.num_cells
     rows = belief_rows(n)
     chunks = Chunks(*(jnp.asarray(a) for a in plan.chunks))
     beliefs = jnp.full((rows, S.NUM_STATES), 1.0 / S.NUM_STATES, jnp.float32)
-    _, (_, integ, _, used) = _scan_chunks_jit(params, gates, beliefs, chunks)
+    if slot_gates is None:
+        _, (_, integ, _, used) = _scan_chunks_jit(params, gates, beliefs, chunks)
+    else:
+        integ, used = (jnp.asarray(a) for a in slot_gates)
     max_days = max(1, int(plan.chunks.days.max(initial=0)))
     final, (bp_days, bp_mix, jumped) = _viterbi_forward_jit(
         params, gates, jnp.zeros((rows, S.NUM_STATES), jnp.float32), chunks, integ, used, max_days)

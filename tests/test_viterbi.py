@@ -7,6 +7,7 @@ from hypothesis import given, settings, strategies as st
 
 from beefilter import ModelParams, Observations
 from beefilter.schedule import plan_replay
+from beefilter.smoother import run_smoother
 from beefilter.viterbi import timeline, viterbi
 from reference import N_STATES, class_probs, likelihood, transition_matrix, HALF, HIGH
 
@@ -67,6 +68,8 @@ def test_viterbi_path_is_optimal(data):
     obs = Observations.from_arrays(t, np.zeros(m, int), sensor, score, conf)
     plan = plan_replay(obs, 1, None)
     path = viterbi(plan, p)
+    reused = viterbi(plan, p, slot_gates=run_smoother(plan, p).slot_gates)  # the smoother's gates
+    np.testing.assert_array_equal(reused.node_state, path.node_state)
     live = plan.chunks.cell.reshape(-1) < 1
     order = np.argsort(plan.out_index[live])
     got = path.node_state[live][order]

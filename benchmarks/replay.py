@@ -4,7 +4,11 @@ About 50 observations per cell over 25 days (B/C/E mixed, irregular times), with
 snapshots, the way `beefilter replay` runs.  Times: `plan` (host: waves, clocks, chunks),
 `device` (the jitted scan, compiled beforehand) and `total` (plan + device + scatter back).
 The per-cell float64 reference of the tests runs on a subset in the same process; the
-ratio is engine total throughput over the reference's.  Ends with one JSON line.
+ratio is engine total throughput over the reference's.  `parallel` is
+`beefilter.parallel.replay_parallel` (cells in one group per core, planned in threads) end to
+end, on the one CPU device of this process and, in a child process started with
+`XLA_FLAGS=--xla_force_host_platform_device_count=<cores>`, sharded over one device per core
+(each timed after a first, compiling call).  Ends with one JSON line.
 
     python benchmarks/replay.py [--sizes 4000 40000 400000]
 """
@@ -37,11 +41,29 @@ def stream(n: int, per_cell: int = 50, days: float = 25.0, seed: int = 0) -> Obs
     return Observations.from_arrays(t, rng.integers(0, n, m), sensor, rng.random(m), rng.random(m))
 
 
+def parallel_seconds(sizes: list[int]) -> list[float]:
+    """End-to-end seconds of ``replay_parallel`` per size (after a compiling call)."""
+    from beefilter.parallel import replay_parallel
+
+    out = []
+    for n in sizes:
+        obs = stream(n)
+        replay_parallel(obs, n)
+        t = time.perf_counter()
+        replay_parallel(obs, n)
+        out.append(time.perf_counter() - t)
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--sizes", type=int, nargs="+", default=[4000, 40000, 400000])
     ap.add_argument("--reference-cells", type=int, default=100)
+    ap.add_argument("--parallel-only", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.parallel_only:
+        print(json.dumps(parallel_seconds(args.sizes)))
+        return
     params = ModelParams()
     rows = []
     # The reference: one cell, one event at a time, float64.
@@ -73,14 +95,28 @@ def main() -> None:
                      "device_obs_per_s": m / device_s, "total_obs_per_s": m / (plan_s + run_s),
                      "ratio_total_vs_reference": m / (plan_s + run_s) / ref_rate})
         print(f"done N={n}", file=sys.stderr, flush=True)
+    import os
+    import subprocess
+
+    cores = os.cpu_count() or 1
+    one_device = parallel_seconds(args.sizes)
+    child = subprocess.run([sys.executable, __file__, "--parallel-only", "--sizes", *map(str, args.sizes)],
+                           env=dict(os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={cores}"),
+                           capture_output=True, text=True, check=True)
+    sharded = json.loads(child.stdout.strip().splitlines()[-1])
+    for r, a, b in zip(rows, one_device, sharded):
+        r.update(parallel_s=a, parallel_obs_per_s=r["observations"] / a, parallel_sharded_s=b,
+                 parallel_sharded_obs_per_s=r["observations"] / b, parallel_groups=cores)
     print(f"machine: {machine()}")
     print(f"reference (per cell, float64, {args.reference_cells} cells): {ref_rate:.3g} obs/s")
     print(f"{'cells':>8} {'obs':>10} {'plan s':>7} {'device s':>9} {'total s':>8} "
-          f"{'device obs/s':>13} {'total obs/s':>12} {'x reference':>11}")
+          f"{'device obs/s':>13} {'total obs/s':>12} {'x reference':>11} {'parallel s':>10} {'sharded s':>9} "
+          f"{'sharded obs/s':>13}")
     for r in rows:
         print(f"{r['cells']:>8} {r['observations']:>10} {r['plan_s']:>7.2f} {r['device_s']:>9.2f} "
               f"{r['total_s']:>8.2f} {r['device_obs_per_s']:>13.3g} {r['total_obs_per_s']:>12.3g} "
-              f"{r['ratio_total_vs_reference']:>11.0f}")
+              f"{r['ratio_total_vs_reference']:>11.0f} {r['parallel_s']:>10.2f} {r['parallel_sharded_s']:>9.2f} "
+              f"{r['parallel_sharded_obs_per_s']:>13.3g}")
     print(json.dumps({"benchmark": "replay", "machine": machine(), "reference_obs_per_s": ref_rate,
                       "results": rows}))
 

@@ -32,6 +32,14 @@ SCRIPT = textwrap.dedent("""
         for f in ("posterior_class_prob", "daily_class_prob", "final_state"):
             np.testing.assert_allclose(getattr(got, f), getattr(want, f), atol=1e-5)
         np.testing.assert_array_equal(got.integrated, want.integrated)
+    from beefilter.parallel import replay_parallel
+    from beefilter.replay import replay
+    n, m = 90, 2000
+    t = np.sort(rng.uniform(0, 8, m))
+    obs = Observations.from_arrays(t, rng.integers(0, n, m), rng.integers(0, 3, m), rng.random(m), rng.random(m))
+    got, want = replay_parallel(obs, n, chunk_size=16), replay(obs, n, chunk_size=16)  # 4 groups, 4 devices
+    for f in ("posterior_class_prob", "daily_class_prob", "final_state", "final_clock"):
+        np.testing.assert_allclose(getattr(got, f), getattr(want, f), atol=1e-6)
     print("ok")
 """)
 
@@ -71,3 +79,19 @@ def test_multihost_example_two_processes_equal_single_runs():
     assert out.returncode == 0, out.stderr[-3000:]
     lines = [line for line in out.stdout.splitlines() if line.startswith("process")]
     assert len(lines) == 2 and all("3 seasons on 4 devices (2 here)" in line for line in lines)
+
+
+def test_parallel_replay_of_cell_groups_equals_replay():
+    from beefilter.parallel import replay_parallel
+    from beefilter.replay import replay
+
+    rng = np.random.default_rng(3)
+    n, m = 57, 3000
+    t = np.sort(rng.uniform(0, 9, m))
+    obs = Observations.from_arrays(t, rng.integers(0, n - 2, m), rng.integers(0, 3, m), rng.random(m), rng.random(m))
+    want = replay(obs, n, chunk_size=16)
+    for groups in (1, 3, 5):
+        got = replay_parallel(obs, n, groups=groups, chunk_size=16)
+        for f in ("posterior_class_prob", "integrated", "log_normalizer", "daily_t", "daily_class_prob",
+                  "daily_observed", "final_state", "final_clock"):
+            np.testing.assert_allclose(getattr(got, f), getattr(want, f), atol=1e-6, err_msg=f)

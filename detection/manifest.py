@@ -34,7 +34,8 @@ class TileRows:
     camera: np.ndarray      # (R, 2) mm
     image: list[Path]
     mm_per_px: np.ndarray   # (R,)
-    line: np.ndarray        # (R,) line in tiles.csv, for messages
+    line: np.ndarray        # (R,) line in the tiles table, for messages
+    source: Path            # the tiles table
 
 
 @dataclasses.dataclass(frozen=True)
@@ -43,7 +44,8 @@ class QueenRows:
     xy: np.ndarray          # (F, 2) mm
     heading: np.ndarray     # (F,) deg
     image: list[Path]
-    line: np.ndarray
+    line: np.ndarray        # (F,) line in the queen table, for messages
+    source: Path            # the queen table
 
 
 @dataclasses.dataclass(frozen=True)
@@ -128,7 +130,7 @@ def read_manifest(path: str | Path, skip_bad: bool = False) -> Manifest:
     tiles = TileRows(np.array([r["scan"] for r in rows]), np.array([r["tile"] for r in rows]),
                      np.array([r["time"] for r in rows]), np.array([[r["x_mm"], r["y_mm"]] for r in rows]),
                      [r["image"] for r in rows], np.array([r["mm_per_px"] for r in rows]),
-                     np.array([r["line"] for r in rows]))
+                     np.array([r["line"] for r in rows]), base / spec["tiles"])
     queen = None
     if spec.get("queen"):
         qrows, qskipped = _table(base / spec["queen"], QUEEN_FIELDS, kinds, base, bounds, skip_bad)
@@ -137,5 +139,5 @@ def read_manifest(path: str | Path, skip_bad: bool = False) -> Manifest:
         qrows = [qrows[i] for i in order]
         queen = QueenRows(np.array([r["time"] for r in qrows]), np.array([[r["x_mm"], r["y_mm"]] for r in qrows]).reshape(-1, 2),
                           np.array([r["heading_deg"] for r in qrows]), [r["image"] for r in qrows],
-                          np.array([r["line"] for r in qrows]))
+                          np.array([r["line"] for r in qrows]), base / spec["queen"])
     return Manifest(path, tiles, queen, spec.get("t0"), spec.get("side"), skipped)

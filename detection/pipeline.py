@@ -79,7 +79,7 @@ class _Images:
         rows = self.manifest.tiles if source == "tiles" else self.manifest.queen
         image = cv2.imread(str(rows.image[row]), cv2.IMREAD_COLOR)
         if image is None:
-            msg = f"{self.manifest.path.parent}/{source}.csv:{rows.line[row]}: image {rows.image[row]} is not readable"
+            msg = f"{rows.source}:{rows.line[row]}: image {rows.image[row]} is not readable"
             if not self.skip_bad:
                 raise ValueError(msg)
             warnings.warn(f"skipped: {msg}", stacklevel=2)
@@ -124,11 +124,10 @@ def build_season(manifest: Manifest, sensors: Sensors, config: MapConfig = MapCo
             if sensors.open_brood is not None:
                 b_scores.append(sensors.open_brood.scores(
                     _crops(image, px, det.radius, sensors.open_brood.size, sensors.crop_diameters)))
-        cat = lambda parts, shape: np.concatenate(parts) if parts else np.zeros(shape)  # noqa: E731
-        scan = ScanDetections(cat(tiles, (0,)).astype(np.int64), cat(xys, (0, 2)), cat(radii, (0,)),
+        scan = ScanDetections(_concat(tiles, np.int64), _concat(xys, np.float64, (2,)), _concat(radii, np.float64),
                               tile_time, camera)
         scans.append(scan)
-        b_obs.append(cat(b_scores, (0,)) if sensors.open_brood is not None else None)
+        b_obs.append(_concat(b_scores, np.float32) if sensors.open_brood is not None else None)
     if not shapes:
         raise ValueError(f"{manifest.path}: no readable tile image")
     mm = float(np.median(rows.mm_per_px))
@@ -139,7 +138,7 @@ def build_season(manifest: Manifest, sensors: Sensors, config: MapConfig = MapCo
     cells, assignment = build_initial_map(scans[:n_init], grid, config)
     versions = [0] * n_init  # the map version each scan's indices refer to
     new_of_old: list[np.ndarray] = []
-    c_rows: list[tuple[float, int, float, int]] = []  # (time, cell, score, version)
+    c_rows: list[tuple[np.ndarray, np.ndarray, np.ndarray, int]] = []  # per tile: times, cells, scores, version
     distances = []
     for s in range(n_init, len(scans)):
         update = update_map(cells, scans[s], s, footprint, config)
@@ -171,21 +170,20 @@ def build_season(manifest: Manifest, sensors: Sensors, config: MapConfig = MapCo
         sensor.append(np.full(ok.sum(), SENSOR_B))
         score.append(b_obs[s][ok])
         conf.append(np.ones(ok.sum()))
-    for time, c, sc, v in c_rows:
+    for times, c, sc, v in c_rows:
         f = to_final[v][c]
-        if f < 0:
-            dropped += 1
-            continue
-        t.append([time]), cell.append([f]), sensor.append([SENSOR_C]), score.append([sc]), conf.append([1.0])
+        ok = f >= 0
+        dropped += int((~ok).sum())
+        t.append(times[ok]), cell.append(f[ok]), sensor.append(np.full(ok.sum(), SENSOR_C))
+        score.append(sc[ok]), conf.append(np.ones(ok.sum()))
     if sensors.egg is not None and manifest.queen is not None and len(manifest.queen.time):
         e = _egg_observations(manifest, images, cells, sensors.egg, egg_config)
         t.append(e["time"] / 86400.0), cell.append(e["cell"]), sensor.append(np.full(len(e["cell"]), SENSOR_E))
         score.append(e["score"]), conf.append(e["position_confidence"])
-    cat = lambda parts, dtype: np.concatenate([np.asarray(p, dtype) for p in parts]) if parts else np.zeros(0, dtype)  # noqa: E731
-    t = cat(t, np.float64)
+    t = _concat(t, np.float64)
     order = np.argsort(t, kind="stable")
-    obs = Observations.from_arrays(t[order], cat(cell, np.int64)[order], cat(sensor, np.uint8)[order],
-                                   cat(score, np.float32)[order], cat(conf, np.float32)[order])
+    obs = Observations.from_arrays(t[order], _concat(cell, np.int64)[order], _concat(sensor, np.uint8)[order],
+                                   _concat(score, np.float32)[order], _concat(conf, np.float32)[order])
     side = None if manifest.side is None else np.full(len(cells), int(manifest.side), np.int8)
     season = Season(cells.xy, cells.radius, obs.validate(len(cells), f"{manifest.path} (mapped observations)"),
                     side, manifest.t0)
@@ -195,8 +193,13 @@ def build_season(manifest: Manifest, sensors: Sensors, config: MapConfig = MapCo
     return season, report
 
 
+def _concat(parts: list, dtype, tail: tuple = ()) -> np.ndarray:
+    """Concatenated ``parts`` as ``dtype`` (an empty ``(0, *tail)`` array when there are none)."""
+    return np.concatenate([np.asarray(p, dtype) for p in parts]) if parts else np.zeros((0, *tail), dtype)
+
+
 def _capped_observations(manifest, images, scan: ScanDetections, update, cells: CellMap, tile_of_row, scan_id,
-                         shapes, sensors: Sensors, version: int) -> list[tuple[float, int, float, int]]:
+                         shapes, sensors: Sensors, version: int) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, int]]:
     """Sensor C: cells of the updated map in full view of a tile image but not detected in it."""
     rows, out = manifest.tiles, []
     xy, radius = cells.xy, cells.radius
@@ -219,7 +222,7 @@ def _capped_observations(manifest, images, scan: ScanDetections, update, cells: 
             continue
         scores = sensors.capped.scores(_crops(image, px[expected], rad[expected], sensors.capped.size,
                                               sensors.crop_diameters))
-        out += [(float(rows.time[r]), int(c), float(p), version) for c, p in zip(expected, scores)]
+        out.append((np.full(expected.size, rows.time[r]), expected, scores, version))
     return out
 
 

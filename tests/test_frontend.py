@@ -111,4 +111,5 @@ def test_unreadable_image_is_named(tmp_path, capsys):
     manifest, _, _ = write_hive(tmp_path / "hive", scans=3, queen=False)
     (manifest.parent / "scan01_tile04.png").write_bytes(b"not a png")
     assert main(["map", str(manifest), "-o", str(tmp_path / "s.h5"), "--n-init", "2", "-q"]) == 2
-    assert "scan01_tile04.png is not readable" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "scan01_tile04.png is not readable" in err and "tiles.csv:" in err

@@ -117,22 +117,12 @@ def register(moving: np.ndarray, fixed: np.ndarray, cell_size: float, max_iterat
 
 
 def circle_iou(c1: np.ndarray, r1: float, c2: np.ndarray, r2: float) -> float:
-    """Intersection over union of two circles."""
-    d = float(np.linalg.norm(np.asarray(c1) - np.asarray(c2)))
-    if d >= r1 + r2:
-        return 0.0
-    if d <= abs(r1 - r2):
-        inter = np.pi * min(r1, r2) ** 2
-    else:
-        a1 = r1 ** 2 * np.arccos((d ** 2 + r1 ** 2 - r2 ** 2) / (2 * d * r1))
-        a2 = r2 ** 2 * np.arccos((d ** 2 + r2 ** 2 - r1 ** 2) / (2 * d * r2))
-        a3 = 0.5 * np.sqrt(max((-d + r1 + r2) * (d + r1 - r2) * (d - r1 + r2) * (d + r1 + r2), 0.0))
-        inter = a1 + a2 - a3
-    return float(inter / (np.pi * r1 ** 2 + np.pi * r2 ** 2 - inter))
+    """Intersection over union of two circles (one pair of ``circle_ious``)."""
+    return float(circle_ious(np.asarray(c1, float)[None], r1, np.asarray(c2, float)[None], r2)[0])
 
 
 def circle_ious(c1: np.ndarray, r1: np.ndarray, c2: np.ndarray, r2: np.ndarray) -> np.ndarray:
-    """Vectorised ``circle_iou``: ``(K, 2)`` centres and ``(K,)`` radii per side -> ``(K,)``."""
+    """Intersection over union of circle pairs: ``(K, 2)`` centres and ``(K,)`` radii per side -> ``(K,)``."""
     d = np.linalg.norm(np.asarray(c1, float) - np.asarray(c2, float), axis=-1)
     r1, r2 = np.broadcast_to(np.asarray(r1, float), d.shape), np.broadcast_to(np.asarray(r2, float), d.shape)
     with np.errstate(invalid="ignore", divide="ignore"):

@@ -21,6 +21,11 @@ def test_register_recovers_translation_with_misses_and_false_detections():
 
 def test_circle_iou_and_nms():
     assert circle_iou((0, 0), 1, (0, 0), 1) == 1.0 and circle_iou((0, 0), 1, (3, 0), 1) == 0.0
+    assert abs(circle_iou((0, 0), 2, (0.5, 0), 1) - 0.25) < 1e-12  # contained: (r_small / r_big)^2
+    # a partial overlap against the area counted on a fine grid
+    g = np.stack(np.meshgrid(np.linspace(-2, 4, 1201), np.linspace(-2, 2, 801)), -1)
+    a, b = np.linalg.norm(g, axis=-1) < 1.5, np.linalg.norm(g - [1.8, 0.0], axis=-1) < 1.0
+    assert abs(circle_iou((0, 0), 1.5, (1.8, 0), 1.0) - (a & b).sum() / (a | b).sum()) < 2e-3
     centres = np.array([[0, 0], [0.3, 0], [5, 0]])
     kept = nms_cells(centres, np.array([2.0, 2.0, 2.0]), counts=np.array([1, 4, 2]))
     assert list(kept) == [1, 2]  # the overlapping pair keeps the cell with more detections

@@ -31,7 +31,8 @@ class Chunks(NamedTuple):
     """Padded event chunks, each field ``(num_chunks, chunk_size)``.
 
     Attributes:
-        cell: cell row to gather/scatter (padding points at the dummy row ``num_cells``).
+        cell: device row to gather/scatter (``Plan.row_of_cell``; padding points at the dummy
+            row ``num_cells``).
         days: whole days to predict before the event.
         first: the cell's first event: initialise it uniformly.
         is_obs: an observation (False: a daily snapshot or padding).

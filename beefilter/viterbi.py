@@ -98,8 +98,8 @@ def viterbi(plan: Plan, params: ModelParams = ModelParams(), gates: Gates = Gate
     n = plan.num_cells
     rows = belief_rows(n)
     chunks = Chunks(*(jnp.asarray(a) for a in plan.chunks))
-    beliefs = jnp.full((rows, S.NUM_STATES), 1.0 / S.NUM_STATES, jnp.float32)
     if slot_gates is None:
+        beliefs = jnp.full((rows, S.NUM_STATES), 1.0 / S.NUM_STATES, jnp.float32)
         _, (_, integ, _, used) = _scan_chunks_jit(params, gates, beliefs, chunks)
     else:
         integ, used = (jnp.asarray(a) for a in slot_gates)

@@ -4,8 +4,9 @@ Tile by tile, in scan order, the tile's detections are registered (Algorithm 1) 
 map cells in and around its footprint, including cells added earlier in the same scan;
 matched cells average the detection in, unmatched detections become new cells.  After the
 scan, new cells detected in less than ``min_hit_rate`` of the tile images that had them in
-view during their first ``grace_scans`` scans are removed, NMS at IoU 0.3 merges overlapping cells into the one with more detections, and
-``new_of_old`` records where every old cell went: ``A_{s-1,s}`` (§4.1), so beliefs follow.
+view during their first ``grace_scans`` scans are removed, NMS at IoU 0.3 merges overlapping
+cells into the one with more detections, and ``new_of_old`` records where every old cell
+went: ``A_{s-1,s}`` (§4.1), so beliefs follow.
 """
 from __future__ import annotations
 

@@ -99,8 +99,7 @@ def update_map(cells: CellMap, scan: ScanDetections, scan_index: int, footprint:
         n += new.size
     grown = CellMap(sum_xy[:n], sum_r[:n], count[:n], born[:n], views[:n])
     judged = (grown.born >= config.n_init) & (scan_index - grown.born + 1 == config.grace_scans)
-    weak = grown.count < config.min_hit_rate * grown.views
-    keep = np.flatnonzero(~(judged & weak))
+    keep = np.flatnonzero(~(judged & _weak(grown, config)))
     after_prune = np.full(n, -1, np.int64)
     after_prune[keep] = np.arange(keep.size)
     merged, after_nms = suppress(grown.take(keep), config.nms_iou)
@@ -113,8 +112,12 @@ def judge_young(cells: CellMap, scan_index: int, config: MapConfig = MapConfig()
     """At the end of a season: judge the cells still inside their grace period now, by the
     same rule as ``update_map``.  Returns ``new_of_old`` and the kept cells."""
     young = (cells.born >= config.n_init) & (scan_index - cells.born + 1 < config.grace_scans)
-    weak = cells.count < config.min_hit_rate * cells.views
-    keep = np.flatnonzero(~(young & weak))
+    keep = np.flatnonzero(~(young & _weak(cells, config)))
     new_of_old = np.full(len(cells), -1, np.int64)
     new_of_old[keep] = np.arange(keep.size)
     return new_of_old, cells.take(keep)
+
+
+def _weak(cells: CellMap, config: MapConfig) -> np.ndarray:
+    """Cells detected in less than ``min_hit_rate`` of the tile images that had them in view."""
+    return cells.count < config.min_hit_rate * cells.views

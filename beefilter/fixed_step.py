@@ -4,12 +4,13 @@ Where the observation process is regular (a benchmark, a daily camera) the repla
 are unnecessary: all ``B`` cells step together, one prediction and one likelihood weighting
 per day, normalised with a running log normaliser as dynamax does.  The prediction is the
 dense ``(B, 43) @ (43, 43)`` product with ``transition_matrix(chain)``: on XLA:CPU the matmul
-beats the path form's gather (``predict_one_day``, ``O(43)`` per cell) by 1.3-1.7x here.
+is faster than the path form's gather (``predict_one_day``, ``O(43)`` per cell).
 Differentiable; ``keep="last"`` drops the ``(T, B, 43)`` history.
 
 ``filter_fixed_step_into`` writes the history into a caller's buffer, donated and handed
 back, instead of a fresh array.  On the CPU a fresh 344 MB output (B = 100 000, T = 20) is
-first-touched page by page, which here runs at about 1 GB/s and costs more than the filter;
+first-touched page by page, about 5x slower than writing touched memory here
+(benchmarks/kernel_variants.py), which costs more than the filter;
 a batch loop that passes the previous call's buffer back in skips it (benchmarks/peers.py).
 """
 from __future__ import annotations

@@ -53,12 +53,15 @@ def _cmd_simulate(args) -> int:
 
 def replay_files(seasons: list[Path], outputs: list[Path], params_path: Path | None,
                  include_unobserved: bool = True, quiet: bool = False, smooth: bool = False,
-                 timelines: list[Path] | None = None) -> None:
+                 timelines: list[Path] | None = None, filter: str = "paper") -> None:
     """Replay several season files, each to its own beliefs file, with one compiled shape.
 
     With ``smooth`` the beliefs files also get ``/smoothed`` (class probabilities given the
     whole season) and ``/timeline`` (Viterbi brood episodes); ``timelines`` writes the latter
-    as CSV tables too."""
+    as CSV tables too.  ``filter``: ``"paper"`` or ``"generative"`` (``replay.replay``); the
+    smoother and the Viterbi path exist for the paper's filter only."""
+    if smooth and filter != "paper":
+        raise ValueError(f"--smooth runs the paper's filter only, not --filter {filter}")
     from .params import ModelParams, load_params
     from .replay import daily_counts, run_plan
     from .schedule import belief_rows, default_chunk_size, default_days, plan_replay
@@ -95,11 +98,12 @@ def replay_files(seasons: list[Path], outputs: list[Path], params_path: Path | N
                         "daily_counts": s_counts, "daily_counts_std": s_std}
             bar.update(segments - segments // 2)
         else:
-            result = run_plan(plan, params, rows=rows, segments=segments, progress=lambda f: bar.update(1))
+            result = run_plan(plan, params, rows=rows, segments=segments, progress=lambda f: bar.update(1),
+                              filter=filter)
         result = dataclasses.replace(result, daily_t=days)
         counts, std = daily_counts(result, include_unobserved)
         write_beliefs(out, result, counts, std, params.to_dict(), season_path=str(path),
-                      smoothed=smoothed, timeline=table)
+                      smoothed=smoothed, timeline=table, filter=filter)
         if table is not None and timelines:
             write_timeline_csv(timelines[i], table)
     bar.close()
@@ -133,7 +137,7 @@ def _cmd_replay(args) -> int:
         timelines = [Path(p) for p in args.timeline]
     t0 = time.perf_counter()
     replay_files(seasons, outputs, args.params, not args.exclude_unobserved, args.quiet,
-                 smooth=args.smooth or timelines is not None, timelines=timelines)
+                 smooth=args.smooth or timelines is not None, timelines=timelines, filter=args.filter)
     for o in outputs:
         print(f"wrote {o}")
     print(f"replayed {len(seasons)} season(s) in {time.perf_counter() - t0:.1f} s")
@@ -158,7 +162,8 @@ def _cmd_fit(args) -> int:
         s = read_season(path)
         seasons.append((s.observations, s.num_cells, season_labels(s.observations, s.annotations)))
     cfg = FitConfig(objective=args.objective, trainable=trainable, steps=args.steps, patience=args.patience,
-                    learning_rate=args.learning_rate, val_fraction=args.val_fraction,
+                    learning_rate=args.learning_rate, optimizer="lbfgs" if args.optimizer == "lbfgs" else None,
+                    val_fraction=args.val_fraction,
                     class_weighted=args.class_weighted, seed=args.seed)
     res = fit(seasons, cfg, init, progress=not args.quiet)
     save_params(res.params, args.output, extra={"fit": {
@@ -254,6 +259,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("-o", "--output", action="append", help="beliefs file, once per season")
     r.add_argument("--out-dir", help="write DIR/<season>.beliefs.h5 for each season instead")
     r.add_argument("--params", type=Path, help="parameter JSON (see 'beefilter params')")
+    r.add_argument("--filter", choices=("paper", "generative"), default="paper",
+                   help="the paper's gated filter, or the generative model's (every outcome, detection "
+                        "modelled; what the unsupervised fit scores)")
     r.add_argument("--exclude-unobserved", action="store_true",
                    help="daily totals without cells not yet observed (default: counted as uniform, §5.7.2)")
     r.add_argument("--smooth", action="store_true",
@@ -282,6 +290,8 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--freeze", nargs="*", help="parameters to keep fixed (noise weights are always fixed)")
     f.add_argument("--steps", type=int, default=300)
     f.add_argument("--patience", type=int, default=40, help="early stopping on the validation loss")
+    f.add_argument("--optimizer", choices=("adam", "lbfgs"), default="adam",
+                   help="adam (configurable step size) or lbfgs (optax.lbfgs: far fewer steps on one season)")
     f.add_argument("--learning-rate", type=float, default=0.05, help="Adam's step size")
     f.add_argument("--val-fraction", type=float, default=0.3, help="share of cells held out")
     f.add_argument("--class-weighted", action="store_true", help="weight labels by inverse frequency")

@@ -25,7 +25,7 @@ _TINY = 1e-30
 
 
 def predict_days(beliefs: jnp.ndarray, days: jnp.ndarray, chain: Chain,
-                 max_days: int | None = None) -> jnp.ndarray:
+                 max_days: int | None = None, day_weight: jnp.ndarray | None = None) -> jnp.ndarray:
     """Predict every row by its own whole number of days (Eq. 2 applied ``days[i]`` times).
 
     The loop runs ``max(days)`` one-day steps over the rows, each row frozen once its own
@@ -38,12 +38,18 @@ def predict_days(beliefs: jnp.ndarray, days: jnp.ndarray, chain: Chain,
         max_days: a static bound on ``days`` (needed for reverse-mode differentiation,
             which cannot pass a loop of data-dependent length); ``None`` loops
             ``max(days)`` times.
+        day_weight: ``(43,)`` multiplied into each day's prediction, per state entered
+            (the generative model's days without an E row, ``generative.day_weights``).
 
     Returns:
         ``(K, 43)`` predicted beliefs.
     """
+    def one_day(b):
+        b = predict_one_day(b, chain)
+        return b if day_weight is None else b * day_weight
+
     def body(d, b):
-        return jnp.where((d < days)[:, None], predict_one_day(b, chain), b)
+        return jnp.where((d < days)[:, None], one_day(b), b)
 
     if max_days is None:
         return jax.lax.fori_loop(0, jnp.max(days, initial=0), body, beliefs)

@@ -33,7 +33,10 @@ class FitConfig:
         trainable: parameter names to fit; every other keeps its initial value.
         steps: maximum optimiser steps; patience: early-stopping window (validation loss).
         learning_rate: Adam's step size (ignored when ``optimizer`` is given).
-        optimizer: any ``optax.GradientTransformation``.
+        optimizer: any ``optax.GradientTransformation``, or ``"lbfgs"``: ``optax.lbfgs`` with
+            its zoom line search.  The loss is deterministic and full-batch over a couple of
+            dozen parameters, where L-BFGS needs a fraction of Adam's steps (each costs one
+            gradient plus its line-search evaluations).
         val_fraction: share of each season's cells held out for validation.
         class_weighted: weight the supervised loss by inverse label frequency (Table A.10's imbalance).
         seed: the train/validation split.
@@ -44,7 +47,7 @@ class FitConfig:
     steps: int = 300
     patience: int = 40
     learning_rate: float = 0.05
-    optimizer: optax.GradientTransformation | None = None
+    optimizer: optax.GradientTransformation | str | None = None
     val_fraction: float = 0.3
     class_weighted: bool = False
     seed: int = 0
@@ -83,15 +86,21 @@ def split_cells(num_cells: int, labels: np.ndarray, cell: np.ndarray, val_fracti
     return np.sort(pool[k:]), np.sort(pool[:k])
 
 
-_filter_jit = jax.jit(filter_sequences, static_argnums=(2, 3))
+_filter_jit = jax.jit(filter_sequences, static_argnums=(2, 3, 4))
 _unsupervised_jit = jax.jit(unsupervised_loss, static_argnums=(2, 3))
 _supervised_jit = jax.jit(supervised_loss, static_argnums=(2, 4))
 
 
-def evaluate(params: ModelParams, seq: Sequences, num_bits: int, gates: Gates = Gates()) -> dict:
-    """Validation metrics: per-class F1 and cross-entropy at annotated events (the gated filter),
-    and the unsupervised objective's log-likelihood per observation (every outcome integrated)."""
-    cls, _ = _filter_jit(params, seq, num_bits, gates)
+def evaluate(params: ModelParams, seq: Sequences, num_bits: int, gates: Gates = Gates(),
+             gated: bool = True) -> dict:
+    """Validation metrics: per-class F1 and cross-entropy at annotated events, and the
+    unsupervised objective's log-likelihood per observation.
+
+    ``gated`` picks the filter whose class probabilities are scored: the paper's (§5.5
+    gates, uniform start and the uncertainty mixture), or, with ``gated=False``, the
+    generative model the unsupervised objective scores (``objectives``).  The reported
+    cross-entropy is always the supervised loss (the gated filter's)."""
+    cls, _ = _filter_jit(params, seq, num_bits, gates, gated)
     cls = np.asarray(cls)
     loglik = -float(_unsupervised_jit(params, seq, num_bits, gates))
     lab = seq.label
@@ -138,16 +147,26 @@ def fit(seasons: list[tuple[Observations, int, np.ndarray]], config: FitConfig =
             return supervised_loss(p, seq, num_bits, weights, gates)
         return unsupervised_loss(p, seq, num_bits, gates)
 
-    opt = config.optimizer or optax.adam(config.learning_rate)
+    lbfgs = config.optimizer == "lbfgs"
+    if isinstance(config.optimizer, str) and not lbfgs:
+        raise ValueError(f"optimizer {config.optimizer!r}: expected 'lbfgs' or an optax transformation")
+    opt = optax.lbfgs() if lbfgs else (config.optimizer or optax.adam(config.learning_rate))
     free = to_unconstrained(init, config.trainable)
     state = opt.init(free)
     train_j = jax.tree_util.tree_map(jnp.asarray, train)
     val_j = jax.tree_util.tree_map(jnp.asarray, val)
 
+    def train_loss(free):
+        return loss_fn(free, train_j)
+
     @jax.jit
     def step(free, state):
-        loss, grads = jax.value_and_grad(loss_fn)(free, train_j)
-        updates, state = opt.update(grads, state, free)
+        if lbfgs:
+            loss, grads = optax.value_and_grad_from_state(train_loss)(free, state=state)
+            updates, state = opt.update(grads, state, free, value=loss, grad=grads, value_fn=train_loss)
+        else:
+            loss, grads = jax.value_and_grad(train_loss)(free)
+            updates, state = opt.update(grads, state, free)
         return optax.apply_updates(free, updates), state, loss
 
     val_loss = jax.jit(loss_fn)

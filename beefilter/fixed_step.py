@@ -12,6 +12,13 @@ back, instead of a fresh array.  On the CPU a fresh 344 MB output (B = 100 000, 
 first-touched page by page, about 5x slower than writing touched memory here
 (benchmarks/kernel_variants.py), which costs more than the filter;
 a batch loop that passes the previous call's buffer back in skips it (benchmarks/peers.py).
+
+``layout="states"`` keeps beliefs state-major, ``(43, B)``, and likelihoods and history as
+``(T, 43, B)``: the prediction is ``T' @ b``, and every elementwise pass runs along the
+cells, contiguous in memory, instead of along rows of 43 floats (not a multiple of the
+vector width).  The normaliser is then a ``(1, 43) @ (43, B)`` product: XLA:CPU reduces over
+a leading axis about 10x slower than it runs that product (measured in
+benchmarks/kernel_variants.py).  Same numbers as ``layout="cells"``, transposed.
 """
 from __future__ import annotations
 
@@ -23,17 +30,35 @@ import jax.numpy as jnp
 from .transition import Chain, transition_matrix
 
 
-def _observe(beliefs: jnp.ndarray, lik: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:
-    """Weight ``(B, 43)`` beliefs by likelihood rows and normalise (an all-zero row stays zero);
-    returns the beliefs and each row's log normaliser."""
+LAYOUTS = ("cells", "states")
+
+
+def _observe(beliefs: jnp.ndarray, lik: jnp.ndarray, layout: str = "cells") -> tuple[jnp.ndarray, jnp.ndarray]:
+    """Weight beliefs (``(B, 43)``, or ``(43, B)`` state-major) by likelihoods and normalise
+    (an all-zero belief stays zero); returns the beliefs and each cell's log normaliser."""
     joint = beliefs * lik
+    if layout == "states":
+        z = jnp.ones((1, joint.shape[0]), joint.dtype) @ joint  # (1, B)
+        safe = jnp.where(z > 0, z, 1.0)
+        return joint / safe, jnp.log(safe[0])
     z = jnp.sum(joint, axis=-1, keepdims=True)
     safe = jnp.where(z > 0, z, 1.0)
     return joint / safe, jnp.log(safe[:, 0])
 
 
-@partial(jax.jit, static_argnames=("keep",))
-def filter_fixed_step(initial_probs: jnp.ndarray, chain: Chain, likelihoods: jnp.ndarray, keep: str = "all"):
+def _predictor(chain: Chain, dtype, layout: str):
+    if layout not in LAYOUTS:
+        raise ValueError(f"layout {layout!r}: expected one of {LAYOUTS}")
+    matrix = transition_matrix(chain).astype(dtype)
+    if layout == "states":
+        matrix_t = matrix.T
+        return lambda b: matrix_t @ b
+    return lambda b: b @ matrix
+
+
+@partial(jax.jit, static_argnames=("keep", "layout"))
+def filter_fixed_step(initial_probs: jnp.ndarray, chain: Chain, likelihoods: jnp.ndarray, keep: str = "all",
+                      layout: str = "cells"):
     """Filter ``B`` cells over ``T`` daily steps.
 
     Args:
@@ -42,16 +67,18 @@ def filter_fixed_step(initial_probs: jnp.ndarray, chain: Chain, likelihoods: jnp
         chain: the transition model.
         likelihoods: ``(T, B, 43)`` ``p(z_t | state)`` rows (not logs).
         keep: ``"all"`` returns the filtered beliefs of every step, ``"last"`` only the final ones.
+        layout: ``"cells"`` as above; ``"states"`` takes and returns every belief and
+            likelihood array state-major: ``(43, B)`` and ``(T, 43, B)``.
 
     Returns:
         ``(filtered, marginal_loglik)``: ``(T, B, 43)`` (or ``(B, 43)``) and ``(B,)``.
     """
-    matrix = transition_matrix(chain).astype(initial_probs.dtype)
-    first, ll0 = _observe(initial_probs, likelihoods[0])
+    predict = _predictor(chain, initial_probs.dtype, layout)
+    first, ll0 = _observe(initial_probs, likelihoods[0], layout)
 
     def step(carry, lik):
         b, ll = carry
-        b, lz = _observe(b @ matrix, lik)
+        b, lz = _observe(predict(b), lik, layout)
         return (b, ll + lz), (b if keep == "all" else None)
 
     (last, ll), hist = jax.lax.scan(step, (first, ll0), likelihoods[1:])
@@ -60,20 +87,22 @@ def filter_fixed_step(initial_probs: jnp.ndarray, chain: Chain, likelihoods: jnp
     return last, ll
 
 
-@partial(jax.jit, donate_argnums=3)
-def filter_fixed_step_into(initial_probs: jnp.ndarray, chain: Chain, likelihoods: jnp.ndarray, out: jnp.ndarray):
-    """``filter_fixed_step(..., keep="all")`` written into ``out`` ``(T, B, 43)`` float32.
+@partial(jax.jit, donate_argnums=3, static_argnames=("layout",))
+def filter_fixed_step_into(initial_probs: jnp.ndarray, chain: Chain, likelihoods: jnp.ndarray, out: jnp.ndarray,
+                           layout: str = "cells"):
+    """``filter_fixed_step(..., keep="all", layout=layout)`` written into ``out`` float32
+    (``(T, B, 43)``, or ``(T, 43, B)`` state-major).
 
     ``out`` is donated: do not use it after the call; use the returned buffer (for instance as
     the next call's ``out``).  Returns ``(filtered, marginal_loglik)`` like ``filter_fixed_step``.
     """
-    matrix = transition_matrix(chain).astype(initial_probs.dtype)
-    first, ll0 = _observe(initial_probs, likelihoods[0])
+    predict = _predictor(chain, initial_probs.dtype, layout)
+    first, ll0 = _observe(initial_probs, likelihoods[0], layout)
     out = jax.lax.dynamic_update_slice(out, first[None].astype(out.dtype), (0, 0, 0))
 
     def step(t, carry):
         b, ll, buf = carry
-        b, lz = _observe(b @ matrix, likelihoods[t])
+        b, lz = _observe(predict(b), likelihoods[t], layout)
         return b, ll + lz, jax.lax.dynamic_update_slice(buf, b[None], (t, 0, 0))
 
     _, ll, out = jax.lax.fori_loop(1, likelihoods.shape[0], step, (first, ll0, out))

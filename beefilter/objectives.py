@@ -12,17 +12,12 @@ Objectives (both per event, lower is better):
 * ``supervised_loss``: cross-entropy of the filtered class probabilities right after each
   annotated observation; the label "any open brood" (4) scores ``log(p_egg + p_larva)``
   (§5.4); optional class weights for the imbalance of Table A.10.
-* ``unsupervised_loss``: minus the marginal log-likelihood of the observations per
-  observation, ``-sum log p(z_m | z_<m)``, with *every* row's recorded outcome integrated.
-  The filter's gates integrate only positive C and E outcomes; scored that way the
-  likelihood is maximised by declaring every cell "capped" to C and "laid in" to E (we
-  measured it: C's false-positive rate ran to 0.997).  So the objective integrates
-  negatives too: C's "otherwise", and E's "no egg-laying" (Table 8's third row).  The
-  remaining virtual row, B's "no observation", stays as in the filter: a B row has
-  likelihood ``b_given_capped`` under a capped state, so being *seen open* counts as evidence
-  against capped brood.  It is not a full detection model: a C row is not scored as "not
-  detected", because the paper's table would give an open cell zero probability of being
-  missed.
+* ``unsupervised_loss``: minus the log-likelihood of the observations per observation,
+  ``-sum log p(z_m | z_<m)``, under the generative model of how the rows arise
+  (``beefilter.generative``: every outcome integrated, the detection process, the days
+  without an E row, no uniform jumps, a long-run first belief).  The filter's own
+  likelihood is not one; fitted on simulated seasons it made 70% of eggs and 93% of larvae
+  vanish.  ``uncertainty`` gets no gradient from this objective.
 """
 from __future__ import annotations
 
@@ -31,6 +26,7 @@ import jax.numpy as jnp
 
 from . import states as S
 from .filter import update
+from .generative import day_weights, outcome_rows, stationary
 from .params import Gates, ModelParams
 from .sensors import integrate_mask, likelihood_rows
 from .sequences import Sequences
@@ -42,23 +38,13 @@ def _float():
     return jnp.asarray(1.0).dtype
 
 
-def _powers(params: ModelParams, num_bits: int):
-    p = transition_matrix(build_chain(params, _float()))
+def _powers(matrix: jnp.ndarray, num_bits: int):
+    p = matrix
     out = [p]
     for _ in range(num_bits - 1):
         p = p @ p
         out.append(p)
     return out
-
-
-def outcome_rows(params: ModelParams, sensor, score, conf, gates: Gates = Gates()):
-    """Likelihood of every row's *recorded outcome*, negatives included: C's "otherwise" and
-    E's "no egg-laying" (Table 8's third row), which the filter's gates never integrate."""
-    rows = likelihood_rows(params, sensor, score, conf, gates, _float())
-    no_laying = jnp.full_like(rows, 1.0 - params.e_given_other)
-    no_laying = no_laying.at[:, S.EGG_FIRST].set(1.0 - params.e_correct - params.e_incorrect)
-    negative_e = (sensor == 2) & (score <= gates.e_positive)
-    return jnp.where(negative_e[:, None], no_laying, rows)
 
 
 def filter_sequences(params: ModelParams, seq: Sequences, num_bits: int, gates: Gates = Gates(),
@@ -68,31 +54,39 @@ def filter_sequences(params: ModelParams, seq: Sequences, num_bits: int, gates: 
 
     Args:
         num_bits: bits of the largest day count (``int(seq.days.max()).bit_length()``, >= 1).
-        gated: apply the integration rules of §5.5 (the filter); False integrates every row's
-            recorded outcome (``outcome_rows``), the generative model the unsupervised
-            objective scores.
+        gated: the paper's filter (the integration rules of §5.5); False: the generative
+            model (``beefilter.generative``), which the unsupervised objective scores.
     """
-    powers = _powers(params, num_bits)
+    matrix = transition_matrix(build_chain(params, _float()))
     num = seq.days.shape[0]
-    uniform = jnp.full((num, S.NUM_STATES), 1.0 / S.NUM_STATES, _float())
+    initial = jnp.full((num, S.NUM_STATES), 1.0 / S.NUM_STATES, _float())
+    if not gated:
+        initial = jnp.broadcast_to(stationary(matrix), initial.shape)
+        matrix = matrix * day_weights(params, _float())
+    powers = _powers(matrix, num_bits)
 
     def step(b, x):
         days, first, valid, sensor, score, conf = x
-        b = jnp.where(first[:, None], uniform, b)
+        b = jnp.where(first[:, None], initial, b)
         for j, p in enumerate(powers):
             b = jnp.where(((days >> j) & 1)[:, None] == 1, b @ p, b)
+        if not gated:  # the days' "no E row" weights made the prediction sub-stochastic
+            mass = jnp.sum(b, axis=-1)
+            b = b / mass[:, None]
         cls = jnp.argmax(S.class_probs(b), axis=-1)
         if gated:
             integrate = integrate_mask(sensor, score, cls, gates) & valid
             lik = likelihood_rows(params, sensor, score, conf, gates, _float())
         else:
             integrate = valid
-            lik = outcome_rows(params, sensor, score, conf, gates)
-        post, log_z, _ = update(b, lik, integrate, params.uncertainty)
+            lik = outcome_rows(params, sensor, score, conf, gates, _float())
+        post, log_z, _ = update(b, lik, integrate, params.uncertainty if gated else 0.0)
+        if not gated:
+            log_z = log_z + jnp.log(jnp.where(valid, mass, 1.0))
         return post, (S.class_probs(post), log_z)
 
     xs = tuple(jnp.asarray(a).T for a in (seq.days, seq.first, seq.valid, seq.sensor, seq.score, seq.confidence))
-    _, (cls, log_z) = jax.lax.scan(step, uniform, xs)
+    _, (cls, log_z) = jax.lax.scan(step, initial, xs)
     return jnp.swapaxes(cls, 0, 1), log_z.T
 
 

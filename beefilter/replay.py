@@ -22,11 +22,12 @@ import numpy as np
 
 from . import states as S
 from .filter import predict_days, update
+from .generative import day_weights, outcome_rows, stationary
 from .observations import Observations
 from .params import Gates, ModelParams
 from .schedule import Chunks, Plan, belief_rows, default_days, plan_replay
 from .sensors import integrate_mask, likelihood_rows
-from .transition import build_chain
+from .transition import build_chain, transition_matrix
 
 
 @dataclasses.dataclass(frozen=True)
@@ -63,30 +64,52 @@ class ReplayResult:
         return np.isfinite(self.final_clock)
 
 
+FILTERS = ("paper", "generative")
+
+
 def _scan_chunks(params: ModelParams, gates: Gates, beliefs: jnp.ndarray, chunks: Chunks,
-                 keep_beliefs: bool = False, max_days: int | None = None):
+                 keep_beliefs: bool = False, max_days: int | None = None, filter: str = "paper"):
     """Walk the chunks; per slot: class probs, integrated, log normaliser, likelihood used
-    (and, with ``keep_beliefs``, the ``(43,)`` belief right after the event, for smoothing)."""
-    chain = build_chain(params, beliefs.dtype)
-    uniform = jnp.full((S.NUM_STATES,), 1.0 / S.NUM_STATES, beliefs.dtype)
+    (and, with ``keep_beliefs``, the ``(43,)`` belief right after the event, for smoothing).
+
+    ``filter="generative"`` runs the generative model's filter (``beefilter.generative``):
+    a long-run first belief, the days' "no E row" weights, every outcome integrated, no
+    uniform mixture.  Its predictions are sub-stochastic; a snapshot stores its prediction
+    unnormalised, so that the next observation's normaliser keeps the whole likelihood, and
+    reports it normalised."""
+    dtype = beliefs.dtype
+    chain = build_chain(params, dtype)
+    generative = filter == "generative"
+    if generative:
+        start, weight = stationary(transition_matrix(chain)), day_weights(params, dtype)
+    else:
+        start, weight = jnp.full((S.NUM_STATES,), 1.0 / S.NUM_STATES, dtype), None
 
     def step(beliefs, ch: Chunks):
-        b = jnp.where(ch.first[:, None], uniform, beliefs[ch.cell])
-        prior = predict_days(b, ch.days, chain, max_days)
-        prior_class = jnp.argmax(S.class_probs(prior), axis=-1)
-        integrate = integrate_mask(ch.sensor, ch.score, prior_class, gates) & ch.is_obs
-        lik = likelihood_rows(params, ch.sensor, ch.score, ch.confidence, gates, beliefs.dtype)
-        post, log_z, used = update(prior, lik, integrate, params.uncertainty)
+        b = jnp.where(ch.first[:, None], start, beliefs[ch.cell])
+        prior = predict_days(b, ch.days, chain, max_days, weight)
+        if generative:
+            integrate = ch.is_obs
+            lik = outcome_rows(params, ch.sensor, ch.score, ch.confidence, gates, dtype)
+            post, log_z, used = update(prior, lik, integrate, 0.0)
+            cls = S.class_probs(post)
+            cls = cls / jnp.maximum(jnp.sum(cls, axis=-1, keepdims=True), 1e-30)
+        else:
+            prior_class = jnp.argmax(S.class_probs(prior), axis=-1)
+            integrate = integrate_mask(ch.sensor, ch.score, prior_class, gates) & ch.is_obs
+            lik = likelihood_rows(params, ch.sensor, ch.score, ch.confidence, gates, dtype)
+            post, log_z, used = update(prior, lik, integrate, params.uncertainty)
+            cls = S.class_probs(post)
         # A snapshot keeps its prediction: the next event predicts only the remaining days,
         # the same one-day steps in the same order, so the filter is not disturbed.
         beliefs = beliefs.at[ch.cell].set(post)
-        out = (S.class_probs(post), integrate, log_z, used)
+        out = (cls, integrate, log_z, used)
         return beliefs, out + (post,) if keep_beliefs else out
 
     return jax.lax.scan(step, beliefs, chunks)
 
 
-_scan_chunks_jit = jax.jit(_scan_chunks, static_argnames=("gates", "keep_beliefs", "max_days"),
+_scan_chunks_jit = jax.jit(_scan_chunks, static_argnames=("gates", "keep_beliefs", "max_days", "filter"),
                            donate_argnums=(2,))
 
 
@@ -106,15 +129,18 @@ def pad_plan(plan: Plan, num_chunks: int) -> Plan:
 
 def run_plan(plan: Plan, params: ModelParams = ModelParams(), gates: Gates = Gates(),
              init_state: np.ndarray | None = None, rows: int | None = None,
-             segments: int = 1, progress=None) -> ReplayResult:
+             segments: int = 1, progress=None, filter: str = "paper") -> ReplayResult:
     """Execute a ``Plan`` on the device and scatter its outputs back (see ``replay``).
 
     Args:
+        filter: ``"paper"`` (the paper's gated filter) or ``"generative"`` (``_scan_chunks``).
         rows: size of the device belief array (>= N + 1; default rounded up to 64) so that
             several seasons can share one compiled shape.
         segments: split the scan into this many equal pieces (one compiled shape), calling
             ``progress(done_fraction)`` between them; an interrupt lands between pieces.
     """
+    if filter not in FILTERS:
+        raise ValueError(f"filter {filter!r}: expected one of {FILTERS}")
     n = plan.num_cells
     rows = rows or belief_rows(n)
     beliefs = np.full((rows, S.NUM_STATES), 1.0 / S.NUM_STATES, dtype=np.float32)
@@ -127,14 +153,17 @@ def run_plan(plan: Plan, params: ModelParams = ModelParams(), gates: Gates = Gat
     outs = []
     for s in range(segments):
         piece = Chunks(*(jnp.asarray(a[s * per:(s + 1) * per]) for a in plan.chunks))
-        state, out = _scan_chunks_jit(params, gates, state, piece)
+        state, out = _scan_chunks_jit(params, gates, state, piece, filter=filter)
         out = out[:3]
         outs.append(out)
         if progress is not None:
             jax.block_until_ready(state)
             progress((s + 1) / segments)
     cls, integ, log_z = (np.concatenate([np.asarray(o[i]) for o in outs]) for i in range(3))
-    return result_from_slots(plan, cls, integ, log_z, np.asarray(state))
+    final = np.asarray(state)
+    if filter == "generative":  # a last snapshot leaves its prediction unnormalised
+        final = final / np.maximum(final.sum(axis=-1, keepdims=True), 1e-30)
+    return result_from_slots(plan, cls, integ, log_z, final)
 
 
 def result_from_slots(plan: Plan, cls: np.ndarray, integ: np.ndarray, log_z: np.ndarray,
@@ -184,7 +213,7 @@ def scatter_slots(plan: Plan, values: np.ndarray, fill, index: SlotIndex | None 
 
 def replay(obs: Observations, num_cells: int, params: ModelParams = ModelParams(),
            days: np.ndarray | None | str = "auto", gates: Gates = Gates(),
-           chunk_size: int | None = None, **run_options) -> ReplayResult:
+           chunk_size: int | None = None, filter: str = "paper", **run_options) -> ReplayResult:
     """Replay a season through the filter.
 
     Args:
@@ -195,6 +224,10 @@ def replay(obs: Observations, num_cells: int, params: ModelParams = ModelParams(
             (``schedule.default_days``), ``None`` for no snapshots.
         gates: the integration thresholds.
         chunk_size: events per batched step (default: chosen from ``num_cells``).
+        filter: ``"paper"``, the paper's gated filter; ``"generative"``, the filter of the
+            generative model the unsupervised objective fits (``beefilter.generative``):
+            every outcome integrated, the detection process modelled, no uniform mixture.
+            Its ``log_normalizer`` sums to that model's log-likelihood.
         run_options: passed to ``run_plan`` (``rows``, ``segments``, ``progress``).
 
     Returns:
@@ -204,7 +237,7 @@ def replay(obs: Observations, num_cells: int, params: ModelParams = ModelParams(
     obs.validate(num_cells)
     days_arr = snapshot_days(obs, days)
     plan = plan_replay(obs, num_cells, days_arr, gates, chunk_size)
-    result = run_plan(plan, params, gates, **run_options)
+    result = run_plan(plan, params, gates, filter=filter, **run_options)
     return dataclasses.replace(result, daily_t=days_arr)
 
 

@@ -189,16 +189,17 @@ def _bad_row(source: str, name: str, bad: np.ndarray, what: str) -> None:
 
 def write_beliefs(path: str | os.PathLike, result, counts: np.ndarray, counts_std: np.ndarray,
                   params: dict, season_path: str | None = None, smoothed: dict | None = None,
-                  timeline: dict | None = None) -> None:
+                  timeline: dict | None = None, filter: str = "paper") -> None:
     """Write a replay's outputs (a ``ReplayResult`` and its daily totals) atomically.
 
     ``smoothed`` (optional) maps ``class_prob``, ``daily_class_prob``, ``daily_counts`` and
     ``daily_counts_std`` to arrays for the ``/smoothed`` group; ``timeline`` the columns of
-    the Viterbi brood table for ``/timeline``.
+    the Viterbi brood table for ``/timeline``; ``filter`` which filter made the beliefs
+    (``replay(filter=...)``).
     """
     with atomic_h5(path) as f:
         f.attrs.update(format=BELIEFS_FORMAT, version=VERSION, time_unit="day",
-                       parameters=json.dumps(params, sort_keys=True))
+                       parameters=json.dumps(params, sort_keys=True), filter=filter)
         if season_path is not None:
             f.attrs["season"] = str(season_path)
         f["posterior/class_prob"] = result.posterior_class_prob.astype(np.float32)

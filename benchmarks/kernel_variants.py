@@ -5,7 +5,10 @@ workload gives with daily snapshots), chunks of 8 192 rows.  Rows: the engine's 
 (``replay._scan_chunks``) on chunks of contiguous rows, on the same rows in random order and
 sorted-but-sparse order; and a stripped step (slice, dense prediction, normalise, write back)
 with and without per-step outputs.  Also the cost of first-touching fresh memory against
-touched memory (a 344 MB fill), which limits every large fresh output on this machine.
+touched memory (a 344 MB fill), which limits every large fresh output on this machine, and
+the normalisation of 100 000 beliefs in each layout: ``(B, 43)`` summed along rows,
+``(43, B)`` summed over the leading axis, and ``(43, B)`` normalised through a ``(1, 43)``
+product (``fixed_step``'s state-major layout).
 
     python benchmarks/kernel_variants.py [--cells 400000]
 """
@@ -105,15 +108,44 @@ def main() -> None:
     a.fill(2.0)
     touched = time.perf_counter() - t
 
+    norm = normalisations()
+
     print(f"machine: {machine()}")
     print(f"{n} cells, {WAVES} waves, chunks of {C}: {events} events")
     print(f"{'variant':<40} {'s':>7} {'events/s':>10} {'ns/event':>9}")
     for name, s in seconds.items():
         print(f"{name:<40} {s:>7.2f} {events / s:>10.3g} {s / events * 1e9:>9.0f}")
     print(f"fill 344 MB: fresh memory {fresh:.3f} s, touched memory {touched:.3f} s ({fresh / touched:.0f}x)")
+    print("weight 100 000 beliefs by likelihoods and normalise:")
+    for name, s in norm.items():
+        print(f"  {name:<44} {s * 1e3:>7.2f} ms")
     print(json.dumps({"benchmark": "kernel_variants", "machine": machine(), "cells": n, "events": events,
                       "seconds": seconds, "events_per_s": {k: events / s for k, s in seconds.items()},
-                      "fill_fresh_s": fresh, "fill_touched_s": touched}))
+                      "fill_fresh_s": fresh, "fill_touched_s": touched, "normalise_100k_s": norm}))
+
+
+def normalisations(cells: int = 100_000, repeats: int = 20) -> dict[str, float]:
+    """Best-of time of one weight-and-normalise pass over ``cells`` beliefs, per layout."""
+    rng = np.random.default_rng(0)
+    b, lik = (jnp.asarray(rng.random((cells, S.NUM_STATES), np.float32)) for _ in range(2))
+    bt, likt = jnp.asarray(np.asarray(b).T.copy()), jnp.asarray(np.asarray(lik).T.copy())
+    ones = jnp.ones((1, S.NUM_STATES), jnp.float32)
+    variants = {
+        "(B, 43), sum along rows": (lambda x, l: (lambda j: j / j.sum(-1, keepdims=True))(x * l), b, lik),
+        "(43, B), sum over the leading axis": (lambda x, l: (lambda j: j / j.sum(0, keepdims=True))(x * l), bt, likt),
+        "(43, B), sum as a (1, 43) product": (lambda x, l: (lambda j: j / (ones @ j))(x * l), bt, likt),
+    }
+    out = {}
+    for name, (fn, x, l) in variants.items():
+        f = jax.jit(fn)
+        jax.block_until_ready(f(x, l))
+        t_best = float("inf")
+        for _ in range(repeats):
+            t = time.perf_counter()
+            jax.block_until_ready(f(x, l))
+            t_best = min(t_best, time.perf_counter() - t)
+        out[name] = t_best
+    return out
 
 
 if __name__ == "__main__":

@@ -79,25 +79,34 @@ def batched_numpy(init, T, lik):
 
 
 def sharded_engine(B: int, T_: int) -> dict:
-    """Child mode: the engine into a reused buffer, cells sharded over all (host) devices."""
-    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+    """Child mode: the engine into a reused buffer, cells sharded over all (host) devices, in
+    both layouts."""
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
     mesh = Mesh(np.asarray(jax.devices()), ("cells",))
-    rows, steps = NamedSharding(mesh, PartitionSpec("cells", None)), NamedSharding(mesh, PartitionSpec(None, "cells", None))
     rng = np.random.default_rng(0)
     chain = build_chain(ModelParams())
-    lik = jax.device_put(rng.uniform(0.05, 1.0, (T_, B, K)).astype(np.float32), steps)
-    init = jax.device_put(np.full((B, K), 1.0 / K, np.float32), rows)
-    holder = [jax.device_put(np.zeros((T_, B, K), np.float32), steps)]
+    lik = rng.uniform(0.05, 1.0, (T_, B, K)).astype(np.float32)
+    init = np.full((B, K), 1.0 / K, np.float32)
+    out = {"devices": len(jax.devices())}
+    full = np.asarray(filter_fixed_step(jnp.asarray(init), chain, jnp.asarray(lik))[0])
+    for layout, to_layout, spec in (("cells", lambda a: a, P(None, "cells", None)),
+                                    ("states", lambda a: np.ascontiguousarray(np.swapaxes(a, -1, -2)), P(None, None, "cells"))):
+        steps = NamedSharding(mesh, spec)
+        lik_d = jax.device_put(to_layout(lik), steps)
+        init_d = jax.device_put(to_layout(init), NamedSharding(mesh, P(*spec[1:])))
+        holder = [jax.device_put(np.zeros(lik_d.shape, np.float32), steps)]
 
-    def run_into():
-        holder[0], _ = filter_fixed_step_into(init, chain, lik, holder[0])
-        jax.block_until_ready(holder[0])
+        def run_into():
+            holder[0], _ = filter_fixed_step_into(init_d, chain, lik_d, holder[0], layout=layout)
+            jax.block_until_ready(holder[0])
 
-    run_into()
-    full = np.asarray(filter_fixed_step(init, chain, lik)[0])
-    return {"devices": len(jax.devices()), "rate": B * T_ / best_of(run_into, 3),
-            "max_diff_vs_unsharded": float(np.abs(np.asarray(holder[0]) - full).max())}
+        run_into()
+        got = np.asarray(holder[0])
+        got = got if layout == "cells" else np.swapaxes(got, -1, -2)
+        out[layout] = {"rate": B * T_ / best_of(run_into, 3), "max_diff_vs_unsharded": float(np.abs(got - full).max())}
+        holder.clear()
+    return out
 
 
 def main() -> None:
@@ -141,6 +150,26 @@ def main() -> None:
     check["engine_reused_buffer"] = float(np.abs(np.asarray(holder[0])[:, :50] - ref).max())
     rates["engine_reused_buffer"] = B * T_ / best_of(run_into, 3)
     holder.clear()  # frees the buffer
+    # state-major: (43, B) beliefs, (T, 43, B) likelihoods and history, into a reused buffer
+    lik_s = jnp.asarray(np.ascontiguousarray(lik.transpose(0, 2, 1)))
+    init_s = jnp.asarray(np.ascontiguousarray(init.T))
+    holder = [jnp.zeros((T_, K, B), jnp.float32)]
+
+    def run_states():
+        holder[0], ll = filter_fixed_step_into(init_s, chain, lik_s, holder[0], layout="states")
+        jax.block_until_ready(holder[0])
+
+    run_states()
+    check["engine_states_reused_buffer"] = float(np.abs(np.asarray(holder[0])[:, :, :50].transpose(0, 2, 1) - ref).max())
+    rates["engine_states_reused_buffer"] = B * T_ / best_of(run_states, 3)
+    holder.clear()
+    # what the layout costs a caller holding (T, B, 43) arrays: one transpose in, one out
+    swap = jax.jit(lambda a: jnp.swapaxes(a, -1, -2))
+    jax.block_until_ready(swap(lik_j))
+    transpose_s = best_of(lambda: jax.block_until_ready(swap(lik_j)), 3)
+    rates["engine_states_with_transposes"] = B * T_ / (B * T_ / rates["engine_states_reused_buffer"] + 2 * transpose_s)
+    check["engine_states_with_transposes"] = check["engine_states_reused_buffer"]
+    del lik_s
     import os
     import subprocess
 
@@ -149,8 +178,10 @@ def main() -> None:
                            env=dict(os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={cores}"),
                            capture_output=True, text=True, check=True)
     sharded = json.loads(child.stdout.strip().splitlines()[-1])
-    rates["engine_sharded_reused_buffer"] = sharded["rate"]
-    check["engine_sharded_reused_buffer"] = check["engine_reused_buffer"] + sharded["max_diff_vs_unsharded"]
+    rates["engine_sharded_reused_buffer"] = sharded["cells"]["rate"]
+    check["engine_sharded_reused_buffer"] = check["engine_reused_buffer"] + sharded["cells"]["max_diff_vs_unsharded"]
+    rates["engine_states_sharded_reused_buffer"] = sharded["states"]["rate"]
+    check["engine_states_sharded_reused_buffer"] = check["engine_reused_buffer"] + sharded["states"]["max_diff_vs_unsharded"]
 
     # dynamax, vmapped over cells (its layout: (B, T, K) log-likelihoods)
     log_lik = jnp.asarray(np.log(lik).transpose(1, 0, 2))
@@ -182,12 +213,16 @@ def main() -> None:
     free = to_unconstrained(params, ("egg_cannibalism", "larva_cannibalism", "capped_cannibalism",
                                       "egg_emergence", "worker_drone_ratio"))
 
-    def eng_ll(fr):
-        return jnp.sum(filter_fixed_step(init_j, build_chain(from_unconstrained(fr, params)), lik_j, keep="last")[1])
+    lik_s = jnp.asarray(np.ascontiguousarray(lik.transpose(0, 2, 1)))
+    for key, layout, i0, l0 in (("engine_grad", "cells", init_j, lik_j), ("engine_states_grad", "states", init_s, lik_s)):
+        def eng_ll(fr, layout=layout, i0=i0, l0=l0):
+            chain_f = build_chain(from_unconstrained(fr, params))
+            return jnp.sum(filter_fixed_step(i0, chain_f, l0, keep="last", layout=layout)[1])
 
-    eg = jax.jit(jax.grad(eng_ll))
-    jax.block_until_ready(eg(free))
-    rates["engine_grad"] = B * T_ / best_of(lambda: jax.block_until_ready(eg(free)), 2)
+        eg = jax.jit(jax.grad(eng_ll))
+        jax.block_until_ready(eg(free))
+        rates[key] = B * T_ / best_of(lambda: jax.block_until_ready(eg(free)), 2)
+    del lik_s
     dyn_ll = jax.jit(jax.grad(lambda A: jnp.sum(jax.vmap(lambda ll: hmm_filter(jnp.ones(K) / K, A, ll).marginal_loglik)(log_lik))))
     A = jnp.asarray(T)
     jax.block_until_ready(dyn_ll(A))
@@ -214,6 +249,13 @@ def main() -> None:
         "ratio_vs_per_cell_sharded": rates["engine_sharded_reused_buffer"] / rates["per_cell_numpy"],
         "fraction_of_dense_ceiling_sharded": rates["engine_sharded_reused_buffer"] / (flops / (2 * K * K)),
         "sharded_devices": sharded["devices"],
+        "ratio_vs_dynamax_states": rates["engine_states_reused_buffer"] / rates["dynamax"],
+        "ratio_vs_per_cell_states": rates["engine_states_reused_buffer"] / rates["per_cell_numpy"],
+        "fraction_of_dense_ceiling_states": rates["engine_states_reused_buffer"] / dense_ceiling,
+        "ratio_vs_dynamax_states_sharded": rates["engine_states_sharded_reused_buffer"] / rates["dynamax"],
+        "ratio_vs_per_cell_states_sharded": rates["engine_states_sharded_reused_buffer"] / rates["per_cell_numpy"],
+        "fraction_of_dense_ceiling_states_sharded": rates["engine_states_sharded_reused_buffer"] / dense_ceiling,
+        "grad_ratio_vs_dynamax_states": rates["engine_states_grad"] / rates["dynamax_grad"],
         "ratio_vs_hmmlearn": rates["engine"] / rates["hmmlearn"],
         "ratio_vs_batched_numpy": rates["engine"] / rates["batched_numpy"],
         "ratio_vs_per_cell": rates["engine"] / rates["per_cell_numpy"],
@@ -226,10 +268,13 @@ def main() -> None:
     print(f"machine: {machine()}")
     print(f"workload: {B} cells x {T_} days, full filtered beliefs")
     print(f"{'peer':<28} {'cell-steps/s':>13} {'engine x':>9} {'max err':>9}")
-    for k in ("engine", "engine_reused_buffer", "engine_sharded_reused_buffer", "dynamax", "hmmlearn", "batched_numpy", "per_cell_numpy"):
-        print(f"{k:<28} {rates[k]:>13.3g} {rates['engine'] / rates[k]:>9.1f} {check[k]:>9.1e}")
-    print(f"{'engine grad':<16} {rates['engine_grad']:>13.3g} {rates['engine_grad'] / rates['dynamax_grad']:>9.1f}  (vs dynamax grad)")
-    print(f"{'dynamax grad':<16} {rates['dynamax_grad']:>13.3g}")
+    for k in ("engine", "engine_reused_buffer", "engine_sharded_reused_buffer", "engine_states_reused_buffer",
+              "engine_states_with_transposes", "engine_states_sharded_reused_buffer", "dynamax", "hmmlearn",
+              "batched_numpy", "per_cell_numpy"):
+        print(f"{k:<37} {rates[k]:>13.3g} {rates['engine'] / rates[k]:>9.1f} {check[k]:>9.1e}")
+    for k in ("engine_grad", "engine_states_grad"):
+        print(f"{k:<37} {rates[k]:>13.3g} {rates[k] / rates['dynamax_grad']:>9.1f}  (x dynamax grad)")
+    print(f"{'dynamax grad':<37} {rates['dynamax_grad']:>13.3g}")
     print(f"ceilings: sgemm {flops / 1e9:.0f} GFLOP/s -> dense step {dense_ceiling:.3g} cell-steps/s; "
           f"copy {bandwidth / 1e9:.0f} GB/s -> {memory_ceiling:.3g} cell-steps/s")
     print(f"engine: {figures['fraction_of_dense_ceiling']:.0%} of the dense ceiling, "
@@ -238,6 +283,10 @@ def main() -> None:
           f"{figures['ratio_vs_dynamax_reused_buffer']:.1f}x dynamax; sharded over {sharded['devices']} host devices "
           f"{figures['fraction_of_dense_ceiling_sharded']:.0%} of the dense ceiling, "
           f"{figures['ratio_vs_dynamax_sharded']:.1f}x dynamax, {figures['ratio_vs_per_cell_sharded']:.0f}x the per-cell loop")
+    print(f"state-major, reused buffer: {figures['fraction_of_dense_ceiling_states']:.0%} of the dense ceiling, "
+          f"{figures['ratio_vs_dynamax_states']:.1f}x dynamax, {figures['ratio_vs_per_cell_states']:.0f}x the per-cell loop; "
+          f"sharded {figures['fraction_of_dense_ceiling_states_sharded']:.0%}, {figures['ratio_vs_dynamax_states_sharded']:.1f}x dynamax, "
+          f"{figures['ratio_vs_per_cell_states_sharded']:.0f}x the per-cell loop; gradient {figures['grad_ratio_vs_dynamax_states']:.1f}x dynamax's")
     print(json.dumps({"benchmark": "peers", "machine": machine(), **figures}))
 
 

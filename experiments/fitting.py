@@ -59,20 +59,44 @@ def true_transition(truth, cfg: SeasonConfig) -> dict[str, float]:
             "worker_drone_ratio": float((len(lay["drone"]) - drones) / max(drones, 1))}
 
 
+def true_process(season, truth, cfg: SeasonConfig) -> dict[str, float]:
+    """The simulated season's observation process in the objective's terms (``objectives``)."""
+    obs, lay = season.observations, truth.layings
+    image = obs.sensor <= 1
+    open_img = image & (truth.obs_class != 3)
+    in_season = (lay["t_lay"] >= 0) & (lay["t_lay"] < cfg.days)
+    e_rows = obs.sensor == 2
+    false = e_rows & ~truth.obs_correct_cell
+    noise = ModelParams().b_noise
+    return {"open_detection": float(np.mean(obs.sensor[open_img] == 0)),
+            "laying_seen": float(np.mean(lay["detected"][in_season])),
+            "false_candidate_rate": float(false.sum() / (season.num_cells * cfg.days)),
+            "b_open_given_brood": (cfg.b_recall_egg - noise / 2) / (1 - noise)}
+
+
+def scores(params: ModelParams, seqs: dict, bits: int) -> dict:
+    """Held-out metrics against the §5.4 annotations and against the simulator's truth, for
+    the paper's filter and for the generative model's filter (``evaluate(gated=False)``)."""
+    out = {k: evaluate(params, seq, bits) for k, seq in seqs.items()}
+    out.update({f"{k}, generative filter": evaluate(params, seq, bits, gated=False) for k, seq in seqs.items()})
+    return out
+
+
 def run_seed(seed: int, steps: int) -> dict:
     train_season, train_truth, train_labels, _ = annotated(2 * seed)
-    test_season, _, test_labels, test_cells = annotated(2 * seed + 1)
+    test_season, test_truth, test_labels, test_cells = annotated(2 * seed + 1)
     tobs, n = test_season.observations, test_season.num_cells
-    test_seq = build_sequences(tobs, n, test_cells, test_labels)
-    bits = max(1, int(test_seq.days.max()).bit_length())
+    seqs = {"annotations": build_sequences(tobs, n, test_cells, test_labels),
+            "truth": build_sequences(tobs, n, test_cells, test_truth.obs_class.astype(np.int8))}
+    bits = max(1, int(seqs["truth"].days.max()).bit_length())
     out = {"seed": seed, "truth": true_transition(train_truth, TRUTH_CONFIG),
-           "default": evaluate(ModelParams(), test_seq, bits)}
+           "default": scores(ModelParams(), seqs, bits)}
     for objective in ("supervised", "unsupervised"):
         t = time.perf_counter()
         res = fit([(train_season.observations, train_season.num_cells, train_labels)],
-                  FitConfig(objective=objective, steps=steps, patience=60), progress=False)
+                  FitConfig(objective=objective, optimizer="lbfgs", steps=steps, patience=15), progress=False)
         out[objective] = {"seconds": time.perf_counter() - t, "best_step": res.best_step,
-                          "params": res.params.to_dict(), "test": evaluate(res.params, test_seq, bits)}
+                          "params": res.params.to_dict(), "test": scores(res.params, seqs, bits)}
     out["cells"] = train_season.num_cells
     return out
 
@@ -80,7 +104,7 @@ def run_seed(seed: int, steps: int) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seeds", type=int, default=3)
-    ap.add_argument("--steps", type=int, default=300)
+    ap.add_argument("--steps", type=int, default=100, help="L-BFGS iterations at most")
     args = ap.parse_args()
     runs = [run_seed(s, args.steps) for s in tqdm(range(args.seeds), desc="seeds")]
 
@@ -90,18 +114,26 @@ def main() -> None:
 
     L = [f"# Fitting on simulated seasons ({args.seeds} train/test season pairs)", "",
          f"Command: `python -m experiments.fitting --seeds {args.seeds}`. Truth: egg cannibalism 0.35 per stage, "
-         "drone share 1:8, open-brood recall 0.65; 30% of cells annotated (§5.4); scored on another season.", "",
-         "## Transition parameters", "", "| parameter | paper default | truth | supervised fit | unsupervised fit |",
-         "|---|---|---|---|---|"]
+         "drone share 1:8, open-brood recall 0.65; 30% of cells annotated (§5.4); scored on another season. "
+         "L-BFGS (`optax.lbfgs`), early stopping on a validation split.", "",
+         "## Transition parameters (mean ± sd over seeds; relative error of the mean fit)", "",
+         "| parameter | paper default | truth | supervised fit | error | unsupervised fit | error |",
+         "|---|---|---|---|---|---|---|"]
     d = ModelParams().to_dict()
     for k in TRANSITION:
-        L.append(f"| {k} | {d[k]:.4g} | {ms([r['truth'][k] for r in runs])} | "
-                 f"{ms([r['supervised']['params'][k] for r in runs])} | {ms([r['unsupervised']['params'][k] for r in runs])} |")
-    L += ["", "## Held-out per-class F1 (annotated cells of the test season)", "",
-          "| class | default | supervised fit | unsupervised fit |", "|---|---|---|---|"]
-    for c, name in enumerate(CLASS_NAMES):
-        L.append(f"| {name} | {ms([r['default']['f1'][c] for r in runs])} | {ms([r['supervised']['test']['f1'][c] for r in runs])} "
-                 f"| {ms([r['unsupervised']['test']['f1'][c] for r in runs])} |")
+        truth = np.mean([r["truth"][k] for r in runs])
+        cells = []
+        for obj in ("supervised", "unsupervised"):
+            v = [r[obj]["params"][k] for r in runs]
+            cells += [ms(v), f"{np.mean(v) / truth - 1:+.0%}"]
+        L.append(f"| {k} | {d[k]:.4g} | {ms([r['truth'][k] for r in runs])} | " + " | ".join(cells) + " |")
+    for against in ("annotations", "truth", "annotations, generative filter", "truth, generative filter"):
+        L += ["", f"## Held-out per-class F1 against the {against} (annotated cells of the test season)", "",
+              "| class | default | supervised fit | unsupervised fit |", "|---|---|---|---|"]
+        for c, name in enumerate(CLASS_NAMES):
+            f1 = [[(r[m] if m == "default" else r[m]["test"])[against]["f1"][c] for r in runs]
+                  for m in ("default", "supervised", "unsupervised")]
+            L.append(f"| {name} | " + " | ".join(ms(v) for v in f1) + " |")
     L += ["", f"Fit time per season (~{np.mean([r['cells'] for r in runs]):.0f} cells): supervised "
           f"{ms([r['supervised']['seconds'] for r in runs])} s, unsupervised {ms([r['unsupervised']['seconds'] for r in runs])} s.", ""]
     RESULTS.mkdir(exist_ok=True)

@@ -1,12 +1,12 @@
-"""Why the unsupervised fit overshoots on the simulator's seasons: the same fit on simulated
-worlds with one departure from the model removed at a time.
+"""Where the unsupervised fit departs from the truth on the simulator's seasons: the same fit
+on simulated worlds with departures from the model removed.
 
     python -m experiments.fitting_diagnosis
 
 Each row simulates one season (seed 0) of ``experiments.fitting.TRUTH_CONFIG`` with some
 features switched off, fits the default trainable parameters with the unsupervised objective
-(300 Adam steps, early stopping), and prints the fitted transition parameters against the
-season's truth.  Writes experiments/results/fitting_diagnosis.md.
+(L-BFGS, early stopping), and prints the fitted transition and observation-process
+parameters against the season's truth.  Writes experiments/results/fitting_diagnosis.md.
 """
 from __future__ import annotations
 
@@ -18,39 +18,38 @@ from beefilter.comb import CombLayout
 from beefilter.fit import FitConfig, fit
 from beefilter.simulate import simulate_season
 
-from .fitting import TRANSITION, TRUTH_CONFIG, true_transition
+from .fitting import TRANSITION, TRUTH_CONFIG, true_process, true_transition
 
 RESULTS = Path(__file__).resolve().parent / "results"
 NO_OCCLUSION = dict(occlusion_nest=0.0, occlusion_elsewhere=0.0, detection_recall=1.0)
 CLEAN_E = dict(e_right_cell=1.0, dry_laying_share=0.0, e_false_candidate_ratio=0.0)
 ALL_NEST = CombLayout(drone_share=1.0 / 9.0, nest_center=(0.5, 0.5), nest_axes=(3.0, 3.0), pollen_band=0.0,
                       honey_line=2.0)
+NO_JITTER = {"duration_sd": 0.0}
 WORLDS = {
     "the experiment's world": {},
+    "no stage-duration jitter": NO_JITTER,
     "no occlusion, detection recall 1": NO_OCCLUSION,
-    "... and clean E (right cell, no dry layings, no false candidates)": {**NO_OCCLUSION, **CLEAN_E},
-    "... and no stage-duration jitter": {**NO_OCCLUSION, **CLEAN_E, "duration_sd": 0.0},
-    "clean E only": CLEAN_E,
-    "whole comb brood nest, no occlusion": {"layout": ALL_NEST, **NO_OCCLUSION},
-    "whole comb brood nest, the experiment's sensors": {"layout": ALL_NEST},
+    "clean E (right cell, no dry layings, no false candidates)": CLEAN_E,
+    "whole comb brood nest, clean E, no jitter": {"layout": ALL_NEST, **CLEAN_E, **NO_JITTER},
 }
+PROCESS = ("open_detection", "laying_seen", "false_candidate_rate", "b_open_given_brood")
 
 
 def main() -> None:
     lines = ["# Unsupervised fit on simplified worlds", "", "Command: `python -m experiments.fitting_diagnosis`; "
              "one season (seed 0) per row; fitted / true.", "",
-             "| world | " + " | ".join(TRANSITION) + " | uncertainty | b_open_given_brood | c_capped_given_capped | s |",
-             "|---|" + "---|" * (len(TRANSITION) + 4)]
+             "| world | " + " | ".join(TRANSITION) + " | " + " | ".join(PROCESS) + " | s |",
+             "|---|" + "---|" * (len(TRANSITION) + len(PROCESS) + 1)]
     for name, changes in WORLDS.items():
         cfg = dataclasses.replace(TRUTH_CONFIG, **changes)
         season, truth = simulate_season(cfg, seed=0)
         t = time.perf_counter()
         res = fit([(season.observations, season.num_cells, None)],
-                  FitConfig(objective="unsupervised", steps=300, patience=60), progress=False)
-        p, tr = res.params.to_dict(), true_transition(truth, cfg)
+                  FitConfig(objective="unsupervised", optimizer="lbfgs", steps=100, patience=15), progress=False)
+        p, tr = res.params.to_dict(), {**true_transition(truth, cfg), **true_process(season, truth, cfg)}
         row = (f"| {name} | " + " | ".join(f"{p[k]:.3f} / {tr[k]:.3f}" for k in TRANSITION)
-               + f" | {p['uncertainty']:.3f} | {p['b_open_given_brood']:.2f} | {p['c_capped_given_capped']:.2f} "
-               f"| {time.perf_counter() - t:.0f} |")
+               + " | " + " | ".join(f"{p[k]:.3f} / {tr[k]:.3f}" for k in PROCESS) + f" | {time.perf_counter() - t:.0f} |")
         lines.append(row)
         print(row, flush=True)
     RESULTS.mkdir(exist_ok=True)

@@ -127,11 +127,72 @@ class ReferenceCell:
         return class_probs(self.belief)
 
 
-def reference_replay(p: dict, num_cells: int, t, cell, sensor, score, conf, days):
-    """Events in global time order; snapshots at each day boundary from obs strictly before."""
+def generative_likelihood(p, sensor: int, score: np.float32, conf: float) -> np.ndarray:
+    """p(row | state) of beefilter.generative, written from its docstring: Tables 6-8 with
+    negative outcomes, times detection (B) / miss (C) and candidate (E) factors."""
+    capped = CLASS_OF == 3
+    q, r = p["laying_seen"], p["false_candidate_rate"]
+    if sensor == 0:
+        row = likelihood(p, 0, score, conf)
+        row[~capped] *= p["open_detection"]
+        return row
+    if sensor == 1:
+        row = likelihood(p, 1, score, conf)
+        row[~capped] *= 1 - p["open_detection"]
+        row[capped] *= 1 - 2 * p["b_given_capped"]
+        return row
+    if score > HALF:
+        row = likelihood(p, 2, score, conf)
+    else:
+        row = np.full(N_STATES, 1 - p["e_given_other"])
+        row[START["egg"]] = 1 - p["e_correct"] - p["e_incorrect"]
+    row = row * r / (1 - r)
+    row[START["egg"]] *= (q / (1 - q)) / (r / (1 - r))
+    return row
+
+
+class GenerativeCell(ReferenceCell):
+    """A cell under beefilter.generative: long-run first belief, each whole day weighted by
+    "no E row" (1 - laying_seen entering egg day 1, 1 - false_candidate_rate elsewhere),
+    every row integrated, no uniform mixture; a positive E resets the clock."""
+
+    def __init__(self, p):
+        super().__init__()
+        self.T = transition_matrix(p)
+        self.w = np.full(N_STATES, 1 - p["false_candidate_rate"])
+        self.w[START["egg"]] = 1 - p["laying_seen"]
+
+    def predicted(self, t: float, T: np.ndarray) -> np.ndarray:
+        b = self.belief.copy()
+        for _ in range(self.days_to(t)):
+            b = (b @ self.T) * self.w
+        return b / b.sum()
+
+    def observe(self, p, T, t, sensor, score, conf) -> np.ndarray:
+        if self.belief is None:
+            start = np.full(N_STATES, 1.0 / N_STATES) @ np.linalg.matrix_power(self.T, 256)
+            self.belief = start / start.sum()
+            self.anchor, self.days_done, self.first_t = t, 0, t
+        k = self.days_to(t)
+        for _ in range(k):
+            self.belief = (self.belief @ self.T) * self.w
+        self.days_done += k
+        post = self.belief * generative_likelihood(p, sensor, score, conf)
+        self.log_z = np.log(post.sum())
+        self.belief = post / post.sum()
+        if sensor == 2 and score > HALF:
+            self.anchor, self.days_done = t, 0
+        return class_probs(self.belief)
+
+
+def reference_replay(p: dict, num_cells: int, t, cell, sensor, score, conf, days, generative: bool = False):
+    """Events in global time order; snapshots at each day boundary from obs strictly before.
+    ``generative``: cells follow ``GenerativeCell`` instead of the paper's filter, and each
+    observation's log normaliser is returned as a fourth output."""
     T = transition_matrix(p)
-    cells = [ReferenceCell() for _ in range(num_cells)]
+    cells = [GenerativeCell(p) if generative else ReferenceCell() for _ in range(num_cells)]
     posts = np.zeros((len(t), 4))
+    log_z = np.zeros(len(t))
     daily = np.full((len(days), num_cells, 4), 0.25)
     d = 0
     for m in range(len(t)):
@@ -141,6 +202,7 @@ def reference_replay(p: dict, num_cells: int, t, cell, sensor, score, conf, days
                     daily[d, i] = class_probs(c.predicted(days[d], T))
             d += 1
         posts[m] = cells[cell[m]].observe(p, T, t[m], int(sensor[m]), np.float32(score[m]), float(conf[m]))
+        log_z[m] = getattr(cells[cell[m]], "log_z", 0.0)
     for d in range(d, len(days)):
         for i, c in enumerate(cells):
             if c.belief is not None:
@@ -156,4 +218,4 @@ def reference_replay(p: dict, num_cells: int, t, cell, sensor, score, conf, days
         else:
             final.append(c.belief)
     final = np.array(final)
-    return posts, daily, final
+    return (posts, daily, final, log_z) if generative else (posts, daily, final)

@@ -26,6 +26,13 @@ def test_simulate_replay_report(tmp_path, capsys):
     assert header == "cell,laying_t,capping_t,end_t,drone,fate" and len(sm.timeline["cell"]) > 0
     for name in ("totals.png", "comb_map.png", "summary.txt"):
         assert (tmp_path / "r" / name).stat().st_size > 0
+    # the generative model's filter: every observation integrated, recorded in the file
+    import h5py
+    assert main(["replay", str(s), "-o", str(tmp_path / "g.h5"), "--filter", "generative", "-q"]) == 0
+    with h5py.File(tmp_path / "g.h5") as f:
+        assert f.attrs["filter"] == "generative" and f["posterior/integrated"][:].all()
+    assert main(["replay", str(s), "-o", str(tmp_path / "g2.h5"), "--filter", "generative", "--smooth", "-q"]) == 2
+    assert not (tmp_path / "g2.h5").exists()
 
 
 def test_bad_input_exit_code(tmp_path, capsys):

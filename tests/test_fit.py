@@ -11,7 +11,7 @@ from beefilter import ModelParams, Observations
 from beefilter.constrain import DEFAULT_TRAINABLE, from_unconstrained, to_unconstrained
 from beefilter.fit import FitConfig, fit, season_labels
 from beefilter.season import Annotations
-from reference import N_STATES, likelihood, transition_matrix
+from reference import CLASS_OF, N_STATES, START, likelihood, transition_matrix
 
 
 def test_unconstrained_round_trip_and_frozen_fields():
@@ -66,36 +66,54 @@ def test_objective_gradients_match_finite_differences():
 
 
 def sample_from_model(p: dict, num_cells: int, days: float, rng):
-    """Observation rows drawn from the filter's own model: the chain, the uncertainty jump, and
-    B/C outcomes from Tables 6-7 (capped cells give C rows; open cells B rows 60% of the time)."""
+    """Observation rows drawn from the unsupervised objective's generative model, written
+    from its docstring: the chain from its long-run distribution, stepping at the cell's
+    whole days; one image every half day (an open cell detected, a B row, with
+    ``open_detection``; a capped one with ``2 b_given_capped``; otherwise a C row); in each
+    new day an E candidate with ``laying_seen`` where an egg was just laid and
+    ``false_candidate_rate`` elsewhere; a positive E resets the cell's clock to its time."""
     T = transition_matrix(p)
-    u = p["uncertainty"]
-    times = np.arange(0.3, days, 0.5)
+    start = np.linalg.matrix_power(T, 512)[0]
+    # A candidate on a laid-in cell: positive, negative, or positioned on another cell (no row here).
+    e_out = {True: (p["e_correct"], 1 - p["e_incorrect"]), False: (p["e_given_other"], 1.0)}
     rows = []
     for c in range(num_cells):
-        s = rng.integers(N_STATES)
-        last = times[0]
-        for t in times:
-            for _ in range(int(np.floor(t - times[0])) - int(np.floor(last - times[0]))):
+        s = rng.choice(N_STATES, p=start / start.sum())
+        images = list(np.arange(0.3, days, 0.5))
+        anchor, done, pending = images[0], 0, None
+        while images:
+            boundary = anchor + done + 1
+            if pending is not None and pending[0] <= min(images[0], boundary):
+                te, u, laid = pending
+                pending = None
+                pos, here = u < e_out[laid][0], u < e_out[laid][1]
+                if here:
+                    rows.append((te, c, 2, 0.9 if pos else 0.1))
+                if pos:
+                    anchor, done = te, 0
+            elif boundary <= images[0]:
+                done += 1
                 s = rng.choice(N_STATES, p=T[s])
-            last = t
-            if rng.random() < u:
-                s = rng.integers(N_STATES)
-            capped = s >= 16
-            sensor = 1 if capped or rng.random() < 0.4 else 0
-            pos = likelihood(p, sensor, np.float32(0.9), 1.0)[s]
-            score = 0.9 if rng.random() < pos else 0.1
-            rows.append((t, c, sensor, score))
+                laid = s == START["egg"]
+                if rng.random() < (p["laying_seen"] if laid else p["false_candidate_rate"]):
+                    pending = (boundary + rng.uniform(0, 1), rng.random(), laid)
+            else:
+                t = images.pop(0)
+                capped = CLASS_OF[s] == 3
+                sensor = 0 if rng.random() < (2 * p["b_given_capped"] if capped else p["open_detection"]) else 1
+                pos = 0.5 if sensor == 0 and capped else likelihood(p, sensor, np.float32(0.9), 1.0)[s]
+                rows.append((t, c, sensor, 0.9 if rng.random() < pos else 0.1))
     rows.sort(key=lambda r: r[0])
     t, cell, sensor, score = map(np.array, zip(*rows))
     return Observations.from_arrays(t, cell, sensor, score)
 
 
 def test_unsupervised_fit_recovers_transition_parameters():
-    truth = ModelParams(egg_cannibalism=0.35, worker_drone_ratio=8.0, egg_emergence=0.15)
+    truth = ModelParams(egg_cannibalism=0.35, worker_drone_ratio=8.0, egg_emergence=0.15, laying_seen=0.8,
+                        open_detection=0.6)
     obs = sample_from_model(truth.to_dict(), 250, 40.0, np.random.default_rng(0))
-    names = ("egg_cannibalism", "worker_drone_ratio", "egg_emergence")
-    cfg = FitConfig(objective="unsupervised", trainable=names, steps=250, patience=60, learning_rate=0.1)
+    names = ("egg_cannibalism", "worker_drone_ratio", "egg_emergence", "laying_seen", "open_detection")
+    cfg = FitConfig(objective="unsupervised", trainable=names, steps=100, patience=15, optimizer="lbfgs")
     res = fit([(obs, 250, np.full(len(obs), -1, np.int8))], cfg, progress=False)
     for name in names:
         got, want, start = (float(getattr(x, name)) for x in (res.params, truth, ModelParams()))

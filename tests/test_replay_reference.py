@@ -34,3 +34,22 @@ def test_replay_matches_reference(stream, chunk):
     np.testing.assert_allclose(result.posterior_class_prob, posts, atol=1e-5)
     np.testing.assert_allclose(result.daily_class_prob, daily, atol=1e-5)
     np.testing.assert_allclose(result.final_state, final, atol=1e-5)
+
+
+@settings(max_examples=40, deadline=None)
+@given(streams(), st.sampled_from([None, 3]))
+def test_generative_replay_matches_reference(stream, chunk):
+    """The generative model's filter (beefilter.generative) against its own per-cell reference,
+    log normalisers included."""
+    num_cells, obs = stream
+    params = ModelParams(egg_cannibalism=0.3, egg_emergence=0.1, open_detection=0.6, laying_seen=0.5,
+                         false_candidate_rate=0.02)
+    result = replay(obs, num_cells, params, chunk_size=chunk, filter="generative")
+    posts, daily, final, log_z = reference_replay(params.to_dict(), num_cells, obs.t, obs.cell, obs.sensor,
+                                                  obs.score, obs.position_confidence, result.daily_t,
+                                                  generative=True)
+    np.testing.assert_allclose(result.posterior_class_prob, posts, atol=1e-5)
+    np.testing.assert_allclose(result.daily_class_prob, daily, atol=1e-5)
+    np.testing.assert_allclose(result.final_state, final, atol=1e-5)
+    np.testing.assert_allclose(result.log_normalizer, log_z, rtol=1e-4, atol=1e-4)
+    assert result.integrated.all()

@@ -1,0 +1,91 @@
+"""A generative model of how a season's rows arise: what the unsupervised objective scores,
+and a second filter beside the paper's.
+
+The paper's filter weighs evidence with gates: it integrates C only when the estimate is
+larva or C is very sure, E only when positive, and mixes 5% of a uniform belief in before
+every update.  That is no model of the data, and its likelihood is not one: maximised on
+simulated seasons it made 70% of eggs and 93% of larvae vanish.  This model keeps the paper's
+chain and sensor tables and adds what they leave out, each needed on those seasons
+(``experiments/fitting_diagnosis.py``):
+
+- **Every outcome counts.**  Scored on positives only, the likelihood is maximised by
+  declaring every cell "capped" to C and "laid in" to E (C's false-positive rate ran to
+  0.997).  So every row's recorded outcome is integrated: C's "otherwise", E's "no
+  egg-laying" (Table 8's third row).
+- **Which sensor fired is an observation.**  Every image of a mapped cell is a detection
+  (a B row) or a miss (a C row, §4.4.3).  The paper's tables let an open cell's B outcomes
+  sum to 1 *and* its C outcomes sum to 1.  Here a B row has likelihood
+  ``open_detection * B(z | s)`` for open states and ``b_given_capped`` for capped ones
+  (Table 6's virtual entries: a capped cell is detected with probability
+  ``2 * b_given_capped``); a C row has ``(1 - open_detection) * C(z | s)`` for open states
+  and ``(1 - 2 * b_given_capped) * C(z | s)`` for capped ones.
+- **So is an E row's absence.**  Table 8 is conditional on a candidate event at the cell;
+  scored alone it gives egg day 1 probability ~1 of an E row *and* 1 of none, and the fit
+  explained every E row by laying eggs everywhere and cannibalising them.  Here each whole
+  day that passes weighs a laying that day by ``1 - laying_seen`` (it went unseen) and any
+  other state by ``1 - false_candidate_rate`` (no false candidate came): ``day_weights``,
+  multiplied into each day's prediction.  An E row swaps that weight for ``laying_seen``
+  (on egg day 1) or ``false_candidate_rate`` (elsewhere), times Table 8's outcome
+  probability.  Predictions are sub-stochastic, and the lost mass is part of the next
+  observation's likelihood.
+- **No uniform jumps.**  The "5% uncertainty" guards the filter against a wrong model; as a
+  process it lets the likelihood explain brood without a laying (it did, at three
+  observations a day).  It is not applied here.
+- **A cell's first belief is the chain's long-run distribution** (``stationary``), not
+  uniform: uniform over 43 states says a newly mapped cell is capped brood with probability
+  27/43 and *other* with 1/43, and the fit bent the transitions to forget it.
+
+``open_detection``, ``laying_seen`` and ``false_candidate_rate`` describe how rows arise,
+not the brood; the paper's filter never reads them.  E resets the cell's clock exactly as in
+the paper's filter (a positive event, §5.5.3).
+"""
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from . import states as S
+from .params import Gates, ModelParams
+from .sensors import SENSOR_B, SENSOR_C, SENSOR_E, likelihood_rows
+
+
+def outcome_rows(params: ModelParams, sensor: jnp.ndarray, score: jnp.ndarray, confidence: jnp.ndarray,
+                 gates: Gates = Gates(), dtype=jnp.float32) -> jnp.ndarray:
+    """Likelihood ``(K, 43)`` of every row's recorded outcome under the generative model.
+
+    Args:
+        sensor, score, confidence: ``(K,)`` the rows' fields (as ``sensors.likelihood_rows``).
+
+    Returns:
+        ``(K, 43)``: Tables 6-8 (negative outcomes included) times the detection factor of B
+        and C rows and the candidate factor of E rows (module docstring).
+    """
+    rows = likelihood_rows(params, sensor, score, confidence, gates, dtype)
+    no_laying = jnp.full_like(rows, 1.0 - params.e_given_other)
+    no_laying = no_laying.at[:, S.EGG_FIRST].set(1.0 - params.e_correct - params.e_incorrect)
+    negative_e = (sensor == SENSOR_E) & (score <= gates.e_positive)
+    rows = jnp.where(negative_e[:, None], no_laying, rows)
+    capped = jnp.asarray(S.CLASS_MATRIX[:, S.CAPPED], bool)
+    detect = jnp.where(capped, 1.0, params.open_detection)  # B's capped entries already hold it
+    miss = jnp.where(capped, 1.0 - 2.0 * params.b_given_capped, 1.0 - params.open_detection)
+    q, r = params.laying_seen, params.false_candidate_rate
+    candidate = jnp.full((S.NUM_STATES,), r / (1.0 - r)).at[S.EGG_FIRST].set(q / (1.0 - q))
+    factor = jnp.where((sensor == SENSOR_B)[:, None], detect,
+                       jnp.where((sensor == SENSOR_C)[:, None], miss, candidate))
+    return rows * factor.astype(dtype)
+
+
+def day_weights(params: ModelParams, dtype=jnp.float32) -> jnp.ndarray:
+    """``(43,)`` weight of one whole day without an E row, per state entered that day: a
+    laying (egg day 1) went unseen, or no false candidate came."""
+    w = jnp.full((S.NUM_STATES,), 1.0 - params.false_candidate_rate, dtype)
+    return w.at[S.EGG_FIRST].set(jnp.asarray(1.0 - params.laying_seen, dtype))
+
+
+def stationary(matrix: jnp.ndarray, squarings: int = 8) -> jnp.ndarray:
+    """The chain's long-run state distribution ``(43,)``: a uniform belief after
+    ``2**squarings`` days of ``matrix`` ``(43, 43)``."""
+    p = matrix
+    for _ in range(squarings):
+        p = p @ p
+    v = jnp.full((matrix.shape[0],), 1.0 / matrix.shape[0], matrix.dtype) @ p
+    return v / jnp.sum(v)

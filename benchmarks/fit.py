@@ -1,0 +1,70 @@
+"""Fitting time for one season of about 4 000 cells, side by side: Adam and L-BFGS, both
+objectives, in one run.
+
+Workload: one simulated season of the fitting experiment's colony
+(``experiments.fitting.TRUTH_CONFIG``) on a comb side that is brood nest throughout, so that
+nearly every cell enters the map (~3 700 cells; the default side maps ~2 700), annotated on
+30% of its cells as §5.4 describes.  Each fit is timed end to end as a user runs it
+(``beefilter.fit.fit``: sequence layout, compilation, the optimiser loop with early stopping,
+the validation metrics before and after).  The bar: under two minutes.
+
+    python benchmarks/fit.py
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT.parent))
+from common import machine  # noqa: E402
+
+from beefilter.annotate import annotate  # noqa: E402
+from beefilter.comb import CombLayout  # noqa: E402
+from beefilter.fit import FitConfig, fit  # noqa: E402
+from beefilter.simulate import simulate_season  # noqa: E402
+from experiments.fitting import TRUTH_CONFIG  # noqa: E402
+
+WHOLE_NEST = CombLayout(drone_share=1.0 / 9.0, nest_center=(0.5, 0.5), nest_axes=(3.0, 3.0), pollen_band=0.0,
+                        honey_line=2.0)
+RUNS = {"Adam (300 steps, patience 40)": dict(steps=300, patience=40),
+        "L-BFGS (100 steps, patience 15)": dict(optimizer="lbfgs", steps=100, patience=15)}
+
+
+def main() -> None:
+    season, truth = simulate_season(dataclasses.replace(TRUTH_CONFIG, layout=WHOLE_NEST), seed=0)
+    obs = season.observations
+    cells = np.random.default_rng(0).choice(season.num_cells, int(0.3 * season.num_cells), replace=False)
+    sighting = (obs.sensor == 1) & (truth.obs_class == 3) & truth.obs_visible
+    ann, rows = annotate(obs, sighting, cells)
+    labels = np.full(len(obs), -1, np.int8)
+    labels[rows] = ann.label
+    results = []
+    for objective in ("supervised", "unsupervised"):
+        for name, knobs in RUNS.items():
+            t = time.perf_counter()
+            res = fit([(obs, season.num_cells, labels)], FitConfig(objective=objective, **knobs), progress=False)
+            seconds = time.perf_counter() - t
+            results.append({"objective": objective, "optimizer": name, "seconds": seconds,
+                            "steps_run": len(res.history), "best_step": res.best_step,
+                            "val_loglik_after": res.after["loglik_per_obs"],
+                            "val_cross_entropy_after": res.after.get("cross_entropy")})
+    print(f"machine: {machine()}")
+    print(f"season: {season.num_cells} cells, {len(obs)} observations, {int((labels >= 0).sum())} annotated")
+    print(f"{'objective':<13} {'optimizer':<32} {'seconds':>8} {'steps':>6} {'best':>5} {'val loglik':>11} {'val CE':>7}")
+    for r in results:
+        ce = r["val_cross_entropy_after"]
+        print(f"{r['objective']:<13} {r['optimizer']:<32} {r['seconds']:>8.1f} {r['steps_run']:>6} {r['best_step']:>5} "
+              f"{r['val_loglik_after']:>11.4f} {ce if ce is None else round(ce, 4)!s:>7}")
+    print(json.dumps({"benchmark": "fit", "machine": machine(), "cells": season.num_cells,
+                      "observations": len(obs), "results": results}))
+
+
+if __name__ == "__main__":
+    main()

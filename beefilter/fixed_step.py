@@ -17,7 +17,7 @@ a batch loop that passes the previous call's buffer back in skips it (benchmarks
 ``(T, 43, B)``: the prediction is ``T' @ b``, and every elementwise pass runs along the
 cells, contiguous in memory, instead of along rows of 43 floats (not a multiple of the
 vector width).  The normaliser is then a ``(1, 43) @ (43, B)`` product: XLA:CPU reduces over
-a leading axis about 10x slower than it runs that product (measured in
+a leading axis about 9x slower than it runs that product (measured in
 benchmarks/kernel_variants.py).  Same numbers as ``layout="cells"``, transposed.
 """
 from __future__ import annotations

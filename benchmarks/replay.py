@@ -8,7 +8,9 @@ ratio is engine total throughput over the reference's.  `parallel` is
 `beefilter.parallel.replay_parallel` (cells in one group per core, planned in threads) end to
 end, on the one CPU device of this process and, in a child process started with
 `XLA_FLAGS=--xla_force_host_platform_device_count=<cores>`, sharded over one device per core
-(each timed after a first, compiling call).  Ends with one JSON line.
+(each timed after a first, compiling call).  The device scan of the generative model's filter
+(``replay(filter="generative")``) is timed beside the paper's, on the same plan.  Ends with
+one JSON line.
 
     python benchmarks/replay.py [--sizes 4000 40000 400000]
 """
@@ -28,7 +30,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from common import best_of, machine  # noqa: E402
 from reference import reference_replay  # noqa: E402
 
-from beefilter import ModelParams, Observations  # noqa: E402
+from beefilter import Gates, ModelParams, Observations  # noqa: E402
 from beefilter.replay import _scan_chunks_jit, run_plan  # noqa: E402
 from beefilter.schedule import Chunks, belief_rows, default_days, plan_replay  # noqa: E402
 
@@ -81,11 +83,13 @@ def main() -> None:
         chunks = Chunks(*(jax.numpy.asarray(a) for a in plan.chunks))
         b0 = np.full((belief_rows(n), 43), 1 / 43, np.float32)
 
-        def device():
-            jax.block_until_ready(_scan_chunks_jit(params, __import__("beefilter").Gates(), jax.numpy.asarray(b0), chunks))
+        def device(filter="paper"):
+            jax.block_until_ready(_scan_chunks_jit(params, Gates(), jax.numpy.asarray(b0), chunks, filter=filter))
 
         device()  # compile
         device_s = best_of(device, 2)
+        device("generative")
+        generative_s = best_of(lambda: device("generative"), 2)
         t = time.perf_counter()
         run_plan(plan, params)
         run_s = time.perf_counter() - t
@@ -93,6 +97,7 @@ def main() -> None:
         rows.append({"cells": n, "observations": m, "events_with_snapshots": int((plan.out_index >= 0).sum()),
                      "plan_s": plan_s, "device_s": device_s, "total_s": plan_s + run_s,
                      "device_obs_per_s": m / device_s, "total_obs_per_s": m / (plan_s + run_s),
+                     "generative_device_s": generative_s, "generative_over_paper_device": generative_s / device_s,
                      "ratio_total_vs_reference": m / (plan_s + run_s) / ref_rate})
         print(f"done N={n}", file=sys.stderr, flush=True)
     import os
@@ -117,6 +122,9 @@ def main() -> None:
               f"{r['total_s']:>8.2f} {r['device_obs_per_s']:>13.3g} {r['total_obs_per_s']:>12.3g} "
               f"{r['ratio_total_vs_reference']:>11.0f} {r['parallel_s']:>10.2f} {r['parallel_sharded_s']:>9.2f} "
               f"{r['parallel_sharded_obs_per_s']:>13.3g}")
+    for r in rows:
+        print(f"N={r['cells']}: the generative model's filter (replay(filter='generative')) on the device "
+              f"{r['generative_device_s']:.2f} s, {r['generative_over_paper_device']:.2f}x the paper's filter")
     print(json.dumps({"benchmark": "replay", "machine": machine(), "reference_obs_per_s": ref_rate,
                       "results": rows}))
 

@@ -8,7 +8,7 @@ into chunks of a fixed size (padded), which a ``lax.scan`` walks in order.
 The per-event day counts (how many whole-day predictions precede each event) depend only
 on times and on which E events reset the clock, never on beliefs, so they are computed
 here in float64 with exactly the paper's recurrence (``k = floor(t - t_last)``,
-``t_last += k``, ``t_last = t`` after an integrated E), one vectorised step per wave.
+``t_last += k``, ``t_last = t`` after an integrated E), in closed form over each cell's events.
 Daily snapshots are extra events that predict and report, with no observation.
 
 Rows of the device belief array are the cells renumbered by decreasing event count
@@ -152,34 +152,29 @@ def plan_replay(obs: Observations, num_cells: int, days: np.ndarray | None = Non
     rank = np.arange(num_ev) - group_start
     resets = is_obs & (obs.sensor[obs_row] == SENSOR_E) & (obs.score[obs_row] > gates.e_positive)
 
-    # Clock recurrence, one vectorised step per wave (cells are distinct within a wave).  The
-    # time of a cell's last prediction is kept as anchor + whole days, so day counts are exact
-    # integers: k = floor(t - anchor) - days_done.  A snapshot predicts and writes back like any
-    # event (splitting a k-day prediction in two leaves the result unchanged, bit for bit).
+    # Clock recurrence, in closed form over each cell's events (cell-major, time-ordered here).
+    # The time of a cell's last prediction is kept as anchor + whole days, the anchor being its
+    # first event or its last clock reset *before* the event, so day counts are exact integers:
+    # k_i = floor(t_i - anchor) - floor(t_{i-1} - anchor).  A snapshot predicts and writes back
+    # like any event (splitting a k-day prediction in two leaves the result unchanged, bit for bit).
+    index = np.arange(num_ev)
+    is_anchor = starts | resets
+    last_anchor = np.maximum.accumulate(np.where(is_anchor, index, 0)) if num_ev else index
+    prev = np.maximum(index - 1, 0)
+    anchor_t = ev_time[last_anchor[prev]]  # the anchor in force before event i (same cell unless i starts one)
+    done_before = np.floor(ev_time[prev] - anchor_t)
+    k = np.where(starts, 0, np.floor(ev_time - anchor_t) - done_before).astype(np.int64)
+    grid_start = np.where(starts, ev_time, anchor_t + done_before)
+    if (k < 0).any():
+        raise AssertionError("negative day count: the stream was not time-sorted")
+    clock = np.full(n, np.nan)
+    if num_ev:
+        last = np.flatnonzero(np.append(starts[1:], True))  # each cell's last event
+        final_anchor = ev_time[last_anchor[last]]
+        clock[ev_cell[last]] = final_anchor + np.floor(ev_time[last] - final_anchor)
     by_wave = _small_stable_argsort(rank)
     wave_sizes = np.bincount(rank, minlength=1) if num_ev else np.zeros(0, np.int64)
     wave_edges = np.concatenate([[0], np.cumsum(wave_sizes)])
-    k = np.zeros(num_ev, dtype=np.int64)
-    grid_start = np.zeros(num_ev)  # time of the cell's last prediction before this event
-    anchor = np.full(n, np.nan)
-    done = np.zeros(n, dtype=np.int64)
-    for w in range(wave_sizes.size):
-        idx = by_wave[wave_edges[w]:wave_edges[w + 1]]
-        c, t = ev_cell[idx], ev_time[idx]
-        if w == 0:
-            anchor[c] = t  # first event: uniform initialisation, the clock starts here
-            grid_start[idx] = t
-        else:
-            total = np.floor(t - anchor[c]).astype(np.int64)
-            k[idx] = total - done[c]
-            grid_start[idx] = anchor[c] + done[c]
-            done[c] = total
-        r = resets[idx]
-        anchor[c[r]] = t[r]
-        done[c[r]] = 0
-    if (k < 0).any():
-        raise AssertionError("negative day count: the stream was not time-sorted")
-    clock = anchor + done
 
     # Chunks: each wave cut into blocks of chunk_size consecutive rows (by_wave lists each
     # wave's events by increasing row, and wave w holds rows 0 .. n_w - 1).

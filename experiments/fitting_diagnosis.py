@@ -32,6 +32,8 @@ WORLDS = {
     "no occlusion, detection recall 1": NO_OCCLUSION,
     "clean E (right cell, no dry layings, no false candidates)": CLEAN_E,
     "whole comb brood nest, clean E, no jitter": {"layout": ALL_NEST, **CLEAN_E, **NO_JITTER},
+    "... and no cleaning delay before a cell is laid in again": {"layout": ALL_NEST, **CLEAN_E, **NO_JITTER,
+                                                                 "cleaning_days": 0.0},
 }
 PROCESS = ("open_detection", "laying_seen", "false_candidate_rate", "b_open_given_brood")
 

@@ -53,3 +53,20 @@ def test_generative_replay_matches_reference(stream, chunk):
     np.testing.assert_allclose(result.final_state, final, atol=1e-5)
     np.testing.assert_allclose(result.log_normalizer, log_z, rtol=1e-4, atol=1e-4)
     assert result.integrated.all()
+
+
+def test_generative_replay_and_objective_agree_on_a_season():
+    """Two implementations of the generative likelihood: the replay's waves (path-form days,
+    snapshots in between) and the fitting objective's padded sequences (binary matrix powers)."""
+    from beefilter.objectives import filter_sequences
+    from beefilter.sequences import build_sequences
+    from beefilter.simulate import SeasonConfig, simulate_season
+
+    season, _ = simulate_season(SeasonConfig(days=6.0, full_scans=12), seed=3)
+    obs, n = season.observations, season.num_cells
+    params = ModelParams(egg_cannibalism=0.3, open_detection=0.7)
+    total = replay(obs, n, params, filter="generative").log_normalizer.astype(np.float64).sum()
+    seq = build_sequences(obs, n, np.arange(n), np.full(len(obs), -1, np.int8))
+    cls, log_z = filter_sequences(params, seq, max(1, int(seq.days.max()).bit_length()), gated=False)
+    assert total < 0
+    np.testing.assert_allclose(total, np.asarray(log_z, np.float64).sum(), rtol=1e-5)

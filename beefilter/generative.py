@@ -4,8 +4,8 @@ and a second filter beside the paper's.
 The paper's filter weighs evidence with gates: it integrates C only when the estimate is
 larva or C is very sure, E only when positive, and mixes 5% of a uniform belief in before
 every update.  That is no model of the data, and its likelihood is not one: maximised on
-simulated seasons it made 70% of eggs and 93% of larvae vanish.  This model keeps the paper's
-chain and sensor tables and adds what they leave out, each needed on those seasons
+simulated seasons it made 70% of eggs and up to 93% of larvae vanish.  This model keeps the
+paper's chain and sensor tables and adds what they leave out, each needed on those seasons
 (``experiments/fitting_diagnosis.py``):
 
 - **Every outcome counts.**  Scored on positives only, the likelihood is maximised by

@@ -16,8 +16,8 @@ Objectives (both per event, lower is better):
   ``-sum log p(z_m | z_<m)``, under the generative model of how the rows arise
   (``beefilter.generative``: every outcome integrated, the detection process, the days
   without an E row, no uniform jumps, a long-run first belief).  The filter's own
-  likelihood is not one; fitted on simulated seasons it made 70% of eggs and 93% of larvae
-  vanish.  ``uncertainty`` gets no gradient from this objective.
+  likelihood is not one; fitted on simulated seasons it made 70% of eggs and up to 93% of
+  larvae vanish.  ``uncertainty`` gets no gradient from this objective.
 """
 from __future__ import annotations
 

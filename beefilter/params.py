@@ -62,19 +62,20 @@ class ModelParams:
         e_given_other: p(egg-laying | any other state) (bracketed 0.001, Table 8).
         open_detection: probability that an imaged open cell (egg, larva, other) is detected,
             giving a B row, rather than missed (occluded by a bee or not found), giving a C row.
-            The filter never reads it: Table 6 leaves a missed open cell out of the model
-            (its "no observation" entry is 0 for open classes).  Only the generative
-            likelihood of the unsupervised objective does (``objectives.outcome_rows``).
-            Default: YOLOv5's recall on fully visible cells (0.905, Table 3).
+            The paper's filter never reads it: Table 6 leaves a missed open cell out of the
+            model (its "no observation" entry is 0 for open classes).  Only the generative
+            model does (``beefilter.generative``: the unsupervised objective and
+            ``replay(filter="generative")``).  Default: YOLOv5's recall on fully visible cells
+            (0.905, Table 3).
         laying_seen: probability that a laying is recorded as a candidate E event at all (the
             queen tracked at the time and her stop found).  Table 8 is conditional on a
             candidate ("we do omit the performance of candidate selection", §5.5.3), so the
-            filter never reads it; the unsupervised objective needs it to score the days on
-            which no E row came (``objectives``).  Default: the queen's tracked share, 58.1%
-            (§3.4).
+            paper's filter never reads it; the generative model needs it to score the days on
+            which no E row came (``beefilter.generative``).  Default: the queen's tracked share,
+            58.1% (§3.4).
         false_candidate_rate: probability per cell and day of a candidate E event on a cell
-            where no egg is laid (a false candidate or a mispositioned one); unsupervised
-            objective only.  Default: false candidates are 170/220 of the true ones
+            where no egg is laid (a false candidate or a mispositioned one); generative model
+            only.  Default: false candidates are 170/220 of the true ones
             (§5.5.3), about 1 650 beside the paper's 2 136 layings, over ~7 400 mapped cells
             and 25 days: 0.009.
     """

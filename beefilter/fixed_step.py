@@ -9,7 +9,7 @@ Differentiable; ``keep="last"`` drops the ``(T, B, 43)`` history.
 
 ``filter_fixed_step_into`` writes the history into a caller's buffer, donated and handed
 back, instead of a fresh array.  On the CPU a fresh 344 MB output (B = 100 000, T = 20) is
-first-touched page by page, about 5x slower than writing touched memory here
+first-touched page by page, 5-39x slower than writing touched memory in two runs here
 (benchmarks/kernel_variants.py), which costs more than the filter;
 a batch loop that passes the previous call's buffer back in skips it (benchmarks/peers.py).
 

@@ -28,7 +28,8 @@ def replay_parallel(obs: Observations, num_cells: int, params: ModelParams = Mod
                     days: np.ndarray | None | str = "auto", gates: Gates = Gates(), groups: int | None = None,
                     chunk_size: int | None = None) -> ReplayResult:
     """``replay.replay`` over ``groups`` cell groups (default: the larger of the device and core
-    counts), planned in parallel threads; same arguments and result as ``replay``."""
+    counts), planned in parallel threads; the arguments and result of ``replay``, for the
+    paper's filter (``filter="paper"``; ``batch.replay_seasons`` runs no other)."""
     obs.validate(num_cells)
     days_arr = snapshot_days(obs, days)
     groups = max(1, min(num_cells, groups or max(len(jax.devices()), os.cpu_count() or 1)))

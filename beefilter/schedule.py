@@ -148,8 +148,9 @@ def plan_replay(obs: Observations, num_cells: int, days: np.ndarray | None = Non
     num_ev = ev_cell.size
     starts = np.ones(num_ev, dtype=bool)
     starts[1:] = ev_cell[1:] != ev_cell[:-1]
-    group_start = np.maximum.accumulate(np.where(starts, np.arange(num_ev), 0))
-    rank = np.arange(num_ev) - group_start
+    index = np.arange(num_ev)
+    group_start = np.maximum.accumulate(np.where(starts, index, 0))
+    rank = index - group_start
     resets = is_obs & (obs.sensor[obs_row] == SENSOR_E) & (obs.score[obs_row] > gates.e_positive)
 
     # Clock recurrence, in closed form over each cell's events (cell-major, time-ordered here).
@@ -157,9 +158,8 @@ def plan_replay(obs: Observations, num_cells: int, days: np.ndarray | None = Non
     # first event or its last clock reset *before* the event, so day counts are exact integers:
     # k_i = floor(t_i - anchor) - floor(t_{i-1} - anchor).  A snapshot predicts and writes back
     # like any event (splitting a k-day prediction in two leaves the result unchanged, bit for bit).
-    index = np.arange(num_ev)
     is_anchor = starts | resets
-    last_anchor = np.maximum.accumulate(np.where(is_anchor, index, 0)) if num_ev else index
+    last_anchor = np.maximum.accumulate(np.where(is_anchor, index, 0))
     prev = np.maximum(index - 1, 0)
     anchor_t = ev_time[last_anchor[prev]]  # the anchor in force before event i (same cell unless i starts one)
     done_before = np.floor(ev_time[prev] - anchor_t)
@@ -184,18 +184,19 @@ def plan_replay(obs: Observations, num_cells: int, days: np.ndarray | None = Non
     first_chunk = np.concatenate([[0], np.cumsum(chunks_per_wave)])
     num_chunks = _bucket(int(first_chunk[-1]))
     wave = rank[by_wave]
-    slot = first_chunk[wave] * chunk_size + (np.arange(num_ev) - wave_edges[wave])
+    slot = first_chunk[wave] * chunk_size + (index - wave_edges[wave])
     total = num_chunks * chunk_size
 
     ob_rows = obs_row[by_wave]
-    sensor = np.where(is_obs[by_wave], obs.sensor[ob_rows], 0)
-    score = np.where(is_obs[by_wave], obs.score[ob_rows], 0.0)
-    conf = np.where(is_obs[by_wave], obs.position_confidence[ob_rows], 1.0)
+    obs_w = is_obs[by_wave]
+    sensor = np.where(obs_w, obs.sensor[ob_rows], 0)
+    score = np.where(obs_w, obs.score[ob_rows], 0.0)
+    conf = np.where(obs_w, obs.position_confidence[ob_rows], 1.0)
     chunks = Chunks(
         cell=_lay_sorted(row_of_cell[ev_cell[by_wave]], slot, total, chunk_size, n, np.int32),
         days=_lay_sorted(k[by_wave], slot, total, chunk_size, 0, np.int32),
-        first=_lay_sorted(rank[by_wave] == 0, slot, total, chunk_size, False, bool),
-        is_obs=_lay_sorted(is_obs[by_wave], slot, total, chunk_size, False, bool),
+        first=_lay_sorted(wave == 0, slot, total, chunk_size, False, bool),
+        is_obs=_lay_sorted(obs_w, slot, total, chunk_size, False, bool),
         sensor=_lay_sorted(sensor, slot, total, chunk_size, 0, np.int32),
         score=_lay_sorted(score, slot, total, chunk_size, 0.0, np.float32),
         confidence=_lay_sorted(conf, slot, total, chunk_size, 1.0, np.float32),
@@ -205,7 +206,7 @@ def plan_replay(obs: Observations, num_cells: int, days: np.ndarray | None = Non
     grid = np.zeros(total)
     grid[slot] = grid_start[by_wave]
     ranks = np.full(total, -1, dtype=np.int32)
-    ranks[slot] = rank[by_wave]
+    ranks[slot] = wave
     return Plan(chunks, out, grid, ranks, n, m, int(days.size), clock, first_time, row_of_cell)
 
 

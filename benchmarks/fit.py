@@ -18,33 +18,22 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
 ROOT = Path(__file__).resolve().parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT.parent))
 from common import machine  # noqa: E402
 
-from beefilter.annotate import annotate  # noqa: E402
-from beefilter.comb import CombLayout  # noqa: E402
 from beefilter.fit import FitConfig, fit  # noqa: E402
-from beefilter.simulate import simulate_season  # noqa: E402
-from experiments.fitting import TRUTH_CONFIG  # noqa: E402
+from experiments.fitting import TRUTH_CONFIG, annotated  # noqa: E402
+from experiments.fitting_diagnosis import ALL_NEST  # noqa: E402
 
-WHOLE_NEST = CombLayout(drone_share=1.0 / 9.0, nest_center=(0.5, 0.5), nest_axes=(3.0, 3.0), pollen_band=0.0,
-                        honey_line=2.0)
 RUNS = {"Adam (300 steps, patience 40)": dict(steps=300, patience=40),
         "L-BFGS (100 steps, patience 15)": dict(optimizer="lbfgs", steps=100, patience=15)}
 
 
 def main() -> None:
-    season, truth = simulate_season(dataclasses.replace(TRUTH_CONFIG, layout=WHOLE_NEST), seed=0)
+    season, _, labels, _ = annotated(0, 0.3, dataclasses.replace(TRUTH_CONFIG, layout=ALL_NEST))
     obs = season.observations
-    cells = np.random.default_rng(0).choice(season.num_cells, int(0.3 * season.num_cells), replace=False)
-    sighting = (obs.sensor == 1) & (truth.obs_class == 3) & truth.obs_visible
-    ann, rows = annotate(obs, sighting, cells)
-    labels = np.full(len(obs), -1, np.int8)
-    labels[rows] = ann.label
     results = []
     for objective in ("supervised", "unsupervised"):
         for name, knobs in RUNS.items():

@@ -169,7 +169,6 @@ def main() -> None:
     transpose_s = best_of(lambda: jax.block_until_ready(swap(lik_j)), 3)
     rates["engine_states_with_transposes"] = B * T_ / (B * T_ / rates["engine_states_reused_buffer"] + 2 * transpose_s)
     check["engine_states_with_transposes"] = check["engine_states_reused_buffer"]
-    del lik_s
     import os
     import subprocess
 
@@ -213,7 +212,6 @@ def main() -> None:
     free = to_unconstrained(params, ("egg_cannibalism", "larva_cannibalism", "capped_cannibalism",
                                       "egg_emergence", "worker_drone_ratio"))
 
-    lik_s = jnp.asarray(np.ascontiguousarray(lik.transpose(0, 2, 1)))
     for key, layout, i0, l0 in (("engine_grad", "cells", init_j, lik_j), ("engine_states_grad", "states", init_s, lik_s)):
         def eng_ll(fr, layout=layout, i0=i0, l0=l0):
             chain_f = build_chain(from_unconstrained(fr, params))
@@ -244,10 +242,10 @@ def main() -> None:
         "ratio_vs_dynamax": rates["engine"] / rates["dynamax"],
         "ratio_vs_dynamax_reused_buffer": rates["engine_reused_buffer"] / rates["dynamax"],
         "ratio_vs_per_cell_reused_buffer": rates["engine_reused_buffer"] / rates["per_cell_numpy"],
-        "fraction_of_dense_ceiling_reused_buffer": rates["engine_reused_buffer"] / (flops / (2 * K * K)),
+        "fraction_of_dense_ceiling_reused_buffer": rates["engine_reused_buffer"] / dense_ceiling,
         "ratio_vs_dynamax_sharded": rates["engine_sharded_reused_buffer"] / rates["dynamax"],
         "ratio_vs_per_cell_sharded": rates["engine_sharded_reused_buffer"] / rates["per_cell_numpy"],
-        "fraction_of_dense_ceiling_sharded": rates["engine_sharded_reused_buffer"] / (flops / (2 * K * K)),
+        "fraction_of_dense_ceiling_sharded": rates["engine_sharded_reused_buffer"] / dense_ceiling,
         "sharded_devices": sharded["devices"],
         "ratio_vs_dynamax_states": rates["engine_states_reused_buffer"] / rates["dynamax"],
         "ratio_vs_per_cell_states": rates["engine_states_reused_buffer"] / rates["per_cell_numpy"],
@@ -267,7 +265,7 @@ def main() -> None:
     }
     print(f"machine: {machine()}")
     print(f"workload: {B} cells x {T_} days, full filtered beliefs")
-    print(f"{'peer':<28} {'cell-steps/s':>13} {'engine x':>9} {'max err':>9}")
+    print(f"{'peer':<37} {'cell-steps/s':>13} {'engine x':>9} {'max err':>9}")
     for k in ("engine", "engine_reused_buffer", "engine_sharded_reused_buffer", "engine_states_reused_buffer",
               "engine_states_with_transposes", "engine_states_sharded_reused_buffer", "dynamax", "hmmlearn",
               "batched_numpy", "per_cell_numpy"):

@@ -35,8 +35,10 @@ TRUTH_CONFIG = SeasonConfig(egg_cannibalism=0.35, b_recall_egg=0.65, b_recall_la
 TRANSITION = ("egg_cannibalism", "larva_cannibalism", "capped_cannibalism", "egg_emergence", "worker_drone_ratio")
 
 
-def annotated(seed: int, share: float = 0.3):
-    season, truth = simulate_season(TRUTH_CONFIG, seed=seed)
+def annotated(seed: int, share: float = 0.3, cfg: SeasonConfig = TRUTH_CONFIG):
+    """A simulated season of ``cfg`` with ``share`` of its cells annotated as §5.4 describes;
+    returns the season, its truth, ``(M,)`` labels (-1 where none) and the annotated cells."""
+    season, truth = simulate_season(cfg, seed=seed)
     obs = season.observations
     rng = np.random.default_rng(seed)
     cells = rng.choice(season.num_cells, int(share * season.num_cells), replace=False)

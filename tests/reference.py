@@ -158,24 +158,23 @@ class GenerativeCell(ReferenceCell):
 
     def __init__(self, p):
         super().__init__()
-        self.T = transition_matrix(p)
         self.w = np.full(N_STATES, 1 - p["false_candidate_rate"])
         self.w[START["egg"]] = 1 - p["laying_seen"]
 
     def predicted(self, t: float, T: np.ndarray) -> np.ndarray:
         b = self.belief.copy()
         for _ in range(self.days_to(t)):
-            b = (b @ self.T) * self.w
+            b = (b @ T) * self.w
         return b / b.sum()
 
     def observe(self, p, T, t, sensor, score, conf) -> np.ndarray:
         if self.belief is None:
-            start = np.full(N_STATES, 1.0 / N_STATES) @ np.linalg.matrix_power(self.T, 256)
+            start = np.full(N_STATES, 1.0 / N_STATES) @ np.linalg.matrix_power(T, 256)
             self.belief = start / start.sum()
             self.anchor, self.days_done, self.first_t = t, 0, t
         k = self.days_to(t)
         for _ in range(k):
-            self.belief = (self.belief @ self.T) * self.w
+            self.belief = (self.belief @ T) * self.w
         self.days_done += k
         post = self.belief * generative_likelihood(p, sensor, score, conf)
         self.log_z = np.log(post.sum())

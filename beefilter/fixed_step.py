@@ -19,6 +19,13 @@ cells, contiguous in memory, instead of along rows of 43 floats (not a multiple 
 vector width).  The normaliser is then a ``(1, 43) @ (43, B)`` product: XLA:CPU reduces over
 a leading axis about 9x slower than it runs that product (measured in
 benchmarks/kernel_variants.py).  Same numbers as ``layout="cells"``, transposed.
+
+``backend="auto"`` (the default) runs the cells layout in float32 on the CPU through the
+compiled kernel of ``beefilter.native`` when it could be built: one fused pass per block of
+cells through all days, split over the cores, with its own reverse pass for ``jax.grad``
+(no forward mode).  Otherwise, and with ``backend="xla"``, it runs the jitted scan below;
+``backend="native"`` insists on the kernel.  Both give the same numbers to float32 rounding
+(tests/test_native.py).
 """
 from __future__ import annotations
 
@@ -27,10 +34,28 @@ from functools import partial
 import jax
 import jax.numpy as jnp
 
+from . import native
+from .native import ops as native_ops
 from .transition import Chain, transition_matrix
 
-
 LAYOUTS = ("cells", "states")
+BACKENDS = ("auto", "xla", "native")
+
+
+def _native(backend: str, layout: str, dtype) -> bool:
+    """Whether this call runs the compiled kernel (decided at trace time)."""
+    if backend not in BACKENDS:
+        raise ValueError(f"backend {backend!r}: expected one of {BACKENDS}")
+    if backend == "xla":
+        return False
+    fits = layout == "cells" and jnp.dtype(dtype) == jnp.float32 and jax.default_backend() == "cpu"
+    if backend == "native":
+        if not fits:
+            raise ValueError("backend='native' runs the cells layout in float32 on the CPU only")
+        if not native.available():
+            raise RuntimeError(f"backend='native': {native.unavailable_reason()}")
+        return True
+    return fits and native.available()
 
 
 def _observe(beliefs: jnp.ndarray, lik: jnp.ndarray, layout: str = "cells") -> tuple[jnp.ndarray, jnp.ndarray]:
@@ -56,9 +81,9 @@ def _predictor(chain: Chain, dtype, layout: str):
     return lambda b: b @ matrix
 
 
-@partial(jax.jit, static_argnames=("keep", "layout"))
+@partial(jax.jit, static_argnames=("keep", "layout", "backend"))
 def filter_fixed_step(initial_probs: jnp.ndarray, chain: Chain, likelihoods: jnp.ndarray, keep: str = "all",
-                      layout: str = "cells"):
+                      layout: str = "cells", backend: str = "auto"):
     """Filter ``B`` cells over ``T`` daily steps.
 
     Args:
@@ -69,10 +94,15 @@ def filter_fixed_step(initial_probs: jnp.ndarray, chain: Chain, likelihoods: jnp
         keep: ``"all"`` returns the filtered beliefs of every step, ``"last"`` only the final ones.
         layout: ``"cells"`` as above; ``"states"`` takes and returns every belief and
             likelihood array state-major: ``(43, B)`` and ``(T, 43, B)``.
+        backend: ``"auto"``, ``"xla"`` or ``"native"`` (see the module docstring).
 
     Returns:
         ``(filtered, marginal_loglik)``: ``(T, B, 43)`` (or ``(B, 43)``) and ``(B,)``.
     """
+    if keep not in ("all", "last"):
+        raise ValueError(f"keep {keep!r}: expected 'all' or 'last'")
+    if _native(backend, layout, initial_probs.dtype):
+        return native_ops.filter(initial_probs, chain, likelihoods, keep_all=keep == "all")
     predict = _predictor(chain, initial_probs.dtype, layout)
     first, ll0 = _observe(initial_probs, likelihoods[0], layout)
 
@@ -87,15 +117,18 @@ def filter_fixed_step(initial_probs: jnp.ndarray, chain: Chain, likelihoods: jnp
     return last, ll
 
 
-@partial(jax.jit, donate_argnums=3, static_argnames=("layout",))
+@partial(jax.jit, donate_argnums=3, static_argnames=("layout", "backend"))
 def filter_fixed_step_into(initial_probs: jnp.ndarray, chain: Chain, likelihoods: jnp.ndarray, out: jnp.ndarray,
-                           layout: str = "cells"):
+                           layout: str = "cells", backend: str = "auto"):
     """``filter_fixed_step(..., keep="all", layout=layout)`` written into ``out`` float32
     (``(T, B, 43)``, or ``(T, 43, B)`` state-major).
 
     ``out`` is donated: do not use it after the call; use the returned buffer (for instance as
     the next call's ``out``).  Returns ``(filtered, marginal_loglik)`` like ``filter_fixed_step``.
+    Not differentiable on the native backend (use ``filter_fixed_step`` under ``jax.grad``).
     """
+    if _native(backend, layout, initial_probs.dtype):
+        return native_ops.forward_into(initial_probs, chain, likelihoods, out)
     predict = _predictor(chain, initial_probs.dtype, layout)
     first, ll0 = _observe(initial_probs, likelihoods[0], layout)
     out = jax.lax.dynamic_update_slice(out, first[None].astype(out.dtype), (0, 0, 0))

@@ -9,14 +9,18 @@ slow per-cell peers are timed on a subset: their rate does not depend on B).  Ce
 this machine, measured in the same run: a large float32 matmul (flops) and a large copy
 (memory bandwidth), turned into cell-steps per second of a dense (B,43)@(43,43) step.
 Gradients: the log-likelihood's gradient with respect to the transition parameters, the
-engine (path form) vs dynamax (w.r.t. its transition matrix).
+engine (its own reverse pass on the default backend; autodiff of the scan on the XLA one) vs
+dynamax (w.r.t. its transition matrix).
 
     python benchmarks/peers.py [--cells 100000 --steps 20]
 
-The engine is also run with its history written into a reused buffer
-(``filter_fixed_step_into``: no fresh pages to fault in), and, in a child process started with
-``XLA_FLAGS=--xla_force_host_platform_device_count=<cores>``, with the cells sharded over one
-host device per core (``jax.sharding``), the way ``beefilter.batch`` spreads seasons.
+The engine runs on its default backend (``filter_fixed_step``'s ``backend="auto"``: the compiled
+kernel of ``beefilter.native`` where it builds) and, side by side, on its pure-JAX scan
+(``backend="xla"``).  Each is also run with its history written into a reused buffer
+(``filter_fixed_step_into``: no fresh pages to fault in).  The scan is also run in a child
+process started with ``XLA_FLAGS=--xla_force_host_platform_device_count=<cores>``, with the
+cells sharded over one host device per core (``jax.sharding``), the way ``beefilter.batch``
+spreads seasons; the compiled kernel shares its cells out over the cores itself.
 
 Needs the benchmark extras: pip install dynamax hmmlearn.
 """
@@ -35,6 +39,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import best_of, machine  # noqa: E402
 
 from beefilter import ModelParams  # noqa: E402
+from beefilter.native import available as native_available, unavailable_reason as native_reason  # noqa: E402
 from beefilter.fixed_step import filter_fixed_step, filter_fixed_step_into  # noqa: E402
 from beefilter.transition import build_chain, transition_matrix  # noqa: E402
 
@@ -89,7 +94,7 @@ def sharded_engine(B: int, T_: int) -> dict:
     lik = rng.uniform(0.05, 1.0, (T_, B, K)).astype(np.float32)
     init = np.full((B, K), 1.0 / K, np.float32)
     out = {"devices": len(jax.devices())}
-    full = np.asarray(filter_fixed_step(jnp.asarray(init), chain, jnp.asarray(lik))[0])
+    full = np.asarray(filter_fixed_step(jnp.asarray(init), chain, jnp.asarray(lik), backend="xla")[0])
     for layout, to_layout, spec in (("cells", lambda a: a, P(None, "cells", None)),
                                     ("states", lambda a: np.ascontiguousarray(np.swapaxes(a, -1, -2)), P(None, None, "cells"))):
         steps = NamedSharding(mesh, spec)
@@ -98,7 +103,7 @@ def sharded_engine(B: int, T_: int) -> dict:
         holder = [jax.device_put(np.zeros(lik_d.shape, np.float32), steps)]
 
         def run_into():
-            holder[0], _ = filter_fixed_step_into(init_d, chain, lik_d, holder[0], layout=layout)
+            holder[0], _ = filter_fixed_step_into(init_d, chain, lik_d, holder[0], layout=layout, backend="xla")
             jax.block_until_ready(holder[0])
 
         run_into()
@@ -132,24 +137,25 @@ def main() -> None:
     rates, check = {}, {}
     ref = reference(init[:50].astype(np.float64), T.astype(np.float64), lik[:, :50].astype(np.float64))
 
-    # the engine
+    # the engine, on its default backend and on the pure-JAX scan
     lik_j, init_j = jnp.asarray(lik), jnp.asarray(init)
-    run = lambda: jax.block_until_ready(filter_fixed_step(init_j, chain, lik_j))  # noqa: E731
-    out = np.asarray(run()[0])
-    check["engine"] = float(np.abs(out[:, :50] - ref).max())
-    rates["engine"] = B * T_ / best_of(run, 3)
-    del out
-    # the engine writing into its previous output (a batch loop's steady state: no fresh pages)
-    holder = [jnp.zeros((T_, B, K), jnp.float32)]
+    for key, backend in (("engine", "auto"), ("engine_xla", "xla")):
+        run = lambda b=backend: jax.block_until_ready(filter_fixed_step(init_j, chain, lik_j, backend=b))  # noqa: E731
+        out = np.asarray(run()[0])
+        check[key] = float(np.abs(out[:, :50] - ref).max())
+        rates[key] = B * T_ / best_of(run, 3)
+        del out
+        # writing into its previous output (a batch loop's steady state: no fresh pages)
+        holder = [jnp.zeros((T_, B, K), jnp.float32)]
 
-    def run_into():
-        holder[0], ll = filter_fixed_step_into(init_j, chain, lik_j, holder[0])
-        jax.block_until_ready(holder[0])
+        def run_into(b=backend):
+            holder[0], ll = filter_fixed_step_into(init_j, chain, lik_j, holder[0], backend=b)
+            jax.block_until_ready(holder[0])
 
-    run_into()
-    check["engine_reused_buffer"] = float(np.abs(np.asarray(holder[0])[:, :50] - ref).max())
-    rates["engine_reused_buffer"] = B * T_ / best_of(run_into, 3)
-    holder.clear()  # frees the buffer
+        run_into()
+        check[key + "_reused_buffer"] = float(np.abs(np.asarray(holder[0])[:, :50] - ref).max())
+        rates[key + "_reused_buffer"] = B * T_ / best_of(run_into, 3)
+        holder.clear()  # frees the buffer
     # state-major: (43, B) beliefs, (T, 43, B) likelihoods and history, into a reused buffer
     lik_s = jnp.asarray(np.ascontiguousarray(lik.transpose(0, 2, 1)))
     init_s = jnp.asarray(np.ascontiguousarray(init.T))
@@ -177,10 +183,10 @@ def main() -> None:
                            env=dict(os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={cores}"),
                            capture_output=True, text=True, check=True)
     sharded = json.loads(child.stdout.strip().splitlines()[-1])
-    rates["engine_sharded_reused_buffer"] = sharded["cells"]["rate"]
-    check["engine_sharded_reused_buffer"] = check["engine_reused_buffer"] + sharded["cells"]["max_diff_vs_unsharded"]
+    rates["engine_xla_sharded_reused_buffer"] = sharded["cells"]["rate"]
+    check["engine_xla_sharded_reused_buffer"] = check["engine_xla_reused_buffer"] + sharded["cells"]["max_diff_vs_unsharded"]
     rates["engine_states_sharded_reused_buffer"] = sharded["states"]["rate"]
-    check["engine_states_sharded_reused_buffer"] = check["engine_reused_buffer"] + sharded["states"]["max_diff_vs_unsharded"]
+    check["engine_states_sharded_reused_buffer"] = check["engine_xla_reused_buffer"] + sharded["states"]["max_diff_vs_unsharded"]
 
     # dynamax, vmapped over cells (its layout: (B, T, K) log-likelihoods)
     log_lik = jnp.asarray(np.log(lik).transpose(1, 0, 2))
@@ -212,10 +218,12 @@ def main() -> None:
     free = to_unconstrained(params, ("egg_cannibalism", "larva_cannibalism", "capped_cannibalism",
                                       "egg_emergence", "worker_drone_ratio"))
 
-    for key, layout, i0, l0 in (("engine_grad", "cells", init_j, lik_j), ("engine_states_grad", "states", init_s, lik_s)):
-        def eng_ll(fr, layout=layout, i0=i0, l0=l0):
+    for key, layout, backend, i0, l0 in (("engine_grad", "cells", "auto", init_j, lik_j),
+                                         ("engine_xla_grad", "cells", "xla", init_j, lik_j),
+                                         ("engine_states_grad", "states", "xla", init_s, lik_s)):
+        def eng_ll(fr, layout=layout, backend=backend, i0=i0, l0=l0):
             chain_f = build_chain(from_unconstrained(fr, params))
-            return jnp.sum(filter_fixed_step(i0, chain_f, l0, keep="last", layout=layout)[1])
+            return jnp.sum(filter_fixed_step(i0, chain_f, l0, keep="last", layout=layout, backend=backend)[1])
 
         eg = jax.jit(jax.grad(eng_ll))
         jax.block_until_ready(eg(free))
@@ -236,55 +244,52 @@ def main() -> None:
     dst = np.empty_like(big)
     bandwidth = 2 * big.nbytes / best_of(lambda: np.copyto(dst, big), 3)
     dense_ceiling = flops / (2 * K * K)
-    memory_ceiling = bandwidth / (3 * K * 4)  # read belief and likelihood, write belief
+    memory_ceiling = bandwidth / (2 * K * 4)  # read the likelihood row, write the belief row
+    native = "native" if native_available() else "xla (no native kernel: " + native_reason() + ")"
     figures = {
-        "cells": B, "steps": T_, "cell_steps_per_s": rates, "max_abs_error_vs_float64": check,
+        "cells": B, "steps": T_, "engine_backend": native, "cell_steps_per_s": rates,
+        "max_abs_error_vs_float64": check,
         "ratio_vs_dynamax": rates["engine"] / rates["dynamax"],
+        "ratio_vs_per_cell": rates["engine"] / rates["per_cell_numpy"],
+        "fraction_of_dense_ceiling": rates["engine"] / dense_ceiling,
+        "fraction_of_memory_ceiling": rates["engine"] / memory_ceiling,
+        "grad_ratio_vs_dynamax": rates["engine_grad"] / rates["dynamax_grad"],
         "ratio_vs_dynamax_reused_buffer": rates["engine_reused_buffer"] / rates["dynamax"],
         "ratio_vs_per_cell_reused_buffer": rates["engine_reused_buffer"] / rates["per_cell_numpy"],
         "fraction_of_dense_ceiling_reused_buffer": rates["engine_reused_buffer"] / dense_ceiling,
-        "ratio_vs_dynamax_sharded": rates["engine_sharded_reused_buffer"] / rates["dynamax"],
-        "ratio_vs_per_cell_sharded": rates["engine_sharded_reused_buffer"] / rates["per_cell_numpy"],
-        "fraction_of_dense_ceiling_sharded": rates["engine_sharded_reused_buffer"] / dense_ceiling,
-        "sharded_devices": sharded["devices"],
-        "ratio_vs_dynamax_states": rates["engine_states_reused_buffer"] / rates["dynamax"],
-        "ratio_vs_per_cell_states": rates["engine_states_reused_buffer"] / rates["per_cell_numpy"],
-        "fraction_of_dense_ceiling_states": rates["engine_states_reused_buffer"] / dense_ceiling,
-        "ratio_vs_dynamax_states_sharded": rates["engine_states_sharded_reused_buffer"] / rates["dynamax"],
-        "ratio_vs_per_cell_states_sharded": rates["engine_states_sharded_reused_buffer"] / rates["per_cell_numpy"],
-        "fraction_of_dense_ceiling_states_sharded": rates["engine_states_sharded_reused_buffer"] / dense_ceiling,
-        "grad_ratio_vs_dynamax_states": rates["engine_states_grad"] / rates["dynamax_grad"],
+        "fraction_of_memory_ceiling_reused_buffer": rates["engine_reused_buffer"] / memory_ceiling,
         "ratio_vs_hmmlearn": rates["engine"] / rates["hmmlearn"],
         "ratio_vs_batched_numpy": rates["engine"] / rates["batched_numpy"],
-        "ratio_vs_per_cell": rates["engine"] / rates["per_cell_numpy"],
-        "grad_ratio_vs_dynamax": rates["engine_grad"] / rates["dynamax_grad"],
+        "xla_ratio_vs_dynamax": rates["engine_xla"] / rates["dynamax"],
+        "xla_ratio_vs_dynamax_reused_buffer": rates["engine_xla_reused_buffer"] / rates["dynamax"],
+        "xla_ratio_vs_dynamax_sharded": rates["engine_xla_sharded_reused_buffer"] / rates["dynamax"],
+        "xla_ratio_vs_dynamax_states_sharded": rates["engine_states_sharded_reused_buffer"] / rates["dynamax"],
+        "xla_grad_ratio_vs_dynamax": rates["engine_xla_grad"] / rates["dynamax_grad"],
+        "native_over_xla": rates["engine"] / rates["engine_xla"],
+        "native_over_xla_reused_buffer": rates["engine_reused_buffer"] / rates["engine_xla_reused_buffer"],
+        "native_over_xla_grad": rates["engine_grad"] / rates["engine_xla_grad"],
+        "sharded_devices": sharded["devices"],
         "sgemm_gflops": flops / 1e9, "copy_gb_per_s": bandwidth / 1e9,
         "dense_ceiling_cell_steps_per_s": dense_ceiling, "memory_ceiling_cell_steps_per_s": memory_ceiling,
-        "fraction_of_dense_ceiling": rates["engine"] / dense_ceiling,
-        "fraction_of_memory_ceiling": rates["engine"] / memory_ceiling,
     }
     print(f"machine: {machine()}")
-    print(f"workload: {B} cells x {T_} days, full filtered beliefs")
+    print(f"workload: {B} cells x {T_} days, full filtered beliefs; engine backend: {native}")
     print(f"{'peer':<37} {'cell-steps/s':>13} {'engine x':>9} {'max err':>9}")
-    for k in ("engine", "engine_reused_buffer", "engine_sharded_reused_buffer", "engine_states_reused_buffer",
-              "engine_states_with_transposes", "engine_states_sharded_reused_buffer", "dynamax", "hmmlearn",
-              "batched_numpy", "per_cell_numpy"):
+    for k in ("engine", "engine_reused_buffer", "engine_xla", "engine_xla_reused_buffer",
+              "engine_xla_sharded_reused_buffer", "engine_states_reused_buffer", "engine_states_with_transposes",
+              "engine_states_sharded_reused_buffer", "dynamax", "hmmlearn", "batched_numpy", "per_cell_numpy"):
         print(f"{k:<37} {rates[k]:>13.3g} {rates['engine'] / rates[k]:>9.1f} {check[k]:>9.1e}")
-    for k in ("engine_grad", "engine_states_grad"):
+    for k in ("engine_grad", "engine_xla_grad", "engine_states_grad"):
         print(f"{k:<37} {rates[k]:>13.3g} {rates[k] / rates['dynamax_grad']:>9.1f}  (x dynamax grad)")
     print(f"{'dynamax grad':<37} {rates['dynamax_grad']:>13.3g}")
     print(f"ceilings: sgemm {flops / 1e9:.0f} GFLOP/s -> dense step {dense_ceiling:.3g} cell-steps/s; "
-          f"copy {bandwidth / 1e9:.0f} GB/s -> {memory_ceiling:.3g} cell-steps/s")
-    print(f"engine: {figures['fraction_of_dense_ceiling']:.0%} of the dense ceiling, "
-          f"{figures['fraction_of_memory_ceiling']:.0%} of the memory ceiling; into a reused buffer "
-          f"{figures['fraction_of_dense_ceiling_reused_buffer']:.0%} of the dense ceiling, "
-          f"{figures['ratio_vs_dynamax_reused_buffer']:.1f}x dynamax; sharded over {sharded['devices']} host devices "
-          f"{figures['fraction_of_dense_ceiling_sharded']:.0%} of the dense ceiling, "
-          f"{figures['ratio_vs_dynamax_sharded']:.1f}x dynamax, {figures['ratio_vs_per_cell_sharded']:.0f}x the per-cell loop")
-    print(f"state-major, reused buffer: {figures['fraction_of_dense_ceiling_states']:.0%} of the dense ceiling, "
-          f"{figures['ratio_vs_dynamax_states']:.1f}x dynamax, {figures['ratio_vs_per_cell_states']:.0f}x the per-cell loop; "
-          f"sharded {figures['fraction_of_dense_ceiling_states_sharded']:.0%}, {figures['ratio_vs_dynamax_states_sharded']:.1f}x dynamax, "
-          f"{figures['ratio_vs_per_cell_states_sharded']:.0f}x the per-cell loop; gradient {figures['grad_ratio_vs_dynamax_states']:.1f}x dynamax's")
+          f"copy {bandwidth / 1e9:.0f} GB/s -> {memory_ceiling:.3g} cell-steps/s (likelihood in, belief out)")
+    print(f"engine: {figures['ratio_vs_dynamax']:.1f}x dynamax, {figures['ratio_vs_per_cell']:.0f}x the per-cell loop, "
+          f"{figures['fraction_of_dense_ceiling']:.0%} of the dense ceiling, "
+          f"{figures['fraction_of_memory_ceiling']:.0%} of the memory ceiling, gradient "
+          f"{figures['grad_ratio_vs_dynamax']:.1f}x dynamax's; into a reused buffer "
+          f"{figures['ratio_vs_dynamax_reused_buffer']:.1f}x dynamax, "
+          f"{figures['fraction_of_dense_ceiling_reused_buffer']:.0%} of the dense ceiling")
     print(json.dumps({"benchmark": "peers", "machine": machine(), **figures}))
 
 

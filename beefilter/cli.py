@@ -63,23 +63,31 @@ def replay_files(seasons: list[Path], outputs: list[Path], params_path: Path | N
     if smooth and filter != "paper":
         raise ValueError(f"--smooth runs the paper's filter only, not --filter {filter}")
     from .params import ModelParams, load_params
-    from .replay import daily_counts, run_plan
+    from .replay import daily_counts, replay, run_plan, use_native
     from .schedule import belief_rows, default_chunk_size, default_days, plan_replay
     from .season import read_season, write_beliefs
 
     params = load_params(params_path) if params_path else ModelParams()
     loaded = [read_season(p) for p in seasons]  # validate everything before any work
+    segments = 8
+    bar = tqdm(total=len(loaded) * segments, desc="replay", unit="piece", disable=quiet)
+    if not smooth and use_native("auto"):  # the compiled replay: no plans, no compiled shapes
+        for season, path, out in zip(loaded, seasons, outputs):
+            result = replay(season.observations, season.num_cells, params, filter=filter, segments=segments,
+                            progress=lambda f: bar.update(1))
+            counts, std = daily_counts(result, include_unobserved)
+            write_beliefs(out, result, counts, std, params.to_dict(), season_path=str(path), filter=filter)
+        bar.close()
+        return
     max_cells = max(s.num_cells for s in loaded)
     chunk = default_chunk_size(max_cells)
     plans = [plan_replay(s.observations, s.num_cells, default_days(s.observations.t), chunk_size=chunk)
              for s in loaded]
     num_chunks = max(p.chunks.cell.shape[0] for p in plans)
-    segments = 8
     num_chunks = -(-num_chunks // segments) * segments
     rows = belief_rows(max_cells)
     from .replay import pad_plan
 
-    bar = tqdm(total=len(plans) * segments, desc="replay", unit="piece", disable=quiet)
     for i, (season, plan, path, out) in enumerate(zip(loaded, plans, seasons, outputs)):
         plan = pad_plan(plan, num_chunks)
         days = default_days(season.observations.t)

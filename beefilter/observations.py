@@ -57,18 +57,24 @@ class Observations:
             a = getattr(self, f.name)
             if a.ndim != 1 or a.shape[0] != m:
                 raise ValueError(f"{source}/{f.name}: shape {a.shape}, expected ({m},) like {source}/t")
-        _first_bad(source, "t", ~np.isfinite(self.t), "time is not finite")
-        if m > 1:
-            _first_bad(source, "t", np.concatenate([[False], np.diff(self.t) < 0]),
-                       "times are not sorted (earlier than the previous row)", self.t)
-        _first_bad(source, "cell", (self.cell < 0) | (self.cell >= num_cells),
-                   f"cell index out of range [0, {num_cells})", self.cell)
-        _first_bad(source, "sensor", self.sensor >= len(SENSOR_NAMES),
-                   "unknown sensor code (expected 0 = B, 1 = C, 2 = E)", self.sensor)
+        # One reduction per check; the row-by-row masks only where a check fails.
+        t = self.t
+        if m and not np.isfinite(t.min() + t.max()):
+            _first_bad(source, "t", ~np.isfinite(t), "time is not finite")
+        if m > 1 and (t[1:] < t[:-1]).any():
+            _first_bad(source, "t", np.concatenate([[False], np.diff(t) < 0]),
+                       "times are not sorted (earlier than the previous row)", t)
+        if m and (self.cell.min() < 0 or self.cell.max() >= num_cells):
+            _first_bad(source, "cell", (self.cell < 0) | (self.cell >= num_cells),
+                       f"cell index out of range [0, {num_cells})", self.cell)
+        if m and self.sensor.max() >= len(SENSOR_NAMES):
+            _first_bad(source, "sensor", self.sensor >= len(SENSOR_NAMES),
+                       "unknown sensor code (expected 0 = B, 1 = C, 2 = E)", self.sensor)
         for name in ("score", "position_confidence"):
             a = getattr(self, name)
-            _first_bad(source, name, ~np.isfinite(a), "value is NaN or infinite", a)
-            _first_bad(source, name, (a < 0) | (a > 1), "value is outside [0, 1]", a)
+            if m and not (a.min() >= 0 and a.max() <= 1):  # NaN fails both comparisons
+                _first_bad(source, name, ~np.isfinite(a), "value is NaN or infinite", a)
+                _first_bad(source, name, (a < 0) | (a > 1), "value is outside [0, 1]", a)
         return self
 
 

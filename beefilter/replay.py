@@ -211,9 +211,24 @@ def scatter_slots(plan: Plan, values: np.ndarray, fill, index: SlotIndex | None 
     return per_obs, per_day.reshape((plan.num_days, plan.num_cells) + values.shape[1:])
 
 
+BACKENDS = ("auto", "xla", "native")
+
+
+def use_native(backend: str) -> bool:
+    """Whether ``replay(backend=...)`` runs the compiled replay (``beefilter.native.replay``)."""
+    from . import native
+
+    if backend not in BACKENDS:
+        raise ValueError(f"backend {backend!r}: expected one of {BACKENDS}")
+    if backend == "native" and not native.available():
+        raise RuntimeError(f"backend='native': {native.unavailable_reason()}")
+    return backend == "native" or (backend == "auto" and native.available())
+
+
 def replay(obs: Observations, num_cells: int, params: ModelParams = ModelParams(),
            days: np.ndarray | None | str = "auto", gates: Gates = Gates(),
-           chunk_size: int | None = None, filter: str = "paper", **run_options) -> ReplayResult:
+           chunk_size: int | None = None, filter: str = "paper", backend: str = "auto",
+           **run_options) -> ReplayResult:
     """Replay a season through the filter.
 
     Args:
@@ -228,7 +243,13 @@ def replay(obs: Observations, num_cells: int, params: ModelParams = ModelParams(
             generative model the unsupervised objective fits (``beefilter.generative``):
             every outcome integrated, the detection process modelled, no uniform mixture.
             Its ``log_normalizer`` sums to that model's log-likelihood.
-        run_options: passed to ``run_plan`` (``rows``, ``segments``, ``progress``).
+        backend: ``"auto"`` (default): the compiled replay of ``beefilter.native.replay`` where
+            it builds, else the jitted scan; ``"xla"``: the jitted scan over a host plan
+            (``schedule.plan_replay``, ``run_plan``); ``"native"``: the compiled replay or an
+            error.  Both give the same outputs to float32 rounding (tests/test_native_replay.py).
+        run_options: passed to ``run_plan`` (``rows``, ``segments``, ``progress``,
+            ``init_state``); the compiled replay takes ``segments`` and ``progress`` (pieces
+            of the stream) and runs the scan where ``init_state`` is given.
 
     Returns:
         ``ReplayResult`` with posteriors ``(M, 4)``, daily snapshots ``(D, N, 4)`` and the
@@ -236,6 +257,13 @@ def replay(obs: Observations, num_cells: int, params: ModelParams = ModelParams(
     """
     obs.validate(num_cells)
     days_arr = snapshot_days(obs, days)
+    if filter not in FILTERS:
+        raise ValueError(f"filter {filter!r}: expected one of {FILTERS}")
+    if run_options.get("init_state") is None and use_native(backend):
+        from .native.replay import replay_native
+
+        return replay_native(obs, num_cells, days_arr, params, gates, filter,
+                             segments=run_options.get("segments", 1), progress=run_options.get("progress"))
     plan = plan_replay(obs, num_cells, days_arr, gates, chunk_size)
     result = run_plan(plan, params, gates, filter=filter, **run_options)
     return dataclasses.replace(result, daily_t=days_arr)

@@ -9,8 +9,11 @@ ratio is engine total throughput over the reference's.  `parallel` is
 end, on the one CPU device of this process and, in a child process started with
 `XLA_FLAGS=--xla_force_host_platform_device_count=<cores>`, sharded over one device per core
 (each timed after a first, compiling call).  The device scan of the generative model's filter
-(``replay(filter="generative")``) is timed beside the paper's, on the same plan.  Ends with
-one JSON line.
+(``replay(filter="generative")``) is timed beside the paper's, on the same plan.
+
+`native` is ``replay(backend="native")`` end to end (validation, the compiled replay of
+``beefilter.native.replay`` over the time-ordered stream, fresh output arrays), best of 2,
+for the paper's filter and the generative one; it needs no plan.  Ends with one JSON line.
 
     python benchmarks/replay.py [--sizes 4000 40000 400000]
 """
@@ -30,7 +33,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from common import best_of, machine  # noqa: E402
 from reference import reference_replay  # noqa: E402
 
-from beefilter import Gates, ModelParams, Observations  # noqa: E402
+from beefilter import Gates, ModelParams, Observations, native, replay  # noqa: E402
 from beefilter.replay import _scan_chunks_jit, run_plan  # noqa: E402
 from beefilter.schedule import Chunks, belief_rows, default_days, plan_replay  # noqa: E402
 
@@ -94,7 +97,14 @@ def main() -> None:
         run_plan(plan, params)
         run_s = time.perf_counter() - t
         m = len(obs)
-        rows.append({"cells": n, "observations": m, "events_with_snapshots": int((plan.out_index >= 0).sum()),
+        native_s = native_gen_s = float("nan")
+        if native.available():
+            replay(obs, n, params, backend="native")
+            native_s = best_of(lambda: replay(obs, n, params, backend="native"), 2)
+            native_gen_s = best_of(lambda: replay(obs, n, params, backend="native", filter="generative"), 2)
+        rows.append({"cells": n, "observations": m, "native_total_s": native_s, "native_obs_per_s": m / native_s,
+                     "native_generative_total_s": native_gen_s, "native_generative_obs_per_s": m / native_gen_s,
+                     "native_over_xla_total": (plan_s + run_s) / native_s, "events_with_snapshots": int((plan.out_index >= 0).sum()),
                      "plan_s": plan_s, "device_s": device_s, "total_s": plan_s + run_s,
                      "device_obs_per_s": m / device_s, "total_obs_per_s": m / (plan_s + run_s),
                      "generative_device_s": generative_s, "generative_over_paper_device": generative_s / device_s,
@@ -122,11 +132,21 @@ def main() -> None:
               f"{r['total_s']:>8.2f} {r['device_obs_per_s']:>13.3g} {r['total_obs_per_s']:>12.3g} "
               f"{r['ratio_total_vs_reference']:>11.0f} {r['parallel_s']:>10.2f} {r['parallel_sharded_s']:>9.2f} "
               f"{r['parallel_sharded_obs_per_s']:>13.3g}")
+    print(f"{'cells':>8} {'native s':>9} {'native obs/s':>13} {'x xla total':>11} {'generative s':>12} "
+          f"{'generative obs/s':>16}")
+    for r in rows:
+        print(f"{r['cells']:>8} {r['native_total_s']:>9.2f} {r['native_obs_per_s']:>13.3g} "
+              f"{r['native_over_xla_total']:>11.1f} {r['native_generative_total_s']:>12.2f} "
+              f"{r['native_generative_obs_per_s']:>16.3g}")
+    if len(rows) > 1:
+        fall = 1 - rows[-1]["native_obs_per_s"] / rows[-2]["native_obs_per_s"]
+        print(f"native: {rows[-2]['native_obs_per_s']:.3g} obs/s at N={rows[-2]['cells']}, "
+              f"{rows[-1]['native_obs_per_s']:.3g} at N={rows[-1]['cells']} ({fall:+.0%} fall)")
     for r in rows:
         print(f"N={r['cells']}: the generative model's filter (replay(filter='generative')) on the device "
               f"{r['generative_device_s']:.2f} s, {r['generative_over_paper_device']:.2f}x the paper's filter")
     print(json.dumps({"benchmark": "replay", "machine": machine(), "reference_obs_per_s": ref_rate,
-                      "results": rows}))
+                      "native": native.available(), "results": rows}))
 
 
 if __name__ == "__main__":

@@ -89,7 +89,7 @@ def test_parallel_replay_of_cell_groups_equals_replay():
     n, m = 57, 3000
     t = np.sort(rng.uniform(0, 9, m))
     obs = Observations.from_arrays(t, rng.integers(0, n - 2, m), rng.integers(0, 3, m), rng.random(m), rng.random(m))
-    want = replay(obs, n, chunk_size=16)
+    want = replay(obs, n, chunk_size=16, backend="xla")  # the same scan, cell groups apart
     for groups in (1, 3, 5):
         got = replay_parallel(obs, n, groups=groups, chunk_size=16)
         for f in ("posterior_class_prob", "integrated", "log_normalizer", "daily_t", "daily_class_prob",

@@ -1,9 +1,10 @@
 """Beliefs stay finite, non-negative and normalised on random inputs; zero-likelihood safety."""
 import jax.numpy as jnp
 import numpy as np
+import pytest
 from hypothesis import given, settings, strategies as st
 
-from beefilter import ModelParams, Observations, replay
+from beefilter import ModelParams, Observations, native, replay
 from beefilter.filter import predict_days, update
 from beefilter.forecast import forecast, predict_ahead
 from beefilter.transition import build_chain
@@ -22,13 +23,15 @@ def params(draw):
                        e_incorrect=draw(st.floats(0, 0.5)), e_given_other=draw(prob))
 
 
+@pytest.mark.parametrize("backend", ["xla", pytest.param("native", marks=pytest.mark.skipif(
+    not native.available(), reason="no native kernels"))])
 @settings(max_examples=40, deadline=None)
 @given(params(), st.integers(0, 300), st.integers(1, 5), st.data())
-def test_replay_beliefs_are_distributions(p, m, n, data):
+def test_replay_beliefs_are_distributions(backend, p, m, n, data):
     rng = np.random.default_rng(data.draw(st.integers(0, 2**31)))
     t = np.sort(rng.uniform(0, 30, m))
     obs = Observations.from_arrays(t, rng.integers(0, n, m), rng.integers(0, 3, m), rng.random(m), rng.random(m))
-    r = replay(obs, n, p)
+    r = replay(obs, n, p, backend=backend)
     for a in (r.posterior_class_prob, r.daily_class_prob, r.final_state):
         assert np.isfinite(a).all() and (a >= 0).all()
         np.testing.assert_allclose(a.sum(-1), 1.0, atol=1e-5)

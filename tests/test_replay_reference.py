@@ -1,6 +1,10 @@
-"""The batched replay equals the one-event-at-a-time reference on random streams."""
+"""Both replays, the batched scan and the compiled one, equal the one-event-at-a-time reference
+on random streams."""
 import numpy as np
+import pytest
 from hypothesis import given, settings, strategies as st
+
+from beefilter import native
 
 from beefilter import ModelParams, Observations, replay
 from reference import reference_replay
@@ -23,12 +27,17 @@ def streams(draw):
     return num_cells, Observations.from_arrays(t, cell, sensor, score, conf)
 
 
+BACKENDS = ["xla", pytest.param("native", marks=pytest.mark.skipif(
+    not native.available(), reason=f"no native kernels: {native.unavailable_reason()}"))]
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
 @settings(max_examples=60, deadline=None)
-@given(streams(), st.sampled_from([None, 2, 7]))
-def test_replay_matches_reference(stream, chunk):
+@given(streams(), st.sampled_from([None, 2, 7]), st.sampled_from([1, 3]))
+def test_replay_matches_reference(backend, stream, chunk, segments):
     num_cells, obs = stream
     params = ModelParams()
-    result = replay(obs, num_cells, params, chunk_size=chunk)
+    result = replay(obs, num_cells, params, chunk_size=chunk, backend=backend, segments=segments)
     posts, daily, final = reference_replay(params.to_dict(), num_cells, obs.t, obs.cell, obs.sensor,
                                            obs.score, obs.position_confidence, result.daily_t)
     np.testing.assert_allclose(result.posterior_class_prob, posts, atol=1e-5)
@@ -36,15 +45,16 @@ def test_replay_matches_reference(stream, chunk):
     np.testing.assert_allclose(result.final_state, final, atol=1e-5)
 
 
+@pytest.mark.parametrize("backend", BACKENDS)
 @settings(max_examples=40, deadline=None)
 @given(streams(), st.sampled_from([None, 3]))
-def test_generative_replay_matches_reference(stream, chunk):
+def test_generative_replay_matches_reference(backend, stream, chunk):
     """The generative model's filter (beefilter.generative) against its own per-cell reference,
     log normalisers included."""
     num_cells, obs = stream
     params = ModelParams(egg_cannibalism=0.3, egg_emergence=0.1, open_detection=0.6, laying_seen=0.5,
                          false_candidate_rate=0.02)
-    result = replay(obs, num_cells, params, chunk_size=chunk, filter="generative")
+    result = replay(obs, num_cells, params, chunk_size=chunk, filter="generative", backend=backend)
     posts, daily, final, log_z = reference_replay(params.to_dict(), num_cells, obs.t, obs.cell, obs.sensor,
                                                   obs.score, obs.position_confidence, result.daily_t,
                                                   generative=True)

@@ -26,7 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
-SOURCE = Path(__file__).with_name("fixed_step.cc")
+SOURCES = tuple(Path(__file__).with_name(f) for f in ("fixed_step.cc", "replay.cc"))
+HEADERS = (Path(__file__).with_name("vec.h"),)
 FLAGS = ("-O3", "-march=native", "-std=c++17", "-shared", "-fPIC", "-pthread", "-fno-math-errno",
          "-fno-trapping-math", "-fassociative-math", "-fno-signed-zeros")
 TARGETS = {"beefilter_fixed_step_forward": "BeefilterFixedStepForward",
@@ -64,25 +65,26 @@ def _compiler() -> str:
 
 
 def build() -> Path:
-    """Compile ``fixed_step.cc`` for this machine unless a cached build exists; its path."""
+    """Compile the kernels for this machine unless a cached build exists; its path."""
     import jax
 
     cxx = _compiler()
     include = jax.ffi.include_dir()
     version = subprocess.run([cxx, "--version"], check=False, capture_output=True, text=True).stdout.splitlines()[:1]
-    key = hashlib.sha256("\0".join([SOURCE.read_text(), " ".join(FLAGS), jax.__version__, cxx, *version,
+    texts = [p.read_text() for p in SOURCES + HEADERS]
+    key = hashlib.sha256("\0".join([*texts, " ".join(FLAGS), jax.__version__, cxx, *version,
                                     _cpu_signature()]).encode()).hexdigest()[:16]
-    target = cache_dir() / f"fixed_step-{key}.so"
+    target = cache_dir() / f"kernels-{key}.so"
     if target.exists():
         return target
     target.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(suffix=".so", dir=target.parent)
     os.close(fd)
     try:
-        done = subprocess.run([cxx, *FLAGS, f"-I{include}", str(SOURCE), "-o", tmp], check=False, capture_output=True,
+        done = subprocess.run([cxx, *FLAGS, f"-I{include}", *map(str, SOURCES), "-o", tmp], check=False, capture_output=True,
                               text=True)
         if done.returncode != 0:
-            raise NativeUnavailable(f"compiling {SOURCE} failed:\n{done.stderr[:3000]}")
+            raise NativeUnavailable(f"compiling {' '.join(map(str, SOURCES))} failed:\n{done.stderr[:3000]}")
         os.replace(tmp, target)
     finally:
         if os.path.exists(tmp):
@@ -100,7 +102,7 @@ def _load() -> None:
     pred = np.zeros(43, np.int64)
     lib.beefilter_fixed_step_predecessors(pred.ctypes.data_as(ctypes.POINTER(ctypes.c_int64)))
     if lib.beefilter_fixed_step_num_states() != 43 or not np.array_equal(pred, transition.PREDECESSOR):
-        raise NativeUnavailable(f"{SOURCE}: its path table differs from beefilter.transition.PREDECESSOR")
+        raise NativeUnavailable(f"{SOURCES[0]}: its path table differs from beefilter.transition.PREDECESSOR")
     for name, symbol in TARGETS.items():
         jax.ffi.register_ffi_target(name, jax.ffi.pycapsule(getattr(lib, symbol)), platform="cpu")
     _state["lib"] = lib
@@ -119,6 +121,11 @@ def available() -> bool:
                 except (NativeUnavailable, OSError, AttributeError) as err:
                     _state["ok"], _state["why"] = False, str(err)
         return _state["ok"]
+
+
+def library() -> ctypes.CDLL:
+    """The loaded kernel library (after ``available()`` returned True)."""
+    return _state["lib"]
 
 
 def unavailable_reason() -> str:

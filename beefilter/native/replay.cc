@@ -1,0 +1,269 @@
+// A season replay (beefilter/replay.py) in one pass over the time-ordered stream.
+//
+// Cells are independent, so the replay is exactly each cell's events applied one at a time.
+// The jitted replay needs a host plan to batch them (waves, chunks, padded arrays, ~1 us per
+// event in numpy).  Here each core owns a range of cells and reads the whole stream in time
+// order, applying the events of its own cells to their beliefs (kept in the final-state array)
+// and clocks, with the cells of upcoming events prefetched; when the stream crosses a day
+// boundary it takes that day's snapshot of all its observed cells.  No sort, no plan, and the
+// stream is read sequentially.  The rules are those of replay.py and schedule.py, both filters:
+// the clock (k = floor(t - anchor) - days done; an E above its gate resets the anchor),
+// snapshots before observations at the same time, the gates read from the predicted belief,
+// the uniform mixture, and z <= 1e-30 or non-finite leaving the mixed prior.  Called through
+// ctypes on numpy arrays (beefilter/native/replay.py), one piece of the stream at a time.
+#include "vec.h"
+
+namespace {
+
+using namespace beefilter;
+
+constexpr int kOther = 0, kEgg = 1, kLarva = 2, kCapped = 3;
+constexpr int kSensorB = 0, kSensorC = 1, kSensorE = 2;
+
+// Everything a replay reads besides the stream: see beefilter/native/replay.py.
+struct Model {
+  const float* advance;      // (43,) the chain's path form
+  const float* to_other;     // (43,)
+  const float* entry;        // (43,)
+  const float* start;        // (43,) first belief of a cell
+  const float* day_weight;   // (43,) per-day weight, or null
+  const float* rows;         // (6, 43) likelihood of B+, B-, C+, C-, E+, E- (E's egg entry: see egg_*)
+  const float* egg_factor;   // (6,) E outcomes: egg entry = (conf * e_correct + (1 - conf) * e_incorrect) * factor
+  const uint8_t* egg_affine; // (6,) whether that outcome's egg entry is the formula above
+  float e_correct, e_incorrect, uncertainty;
+  float b_positive, c_positive, c_if_larva, c_otherwise, e_positive;
+  int32_t gated;        // 1: the paper's gates and mixture; 0: every row integrated (generative)
+  int32_t egg_first;    // index of egg day 1
+  int32_t normalise_class;  // report class probabilities normalised (sub-stochastic beliefs)
+};
+
+struct Stream {
+  const double* t;
+  const int64_t* cell;
+  const uint8_t* sensor;
+  const float* score;
+  const float* confidence;
+  const double* days;  // (D,) snapshot times
+  int64_t num_obs, num_cells, num_days;
+};
+
+// Outputs, and the replay's state between pieces of the stream.
+struct Outputs {
+  float* posterior;      // (M, 4)
+  uint8_t* integrated;   // (M,)
+  float* log_normalizer; // (M,)
+  float* daily;          // (D, N, 4), prefilled 0.25
+  uint8_t* daily_observed;  // (D, N), prefilled 0
+  float* state;          // (N, 48) 64-byte aligned: each cell's belief and clock (CellState);
+                         // the anchor is NaN before the cell's first event
+  int64_t* next_day;     // (1,) the first snapshot not yet taken
+};
+
+// Class sums for the state order of states.py (checked by replay.py): other = 0, egg = 1-3,
+// larva = 4-15, capped = 16-42.
+inline void ClassProbs(const Vec& b, bool normalise, float* out) {
+  V larva = b.v[0];
+  for (int l = 0; l < W; ++l)
+    if (l < 4) larva[l] = 0.f;
+  float acc[4] = {b.v[0][0], b.v[0][1] + b.v[0][2] + b.v[0][3], Sum(larva), Sum(b.v[1] + b.v[2])};
+  if (normalise) {
+    const float s = std::max(acc[0] + acc[1] + acc[2] + acc[3], 1e-30f);
+    for (float& a : acc) a /= s;
+  }
+  std::copy(acc, acc + 4, out);
+}
+
+inline int Argmax(const float* p) {
+  int best = 0;
+  for (int c = 1; c < 4; ++c)
+    if (p[c] > p[best]) best = c;
+  return best;
+}
+
+inline void PredictDays(Vec& b, int64_t days, const ChainV& c, const Vec* weight) {
+  Vec m;
+  for (int64_t d = 0; d < days; ++d) {
+    b = Predict(b, c, m);
+    if (weight)
+      for (int k = 0; k < NV; ++k) b.v[k] *= weight->v[k];
+  }
+}
+
+// One cell's state while its events are applied.  In memory it is one 64-byte aligned row of
+// 48 floats: the belief in lanes 0-42 and the clock in the pad lanes (the anchor, a double, in
+// lanes 44-45, the days done, an int64, in 46-47), so an event touches three cache lines.
+struct CellState {
+  Vec b;
+  double anchor;
+  int64_t done;
+
+  inline void AdvanceTo(double t, const ChainV& chain, const Vec* weight) {
+    const int64_t k = static_cast<int64_t>(std::floor(t - anchor)) - done;
+    PredictDays(b, k, chain, weight);
+    done += k;
+  }
+};
+
+constexpr int kRow = NV * W;  // floats per state row
+
+inline CellState Load(const float* state, int64_t cell) {
+  CellState c;
+  std::memcpy(&c.b, state + cell * kRow, sizeof(Vec));
+  std::memcpy(&c.anchor, &c.b.v[2][12], sizeof(double));
+  std::memcpy(&c.done, &c.b.v[2][14], sizeof(int64_t));
+  for (int l = K - 2 * W; l < W; ++l) c.b.v[2][l] = 0.f;
+  return c;
+}
+
+inline void Store(CellState c, float* state, int64_t cell) {
+  std::memcpy(&c.b.v[2][12], &c.anchor, sizeof(double));
+  std::memcpy(&c.b.v[2][14], &c.done, sizeof(int64_t));
+  std::memcpy(state + cell * kRow, &c.b, sizeof(Vec));
+}
+
+// Observation m on its cell (first_event: the cell's first, starting from md.start).
+void Observe(int64_t m, const Model& md, const ChainV& chain, const Vec* weight, const Stream& s,
+             const Outputs& o) {
+  const int64_t cell = s.cell[m];
+  const double t = s.t[m];
+  CellState c = Load(o.state, cell);
+  if (std::isnan(c.anchor)) {
+    c = {LoadRow(md.start), t, 0};
+  }
+  c.AdvanceTo(t, chain, weight);
+  const int sensor = s.sensor[m];
+  const float score = s.score[m];
+  int outcome;
+  if (sensor == kSensorB) outcome = score > md.b_positive ? 0 : 1;
+  else if (sensor == kSensorC) outcome = score > md.c_positive ? 2 : 3;
+  else outcome = score > md.e_positive ? 4 : 5;
+  bool integrate = true;
+  if (md.gated) {
+    if (sensor == kSensorC) {
+      float cls[4];
+      ClassProbs(c.b, false, cls);
+      const int best = Argmax(cls);
+      integrate = (best == kLarva && score > md.c_if_larva) || (best != kCapped && score > md.c_otherwise);
+    } else if (sensor == kSensorE) {
+      integrate = score > md.e_positive;
+    }
+  }
+  float log_z = 0.f;
+  if (integrate) {
+    Vec lik = LoadRow(md.rows + outcome * K);
+    if (md.egg_affine[outcome]) {
+      const float conf = s.confidence[m];
+      const float egg = conf * md.e_correct + (1.f - conf) * md.e_incorrect;
+      lik.v[md.egg_first / W][md.egg_first % W] = egg * md.egg_factor[outcome];
+    }
+    Vec mixed, joint;
+    const float u = md.uncertainty, keep = 1.f - u, spread = u / K;
+    for (int k = 0; k < NV; ++k) mixed.v[k] = keep * c.b.v[k] + spread;
+    for (int l = K - 2 * W; l < W; ++l) mixed.v[2][l] = 0.f;  // the pad lanes stay zero
+    V zv = Zero().v[0];
+    for (int k = 0; k < NV; ++k) {
+      joint.v[k] = mixed.v[k] * lik.v[k];
+      zv += joint.v[k];
+    }
+    const float z = Sum(zv);
+    if (std::isfinite(z) && z > 1e-30f) {
+      const float inv = 1.f / z;
+      for (int k = 0; k < NV; ++k) c.b.v[k] = joint.v[k] * inv;
+      log_z = std::log(z);
+    } else {
+      c.b = mixed;
+    }
+  }
+  ClassProbs(c.b, md.normalise_class, o.posterior + m * 4);
+  o.integrated[m] = integrate;
+  o.log_normalizer[m] = log_z;
+  if (sensor == kSensorE && score > md.e_positive) {
+    c.anchor = t;  // egg-laying resets the clock (§5.5.3)
+    c.done = 0;
+  }
+  Store(c, o.state, cell);
+}
+
+// Day d's snapshot of the observed cells in [lo, hi): their prediction, written back.
+void Snapshot(int64_t d, int64_t lo, int64_t hi, const Model& md, const ChainV& chain, const Vec* weight,
+              const Stream& s, const Outputs& o) {
+  const int64_t n = s.num_cells;
+  for (int64_t cell = lo; cell < hi; ++cell) {
+    CellState c = Load(o.state, cell);
+    if (std::isnan(c.anchor)) continue;
+    c.AdvanceTo(s.days[d], chain, weight);
+    ClassProbs(c.b, md.normalise_class, o.daily + (d * n + cell) * 4);
+    o.daily_observed[d * n + cell] = 1;
+    Store(c, o.state, cell);
+  }
+}
+
+constexpr int64_t kAhead = 128;  // events looked ahead for prefetching a cell's state
+
+}  // namespace
+
+extern "C" {
+
+// Applies observations [m_lo, m_hi) (and the snapshots due before each, and with `last` all
+// remaining ones), the cells split into one contiguous range per core.
+void beefilter_replay_piece(const Model* md, const Stream* s, const Outputs* o, int64_t m_lo, int64_t m_hi,
+                            int32_t last) {
+  const ChainV chain = MakeChain(md->advance, md->to_other, md->entry);
+  Vec wv;
+  const Vec* weight = nullptr;
+  if (md->day_weight) {
+    wv = LoadRow(md->day_weight);
+    weight = &wv;
+  }
+  const int64_t first_day = *o->next_day;
+  const int threads = NumThreads(std::max<int64_t>(s->num_cells, (m_hi - m_lo) / 8));
+  ParallelCells(s->num_cells, threads, [&](int64_t lo, int64_t hi, int) {
+    int64_t d = first_day;
+    for (int64_t m = m_lo; m < m_hi; ++m) {
+      const int64_t ahead = m + kAhead;
+      if (ahead < m_hi) {
+        const int64_t c = s->cell[ahead];
+        if (c >= lo && c < hi) {
+          const char* row = reinterpret_cast<const char*>(o->state + c * kRow);
+          for (int line = 0; line < kRow * 4; line += 64) __builtin_prefetch(row + line, 1);
+        }
+      }
+      while (d < s->num_days && s->days[d] <= s->t[m]) Snapshot(d++, lo, hi, *md, chain, weight, *s, *o);
+      const int64_t c = s->cell[m];
+      if (c >= lo && c < hi) Observe(m, *md, chain, weight, *s, *o);
+    }
+    if (last)
+      while (d < s->num_days) Snapshot(d++, lo, hi, *md, chain, weight, *s, *o);
+  });
+  // every thread took the same snapshots: those due by the piece's last observation
+  int64_t d = first_day;
+  if (last) {
+    d = s->num_days;
+  } else if (m_hi > m_lo) {
+    d = std::max(d, static_cast<int64_t>(std::upper_bound(s->days, s->days + s->num_days, s->t[m_hi - 1]) - s->days));
+  }
+  *o->next_day = d;
+}
+
+// The initial state rows (N, 48): `start` is not used here (a cell starts at its first event);
+// the belief lanes are uniform and the anchor NaN.  And, at the end, the final state and clock.
+void beefilter_replay_init(float* state, int64_t n) {
+  CellState c;
+  c.b = Zero();
+  for (int i = 0; i < K; ++i) c.b.v[i / W][i % W] = 1.f / K;
+  c.anchor = std::nan("");
+  c.done = 0;
+  for (int64_t i = 0; i < n; ++i) Store(c, state, i);
+}
+
+void beefilter_replay_finish(const float* state, int64_t n, float* final_state, double* final_clock) {
+  for (int64_t i = 0; i < n; ++i) {
+    const CellState c = Load(state, i);
+    std::memcpy(final_state + i * K, &c.b, K * sizeof(float));
+    final_clock[i] = c.anchor + static_cast<double>(c.done);
+  }
+}
+
+int64_t beefilter_replay_abi() { return (sizeof(Model) << 16) | (sizeof(Stream) << 8) | sizeof(Outputs); }
+
+}  // extern "C"

@@ -1,0 +1,155 @@
+"""The compiled season replay (``replay.cc``) on numpy arrays, through ctypes.
+
+Same contract and outputs as ``beefilter.replay.replay`` for both filters: the replay kernel
+groups the stream by cell with one counting sort and walks each cell's observations and
+day-boundary snapshots in time order, the cells shared out over the cores.  No host plan,
+no padding.  The model's tables (chain, likelihood rows per outcome, first belief, day
+weights) are built here with the same JAX functions the jitted replay uses, so both read one
+definition of the model.  ctypes releases the GIL for the call; a replay split into
+``segments`` cell ranges reports progress and can be interrupted between them.
+"""
+from __future__ import annotations
+
+import ctypes
+from typing import Callable
+
+import jax.numpy as jnp
+import numpy as np
+
+from .. import states as S
+from ..generative import day_weights, outcome_rows, stationary
+from ..observations import Observations
+from ..params import Gates, ModelParams
+from ..sensors import likelihood_rows
+from ..transition import build_chain, transition_matrix
+from . import available, library, unavailable_reason
+
+_F = ctypes.POINTER(ctypes.c_float)
+_D = ctypes.POINTER(ctypes.c_double)
+_I64 = ctypes.POINTER(ctypes.c_int64)
+_U8 = ctypes.POINTER(ctypes.c_uint8)
+
+
+class _Model(ctypes.Structure):
+    _fields_ = [("advance", _F), ("to_other", _F), ("entry", _F), ("start", _F), ("day_weight", _F),
+                ("rows", _F), ("egg_factor", _F), ("egg_affine", _U8),
+                ("e_correct", ctypes.c_float), ("e_incorrect", ctypes.c_float), ("uncertainty", ctypes.c_float),
+                ("b_positive", ctypes.c_float), ("c_positive", ctypes.c_float), ("c_if_larva", ctypes.c_float),
+                ("c_otherwise", ctypes.c_float), ("e_positive", ctypes.c_float),
+                ("gated", ctypes.c_int32), ("egg_first", ctypes.c_int32), ("normalise_class", ctypes.c_int32)]
+
+
+class _Stream(ctypes.Structure):
+    _fields_ = [("t", _D), ("cell", _I64), ("sensor", _U8), ("score", _F), ("confidence", _F), ("days", _D),
+                ("num_obs", ctypes.c_int64), ("num_cells", ctypes.c_int64), ("num_days", ctypes.c_int64)]
+
+
+class _Outputs(ctypes.Structure):
+    _fields_ = [("posterior", _F), ("integrated", _U8), ("log_normalizer", _F), ("daily", _F),
+                ("daily_observed", _U8), ("state", _F), ("next_day", _I64)]
+
+
+def _aligned_rows(n: int, width: int) -> np.ndarray:
+    """An ``(n, width)`` float32 array whose rows start on 64-byte boundaries (width * 4 % 64 == 0)."""
+    raw = np.empty(n * width + 16, np.float32)
+    skip = (-raw.ctypes.data % 64) // 4
+    return raw[skip:skip + n * width].reshape(n, width)
+
+
+def _ptr(a: np.ndarray, kind):
+    return a.ctypes.data_as(kind)
+
+
+# ClassProbs in replay.cc sums fixed state ranges: other 0, egg 1-3, larva 4-15, capped 16-42.
+assert np.array_equal(S.STATE_CLASS, np.repeat([S.OTHER, S.EGG, S.LARVA, S.CAPPED], [1, 3, 12, 27]))
+
+
+def _lib():
+    if not available():
+        raise RuntimeError(f"beefilter's compiled kernels are unavailable: {unavailable_reason()}")
+    lib = library()
+    abi = (ctypes.sizeof(_Model) << 16) | (ctypes.sizeof(_Stream) << 8) | ctypes.sizeof(_Outputs)
+    lib.beefilter_replay_abi.restype = ctypes.c_int64
+    if lib.beefilter_replay_abi() != abi:
+        raise RuntimeError("beefilter/native/replay.cc and replay.py disagree on their structures")
+    return lib
+
+
+def model_tables(params: ModelParams, gates: Gates, filter: str) -> dict[str, np.ndarray]:
+    """The arrays the kernel reads (float32), from the jitted replay's own functions."""
+    chain = build_chain(params, jnp.float32)
+    sensor = jnp.asarray([0, 0, 1, 1, 2, 2])
+    score = jnp.asarray([1.0, 0.0, 1.0, 0.0, 1.0, 0.0], jnp.float32)  # each outcome of each sensor
+    conf = jnp.ones(6, jnp.float32)
+    generative = filter == "generative"
+    if generative:
+        rows = outcome_rows(params, sensor, score, conf, gates)
+        q, r = params.laying_seen, params.false_candidate_rate
+        factor = jnp.full((S.NUM_STATES,), r / (1.0 - r)).at[S.EGG_FIRST].set(q / (1.0 - q)).astype(jnp.float32)
+        egg_factor = np.asarray([1, 1, 1, 1, float(factor[S.EGG_FIRST]), 1], np.float32)
+        egg_affine = np.asarray([0, 0, 0, 0, 1, 0], np.uint8)  # "no laying" does not read the confidence
+        start = stationary(transition_matrix(chain))
+        weight = np.asarray(day_weights(params), np.float32)
+    else:
+        rows = likelihood_rows(params, sensor, score, conf, gates)
+        egg_factor = np.ones(6, np.float32)
+        egg_affine = np.asarray([0, 0, 0, 0, 1, 1], np.uint8)
+        start = jnp.full((S.NUM_STATES,), 1.0 / S.NUM_STATES, jnp.float32)
+        weight = None
+    return {"advance": np.asarray(chain.advance, np.float32), "to_other": np.asarray(chain.to_other, np.float32),
+            "entry": np.asarray(chain.entry_weight, np.float32), "start": np.asarray(start, np.float32),
+            "day_weight": weight, "rows": np.ascontiguousarray(np.asarray(rows, np.float32)),
+            "egg_factor": egg_factor, "egg_affine": egg_affine}
+
+
+def replay_native(obs: Observations, num_cells: int, days: np.ndarray, params: ModelParams = ModelParams(),
+                  gates: Gates = Gates(), filter: str = "paper", segments: int = 1,
+                  progress: Callable[[float], None] | None = None):
+    """Replay a validated stream; returns the ``ReplayResult`` of ``beefilter.replay.replay``."""
+    from ..replay import ReplayResult
+
+    lib = _lib()
+    m, n, d = len(obs), num_cells, len(days)
+    tables = model_tables(params, gates, filter)
+    md = _Model(
+        _ptr(tables["advance"], _F), _ptr(tables["to_other"], _F), _ptr(tables["entry"], _F),
+        _ptr(tables["start"], _F), _ptr(tables["day_weight"], _F) if tables["day_weight"] is not None else None,
+        _ptr(tables["rows"], _F), _ptr(tables["egg_factor"], _F), _ptr(tables["egg_affine"], _U8),
+        float(np.float32(params.e_correct)),
+        float(np.float32(params.e_incorrect)),
+        0.0 if filter == "generative" else float(np.float32(params.uncertainty)),  # no uniform jumps there
+        *(float(np.float32(g)) for g in (gates.b_positive, 0.5, gates.c_if_larva, gates.c_otherwise,
+                                         gates.e_positive)),
+        int(filter != "generative"), S.EGG_FIRST, int(filter == "generative"))
+    t = np.ascontiguousarray(obs.t, np.float64)
+    cell = np.ascontiguousarray(obs.cell, np.int64)
+    sensor = np.ascontiguousarray(obs.sensor, np.uint8)
+    score = np.ascontiguousarray(obs.score, np.float32)
+    conf = np.ascontiguousarray(obs.position_confidence, np.float32)
+    days = np.ascontiguousarray(days, np.float64)
+    stream = _Stream(_ptr(t, _D), _ptr(cell, _I64), _ptr(sensor, _U8), _ptr(score, _F), _ptr(conf, _F),
+                     _ptr(days, _D), m, n, d)
+    posterior = np.empty((m, S.NUM_CLASSES), np.float32)
+    integrated = np.empty(m, np.uint8)
+    log_norm = np.empty(m, np.float32)
+    daily = np.full((d, n, S.NUM_CLASSES), 0.25, np.float32)
+    observed = np.zeros((d, n), np.uint8)
+    state = _aligned_rows(n, 48)  # each cell's belief and clock (replay.cc: CellState)
+    lib.beefilter_replay_init(_ptr(state, _F), ctypes.c_int64(n))
+    next_day = np.zeros(1, np.int64)
+    out = _Outputs(_ptr(posterior, _F), _ptr(integrated, _U8), _ptr(log_norm, _F), _ptr(daily, _F),
+                   _ptr(observed, _U8), _ptr(state, _F), _ptr(next_day, _I64))
+    segments = max(1, min(segments, m))
+    edges = np.linspace(0, m, segments + 1).astype(np.int64)
+    for s in range(segments):
+        lib.beefilter_replay_piece(ctypes.byref(md), ctypes.byref(stream), ctypes.byref(out),
+                                   ctypes.c_int64(edges[s]), ctypes.c_int64(edges[s + 1]), ctypes.c_int32(s == segments - 1))
+        if progress is not None:
+            progress((s + 1) / segments)
+    final = np.empty((n, S.NUM_STATES), np.float32)
+    clock = np.empty(n)  # NaN where never observed
+    lib.beefilter_replay_finish(_ptr(state, _F), ctypes.c_int64(n), _ptr(final, _F), _ptr(clock, _D))
+    if filter == "generative":  # a last snapshot leaves its prediction unnormalised
+        final = final / np.maximum(final.sum(axis=-1, keepdims=True), 1e-30)
+    return ReplayResult(posterior, integrated.astype(bool), log_norm, days, daily, observed.astype(bool),
+                        final, clock)

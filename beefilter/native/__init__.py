@@ -1,16 +1,23 @@
 """The engine's compiled CPU kernels: built from source on first use, then cached.
 
-``fixed_step.cc`` fuses the fixed-step filter's day (prediction, weighting, normaliser, history
-write) into one pass per block of cells, split over the cores, with its reverse pass for
-gradients (``beefilter.native.ops``).  It is C++ against the XLA FFI headers that ship with
-jaxlib, compiled here with the system's C++ compiler (``$CXX``, else ``c++``) for this CPU
-(``-march=native``) into ``$BEEFILTER_CACHE`` (default ``~/.cache/beefilter``), keyed by the
-source, the flags, jax's version and the CPU, and written to a temporary file then renamed,
-so a concurrent or interrupted build never leaves a half-written library.
+Two hot paths, each with the same results as its JAX version (tests/test_native*.py):
 
-Everything that uses it falls back to the pure-JAX kernels when it cannot be built (no
+- ``fixed_step.cc``, an XLA FFI target: the fixed-step filter's day (prediction, weighting,
+  normaliser, history write) fused into one pass per block of cells, split over the cores,
+  with its reverse pass for gradients (``beefilter.native.ops``, used by
+  ``fixed_step.filter_fixed_step``);
+- ``replay.cc``, called through ctypes on numpy arrays: the season replay in one pass over the
+  time-ordered stream (``beefilter.native.replay``, used by ``replay.replay``).
+
+Both are C++ against the XLA FFI headers that ship with jaxlib, compiled here with the
+system's C++ compiler (``$CXX``, else ``c++``) for this CPU (``-march=native``) into
+``$BEEFILTER_CACHE`` (default ``~/.cache/beefilter``), keyed by the sources, the flags, jax's
+version and the CPU, and written to a temporary file then renamed, so a concurrent or
+interrupted build never leaves a half-written library.
+
+Everything that uses them falls back to the pure-JAX kernels when they cannot be built (no
 compiler, another platform): ``available()`` says which, ``unavailable_reason()`` why.  Set
-``BEEFILTER_NATIVE=0`` to never build or use it.
+``BEEFILTER_NATIVE=0`` to never build or use them, ``BEEFILTER_NATIVE_THREADS`` to cap the cores.
 """
 from __future__ import annotations
 
@@ -20,6 +27,7 @@ import os
 import platform
 import shutil
 import subprocess
+import sys
 import tempfile
 import threading
 from pathlib import Path
@@ -78,6 +86,7 @@ def build() -> Path:
     if target.exists():
         return target
     target.parent.mkdir(parents=True, exist_ok=True)
+    print("beefilter: compiling its native kernels for this machine (once, a few seconds)", file=sys.stderr)
     fd, tmp = tempfile.mkstemp(suffix=".so", dir=target.parent)
     os.close(fd)
     try:

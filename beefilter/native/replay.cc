@@ -52,8 +52,8 @@ struct Outputs {
   float* posterior;      // (M, 4)
   uint8_t* integrated;   // (M,)
   float* log_normalizer; // (M,)
-  float* daily;          // (D, N, 4), prefilled 0.25
-  uint8_t* daily_observed;  // (D, N), prefilled 0
+  float* daily;          // (D, N, 4): every entry written (by the cores that own the cells)
+  uint8_t* daily_observed;  // (D, N)
   float* state;          // (N, 48) 64-byte aligned: each cell's belief and clock (CellState);
                          // the anchor is NaN before the cell's first event
   int64_t* next_day;     // (1,) the first snapshot not yet taken
@@ -190,7 +190,11 @@ void Snapshot(int64_t d, int64_t lo, int64_t hi, const Model& md, const ChainV& 
   const int64_t n = s.num_cells;
   for (int64_t cell = lo; cell < hi; ++cell) {
     CellState c = Load(o.state, cell);
-    if (std::isnan(c.anchor)) continue;
+    if (std::isnan(c.anchor)) {  // not observed before this day: uniform over the classes
+      std::fill(o.daily + (d * n + cell) * 4, o.daily + (d * n + cell) * 4 + 4, 0.25f);
+      o.daily_observed[d * n + cell] = 0;
+      continue;
+    }
     c.AdvanceTo(s.days[d], chain, weight);
     ClassProbs(c.b, md.normalise_class, o.daily + (d * n + cell) * 4);
     o.daily_observed[d * n + cell] = 1;

@@ -1,12 +1,13 @@
 """The compiled season replay (``replay.cc``) on numpy arrays, through ctypes.
 
-Same contract and outputs as ``beefilter.replay.replay`` for both filters: the replay kernel
-groups the stream by cell with one counting sort and walks each cell's observations and
-day-boundary snapshots in time order, the cells shared out over the cores.  No host plan,
-no padding.  The model's tables (chain, likelihood rows per outcome, first belief, day
-weights) are built here with the same JAX functions the jitted replay uses, so both read one
-definition of the model.  ctypes releases the GIL for the call; a replay split into
-``segments`` cell ranges reports progress and can be interrupted between them.
+Same contract and outputs as ``beefilter.replay.replay`` for both filters.  Each core owns a
+range of cells and reads the whole time-ordered stream once, applying its own cells' events
+to their packed belief-and-clock rows and taking each day's snapshot when the stream crosses
+that day: no host plan, no sort, no padding.  The model's tables (chain, likelihood row per
+outcome, first belief, day weights) are built here with the same JAX functions the jitted
+replay uses, so both read one definition of the model.  ctypes releases the GIL for the call;
+a replay split into ``segments`` pieces of the stream reports progress and can be interrupted
+between them.  Working memory beyond the outputs: one 192-byte row per cell.
 """
 from __future__ import annotations
 
@@ -132,8 +133,8 @@ def replay_native(obs: Observations, num_cells: int, days: np.ndarray, params: M
     posterior = np.empty((m, S.NUM_CLASSES), np.float32)
     integrated = np.empty(m, np.uint8)
     log_norm = np.empty(m, np.float32)
-    daily = np.full((d, n, S.NUM_CLASSES), 0.25, np.float32)
-    observed = np.zeros((d, n), np.uint8)
+    daily = np.empty((d, n, S.NUM_CLASSES), np.float32)  # every entry written by the kernel's cores
+    observed = np.empty((d, n), np.uint8)
     state = _aligned_rows(n, 48)  # each cell's belief and clock (replay.cc: CellState)
     lib.beefilter_replay_init(_ptr(state, _F), ctypes.c_int64(n))
     next_day = np.zeros(1, np.int64)

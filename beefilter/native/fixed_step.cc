@@ -11,6 +11,9 @@
 // transition.PREDECESSOR before registering anything.
 #include "vec.h"
 #include "xla/ffi/api/ffi.h"
+#ifdef __linux__
+#include <sys/mman.h>
+#endif
 
 namespace ffi = xla::ffi;
 
@@ -139,11 +142,24 @@ ffi::Error CheckShapes(ffi::Buffer<ffi::F32>& init, ffi::Buffer<ffi::F32>& lik) 
   return ffi::Error::Success();
 }
 
+// A fresh output of XLA's is first touched here, 4 KiB page by page, which cost more than the
+// filter itself (benchmarks/peers.py); asking for huge pages on it (this machine's THP mode is
+// "madvise") turns 512 faults into one.  Untouched memory only; harmless elsewhere.
+void AdviseHugePages(void* data, size_t bytes) {
+#ifdef __linux__
+  constexpr uintptr_t kHuge = uintptr_t{1} << 21;
+  const uintptr_t lo = (reinterpret_cast<uintptr_t>(data) + kHuge - 1) & ~(kHuge - 1);
+  const uintptr_t hi = (reinterpret_cast<uintptr_t>(data) + bytes) & ~(kHuge - 1);
+  if (hi > lo) madvise(reinterpret_cast<void*>(lo), hi - lo, MADV_HUGEPAGE);
+#endif
+}
+
 ffi::Error ForwardImpl(ffi::Buffer<ffi::F32> init, ffi::Buffer<ffi::F32> advance, ffi::Buffer<ffi::F32> to_other,
                        ffi::Buffer<ffi::F32> entry, ffi::Buffer<ffi::F32> lik, ffi::ResultBuffer<ffi::F32> history,
                        ffi::ResultBuffer<ffi::F32> loglik, int64_t keep_all) {
   if (auto err = CheckShapes(init, lik); err.failure()) return err;
   auto d = lik.dimensions();
+  AdviseHugePages(history->untyped_data(), history->size_bytes());
   Forward(init.typed_data(), View(advance, to_other, entry), lik.typed_data(), d[0], d[1], keep_all != 0,
           history->typed_data(), loglik->typed_data());
   return ffi::Error::Success();

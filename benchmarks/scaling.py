@@ -3,7 +3,11 @@
 Each point runs in its own process so that its peak memory (max RSS) is its own.  Rows:
 
 * ``fixed-step``: ``filter_fixed_step`` on N cells x 10 days (final beliefs and log-likelihood,
-  no history), N from 1e3 to 2e6;
+  no history), N from 1e3 to 2e6, on its default backend (compiled where it builds);
+* ``replay``: ``replay`` of N cells with ~50 observations each over 25 days and daily snapshots
+  (the workload of ``replay.py``), N from 1e3 to 2e6, on its default backend; the row also
+  gives the bytes of the stream and of the outputs, so that peak RSS minus both is the
+  replay's own working memory (plus the interpreter's);
 * ``sweep``: one simulated season (~2 800 cells) replayed under B parameter sets at once
   (``batch.replay_sweep``), B = 1, 4, 16;
 * ``gradient``: one value-and-grad step of the supervised fitting objective on N annotated
@@ -42,6 +46,19 @@ def point(kind: str, size: int) -> dict:
         chain = build_chain(ModelParams())
         run = lambda: jax.block_until_ready(filter_fixed_step(init, chain, lik, keep="last"))  # noqa: E731
         work = size * steps
+    elif kind == "replay":
+        from beefilter import replay
+        from replay import stream
+
+        obs = stream(size)
+        res = replay(obs, size)
+        stream_bytes = sum(getattr(obs, f).nbytes for f in ("t", "cell", "sensor", "score", "position_confidence"))
+        out_bytes = sum(getattr(res, f).nbytes for f in ("posterior_class_prob", "integrated", "log_normalizer",
+                                                        "daily_class_prob", "daily_observed", "final_state",
+                                                        "final_clock"))
+        del res
+        run = lambda: replay(obs, size)  # noqa: E731
+        work = len(obs)
     elif kind == "sweep":
         from beefilter.batch import replay_sweep
         from beefilter.schedule import default_days, plan_replay
@@ -73,7 +90,11 @@ def point(kind: str, size: int) -> dict:
     run()
     best = min((lambda t: (run(), time.perf_counter() - t)[1])(time.perf_counter()) for _ in range(2))
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # MiB (Linux reports KiB)
-    return {"kind": kind, "size": size, "seconds": best, "per_second": work / best, "peak_rss_mib": rss}
+    row = {"kind": kind, "size": size, "seconds": best, "per_second": work / best, "peak_rss_mib": rss}
+    if kind == "replay":
+        row.update(stream_mib=stream_bytes / 2**20, outputs_mib=out_bytes / 2**20,
+                   belief_array_mib=size * 43 * 4 / 2**20)
+    return row
 
 
 def main() -> None:
@@ -81,6 +102,7 @@ def main() -> None:
         print(json.dumps(point(sys.argv[1], int(sys.argv[2]))))
         return
     plan = [("fixed-step", n) for n in (1_000, 10_000, 100_000, 1_000_000, 2_000_000)]
+    plan += [("replay", n) for n in (1_000, 10_000, 100_000, 1_000_000, 2_000_000)]
     plan += [("sweep", b) for b in (1, 4, 16)] + [("gradient", n) for n in (300, 1_000, 3_000)]
     rows = []
     for kind, size in plan:
@@ -93,29 +115,31 @@ def main() -> None:
     sys.path.insert(0, str(HERE))
     from common import machine
 
-    units = {"fixed-step": "cell-steps/s", "sweep": "observations x parameter sets / s", "gradient": "events/s"}
+    units = {"fixed-step": "cell-steps/s", "replay": "observations/s", "sweep": "observations x parameter sets / s", "gradient": "events/s"}
     print(f"machine: {machine()}")
     print(f"{'kind':<11} {'size':>9} {'seconds':>8} {'throughput':>12} {'unit':<34} {'peak RSS MiB':>12}")
     for r in rows:
         if "error" in r:
             print(f"{r['kind']:<11} {r['size']:>9} failed: {r['error']}")
             continue
+        extra = (f"  (stream {r['stream_mib']:.0f} MiB, outputs {r['outputs_mib']:.0f} MiB, (N, 43) beliefs "
+                 f"{r['belief_array_mib']:.0f} MiB)" if r["kind"] == "replay" else "")
         print(f"{r['kind']:<11} {r['size']:>9} {r['seconds']:>8.3f} {r['per_second']:>12.3g} {units[r['kind']]:<34} "
-              f"{r['peak_rss_mib']:>12.0f}")
+              f"{r['peak_rss_mib']:>12.0f}{extra}")
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 3, figsize=(13, 3.8))
-    for ax, kind in zip(axes, ("fixed-step", "sweep", "gradient")):
+    fig, axes = plt.subplots(1, 4, figsize=(17, 3.8))
+    for ax, kind in zip(axes, ("fixed-step", "replay", "sweep", "gradient")):
         pts = [r for r in rows if r["kind"] == kind and "error" not in r]
         ax.plot([r["size"] for r in pts], [r["per_second"] for r in pts], "o-")
         ax2 = ax.twinx()
         ax2.plot([r["size"] for r in pts], [r["peak_rss_mib"] for r in pts], "s--", color="gray")
         ax2.set_ylabel("peak RSS [MiB]", color="gray")
         ax.set_xscale("log")
-        ax.set_xlabel({"fixed-step": "cells", "sweep": "parameter sets", "gradient": "cell sequences"}[kind])
+        ax.set_xlabel({"fixed-step": "cells", "replay": "cells", "sweep": "parameter sets", "gradient": "cell sequences"}[kind])
         ax.set_ylabel(units[kind])
         ax.set_title(kind)
     fig.tight_layout()

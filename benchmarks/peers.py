@@ -272,6 +272,14 @@ def main() -> None:
         "sgemm_gflops": flops / 1e9, "copy_gb_per_s": bandwidth / 1e9,
         "dense_ceiling_cell_steps_per_s": dense_ceiling, "memory_ceiling_cell_steps_per_s": memory_ceiling,
     }
+    # the bars, for each way of running the engine that produces the full filtered beliefs
+    figures["bars"] = {
+        mode: {"x_dynamax": rates[key] / rates["dynamax"], "x_per_cell": rates[key] / rates["per_cell_numpy"],
+               "fraction_of_dense_ceiling": rates[key] / dense_ceiling,
+               "grad_x_dynamax": rates["engine_grad"] / rates["dynamax_grad"],
+               "met": bool(rates[key] >= 10 * rates["dynamax"] and rates[key] >= 50 * rates["per_cell_numpy"]
+                           and rates[key] >= 0.3 * dense_ceiling and rates["engine_grad"] >= 3 * rates["dynamax_grad"])}
+        for mode, key in (("fresh_output", "engine"), ("reused_buffer", "engine_reused_buffer"))}
     print(f"machine: {machine()}")
     print(f"workload: {B} cells x {T_} days, full filtered beliefs; engine backend: {native}")
     print(f"{'peer':<37} {'cell-steps/s':>13} {'engine x':>9} {'max err':>9}")
@@ -290,6 +298,8 @@ def main() -> None:
           f"{figures['grad_ratio_vs_dynamax']:.1f}x dynamax's; into a reused buffer "
           f"{figures['ratio_vs_dynamax_reused_buffer']:.1f}x dynamax, "
           f"{figures['fraction_of_dense_ceiling_reused_buffer']:.0%} of the dense ceiling")
+    print("bars (10x dynamax, 50x per cell, 30% of the dense ceiling, gradient 3x dynamax's) met: "
+          + ", ".join(f"{mode} {'yes' if b['met'] else 'no'}" for mode, b in figures["bars"].items()))
     print(json.dumps({"benchmark": "peers", "machine": machine(), **figures}))
 
 

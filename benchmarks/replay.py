@@ -104,7 +104,8 @@ def main() -> None:
             native_gen_s = best_of(lambda: replay(obs, n, params, backend="native", filter="generative"), 2)
         rows.append({"cells": n, "observations": m, "native_total_s": native_s, "native_obs_per_s": m / native_s,
                      "native_generative_total_s": native_gen_s, "native_generative_obs_per_s": m / native_gen_s,
-                     "native_over_xla_total": (plan_s + run_s) / native_s, "events_with_snapshots": int((plan.out_index >= 0).sum()),
+                     "native_over_xla_total": (plan_s + run_s) / native_s,
+                     "native_over_reference": m / native_s / ref_rate, "events_with_snapshots": int((plan.out_index >= 0).sum()),
                      "plan_s": plan_s, "device_s": device_s, "total_s": plan_s + run_s,
                      "device_obs_per_s": m / device_s, "total_obs_per_s": m / (plan_s + run_s),
                      "generative_device_s": generative_s, "generative_over_paper_device": generative_s / device_s,
@@ -132,12 +133,12 @@ def main() -> None:
               f"{r['total_s']:>8.2f} {r['device_obs_per_s']:>13.3g} {r['total_obs_per_s']:>12.3g} "
               f"{r['ratio_total_vs_reference']:>11.0f} {r['parallel_s']:>10.2f} {r['parallel_sharded_s']:>9.2f} "
               f"{r['parallel_sharded_obs_per_s']:>13.3g}")
-    print(f"{'cells':>8} {'native s':>9} {'native obs/s':>13} {'x xla total':>11} {'generative s':>12} "
-          f"{'generative obs/s':>16}")
+    print(f"{'cells':>8} {'native s':>9} {'native obs/s':>13} {'x xla total':>11} {'x reference':>11} "
+          f"{'generative s':>12} {'generative obs/s':>16}")
     for r in rows:
         print(f"{r['cells']:>8} {r['native_total_s']:>9.2f} {r['native_obs_per_s']:>13.3g} "
-              f"{r['native_over_xla_total']:>11.1f} {r['native_generative_total_s']:>12.2f} "
-              f"{r['native_generative_obs_per_s']:>16.3g}")
+              f"{r['native_over_xla_total']:>11.1f} {r['native_over_reference']:>11.0f} "
+              f"{r['native_generative_total_s']:>12.2f} {r['native_generative_obs_per_s']:>16.3g}")
     if len(rows) > 1:
         fall = 1 - rows[-1]["native_obs_per_s"] / rows[-2]["native_obs_per_s"]
         print(f"native: {rows[-2]['native_obs_per_s']:.3g} obs/s at N={rows[-2]['cells']}, "

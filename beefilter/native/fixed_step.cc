@@ -192,42 +192,21 @@ ffi::Error BackwardImpl(ffi::Buffer<ffi::F32> init, ffi::Buffer<ffi::F32> advanc
 
 }  // namespace
 
+// Every buffer of these targets is float32.
+#define F32_ARG .Arg<ffi::Buffer<ffi::F32>>()
+#define F32_RET .Ret<ffi::Buffer<ffi::F32>>()
+
+// init, advance, to_other, entry, lik -> history, loglik
 XLA_FFI_DEFINE_HANDLER_SYMBOL(BeefilterFixedStepForward, ForwardImpl,
-                              ffi::Ffi::Bind()
-                                  .Arg<ffi::Buffer<ffi::F32>>()
-                                  .Arg<ffi::Buffer<ffi::F32>>()
-                                  .Arg<ffi::Buffer<ffi::F32>>()
-                                  .Arg<ffi::Buffer<ffi::F32>>()
-                                  .Arg<ffi::Buffer<ffi::F32>>()
-                                  .Ret<ffi::Buffer<ffi::F32>>()
-                                  .Ret<ffi::Buffer<ffi::F32>>()
+                              ffi::Ffi::Bind() F32_ARG F32_ARG F32_ARG F32_ARG F32_ARG F32_RET F32_RET
                                   .Attr<int64_t>("keep_all"));
-
+// the same plus the donated buffer
 XLA_FFI_DEFINE_HANDLER_SYMBOL(BeefilterFixedStepForwardInto, ForwardIntoImpl,
-                              ffi::Ffi::Bind()
-                                  .Arg<ffi::Buffer<ffi::F32>>()
-                                  .Arg<ffi::Buffer<ffi::F32>>()
-                                  .Arg<ffi::Buffer<ffi::F32>>()
-                                  .Arg<ffi::Buffer<ffi::F32>>()
-                                  .Arg<ffi::Buffer<ffi::F32>>()
-                                  .Arg<ffi::Buffer<ffi::F32>>()
-                                  .Ret<ffi::Buffer<ffi::F32>>()
-                                  .Ret<ffi::Buffer<ffi::F32>>());
-
+                              ffi::Ffi::Bind() F32_ARG F32_ARG F32_ARG F32_ARG F32_ARG F32_ARG F32_RET F32_RET);
+// init, advance, to_other, entry, lik, history, g_hist, g_last, g_ll -> d_init, d_lik, d_chain
 XLA_FFI_DEFINE_HANDLER_SYMBOL(BeefilterFixedStepBackward, BackwardImpl,
-                              ffi::Ffi::Bind()
-                                  .Arg<ffi::Buffer<ffi::F32>>()
-                                  .Arg<ffi::Buffer<ffi::F32>>()
-                                  .Arg<ffi::Buffer<ffi::F32>>()
-                                  .Arg<ffi::Buffer<ffi::F32>>()
-                                  .Arg<ffi::Buffer<ffi::F32>>()
-                                  .Arg<ffi::Buffer<ffi::F32>>()
-                                  .Arg<ffi::Buffer<ffi::F32>>()
-                                  .Arg<ffi::Buffer<ffi::F32>>()
-                                  .Arg<ffi::Buffer<ffi::F32>>()
-                                  .Ret<ffi::Buffer<ffi::F32>>()
-                                  .Ret<ffi::Buffer<ffi::F32>>()
-                                  .Ret<ffi::Buffer<ffi::F32>>());
+                              ffi::Ffi::Bind() F32_ARG F32_ARG F32_ARG F32_ARG F32_ARG F32_ARG F32_ARG F32_ARG F32_ARG
+                                  F32_RET F32_RET F32_RET);
 
 // The predecessor table the kernel's runs encode, for the loader's check: pred[43].
 extern "C" void beefilter_fixed_step_predecessors(int64_t* pred) {

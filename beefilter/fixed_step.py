@@ -25,7 +25,9 @@ compiled kernel of ``beefilter.native`` when it could be built: one fused pass p
 cells through all days, split over the cores, with its own reverse pass for ``jax.grad``
 (no forward mode).  Otherwise, and with ``backend="xla"``, it runs the jitted scan below;
 ``backend="native"`` insists on the kernel.  Both give the same numbers to float32 rounding
-(tests/test_native.py).
+(tests/test_native.py).  The kernel splits its cells over the cores itself: inputs sharded over
+several devices are gathered for it (the result is replicated); ``backend="xla"`` keeps the
+computation sharded.
 """
 from __future__ import annotations
 

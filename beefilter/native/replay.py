@@ -12,7 +12,7 @@ between them.  Working memory beyond the outputs: one 192-byte row per cell.
 from __future__ import annotations
 
 import ctypes
-from typing import Callable
+from collections.abc import Callable
 
 import jax.numpy as jnp
 import numpy as np

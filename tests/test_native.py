@@ -165,3 +165,7 @@ def test_native_filter_under_vmap_and_auto_backend():
         np.testing.assert_allclose(np.asarray(out[k]), np.asarray(one), rtol=1e-5, atol=1e-5)
     with pytest.raises(ValueError, match="cells layout in float32"):
         filter_fixed_step(i32.T, chain, jnp.swapaxes(l32, 1, 2), layout="states", backend="native")
+    with pytest.raises(ValueError, match="T >= 1"):
+        filter_fixed_step(i32, chain, l32[:0], backend="native")
+    with pytest.raises(ValueError, match="expected"):
+        filter_fixed_step_into(i32, chain, l32, jnp.zeros((2, 30, 43), jnp.float32), backend="native")

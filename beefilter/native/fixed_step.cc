@@ -137,8 +137,9 @@ ChainV View(ffi::Buffer<ffi::F32>& a, ffi::Buffer<ffi::F32>& o, ffi::Buffer<ffi:
 
 ffi::Error CheckShapes(ffi::Buffer<ffi::F32>& init, ffi::Buffer<ffi::F32>& lik) {
   auto d = lik.dimensions();
-  if (d.size() != 3 || d[2] != K || init.dimensions().size() != 2 || init.dimensions()[0] != d[1])
-    return ffi::Error(ffi::ErrorCode::kInvalidArgument, "beefilter fixed step: expected init (B, 43), lik (T, B, 43)");
+  if (d.size() != 3 || d[0] < 1 || d[2] != K || init.dimensions().size() != 2 || init.dimensions()[0] != d[1])
+    return ffi::Error(ffi::ErrorCode::kInvalidArgument,
+                      "beefilter fixed step: expected init (B, 43), lik (T, B, 43) with T >= 1");
   return ffi::Error::Success();
 }
 

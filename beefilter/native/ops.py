@@ -24,9 +24,12 @@ from . import available, unavailable_reason
 F32 = jnp.float32
 
 
-def _require() -> None:
+def _require(lik: jnp.ndarray, init: jnp.ndarray) -> None:
     if not available():
         raise RuntimeError(f"beefilter's compiled kernels are unavailable: {unavailable_reason()}")
+    if lik.ndim != 3 or lik.shape[0] < 1 or lik.shape[2] != 43 or init.shape != lik.shape[1:]:
+        raise ValueError(f"likelihoods {lik.shape} and initial beliefs {init.shape}: expected (T >= 1, B, 43) "
+                         "and (B, 43)")
 
 
 def _chain32(chain: Chain) -> tuple[jnp.ndarray, jnp.ndarray, jnp.ndarray]:
@@ -35,7 +38,7 @@ def _chain32(chain: Chain) -> tuple[jnp.ndarray, jnp.ndarray, jnp.ndarray]:
 
 def forward(init: jnp.ndarray, chain: Chain, lik: jnp.ndarray, keep_all: bool) -> tuple[jnp.ndarray, jnp.ndarray]:
     """``(history (T, B, 43) or last (B, 43), loglik (B,))``; not differentiable (see ``filter``)."""
-    _require()
+    _require(lik, init)
     t, b, k = lik.shape
     shape = (t, b, k) if keep_all else (b, k)
     call = jax.ffi.ffi_call("beefilter_fixed_step_forward",
@@ -46,7 +49,9 @@ def forward(init: jnp.ndarray, chain: Chain, lik: jnp.ndarray, keep_all: bool) -
 
 def forward_into(init: jnp.ndarray, chain: Chain, lik: jnp.ndarray, out: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:
     """``forward(..., keep_all=True)`` with the history written into ``out`` (aliased: donate it)."""
-    _require()
+    _require(lik, init)
+    if out.shape != lik.shape or out.dtype != F32:
+        raise ValueError(f"out {out.shape} {out.dtype}: expected {lik.shape} float32")
     call = jax.ffi.ffi_call("beefilter_fixed_step_forward_into",
                             (jax.ShapeDtypeStruct(lik.shape, F32), jax.ShapeDtypeStruct((lik.shape[1],), F32)),
                             input_output_aliases={5: 0}, vmap_method="sequential")

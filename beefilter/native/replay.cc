@@ -249,8 +249,8 @@ void beefilter_replay_piece(const Model* md, const Stream* s, const Outputs* o, 
   *o->next_day = d;
 }
 
-// The initial state rows (N, 48): `start` is not used here (a cell starts at its first event);
-// the belief lanes are uniform and the anchor NaN.  And, at the end, the final state and clock.
+// The initial state rows (N, 48): uniform belief lanes (the final state of a cell never
+// observed), NaN anchor (a cell takes `start` at its first event).
 void beefilter_replay_init(float* state, int64_t n) {
   CellState c;
   c.b = Zero();
@@ -258,14 +258,6 @@ void beefilter_replay_init(float* state, int64_t n) {
   c.anchor = std::nan("");
   c.done = 0;
   for (int64_t i = 0; i < n; ++i) Store(c, state, i);
-}
-
-void beefilter_replay_finish(const float* state, int64_t n, float* final_state, double* final_clock) {
-  for (int64_t i = 0; i < n; ++i) {
-    const CellState c = Load(state, i);
-    std::memcpy(final_state + i * K, &c.b, K * sizeof(float));
-    final_clock[i] = c.anchor + static_cast<double>(c.done);
-  }
 }
 
 int64_t beefilter_replay_abi() { return (sizeof(Model) << 16) | (sizeof(Stream) << 8) | sizeof(Outputs); }

@@ -147,9 +147,12 @@ def replay_native(obs: Observations, num_cells: int, days: np.ndarray, params: M
                                    ctypes.c_int64(edges[s]), ctypes.c_int64(edges[s + 1]), ctypes.c_int32(s == segments - 1))
         if progress is not None:
             progress((s + 1) / segments)
-    final = np.empty((n, S.NUM_STATES), np.float32)
-    clock = np.empty(n)  # NaN where never observed
-    lib.beefilter_replay_finish(_ptr(state, _F), ctypes.c_int64(n), _ptr(final, _F), _ptr(clock, _D))
+    # The rows hold the belief in lanes 0-42 and the clock in 44-47 (replay.cc: CellState); the
+    # final state is a view of them, not a copy (fresh memory is slow to fault in on this VM).
+    final = state[:, :S.NUM_STATES]
+    anchor = np.ascontiguousarray(state[:, 44:46]).view(np.float64)[:, 0]
+    done = np.ascontiguousarray(state[:, 46:48]).view(np.int64)[:, 0]
+    clock = anchor + done  # NaN where never observed
     if filter == "generative":  # a last snapshot leaves its prediction unnormalised
         final = final / np.maximum(final.sum(axis=-1, keepdims=True), 1e-30)
     return ReplayResult(posterior, integrated.astype(bool), log_norm, days, daily, observed.astype(bool),

@@ -6,7 +6,7 @@ thread pool (the planner is numpy, which releases the GIL in its array loops, so
 planning, the largest cost of a big replay, runs on every core), replays them together with
 ``batch.replay_seasons`` (the group axis sharded over the available devices: with one CPU
 device it is one vmapped scan; with ``XLA_FLAGS=--xla_force_host_platform_device_count=<cores>``
-each core runs a share), and merges the results.  The result equals ``replay.replay`` exactly.
+each core runs a share), and merges the results.  The result equals ``replay.replay(..., backend="xla")`` exactly.
 """
 from __future__ import annotations
 

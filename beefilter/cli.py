@@ -63,7 +63,8 @@ def replay_files(seasons: list[Path], outputs: list[Path], params_path: Path | N
     if smooth and filter != "paper":
         raise ValueError(f"--smooth runs the paper's filter only, not --filter {filter}")
     from .params import ModelParams, load_params
-    from .replay import daily_counts, replay, run_plan, use_native
+    from . import native
+    from .replay import daily_counts, replay, run_plan
     from .schedule import belief_rows, default_chunk_size, default_days, plan_replay
     from .season import read_season, write_beliefs
 
@@ -71,7 +72,7 @@ def replay_files(seasons: list[Path], outputs: list[Path], params_path: Path | N
     loaded = [read_season(p) for p in seasons]  # validate everything before any work
     segments = 8
     bar = tqdm(total=len(loaded) * segments, desc="replay", unit="piece", disable=quiet)
-    if not smooth and use_native("auto"):  # the compiled replay: no plans, no compiled shapes
+    if not smooth and native.available():  # the compiled replay: no plans, no compiled shapes
         for season, path, out in zip(loaded, seasons, outputs):
             result = replay(season.observations, season.num_cells, params, filter=filter, segments=segments,
                             progress=lambda f: bar.update(1))

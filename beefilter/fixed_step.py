@@ -41,23 +41,12 @@ from .native import ops as native_ops
 from .transition import Chain, transition_matrix
 
 LAYOUTS = ("cells", "states")
-BACKENDS = ("auto", "xla", "native")
 
 
 def _native(backend: str, layout: str, dtype) -> bool:
     """Whether this call runs the compiled kernel (decided at trace time)."""
-    if backend not in BACKENDS:
-        raise ValueError(f"backend {backend!r}: expected one of {BACKENDS}")
-    if backend == "xla":
-        return False
     fits = layout == "cells" and jnp.dtype(dtype) == jnp.float32 and jax.default_backend() == "cpu"
-    if backend == "native":
-        if not fits:
-            raise ValueError("backend='native' runs the cells layout in float32 on the CPU only")
-        if not native.available():
-            raise RuntimeError(f"backend='native': {native.unavailable_reason()}")
-        return True
-    return fits and native.available()
+    return native.use_backend(backend, fits, "runs the cells layout in float32 on the CPU only")
 
 
 def _observe(beliefs: jnp.ndarray, lik: jnp.ndarray, layout: str = "cells") -> tuple[jnp.ndarray, jnp.ndarray]:

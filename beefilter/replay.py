@@ -20,6 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import native
 from . import states as S
 from .filter import predict_days, update
 from .generative import day_weights, outcome_rows, stationary
@@ -211,20 +212,6 @@ def scatter_slots(plan: Plan, values: np.ndarray, fill, index: SlotIndex | None 
     return per_obs, per_day.reshape((plan.num_days, plan.num_cells) + values.shape[1:])
 
 
-BACKENDS = ("auto", "xla", "native")
-
-
-def use_native(backend: str) -> bool:
-    """Whether ``replay(backend=...)`` runs the compiled replay (``beefilter.native.replay``)."""
-    from . import native
-
-    if backend not in BACKENDS:
-        raise ValueError(f"backend {backend!r}: expected one of {BACKENDS}")
-    if backend == "native" and not native.available():
-        raise RuntimeError(f"backend='native': {native.unavailable_reason()}")
-    return backend == "native" or (backend == "auto" and native.available())
-
-
 def replay(obs: Observations, num_cells: int, params: ModelParams = ModelParams(),
            days: np.ndarray | None | str = "auto", gates: Gates = Gates(),
            chunk_size: int | None = None, filter: str = "paper", backend: str = "auto",
@@ -259,7 +246,7 @@ def replay(obs: Observations, num_cells: int, params: ModelParams = ModelParams(
     days_arr = snapshot_days(obs, days)
     if filter not in FILTERS:
         raise ValueError(f"filter {filter!r}: expected one of {FILTERS}")
-    if run_options.get("init_state") is None and use_native(backend):
+    if run_options.get("init_state") is None and native.use_backend(backend):
         from .native.replay import replay_native
 
         return replay_native(obs, num_cells, days_arr, params, gates, filter,

@@ -141,3 +141,26 @@ def unavailable_reason() -> str:
     """Why ``available()`` is False ('' when it is True)."""
     available()
     return _state["why"]
+
+
+BACKENDS = ("auto", "xla", "native")
+
+
+def use_backend(backend: str, fits: bool = True, requirement: str = "") -> bool:
+    """Whether a call with ``backend=`` (one of ``BACKENDS``) runs a compiled kernel.
+
+    ``fits``: whether the call's inputs suit the kernel (``requirement`` says what it needs,
+    for the error when ``"native"`` is asked of inputs that do not).  ``"auto"`` uses the
+    kernel where it fits and is available; ``"native"`` insists; ``"xla"`` never uses it.
+    """
+    if backend not in BACKENDS:
+        raise ValueError(f"backend {backend!r}: expected one of {BACKENDS}")
+    if backend == "xla":
+        return False
+    if backend == "native":
+        if not fits:
+            raise ValueError(f"backend='native' {requirement}")
+        if not available():
+            raise RuntimeError(f"backend='native': {unavailable_reason()}")
+        return True
+    return fits and available()

@@ -17,7 +17,7 @@ namespace {
 
 using namespace beefilter;
 
-constexpr int kOther = 0, kEgg = 1, kLarva = 2, kCapped = 3;
+constexpr int kLarva = 2, kCapped = 3;
 constexpr int kSensorB = 0, kSensorC = 1, kSensorE = 2;
 
 // Everything a replay reads besides the stream: see beefilter/native/replay.py.
@@ -27,10 +27,9 @@ struct Model {
   const float* entry;        // (43,)
   const float* start;        // (43,) first belief of a cell
   const float* day_weight;   // (43,) per-day weight, or null
-  const float* rows;         // (6, 43) likelihood of B+, B-, C+, C-, E+, E- (E's egg entry: see egg_*)
-  const float* egg_factor;   // (6,) E outcomes: egg entry = (conf * e_correct + (1 - conf) * e_incorrect) * factor
-  const uint8_t* egg_affine; // (6,) whether that outcome's egg entry is the formula above
-  float e_correct, e_incorrect, uncertainty;
+  const float* rows;         // (6, 43) likelihood of B+, B-, C+, C-, E+, E- at position confidence 0
+  const float* egg_slope;    // (6,) d(egg day 1's likelihood)/d(confidence): it is affine in it
+  float uncertainty;
   float b_positive, c_positive, c_if_larva, c_otherwise, e_positive;
   int32_t gated;        // 1: the paper's gates and mixture; 0: every row integrated (generative)
   int32_t egg_first;    // index of egg day 1
@@ -44,7 +43,7 @@ struct Stream {
   const float* score;
   const float* confidence;
   const double* days;  // (D,) snapshot times
-  int64_t num_obs, num_cells, num_days;
+  int64_t num_cells, num_days;
 };
 
 // Outputs, and the replay's state between pieces of the stream.
@@ -121,7 +120,7 @@ inline void Store(CellState c, float* state, int64_t cell) {
   std::memcpy(state + cell * kRow, &c.b, sizeof(Vec));
 }
 
-// Observation m on its cell (first_event: the cell's first, starting from md.start).
+// Observation m on its cell (a cell's first starts from md.start).
 void Observe(int64_t m, const Model& md, const ChainV& chain, const Vec* weight, const Stream& s,
              const Outputs& o) {
   const int64_t cell = s.cell[m];
@@ -151,11 +150,7 @@ void Observe(int64_t m, const Model& md, const ChainV& chain, const Vec* weight,
   float log_z = 0.f;
   if (integrate) {
     Vec lik = LoadRow(md.rows + outcome * K);
-    if (md.egg_affine[outcome]) {
-      const float conf = s.confidence[m];
-      const float egg = conf * md.e_correct + (1.f - conf) * md.e_incorrect;
-      lik.v[md.egg_first / W][md.egg_first % W] = egg * md.egg_factor[outcome];
-    }
+    lik.v[md.egg_first / W][md.egg_first % W] += s.confidence[m] * md.egg_slope[outcome];
     Vec mixed, joint;
     const float u = md.uncertainty, keep = 1.f - u, spread = u / K;
     for (int k = 0; k < NV; ++k) mixed.v[k] = keep * c.b.v[k] + spread;

@@ -33,8 +33,7 @@ _U8 = ctypes.POINTER(ctypes.c_uint8)
 
 class _Model(ctypes.Structure):
     _fields_ = [("advance", _F), ("to_other", _F), ("entry", _F), ("start", _F), ("day_weight", _F),
-                ("rows", _F), ("egg_factor", _F), ("egg_affine", _U8),
-                ("e_correct", ctypes.c_float), ("e_incorrect", ctypes.c_float), ("uncertainty", ctypes.c_float),
+                ("rows", _F), ("egg_slope", _F), ("uncertainty", ctypes.c_float),
                 ("b_positive", ctypes.c_float), ("c_positive", ctypes.c_float), ("c_if_larva", ctypes.c_float),
                 ("c_otherwise", ctypes.c_float), ("e_positive", ctypes.c_float),
                 ("gated", ctypes.c_int32), ("egg_first", ctypes.c_int32), ("normalise_class", ctypes.c_int32)]
@@ -42,7 +41,7 @@ class _Model(ctypes.Structure):
 
 class _Stream(ctypes.Structure):
     _fields_ = [("t", _D), ("cell", _I64), ("sensor", _U8), ("score", _F), ("confidence", _F), ("days", _D),
-                ("num_obs", ctypes.c_int64), ("num_cells", ctypes.c_int64), ("num_days", ctypes.c_int64)]
+                ("num_cells", ctypes.c_int64), ("num_days", ctypes.c_int64)]
 
 
 class _Outputs(ctypes.Structure):
@@ -77,30 +76,26 @@ def _lib():
 
 
 def model_tables(params: ModelParams, gates: Gates, filter: str) -> dict[str, np.ndarray]:
-    """The arrays the kernel reads (float32), from the jitted replay's own functions."""
+    """The arrays the kernel reads (float32), from the jitted replay's own functions: the
+    likelihood row of each outcome at position confidence 0, and the slope in the confidence
+    of its egg-day-1 entry (the only entry that reads it, affinely)."""
     chain = build_chain(params, jnp.float32)
     sensor = jnp.asarray([0, 0, 1, 1, 2, 2])
     score = jnp.asarray([1.0, 0.0, 1.0, 0.0, 1.0, 0.0], jnp.float32)  # each outcome of each sensor
-    conf = jnp.ones(6, jnp.float32)
     generative = filter == "generative"
+    row_fn = outcome_rows if generative else likelihood_rows
+    at0, at1 = (np.asarray(row_fn(params, sensor, score, jnp.full(6, c, jnp.float32), gates), np.float32)
+                for c in (0.0, 1.0))
     if generative:
-        rows = outcome_rows(params, sensor, score, conf, gates)
-        q, r = params.laying_seen, params.false_candidate_rate
-        factor = jnp.full((S.NUM_STATES,), r / (1.0 - r)).at[S.EGG_FIRST].set(q / (1.0 - q)).astype(jnp.float32)
-        egg_factor = np.asarray([1, 1, 1, 1, float(factor[S.EGG_FIRST]), 1], np.float32)
-        egg_affine = np.asarray([0, 0, 0, 0, 1, 0], np.uint8)  # "no laying" does not read the confidence
         start = stationary(transition_matrix(chain))
         weight = np.asarray(day_weights(params), np.float32)
     else:
-        rows = likelihood_rows(params, sensor, score, conf, gates)
-        egg_factor = np.ones(6, np.float32)
-        egg_affine = np.asarray([0, 0, 0, 0, 1, 1], np.uint8)
         start = jnp.full((S.NUM_STATES,), 1.0 / S.NUM_STATES, jnp.float32)
         weight = None
     return {"advance": np.asarray(chain.advance, np.float32), "to_other": np.asarray(chain.to_other, np.float32),
             "entry": np.asarray(chain.entry_weight, np.float32), "start": np.asarray(start, np.float32),
-            "day_weight": weight, "rows": np.ascontiguousarray(np.asarray(rows, np.float32)),
-            "egg_factor": egg_factor, "egg_affine": egg_affine}
+            "day_weight": weight, "rows": np.ascontiguousarray(at0),
+            "egg_slope": np.ascontiguousarray(at1[:, S.EGG_FIRST] - at0[:, S.EGG_FIRST])}
 
 
 def replay_native(obs: Observations, num_cells: int, days: np.ndarray, params: ModelParams = ModelParams(),
@@ -115,9 +110,7 @@ def replay_native(obs: Observations, num_cells: int, days: np.ndarray, params: M
     md = _Model(
         _ptr(tables["advance"], _F), _ptr(tables["to_other"], _F), _ptr(tables["entry"], _F),
         _ptr(tables["start"], _F), _ptr(tables["day_weight"], _F) if tables["day_weight"] is not None else None,
-        _ptr(tables["rows"], _F), _ptr(tables["egg_factor"], _F), _ptr(tables["egg_affine"], _U8),
-        float(np.float32(params.e_correct)),
-        float(np.float32(params.e_incorrect)),
+        _ptr(tables["rows"], _F), _ptr(tables["egg_slope"], _F),
         0.0 if filter == "generative" else float(np.float32(params.uncertainty)),  # no uniform jumps there
         *(float(np.float32(g)) for g in (gates.b_positive, 0.5, gates.c_if_larva, gates.c_otherwise,
                                          gates.e_positive)),
@@ -129,7 +122,7 @@ def replay_native(obs: Observations, num_cells: int, days: np.ndarray, params: M
     conf = np.ascontiguousarray(obs.position_confidence, np.float32)
     days = np.ascontiguousarray(days, np.float64)
     stream = _Stream(_ptr(t, _D), _ptr(cell, _I64), _ptr(sensor, _U8), _ptr(score, _F), _ptr(conf, _F),
-                     _ptr(days, _D), m, n, d)
+                     _ptr(days, _D), n, d)
     posterior = np.empty((m, S.NUM_CLASSES), np.float32)
     integrated = np.empty(m, np.uint8)
     log_norm = np.empty(m, np.float32)

@@ -34,6 +34,11 @@ paper's chain and sensor tables and adds what they leave out, each needed on tho
 - **A cell's first belief is the chain's long-run distribution** (``stationary``), not
   uniform: uniform over 43 states says a newly mapped cell is capped brood with probability
   27/43 and *other* with 1/43, and the fit bent the transitions to forget it.
+- **... mixed with *other*** by ``new_cell_empty`` (``first_belief``).  A cell enters the
+  map at its first detection, and capped brood is never detected, so most cells first seen
+  mid-season have just emerged.  The long-run distribution alone gives them egg and larva
+  mass that the next empty days then "cannibalise": on the simulated seasons it inflated
+  egg cannibalism by a quarter (``experiments/fitting_diagnosis.py``).
 
 ``open_detection``, ``laying_seen`` and ``false_candidate_rate`` describe how rows arise,
 not the brood; the paper's filter never reads them.  E resets the cell's clock exactly as in
@@ -79,6 +84,15 @@ def day_weights(params: ModelParams, dtype=jnp.float32) -> jnp.ndarray:
     laying (egg day 1) went unseen, or no false candidate came."""
     w = jnp.full((S.NUM_STATES,), 1.0 - params.false_candidate_rate, dtype)
     return w.at[S.EGG_FIRST].set(jnp.asarray(1.0 - params.laying_seen, dtype))
+
+
+def first_belief(params: ModelParams, matrix: jnp.ndarray) -> jnp.ndarray:
+    """``(43,)`` belief of a cell at its first row: the long-run distribution mixed with
+    *other* by ``new_cell_empty`` (a cell enters the map at its first detection, and
+    capped brood is never detected: a cell seen for the first time mid-season has most
+    often just emerged)."""
+    w = jnp.asarray(params.new_cell_empty, matrix.dtype)
+    return (1.0 - w) * stationary(matrix) + w * jnp.eye(S.NUM_STATES, dtype=matrix.dtype)[S.OTHER]
 
 
 def stationary(matrix: jnp.ndarray, squarings: int = 8) -> jnp.ndarray:

@@ -15,7 +15,7 @@ Objectives (both per event, lower is better):
 * ``unsupervised_loss``: minus the log-likelihood of the observations per observation,
   ``-sum log p(z_m | z_<m)``, under the generative model of how the rows arise
   (``beefilter.generative``: every outcome integrated, the detection process, the days
-  without an E row, no uniform jumps, a long-run first belief).  The filter's own
+  without an E row, no uniform jumps, a first belief from the long-run distribution).  The filter's own
   likelihood is not one; fitted on simulated seasons it made 70% of eggs and up to 93% of
   larvae vanish.  ``uncertainty`` gets no gradient from this objective.
 """
@@ -26,7 +26,7 @@ import jax.numpy as jnp
 
 from . import states as S
 from .filter import update
-from .generative import day_weights, outcome_rows, stationary
+from .generative import day_weights, first_belief, outcome_rows
 from .params import Gates, ModelParams
 from .sensors import integrate_mask, likelihood_rows
 from .sequences import Sequences
@@ -61,7 +61,7 @@ def filter_sequences(params: ModelParams, seq: Sequences, num_bits: int, gates: 
     num = seq.days.shape[0]
     initial = jnp.full((num, S.NUM_STATES), 1.0 / S.NUM_STATES, _float())
     if not gated:
-        initial = jnp.broadcast_to(stationary(matrix), initial.shape)
+        initial = jnp.broadcast_to(first_belief(params, matrix), initial.shape)
         matrix = matrix * day_weights(params, _float())
     powers = _powers(matrix, num_bits)
 

@@ -78,6 +78,11 @@ class ModelParams:
             only.  Default: false candidates are 170/220 of the true ones
             (§5.5.3), about 1 650 beside the paper's 2 136 layings, over ~7 400 mapped cells
             and 25 days: 0.009.
+        new_cell_empty: weight of *other* in a cell's belief at its first row, beside the
+            chain's long-run distribution (generative model only, ``generative.first_belief``).
+            A cell enters the map at its first detection, and capped brood is never detected,
+            so a cell first seen mid-season has most often just emerged.  No published value:
+            the default is the midpoint, and the unsupervised fit learns it.
     """
 
     egg_cannibalism: Any = 0.05
@@ -99,6 +104,7 @@ class ModelParams:
     open_detection: Any = 0.905
     laying_seen: Any = 0.581
     false_candidate_rate: Any = 0.009
+    new_cell_empty: Any = 0.5
 
     def replace(self, **changes: Any) -> "ModelParams":
         return dataclasses.replace(self, **changes)
@@ -145,6 +151,7 @@ _RANGES: dict[str, tuple[float, float, bool, bool]] = {
     "open_detection": (0.0, 1.0, True, True),
     "laying_seen": (0.0, 1.0, True, False),
     "false_candidate_rate": (0.0, 1.0, True, False),
+    "new_cell_empty": (0.0, 1.0, True, True),
 }
 PARAM_NAMES = tuple(f.name for f in dataclasses.fields(ModelParams))
 assert set(_RANGES) == set(PARAM_NAMES)

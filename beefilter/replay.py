@@ -23,7 +23,7 @@ import numpy as np
 from . import native
 from . import states as S
 from .filter import predict_days, update
-from .generative import day_weights, outcome_rows, stationary
+from .generative import day_weights, first_belief, outcome_rows
 from .observations import Observations
 from .params import Gates, ModelParams
 from .schedule import Chunks, Plan, belief_rows, default_days, plan_replay
@@ -74,7 +74,7 @@ def _scan_chunks(params: ModelParams, gates: Gates, beliefs: jnp.ndarray, chunks
     (and, with ``keep_beliefs``, the ``(43,)`` belief right after the event, for smoothing).
 
     ``filter="generative"`` runs the generative model's filter (``beefilter.generative``):
-    a long-run first belief, the days' "no E row" weights, every outcome integrated, no
+    a first belief from the chain's long-run distribution, the days' "no E row" weights, every outcome integrated, no
     uniform mixture.  Its predictions are sub-stochastic; a snapshot stores its prediction
     unnormalised, so that the next observation's normaliser keeps the whole likelihood, and
     reports it normalised."""
@@ -82,7 +82,7 @@ def _scan_chunks(params: ModelParams, gates: Gates, beliefs: jnp.ndarray, chunks
     chain = build_chain(params, dtype)
     generative = filter == "generative"
     if generative:
-        start, weight = stationary(transition_matrix(chain)), day_weights(params, dtype)
+        start, weight = first_belief(params, transition_matrix(chain)), day_weights(params, dtype)
     else:
         start, weight = jnp.full((S.NUM_STATES,), 1.0 / S.NUM_STATES, dtype), None
 

@@ -152,7 +152,8 @@ def generative_likelihood(p, sensor: int, score: np.float32, conf: float) -> np.
 
 
 class GenerativeCell(ReferenceCell):
-    """A cell under beefilter.generative: long-run first belief, each whole day weighted by
+    """A cell under beefilter.generative: first belief the long-run distribution mixed with
+    *other* (new_cell_empty), each whole day weighted by
     "no E row" (1 - laying_seen entering egg day 1, 1 - false_candidate_rate elsewhere),
     every row integrated, no uniform mixture; a positive E resets the clock."""
 
@@ -170,7 +171,8 @@ class GenerativeCell(ReferenceCell):
     def observe(self, p, T, t, sensor, score, conf) -> np.ndarray:
         if self.belief is None:
             start = np.full(N_STATES, 1.0 / N_STATES) @ np.linalg.matrix_power(T, 256)
-            self.belief = start / start.sum()
+            w = p["new_cell_empty"]  # the long-run distribution mixed with *other*
+            self.belief = (1 - w) * start / start.sum() + w * np.eye(N_STATES)[START["other"]]
             self.anchor, self.days_done, self.first_t = t, 0, t
         k = self.days_to(t)
         for _ in range(k):

@@ -67,13 +67,15 @@ def test_objective_gradients_match_finite_differences():
 
 def sample_from_model(p: dict, num_cells: int, days: float, rng):
     """Observation rows drawn from the unsupervised objective's generative model, written
-    from its docstring: the chain from its long-run distribution, stepping at the cell's
+    from its docstring: the chain from its first belief (long-run distribution mixed with
+    *other* by ``new_cell_empty``), stepping at the cell's
     whole days; one image every half day (an open cell detected, a B row, with
     ``open_detection``; a capped one with ``2 b_given_capped``; otherwise a C row); in each
     new day an E candidate with ``laying_seen`` where an egg was just laid and
     ``false_candidate_rate`` elsewhere; a positive E resets the cell's clock to its time."""
     T = transition_matrix(p)
     start = np.linalg.matrix_power(T, 512)[0]
+    start = (1 - p["new_cell_empty"]) * start / start.sum() + p["new_cell_empty"] * np.eye(N_STATES)[START["other"]]
     # A candidate on a laid-in cell: positive, negative, or positioned on another cell (no row here).
     e_out = {True: (p["e_correct"], 1 - p["e_incorrect"]), False: (p["e_given_other"], 1.0)}
     rows = []

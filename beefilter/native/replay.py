@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import states as S
-from ..generative import day_weights, outcome_rows, stationary
+from ..generative import day_weights, first_belief, outcome_rows
 from ..observations import Observations
 from ..params import Gates, ModelParams
 from ..sensors import likelihood_rows
@@ -87,7 +87,7 @@ def model_tables(params: ModelParams, gates: Gates, filter: str) -> dict[str, np
     at0, at1 = (np.asarray(row_fn(params, sensor, score, jnp.full(6, c, jnp.float32), gates), np.float32)
                 for c in (0.0, 1.0))
     if generative:
-        start = stationary(transition_matrix(chain))
+        start = first_belief(params, transition_matrix(chain))
         weight = np.asarray(day_weights(params), np.float32)
     else:
         start = jnp.full((S.NUM_STATES,), 1.0 / S.NUM_STATES, jnp.float32)

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 import sys
 import time
 from pathlib import Path
@@ -173,17 +174,24 @@ def _cmd_fit(args) -> int:
     cfg = FitConfig(objective=args.objective, trainable=trainable, steps=args.steps, patience=args.patience,
                     learning_rate=args.learning_rate, optimizer="lbfgs" if args.optimizer == "lbfgs" else None,
                     val_fraction=args.val_fraction,
-                    class_weighted=args.class_weighted, seed=args.seed)
+                    class_weighted=args.class_weighted, seed=args.seed, standard_errors=args.standard_errors)
     res = fit(seasons, cfg, init, progress=not args.quiet)
-    save_params(res.params, args.output, extra={"fit": {
-        "seasons": [str(p) for p in args.seasons], "objective": cfg.objective, "best_step": res.best_step,
-        "validation_before": res.before, "validation_after": res.after}})
+    summary = {"seasons": [str(p) for p in args.seasons], "objective": cfg.objective, "best_step": res.best_step,
+               "validation_before": res.before, "validation_after": res.after}
+    if res.errors is not None:  # JSON has no NaN: an undetermined parameter's error is null
+        summary["standard_errors"] = {k: (v if math.isfinite(v) else None) for k, v in res.errors.robust.items()}
+    save_params(res.params, args.output, extra={"fit": summary})
     print(f"validation ({cfg.val_fraction:.0%} of cells), before -> after, best step {res.best_step}:")
     print(f"  log-likelihood per observation: {res.before['loglik_per_obs']:.4f} -> {res.after['loglik_per_obs']:.4f}")
     if "cross_entropy" in res.before:
         print(f"  cross-entropy at annotations:   {res.before['cross_entropy']:.4f} -> {res.after['cross_entropy']:.4f}")
         for k, name in enumerate(CLASS_NAMES):
             print(f"  F1 {name:<13} {res.before['f1'][k]:.3f} -> {res.after['f1'][k]:.3f}")
+    if res.errors is not None:
+        print(f"fitted parameters, robust standard error ({res.errors.num_sequences} training cells):")
+        for k in res.errors.names:
+            se = res.errors.robust[k]
+            print(f"  {k:<22} {res.errors.estimate[k]:.4g} +- " + (f"{se:.2g}" if math.isfinite(se) else "undetermined"))
     print(f"wrote {args.output}")
     return EXIT_OK
 
@@ -305,6 +313,8 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--val-fraction", type=float, default=0.3, help="share of cells held out")
     f.add_argument("--class-weighted", action="store_true", help="weight labels by inverse frequency")
     f.add_argument("--seed", type=int, default=0)
+    f.add_argument("--standard-errors", action="store_true",
+                   help="also report each fitted parameter's robust (sandwich) standard error")
     f.add_argument("-q", "--quiet", action="store_true")
     f.set_defaults(func=_cmd_fit)
 

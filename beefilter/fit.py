@@ -22,6 +22,7 @@ from .objectives import filter_sequences, supervised_loss, unsupervised_loss
 from .observations import Observations
 from .params import Gates, ModelParams
 from .sequences import Sequences, build_sequences, concatenate
+from .uncertainty import ParameterErrors, standard_errors
 
 
 @dataclasses.dataclass(frozen=True)
@@ -40,6 +41,8 @@ class FitConfig:
         val_fraction: share of each season's cells held out for validation.
         class_weighted: weight the supervised loss by inverse label frequency (Table A.10's imbalance).
         seed: the train/validation split.
+        standard_errors: also compute the fitted parameters' standard errors on the training
+            cells (``uncertainty.standard_errors``; about a dozen more gradients).
     """
 
     objective: str = "supervised"
@@ -51,6 +54,7 @@ class FitConfig:
     val_fraction: float = 0.3
     class_weighted: bool = False
     seed: int = 0
+    standard_errors: bool = False
 
 
 @dataclasses.dataclass(frozen=True)
@@ -60,6 +64,7 @@ class FitResult:
     before: dict
     after: dict
     best_step: int
+    errors: ParameterErrors | None = None
 
 
 def season_labels(obs: Observations, annotations) -> np.ndarray:
@@ -187,4 +192,7 @@ def fit(seasons: list[tuple[Observations, int, np.ndarray]], config: FitConfig =
     bar.close()
     params = from_unconstrained(best, init)
     params = ModelParams(**{k: float(v) for k, v in params.to_dict().items()})
-    return FitResult(params, history, before, evaluate(params, val, num_bits, gates), best_step)
+    errors = None
+    if config.standard_errors:
+        errors = standard_errors(params, train, num_bits, tuple(config.trainable), config.objective, weights, gates)
+    return FitResult(params, history, before, evaluate(params, val, num_bits, gates), best_step, errors)

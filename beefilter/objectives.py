@@ -90,20 +90,38 @@ def filter_sequences(params: ModelParams, seq: Sequences, num_bits: int, gates: 
     return jnp.swapaxes(cls, 0, 1), log_z.T
 
 
-def supervised_loss(params: ModelParams, seq: Sequences, num_bits: int, class_weights=None,
-                    gates: Gates = Gates()) -> jnp.ndarray:
-    """Mean (weighted) cross-entropy at annotated events."""
+def label_weights(seq: Sequences, class_weights=None) -> jnp.ndarray:
+    """``(S, L)`` weight of each event in the supervised loss (0 where unannotated)."""
+    label = jnp.asarray(seq.label)
+    w = jnp.ones(5) if class_weights is None else jnp.asarray(class_weights)
+    return jnp.where(label >= 0, w[jnp.maximum(label, 0)], 0.0)
+
+
+def supervised_terms(params: ModelParams, seq: Sequences, num_bits: int, class_weights=None,
+                     gates: Gates = Gates()) -> jnp.ndarray:
+    """``(S,)`` weighted cross-entropy summed over each sequence's annotated events."""
     cls, _ = filter_sequences(params, seq, num_bits, gates)
     label = jnp.asarray(seq.label)
     p4 = jnp.concatenate([cls, (cls[..., S.EGG] + cls[..., S.LARVA])[..., None]], axis=-1)
     p = jnp.take_along_axis(p4, jnp.maximum(label, 0)[..., None].astype(jnp.int32), axis=-1)[..., 0]
     nll = -jnp.log(jnp.maximum(p, 1e-12))
-    w = jnp.ones(5) if class_weights is None else jnp.asarray(class_weights)
-    weight = jnp.where(label >= 0, w[jnp.maximum(label, 0)], 0.0)
-    return jnp.sum(weight * nll) / jnp.maximum(jnp.sum(weight), 1.0)
+    return jnp.sum(label_weights(seq, class_weights) * nll, axis=1)
+
+
+def supervised_loss(params: ModelParams, seq: Sequences, num_bits: int, class_weights=None,
+                    gates: Gates = Gates()) -> jnp.ndarray:
+    """Mean (weighted) cross-entropy at annotated events."""
+    total = jnp.sum(supervised_terms(params, seq, num_bits, class_weights, gates))
+    return total / jnp.maximum(jnp.sum(label_weights(seq, class_weights)), 1.0)
+
+
+def unsupervised_terms(params: ModelParams, seq: Sequences, num_bits: int, gates: Gates = Gates()) -> jnp.ndarray:
+    """``(S,)`` minus the log-likelihood of each sequence's recorded outcomes (ungated)."""
+    _, log_z = filter_sequences(params, seq, num_bits, gates, gated=False)
+    return -jnp.sum(log_z, axis=1)
 
 
 def unsupervised_loss(params: ModelParams, seq: Sequences, num_bits: int, gates: Gates = Gates()) -> jnp.ndarray:
     """Minus the log-likelihood of every recorded outcome, per observation (ungated)."""
-    _, log_z = filter_sequences(params, seq, num_bits, gates, gated=False)
-    return -jnp.sum(log_z) / jnp.maximum(jnp.sum(jnp.asarray(seq.valid)), 1)
+    total = jnp.sum(unsupervised_terms(params, seq, num_bits, gates))
+    return total / jnp.maximum(jnp.sum(jnp.asarray(seq.valid)), 1)

@@ -62,3 +62,10 @@ def test_fit_writes_params_replay_reads(tmp_path, capsys):
     assert doc["parameters"]["worker_drone_ratio"] == 20.0 and doc["fit"]["objective"] == "supervised"
     assert main(["replay", str(s), "-o", str(tmp_path / "b.h5"), "--params", str(p), "-q"]) == 0
     assert main(["fit", str(s), "-o", str(p), "--freeze", "no_such_param"]) == 2
+    q = tmp_path / "unsupervised.json"
+    assert main(["fit", str(s), "-o", str(q), "--objective", "unsupervised", "--optimizer", "lbfgs", "--steps", "30",
+                 "-q", "--standard-errors"]) == 0
+    assert "robust standard error" in capsys.readouterr().out
+    errors = json.loads(q.read_text())["fit"]["standard_errors"]
+    assert errors["uncertainty"] is None  # the likelihood does not read it
+    assert errors["egg_cannibalism"] > 0

@@ -192,6 +192,10 @@ def _develop(cfg, rng, cell, t, is_drone):
 
 def _tracked_bouts(cfg, rng):
     """Alternating tracked / resting bouts over the season: (starts, ends) of resting bouts."""
+    if not 0.0 < cfg.tracked_share < 1.0:
+        # Scans happen only while the queen rests: at 1 no tile would ever be imaged.
+        raise ValueError(f"SeasonConfig.tracked_share = {cfg.tracked_share!r}: expected a share in (0, 1); "
+                         "the scanning robot images the comb only while the queen is not tracked (§3.4)")
     mean_on = cfg.tracked_bout_minutes / (24 * 60)
     mean_off = mean_on * (1 - cfg.tracked_share) / cfg.tracked_share
     n = int(cfg.days / (mean_on + mean_off) * 1.5) + 10

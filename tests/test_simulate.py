@@ -46,3 +46,10 @@ def test_seeded(season_truth):
     season, _ = season_truth
     again, _ = simulate_season(SeasonConfig(), seed=11)
     np.testing.assert_array_equal(again.observations.score, season.observations.score)
+
+
+@pytest.mark.parametrize("share", [0.0, 1.0, 1.5])
+def test_tracked_share_outside_the_open_interval_is_refused(share):
+    # The robot scans only while the queen rests: at 1 nothing would be imaged, at 0 no E row.
+    with pytest.raises(ValueError, match="tracked_share"):
+        simulate_season(SeasonConfig(days=2.0, burn_in_days=1.0, tracked_share=share), seed=0)

@@ -1,5 +1,6 @@
 """Fitting time for one season of about 4 000 cells, side by side: Adam and L-BFGS, both
-objectives, in one run.
+objectives, in one run; and L-BFGS again with the standard errors (``beefilter.uncertainty``),
+whose extra time is the difference between the two L-BFGS rows.
 
 Workload: one simulated season of the fitting experiment's colony
 (``experiments.fitting.TRUTH_CONFIG``) on a comb side that is brood nest throughout, so that
@@ -28,7 +29,8 @@ from experiments.fitting import TRUTH_CONFIG, annotated  # noqa: E402
 from experiments.fitting_diagnosis import ALL_NEST  # noqa: E402
 
 RUNS = {"Adam (300 steps, patience 40)": dict(steps=300, patience=40),
-        "L-BFGS (100 steps, patience 15)": dict(optimizer="lbfgs", steps=100, patience=15)}
+        "L-BFGS (100 steps, patience 15)": dict(optimizer="lbfgs", steps=100, patience=15),
+        "L-BFGS + standard errors": dict(optimizer="lbfgs", steps=100, patience=15, standard_errors=True)}
 
 
 def main() -> None:

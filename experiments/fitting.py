@@ -26,7 +26,7 @@ from beefilter.annotate import annotate
 from beefilter.comb import CombLayout
 from beefilter.fit import FitConfig, evaluate, fit
 from beefilter.sequences import build_sequences
-from beefilter.simulate import SeasonConfig, simulate_season
+from beefilter.simulate import FATE_CAPPED, FATE_EGG, FATE_LARVA, SeasonConfig, simulate_season
 from beefilter.states import CLASS_NAMES
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -61,6 +61,20 @@ def true_transition(truth, cfg: SeasonConfig) -> dict[str, float]:
             "worker_drone_ratio": float((len(lay["drone"]) - drones) / max(drones, 1))}
 
 
+def true_events(truth, cfg: SeasonConfig) -> dict[str, int]:
+    """How many of each transition the season holds: the evidence behind each estimate
+    (layings in the season whose stage began before its end)."""
+    lay = truth.layings
+    start = lay["t_lay"] >= 0
+    larva = start & (lay["t_larva"] < cfg.days)
+    capped = start & (lay["t_capped"] < cfg.days)
+    return {"egg_cannibalism": int(np.sum(start & (lay["fate"] == FATE_EGG))),
+            "larva_cannibalism": int(np.sum(larva & (lay["fate"] == FATE_LARVA))),
+            "capped_cannibalism": int(np.sum(capped & (lay["fate"] == FATE_CAPPED))),
+            "egg_emergence": int(np.sum(start & (lay["t_lay"] < cfg.days))),
+            "worker_drone_ratio": int(np.sum(larva & lay["drone"] & (lay["fate"] != FATE_EGG)))}
+
+
 def true_process(season, truth, cfg: SeasonConfig) -> dict[str, float]:
     """The simulated season's observation process in the objective's terms (``objectives``)."""
     obs, lay = season.observations, truth.layings
@@ -92,13 +106,15 @@ def run_seed(seed: int, steps: int) -> dict:
             "truth": build_sequences(tobs, n, test_cells, test_truth.obs_class.astype(np.int8))}
     bits = max(1, int(seqs["truth"].days.max()).bit_length())
     out = {"seed": seed, "truth": true_transition(train_truth, TRUTH_CONFIG),
-           "default": scores(ModelParams(), seqs, bits)}
+           "events": true_events(train_truth, TRUTH_CONFIG), "default": scores(ModelParams(), seqs, bits)}
     for objective in ("supervised", "unsupervised"):
         t = time.perf_counter()
         res = fit([(train_season.observations, train_season.num_cells, train_labels)],
-                  FitConfig(objective=objective, optimizer="lbfgs", steps=steps, patience=15), progress=False)
-        out[objective] = {"seconds": time.perf_counter() - t, "best_step": res.best_step,
-                          "params": res.params.to_dict(), "test": scores(res.params, seqs, bits)}
+                  FitConfig(objective=objective, optimizer="lbfgs", steps=steps, patience=15, standard_errors=True),
+                  progress=False)
+        seconds = time.perf_counter() - t
+        out[objective] = {"seconds": seconds, "best_step": res.best_step, "params": res.params.to_dict(),
+                          "se": res.errors.robust, "test": scores(res.params, seqs, bits)}
     out["cells"] = train_season.num_cells
     return out
 
@@ -129,6 +145,23 @@ def main() -> None:
             v = [r[obj]["params"][k] for r in runs]
             cells += [ms(v), f"{np.mean(v) / truth - 1:+.0%}"]
         L.append(f"| {k} | {d[k]:.4g} | {ms([r['truth'][k] for r in runs])} | " + " | ".join(cells) + " |")
+    L += ["", "## How well one season determines them (robust standard errors, `beefilter.uncertainty`)", "",
+          "Events: how many of the transition the training season holds (cannibalised eggs, larvae, capped "
+          "cells; layings; drone larvae). SE: the sandwich standard error on the training cells, mean over "
+          "seeds. Covered: seeds whose fit ± 1.96 SE holds the truth.", "",
+          "| parameter | events | unsupervised SE | SE / truth | covered | supervised SE | covered |",
+          "|---|---|---|---|---|---|---|"]
+    for k in TRANSITION:
+        ev = [r["events"][k] for r in runs]
+        row = [f"{np.mean(ev):.0f} ± {np.std(ev):.0f}"]
+        for obj in ("unsupervised", "supervised"):
+            se = np.asarray([r[obj]["se"][k] for r in runs], float)
+            est = np.asarray([r[obj]["params"][k] for r in runs])
+            tru = np.asarray([r["truth"][k] for r in runs])
+            hit = int(np.sum(np.abs(est - tru) <= 1.96 * se))
+            row += [f"{np.nanmean(se):.3g}"] + ([f"{np.nanmean(se / tru):.0%}"] if obj == "unsupervised" else [])
+            row += [f"{hit} of {len(runs)}" + ("" if np.isfinite(se).all() else f" ({int(np.sum(~np.isfinite(se)))} undetermined)")]
+        L.append(f"| {k} | " + " | ".join(row) + " |")
     for against in ("annotations", "truth", "annotations, generative filter", "truth, generative filter"):
         L += ["", f"## Held-out per-class F1 against the {against} (annotated cells of the test season)", "",
               "| class | default | supervised fit | unsupervised fit |", "|---|---|---|---|"]
@@ -136,7 +169,7 @@ def main() -> None:
             f1 = [[(r[m] if m == "default" else r[m]["test"])[against]["f1"][c] for r in runs]
                   for m in ("default", "supervised", "unsupervised")]
             L.append(f"| {name} | " + " | ".join(ms(v) for v in f1) + " |")
-    L += ["", f"Fit time per season (~{np.mean([r['cells'] for r in runs]):.0f} cells): supervised "
+    L += ["", f"Fit and standard errors per season (~{np.mean([r['cells'] for r in runs]):.0f} cells): supervised "
           f"{ms([r['supervised']['seconds'] for r in runs])} s, unsupervised {ms([r['unsupervised']['seconds'] for r in runs])} s.", ""]
     RESULTS.mkdir(exist_ok=True)
     (RESULTS / "fitting.md").write_text("\n".join(L))

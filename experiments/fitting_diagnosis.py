@@ -4,7 +4,8 @@ on simulated worlds with departures from the model removed.
     python -m experiments.fitting_diagnosis
 
 Each row simulates one season (seed 0) of ``experiments.fitting.TRUTH_CONFIG`` with some
-features switched off, fits the default trainable parameters with the unsupervised objective
+features switched off (or one fit with a model feature switched off), fits the default
+trainable parameters with the unsupervised objective
 (L-BFGS, early stopping), and prints the fitted transition and observation-process
 parameters against the season's truth.  Writes experiments/results/fitting_diagnosis.md.
 """
@@ -14,7 +15,9 @@ import dataclasses
 import time
 from pathlib import Path
 
+from beefilter import ModelParams
 from beefilter.comb import CombLayout
+from beefilter.constrain import DEFAULT_TRAINABLE
 from beefilter.fit import FitConfig, fit
 from beefilter.simulate import simulate_season
 
@@ -28,6 +31,7 @@ ALL_NEST = CombLayout(drone_share=1.0 / 9.0, nest_center=(0.5, 0.5), nest_axes=(
 NO_JITTER = {"duration_sd": 0.0}
 WORLDS = {
     "the experiment's world": {},
+    "the experiment's world, first belief the long-run distribution alone (new_cell_empty = 0)": {},
     "no stage-duration jitter": NO_JITTER,
     "no occlusion, detection recall 1": NO_OCCLUSION,
     "clean E (right cell, no dry layings, no false candidates)": CLEAN_E,
@@ -36,6 +40,9 @@ WORLDS = {
                                                                  "cleaning_days": 0.0},
 }
 PROCESS = ("open_detection", "laying_seen", "false_candidate_rate", "b_open_given_brood")
+# Worlds fitted with something other than the default parameters and trainable set.
+FIT_CHANGES = {"the experiment's world, first belief the long-run distribution alone (new_cell_empty = 0)":
+               (ModelParams(new_cell_empty=0.0), tuple(n for n in DEFAULT_TRAINABLE if n != "new_cell_empty"))}
 
 
 def main() -> None:
@@ -47,8 +54,10 @@ def main() -> None:
         cfg = dataclasses.replace(TRUTH_CONFIG, **changes)
         season, truth = simulate_season(cfg, seed=0)
         t = time.perf_counter()
+        init, trainable = FIT_CHANGES.get(name, (ModelParams(), DEFAULT_TRAINABLE))
         res = fit([(season.observations, season.num_cells, None)],
-                  FitConfig(objective="unsupervised", optimizer="lbfgs", steps=100, patience=15), progress=False)
+                  FitConfig(objective="unsupervised", optimizer="lbfgs", steps=100, patience=15, trainable=trainable),
+                  init=init, progress=False)
         p, tr = res.params.to_dict(), {**true_transition(truth, cfg), **true_process(season, truth, cfg)}
         row = (f"| {name} | " + " | ".join(f"{p[k]:.3f} / {tr[k]:.3f}" for k in TRANSITION)
                + " | " + " | ".join(f"{p[k]:.3f} / {tr[k]:.3f}" for k in PROCESS) + f" | {time.perf_counter() - t:.0f} |")

@@ -1,17 +1,15 @@
 """Fitting: the parameter transform, gradients of both objectives against finite differences,
 and recovery of transition parameters from sequences sampled from the model itself."""
-import os
-import subprocess
-import sys
 import textwrap
 
 import numpy as np
+from float64 import run_in_float64
+from reference import CLASS_OF, N_STATES, START, likelihood, transition_matrix
 
 from beefilter import ModelParams, Observations
 from beefilter.constrain import DEFAULT_TRAINABLE, from_unconstrained, to_unconstrained
 from beefilter.fit import FitConfig, fit, season_labels
 from beefilter.season import Annotations
-from reference import CLASS_OF, N_STATES, START, likelihood, transition_matrix
 
 
 def test_unconstrained_round_trip_and_frozen_fields():
@@ -60,9 +58,7 @@ FD_SCRIPT = textwrap.dedent("""
 
 
 def test_objective_gradients_match_finite_differences():
-    env = dict(os.environ, JAX_ENABLE_X64="1")
-    out = subprocess.run([sys.executable, "-c", FD_SCRIPT], env=env, capture_output=True, text=True)
-    assert out.returncode == 0, out.stderr[-3000:]
+    run_in_float64(FD_SCRIPT)
 
 
 def sample_from_model(p: dict, num_cells: int, days: float, rng):

@@ -2,17 +2,16 @@
 season log-likelihood's gradient against finite differences."""
 import itertools
 import math
-import os
-import subprocess
-import sys
 import textwrap
 
 import numpy as np
-from hypothesis import given, settings, strategies as st
+from float64 import run_in_float64
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from reference import HALF, HIGH, N_STATES, class_probs, likelihood, transition_matrix
 
 from beefilter import ModelParams, Observations
 from beefilter.smoother import smooth
-from reference import N_STATES, class_probs, likelihood, transition_matrix, HALF, HIGH
 
 
 def brute_force(p: dict, t, sensor, score, conf, days):
@@ -124,7 +123,4 @@ FD_SCRIPT = textwrap.dedent("""
 
 
 def test_log_likelihood_gradient_matches_finite_differences():
-    env = dict(os.environ, JAX_ENABLE_X64="1")  # float64 needs its own process
-    out = subprocess.run([sys.executable, "-c", FD_SCRIPT], env=env, capture_output=True, text=True)
-    assert out.returncode == 0, out.stderr[-3000:]
-    assert out.stdout.startswith("ok")
+    assert run_in_float64(FD_SCRIPT).startswith("ok")

@@ -1,18 +1,15 @@
 """Standard errors of fitted parameters (``beefilter.uncertainty``): the sandwich's algebra
 in closed form, its derivatives against float64 finite differences, and its coverage on
 data drawn from the model."""
-import os
-import subprocess
-import sys
 import textwrap
 
 import numpy as np
+from float64 import run_in_float64
+from test_fit import sample_from_model
 
 from beefilter import ModelParams
 from beefilter.fit import FitConfig, fit
 from beefilter.uncertainty import _delta, _sandwich
-
-from test_fit import sample_from_model
 
 
 def test_sandwich_is_h_inverse_j_h_inverse():
@@ -82,9 +79,7 @@ CURVATURE_SCRIPT = textwrap.dedent("""
 
 
 def test_curvature_matches_finite_differences():
-    env = dict(os.environ, JAX_ENABLE_X64="1")
-    out = subprocess.run([sys.executable, "-c", CURVATURE_SCRIPT], env=env, capture_output=True, text=True)
-    assert out.returncode == 0, out.stderr[-3000:]
+    run_in_float64(CURVATURE_SCRIPT)
 
 
 def test_intervals_cover_the_truth_on_data_from_the_model():

@@ -1,0 +1,58 @@
+"""Bias or chance: the unsupervised fit on the fitting experiment's three training seasons at
+once, with robust standard errors.
+
+    python -m experiments.fitting_pooled
+
+One season holds a few dozen cannibalised larvae and a handful of cannibalised capped cells,
+so a single season's estimate can miss by chance (``experiments.fitting``'s standard
+errors).  Pooling seasons 0, 2 and 4 of ``experiments.fitting.TRUTH_CONFIG`` (the training
+seasons of its three seeds) shrinks the standard errors by about sqrt(3); a miss that stays
+many standard errors wide is a bias of the model on this world, not bad luck.  Writes
+experiments/results/fitting_pooled.md.
+"""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+from beefilter.fit import FitConfig, fit
+from beefilter.simulate import simulate_season
+
+from .fitting import TRANSITION, TRUTH_CONFIG, true_events, true_transition
+
+RESULTS = Path(__file__).resolve().parent / "results"
+SEEDS = (0, 2, 4)
+
+
+def main() -> None:
+    seasons, truths, events = [], [], []
+    for seed in SEEDS:
+        season, truth = simulate_season(TRUTH_CONFIG, seed=seed)
+        seasons.append((season.observations, season.num_cells, None))
+        truths.append(true_transition(truth, TRUTH_CONFIG))
+        events.append(true_events(truth, TRUTH_CONFIG))
+    t = time.perf_counter()
+    res = fit(seasons, FitConfig(objective="unsupervised", optimizer="lbfgs", steps=100, patience=15,
+                                 standard_errors=True), progress=False)
+    seconds = time.perf_counter() - t
+    e = res.errors
+    lines = ["# Unsupervised fit on three seasons at once", "",
+             f"Command: `python -m experiments.fitting_pooled`; seasons {', '.join(map(str, SEEDS))} of the fitting "
+             f"experiment's world, {sum(s[1] for s in seasons)} cells; {e.num_sequences} training cells; "
+             f"best step {res.best_step}; {seconds:.0f} s with the standard errors.", "",
+             "| parameter | truth (mean of the seasons) | fit | robust SE | error | error / SE | events |",
+             "|---|---|---|---|---|---|---|"]
+    for k in TRANSITION:
+        truth = float(np.mean([tr[k] for tr in truths]))
+        fit_k, se = e.estimate[k], e.robust[k]
+        lines.append(f"| {k} | {truth:.4g} | {fit_k:.4g} | {se:.2g} | {fit_k / truth - 1:+.0%} | "
+                     f"{(fit_k - truth) / se:+.1f} | {sum(ev[k] for ev in events)} |")
+    RESULTS.mkdir(exist_ok=True)
+    (RESULTS / "fitting_pooled.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()

@@ -38,6 +38,9 @@ WORLDS = {
     "whole comb brood nest, clean E, no jitter": {"layout": ALL_NEST, **CLEAN_E, **NO_JITTER},
     "... and no cleaning delay before a cell is laid in again": {"layout": ALL_NEST, **CLEAN_E, **NO_JITTER,
                                                                  "cleaning_days": 0.0},
+    # Nearly every laying seen: the day grid of nearly every brood starts at its laying.
+    "whole comb brood nest, clean E, no jitter, queen tracked 95% of the time, E recall 1":
+        {"layout": ALL_NEST, **CLEAN_E, **NO_JITTER, "tracked_share": 0.95, "e_recall": 1.0},
 }
 PROCESS = ("open_detection", "laying_seen", "false_candidate_rate", "b_open_given_brood")
 # Worlds fitted with something other than the default parameters and trainable set.

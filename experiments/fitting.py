@@ -50,20 +50,33 @@ def annotated(seed: int, share: float = 0.3, cfg: SeasonConfig = TRUTH_CONFIG):
 
 
 def true_transition(truth, cfg: SeasonConfig) -> dict[str, float]:
-    """The simulated colony's transition parameters in the model's terms."""
+    """The simulated colony's transition parameters in the model's terms, counted on the
+    transitions the season holds (as the fit sees them).
+
+    The worker:drone ratio is that of the eggs that hatch into larvae during the season.  The
+    queen's walk visits the drone cells in bouts, so the ratio drifts: ``worker_drone_ratio_all``
+    counts every egg whose brood the season shows, laid up to 24 days before it began, as the
+    previous sessions' tables did.
+    """
     lay = truth.layings
-    drones = lay["drone"].sum()
     other_days = truth.daily_counts[:, 0].sum()
     laid = np.sum((lay["t_lay"] >= truth.daily_t[0]) & (lay["t_lay"] < truth.daily_t[-1]))
+    hatched = (lay["t_larva"] >= 0) & (lay["t_larva"] < cfg.days) & (lay["fate"] != FATE_EGG)
+
+    def ratio(sel):
+        drones = np.sum(sel & lay["drone"])
+        return float((np.sum(sel) - drones) / max(drones, 1))
+
     return {"egg_cannibalism": cfg.egg_cannibalism, "larva_cannibalism": cfg.larva_cannibalism,
             "capped_cannibalism": cfg.capped_cannibalism,
             "egg_emergence": float(laid / other_days),  # per-day chance that an "other" cell gets an egg
-            "worker_drone_ratio": float((len(lay["drone"]) - drones) / max(drones, 1))}
+            "worker_drone_ratio": ratio(hatched),
+            "worker_drone_ratio_all": ratio(np.ones_like(hatched))}
 
 
 def true_events(truth, cfg: SeasonConfig) -> dict[str, int]:
     """How many of each transition the season holds: the evidence behind each estimate
-    (layings in the season whose stage began before its end)."""
+    (layings in the season whose stage began before its end; drone larvae hatched in it)."""
     lay = truth.layings
     start = lay["t_lay"] >= 0
     larva = start & (lay["t_larva"] < cfg.days)
@@ -72,7 +85,8 @@ def true_events(truth, cfg: SeasonConfig) -> dict[str, int]:
             "larva_cannibalism": int(np.sum(larva & (lay["fate"] == FATE_LARVA))),
             "capped_cannibalism": int(np.sum(capped & (lay["fate"] == FATE_CAPPED))),
             "egg_emergence": int(np.sum(start & (lay["t_lay"] < cfg.days))),
-            "worker_drone_ratio": int(np.sum(larva & lay["drone"] & (lay["fate"] != FATE_EGG)))}
+            "worker_drone_ratio": int(np.sum((lay["t_larva"] >= 0) & (lay["t_larva"] < cfg.days) & lay["drone"]
+                                         & (lay["fate"] != FATE_EGG)))}
 
 
 def true_process(season, truth, cfg: SeasonConfig) -> dict[str, float]:
@@ -145,6 +159,9 @@ def main() -> None:
             v = [r[obj]["params"][k] for r in runs]
             cells += [ms(v), f"{np.mean(v) / truth - 1:+.0%}"]
         L.append(f"| {k} | {d[k]:.4g} | {ms([r['truth'][k] for r in runs])} | " + " | ".join(cells) + " |")
+    L += ["", "Worker:drone truth: the eggs that hatch into larvae during the season. Counted over every egg "
+          "whose brood the season shows (laid up to 24 days before it began) it is "
+          f"{ms([r['truth']['worker_drone_ratio_all'] for r in runs])}: the queen visits the drone cells in bouts."]
     L += ["", "## How well one season determines them (robust standard errors, `beefilter.uncertainty`)", "",
           "Events: how many of the transition the training season holds (cannibalised eggs, larvae, capped "
           "cells; layings; drone larvae). SE: the sandwich standard error on the training cells, mean over "

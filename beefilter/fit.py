@@ -42,7 +42,8 @@ class FitConfig:
         class_weighted: weight the supervised loss by inverse label frequency (Table A.10's imbalance).
         seed: the train/validation split.
         standard_errors: also compute the fitted parameters' standard errors on the training
-            cells (``uncertainty.standard_errors``; about a dozen more gradients).
+            cells (``uncertainty.standard_errors``: one Hessian-vector product per trainable
+            parameter).
     """
 
     objective: str = "supervised"

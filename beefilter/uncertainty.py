@@ -19,8 +19,8 @@ direction, or a fit not at a minimum) is *undetermined*: its error is ``nan``.  
 pushed close to 0 or 1 the delta method shrinks the error with the logit's slope, so such
 errors are too small to trust.
 
-Cost: one Hessian-vector product per trainable parameter and one forward pass with as
-many tangents (``jax.jacfwd``) for the per-sequence gradients; about a dozen gradients.
+Cost: one Hessian-vector product per trainable parameter (16 by default) and one forward
+pass with as many tangents (``jax.jacfwd``) for the per-sequence gradients.
 """
 from __future__ import annotations
 
@@ -31,7 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .constrain import from_unconstrained, to_unconstrained
-from .objectives import supervised_terms, unsupervised_terms
+from .objectives import _float, supervised_terms, unsupervised_terms
 from .params import Gates, ModelParams
 from .sequences import Sequences
 
@@ -123,8 +123,7 @@ def standard_errors(params: ModelParams, seq: Sequences, num_bits: int, trainabl
     """
     names = tuple(trainable)
     free = to_unconstrained(params, names)
-    dtype = jnp.asarray(1.0).dtype  # float64 where JAX runs with x64 (tests), else float32
-    flat = jnp.stack([jnp.asarray(free[n], dtype) for n in names])
+    flat = jnp.stack([jnp.asarray(free[n], _float()) for n in names])
 
     def unravel(x):
         return {n: x[i] for i, n in enumerate(names)}
@@ -148,7 +147,8 @@ def standard_errors(params: ModelParams, seq: Sequences, num_bits: int, trainabl
     jac = np.asarray(jax.jacfwd(readable)(flat), np.float64)  # (P, P): e_incorrect reads e_correct too
     cov, cov_model = (_delta(jac, c) for c in (cov_free, h_inv))
     est = {n: float(getattr(params, n)) for n in names}
-    se = {n: float(np.sqrt(cov[i, i])) if cov[i, i] >= 0 else float("nan") for i, n in enumerate(names)}
-    se_m = {n: float(np.sqrt(cov_model[i, i])) if cov_model[i, i] >= 0 else float("nan")
-            for i, n in enumerate(names)}
-    return ParameterErrors(names, est, se, se_m, cov, int(live.sum()))
+
+    def sd(c):  # nan where undetermined
+        return {n: float(np.sqrt(c[i, i])) if c[i, i] >= 0 else float("nan") for i, n in enumerate(names)}
+
+    return ParameterErrors(names, est, sd(cov), sd(cov_model), cov, int(live.sum()))

@@ -49,6 +49,11 @@ def annotated(seed: int, share: float = 0.3, cfg: SeasonConfig = TRUTH_CONFIG):
     return season, truth, labels, cells
 
 
+def hatched_in_season(lay: dict, cfg: SeasonConfig) -> np.ndarray:
+    """``(L,)`` the layings whose egg hatches into a larva during the season."""
+    return (lay["t_larva"] >= 0) & (lay["t_larva"] < cfg.days) & (lay["fate"] != FATE_EGG)
+
+
 def true_transition(truth, cfg: SeasonConfig) -> dict[str, float]:
     """The simulated colony's transition parameters in the model's terms, counted on the
     transitions the season holds (as the fit sees them).
@@ -61,7 +66,7 @@ def true_transition(truth, cfg: SeasonConfig) -> dict[str, float]:
     lay = truth.layings
     other_days = truth.daily_counts[:, 0].sum()
     laid = np.sum((lay["t_lay"] >= truth.daily_t[0]) & (lay["t_lay"] < truth.daily_t[-1]))
-    hatched = (lay["t_larva"] >= 0) & (lay["t_larva"] < cfg.days) & (lay["fate"] != FATE_EGG)
+    hatched = hatched_in_season(lay, cfg)
 
     def ratio(sel):
         drones = np.sum(sel & lay["drone"])
@@ -85,8 +90,7 @@ def true_events(truth, cfg: SeasonConfig) -> dict[str, int]:
             "larva_cannibalism": int(np.sum(larva & (lay["fate"] == FATE_LARVA))),
             "capped_cannibalism": int(np.sum(capped & (lay["fate"] == FATE_CAPPED))),
             "egg_emergence": int(np.sum(start & (lay["t_lay"] < cfg.days))),
-            "worker_drone_ratio": int(np.sum((lay["t_larva"] >= 0) & (lay["t_larva"] < cfg.days) & lay["drone"]
-                                         & (lay["fate"] != FATE_EGG)))}
+            "worker_drone_ratio": int(np.sum(hatched_in_season(lay, cfg) & lay["drone"]))}
 
 
 def true_process(season, truth, cfg: SeasonConfig) -> dict[str, float]:

@@ -151,6 +151,14 @@ def generative_likelihood(p, sensor: int, score: np.float32, conf: float) -> np.
     return row
 
 
+def first_belief(p: dict, T: np.ndarray) -> np.ndarray:
+    """A newly mapped cell under beefilter.generative: the chain's long-run distribution
+    (a uniform belief after 256 days) mixed with *other* by new_cell_empty."""
+    start = np.full(N_STATES, 1.0 / N_STATES) @ np.linalg.matrix_power(T, 256)
+    w = p["new_cell_empty"]
+    return (1 - w) * start / start.sum() + w * np.eye(N_STATES)[START["other"]]
+
+
 class GenerativeCell(ReferenceCell):
     """A cell under beefilter.generative: first belief the long-run distribution mixed with
     *other* (new_cell_empty), each whole day weighted by
@@ -170,9 +178,7 @@ class GenerativeCell(ReferenceCell):
 
     def observe(self, p, T, t, sensor, score, conf) -> np.ndarray:
         if self.belief is None:
-            start = np.full(N_STATES, 1.0 / N_STATES) @ np.linalg.matrix_power(T, 256)
-            w = p["new_cell_empty"]  # the long-run distribution mixed with *other*
-            self.belief = (1 - w) * start / start.sum() + w * np.eye(N_STATES)[START["other"]]
+            self.belief = first_belief(p, T)
             self.anchor, self.days_done, self.first_t = t, 0, t
         k = self.days_to(t)
         for _ in range(k):

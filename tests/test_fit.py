@@ -4,7 +4,7 @@ import textwrap
 
 import numpy as np
 from float64 import run_in_float64
-from reference import CLASS_OF, N_STATES, START, likelihood, transition_matrix
+from reference import CLASS_OF, N_STATES, START, first_belief, likelihood, transition_matrix
 
 from beefilter import ModelParams, Observations
 from beefilter.constrain import DEFAULT_TRAINABLE, from_unconstrained, to_unconstrained
@@ -70,8 +70,7 @@ def sample_from_model(p: dict, num_cells: int, days: float, rng):
     new day an E candidate with ``laying_seen`` where an egg was just laid and
     ``false_candidate_rate`` elsewhere; a positive E resets the cell's clock to its time."""
     T = transition_matrix(p)
-    start = np.linalg.matrix_power(T, 512)[0]
-    start = (1 - p["new_cell_empty"]) * start / start.sum() + p["new_cell_empty"] * np.eye(N_STATES)[START["other"]]
+    start = first_belief(p, T)
     # A candidate on a laid-in cell: positive, negative, or positioned on another cell (no row here).
     e_out = {True: (p["e_correct"], 1 - p["e_incorrect"]), False: (p["e_given_other"], 1.0)}
     rows = []

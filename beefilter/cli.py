@@ -157,6 +157,7 @@ def _cmd_replay(args) -> int:
 def _cmd_fit(args) -> int:
     from .constrain import DEFAULT_TRAINABLE
     from .fit import FitConfig, fit, season_labels
+    from .generative import pooled_emergence
     from .params import ModelParams, PARAM_NAMES, load_params, save_params
     from .season import read_season
     from .states import CLASS_NAMES
@@ -180,6 +181,8 @@ def _cmd_fit(args) -> int:
                "validation_before": res.before, "validation_after": res.after}
     if res.errors is not None:  # JSON has no NaN: an undetermined parameter's error is null
         summary["standard_errors"] = {k: (v if math.isfinite(v) else None) for k, v in res.errors.robust.items()}
+    if cfg.objective == "unsupervised":  # the paper's filter has no storage cells
+        summary["pooled_egg_emergence"] = pooled_emergence(res.params)
     save_params(res.params, args.output, extra={"fit": summary})
     print(f"validation ({cfg.val_fraction:.0%} of cells), before -> after, best step {res.best_step}:")
     print(f"  log-likelihood per observation: {res.before['loglik_per_obs']:.4f} -> {res.after['loglik_per_obs']:.4f}")
@@ -192,6 +195,10 @@ def _cmd_fit(args) -> int:
         for k in res.errors.names:
             se = res.errors.robust[k]
             print(f"  {k:<22} {res.errors.estimate[k]:.4g} +- " + (f"{se:.2g}" if math.isfinite(se) else "undetermined"))
+    if cfg.objective == "unsupervised":
+        print(f"these are the generative model's parameters: replay them with --filter generative.  Its "
+              f"egg_emergence ({res.params.egg_emergence:.4g}) is the brood nest's; the paper's filter, which has "
+              f"no storage cells, would read the pooled {summary['pooled_egg_emergence']:.4g}")
     print(f"wrote {args.output}")
     return EXIT_OK
 
@@ -278,7 +285,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--params", type=Path, help="parameter JSON (see 'beefilter params')")
     r.add_argument("--filter", choices=("paper", "generative"), default="paper",
                    help="the paper's gated filter, or the generative model's (every outcome, detection "
-                        "modelled; what the unsupervised fit scores)")
+                        "modelled, storage cells beside the brood nest; what the unsupervised fit scores)")
     r.add_argument("--exclude-unobserved", action="store_true",
                    help="daily totals without cells not yet observed (default: counted as uniform, §5.7.2)")
     r.add_argument("--smooth", action="store_true",

@@ -39,18 +39,34 @@ paper's chain and sensor tables and adds what they leave out, each needed on tho
   mid-season have just emerged.  The long-run distribution alone gives them egg and larva
   mass that the next empty days then "cannibalise": on the simulated seasons it inflated
   egg cannibalism by a quarter (``experiments/fitting_diagnosis.py``).
+- **Two kinds of cell.**  A comb holds the brood nest and, around it, honey and pollen
+  cells that the queen never lays in.  One egg-emergence rate for both makes a quick
+  relaying in the nest look rare, and the fit then explains a replaced egg as a drone's
+  two days longer open stage (fitted worker:drone ratio 19-41% low on the simulated
+  layout, within 10% where the whole comb is nest).  So a mapped cell is a nest cell with
+  probability ``nest_share``, and otherwise a *storage* cell: *other* all season, detected
+  with ``storage_detection``, scored as *other* by every sensor.  The filter carries the
+  storage hypothesis as one more weight per cell beside the ``(43,)`` belief: in effect a
+  44th, absorbing state (``first_mixture``, ``storage_rows``); a reported belief folds it
+  into *other* (``fold_storage``).
 
-``open_detection``, ``laying_seen`` and ``false_candidate_rate`` describe how rows arise,
-not the brood; the paper's filter never reads them.  E resets the cell's clock exactly as in
+``open_detection``, ``storage_detection``, ``laying_seen``, ``false_candidate_rate`` and
+``nest_share`` describe how rows arise, not the brood; the paper's filter never reads them.
+It has no storage cells either, so the single egg-emergence rate it should read from a fit
+of this model is ``pooled_emergence``.  E resets the cell's clock exactly as in
 the paper's filter (a positive event, §5.5.3).
 """
 from __future__ import annotations
 
 import jax.numpy as jnp
+import numpy as np
 
 from . import states as S
 from .params import Gates, ModelParams
 from .sensors import SENSOR_B, SENSOR_C, SENSOR_E, likelihood_rows
+from .transition import build_chain, transition_matrix
+
+_ONE_HOT_OTHER = np.eye(S.NUM_STATES, dtype=np.float32)[S.OTHER]
 
 
 def outcome_rows(params: ModelParams, sensor: jnp.ndarray, score: jnp.ndarray, confidence: jnp.ndarray,
@@ -93,6 +109,45 @@ def first_belief(params: ModelParams, matrix: jnp.ndarray) -> jnp.ndarray:
     often just emerged)."""
     w = jnp.asarray(params.new_cell_empty, matrix.dtype)
     return (1.0 - w) * stationary(matrix) + w * jnp.eye(S.NUM_STATES, dtype=matrix.dtype)[S.OTHER]
+
+
+def first_mixture(params: ModelParams, matrix: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:
+    """A cell's joint belief at its first row: ``(43,)`` nest states (``first_belief``
+    times ``nest_share``) and the scalar weight of the storage hypothesis (the rest)."""
+    share = jnp.asarray(params.nest_share, matrix.dtype)
+    return share * first_belief(params, matrix), 1.0 - share
+
+
+def storage_rows(params: ModelParams, sensor: jnp.ndarray, score: jnp.ndarray, confidence: jnp.ndarray,
+                 gates: Gates = Gates(), dtype=jnp.float32) -> jnp.ndarray:
+    """``(K,)`` likelihood of every row's outcome for a storage cell: *other*'s entry of
+    ``outcome_rows``, with ``storage_detection`` for its detection factor."""
+    store = params.replace(open_detection=params.storage_detection)
+    return outcome_rows(store, sensor, score, confidence, gates, dtype)[:, S.OTHER]
+
+
+def storage_day_weight(params: ModelParams, dtype=jnp.float32) -> jnp.ndarray:
+    """Weight of one whole day without an E row for a storage cell: no false candidate came
+    (*other*'s entry of ``day_weights``)."""
+    return jnp.asarray(1.0 - params.false_candidate_rate, dtype)
+
+
+def fold_storage(nest, storage):
+    """``(K, 43)`` state belief of cells whose nest belief is ``nest`` ``(K, 43)`` and whose
+    storage weight is ``storage`` ``(K,)``: a storage cell is *other*, normalised.  Numpy
+    or JAX arrays in, the same kind out."""
+    b = nest + storage[:, None] * _ONE_HOT_OTHER
+    return b / b.sum(axis=-1, keepdims=True).clip(min=1e-30)
+
+
+def pooled_emergence(params: ModelParams) -> float:
+    """The egg-emergence rate spread over the empty days of every cell, nest and storage:
+    the single rate of the paper's chain that gives as many layings per empty cell-day.
+    The paper's filter has no storage cells, so this, not ``egg_emergence`` (the nest's
+    rate), is what it should read from a fit of this model.  Uses the nest's long-run
+    share of *other* (``stationary``)."""
+    nest_empty = params.nest_share * float(stationary(transition_matrix(build_chain(params)))[S.OTHER])
+    return float(params.egg_emergence) * nest_empty / (nest_empty + 1.0 - params.nest_share)
 
 
 def stationary(matrix: jnp.ndarray, squarings: int = 8) -> jnp.ndarray:

@@ -15,7 +15,8 @@ Objectives (both per event, lower is better):
 * ``unsupervised_loss``: minus the log-likelihood of the observations per observation,
   ``-sum log p(z_m | z_<m)``, under the generative model of how the rows arise
   (``beefilter.generative``: every outcome integrated, the detection process, the days
-  without an E row, no uniform jumps, a first belief from the long-run distribution).  The filter's own
+  without an E row, no uniform jumps, a first belief from the long-run distribution, storage
+  cells beside the nest).  The filter's own
   likelihood is not one; fitted on simulated seasons it made 70% of eggs and up to 93% of
   larvae vanish.  ``uncertainty`` gets no gradient from this objective.
 """
@@ -26,7 +27,7 @@ import jax.numpy as jnp
 
 from . import states as S
 from .filter import update
-from .generative import day_weights, first_belief, outcome_rows
+from .generative import day_weights, first_mixture, fold_storage, outcome_rows, storage_day_weight, storage_rows
 from .params import Gates, ModelParams
 from .sensors import integrate_mask, likelihood_rows
 from .sequences import Sequences
@@ -60,33 +61,41 @@ def filter_sequences(params: ModelParams, seq: Sequences, num_bits: int, gates: 
     matrix = transition_matrix(build_chain(params, _float()))
     num = seq.days.shape[0]
     initial = jnp.full((num, S.NUM_STATES), 1.0 / S.NUM_STATES, _float())
+    store0 = jnp.zeros((), _float())  # the paper's filter has no storage cells
     if not gated:
-        initial = jnp.broadcast_to(first_belief(params, matrix), initial.shape)
+        nest0, store0 = first_mixture(params, matrix)
+        initial = jnp.broadcast_to(nest0, initial.shape)
+        log_keep = jnp.log(storage_day_weight(params, _float()))
         matrix = matrix * day_weights(params, _float())
     powers = _powers(matrix, num_bits)
 
-    def step(b, x):
+    def step(carry, x):
+        b, store = carry
         days, first, valid, sensor, score, conf = x
         b = jnp.where(first[:, None], initial, b)
+        store = jnp.where(first, store0, store)
         for j, p in enumerate(powers):
             b = jnp.where(((days >> j) & 1)[:, None] == 1, b @ p, b)
         if not gated:  # the days' "no E row" weights made the prediction sub-stochastic
-            mass = jnp.sum(b, axis=-1)
-            b = b / mass[:, None]
+            store = store * jnp.exp(days * log_keep)
+            mass = jnp.sum(b, axis=-1) + store
+            b, store = b / mass[:, None], store / mass
         cls = jnp.argmax(S.class_probs(b), axis=-1)
         if gated:
             integrate = integrate_mask(sensor, score, cls, gates) & valid
             lik = likelihood_rows(params, sensor, score, conf, gates, _float())
-        else:
-            integrate = valid
-            lik = outcome_rows(params, sensor, score, conf, gates, _float())
-        post, log_z, _ = update(b, lik, integrate, params.uncertainty if gated else 0.0)
-        if not gated:
-            log_z = log_z + jnp.log(jnp.where(valid, mass, 1.0))
-        return post, (S.class_probs(post), log_z)
+            post, log_z, _ = update(b, lik, integrate, params.uncertainty)
+            return (post, store), (S.class_probs(post), log_z)
+        # the storage hypothesis is one more, absorbing state (generative.first_mixture)
+        lik = jnp.concatenate([outcome_rows(params, sensor, score, conf, gates, _float()),
+                               storage_rows(params, sensor, score, conf, gates, _float())[:, None]], axis=-1)
+        post, log_z, _ = update(jnp.concatenate([b, store[:, None]], axis=-1), lik, valid, 0.0)
+        post, store = post[:, :S.NUM_STATES], post[:, S.NUM_STATES]
+        log_z = log_z + jnp.log(jnp.where(valid, mass, 1.0))
+        return (post, store), (S.class_probs(fold_storage(post, store)), log_z)
 
     xs = tuple(jnp.asarray(a).T for a in (seq.days, seq.first, seq.valid, seq.sensor, seq.score, seq.confidence))
-    _, (cls, log_z) = jax.lax.scan(step, initial, xs)
+    _, (cls, log_z) = jax.lax.scan(step, (initial, jnp.zeros(num, _float())), xs)
     return jnp.swapaxes(cls, 0, 1), log_z.T
 
 

@@ -83,6 +83,15 @@ class ModelParams:
             A cell enters the map at its first detection, and capped brood is never detected,
             so a cell first seen mid-season has most often just emerged.  No published value:
             the default is the midpoint, and the unsupervised fit learns it.
+        nest_share: probability that a newly mapped cell lies in the brood nest, where the
+            chain runs; otherwise it is a storage cell (honey or pollen), *other* all season
+            and never laid in (generative model only, ``generative.first_mixture``).  The
+            paper's chain gives every cell one egg-emergence rate; averaged over storage
+            cells it makes a quick relaying in the nest look rare.  No published value: the
+            default is the midpoint.
+        storage_detection: ``open_detection`` of a storage cell (bees crowd the brood nest,
+            so its cells are occluded more often); generative model only.  Default: that of
+            the nest.
     """
 
     egg_cannibalism: Any = 0.05
@@ -105,6 +114,8 @@ class ModelParams:
     laying_seen: Any = 0.581
     false_candidate_rate: Any = 0.009
     new_cell_empty: Any = 0.5
+    nest_share: Any = 0.5
+    storage_detection: Any = 0.905
 
     def replace(self, **changes: Any) -> "ModelParams":
         return dataclasses.replace(self, **changes)
@@ -152,6 +163,8 @@ _RANGES: dict[str, tuple[float, float, bool, bool]] = {
     "laying_seen": (0.0, 1.0, True, False),
     "false_candidate_rate": (0.0, 1.0, True, False),
     "new_cell_empty": (0.0, 1.0, True, True),
+    "nest_share": (0.0, 1.0, True, True),
+    "storage_detection": (0.0, 1.0, True, True),
 }
 PARAM_NAMES = tuple(f.name for f in dataclasses.fields(ModelParams))
 assert set(_RANGES) == set(PARAM_NAMES)

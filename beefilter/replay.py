@@ -23,7 +23,7 @@ import numpy as np
 from . import native
 from . import states as S
 from .filter import predict_days, update
-from .generative import day_weights, first_belief, outcome_rows
+from .generative import day_weights, first_mixture, fold_storage, outcome_rows, storage_day_weight, storage_rows
 from .observations import Observations
 from .params import Gates, ModelParams
 from .schedule import Chunks, Plan, belief_rows, default_days, plan_replay
@@ -69,49 +69,61 @@ FILTERS = ("paper", "generative")
 
 
 def _scan_chunks(params: ModelParams, gates: Gates, beliefs: jnp.ndarray, chunks: Chunks,
-                 keep_beliefs: bool = False, max_days: int | None = None, filter: str = "paper"):
+                 keep_beliefs: bool = False, max_days: int | None = None, filter: str = "paper",
+                 storage: jnp.ndarray | None = None):
     """Walk the chunks; per slot: class probs, integrated, log normaliser, likelihood used
     (and, with ``keep_beliefs``, the ``(43,)`` belief right after the event, for smoothing).
 
     ``filter="generative"`` runs the generative model's filter (``beefilter.generative``):
-    a first belief from the chain's long-run distribution, the days' "no E row" weights, every outcome integrated, no
-    uniform mixture.  Its predictions are sub-stochastic; a snapshot stores its prediction
-    unnormalised, so that the next observation's normaliser keeps the whole likelihood, and
-    reports it normalised."""
+    a first belief from the chain's long-run distribution, the days' "no E row" weights, every
+    outcome integrated, no uniform mixture, and beside each cell's belief the weight of the
+    storage hypothesis, ``storage`` ``(rows,)`` (zeros where None); the carry is then the
+    pair ``(beliefs, storage)``.  Its predictions are sub-stochastic; a snapshot stores its
+    prediction unnormalised, so that the next observation's normaliser keeps the whole
+    likelihood, and reports it normalised."""
     dtype = beliefs.dtype
     chain = build_chain(params, dtype)
     generative = filter == "generative"
     if generative:
-        start, weight = first_belief(params, transition_matrix(chain)), day_weights(params, dtype)
+        start, store0 = first_mixture(params, transition_matrix(chain))
+        weight, keep = day_weights(params, dtype), storage_day_weight(params, dtype)
+        storage = jnp.zeros(beliefs.shape[0], dtype) if storage is None else storage
     else:
         start, weight = jnp.full((S.NUM_STATES,), 1.0 / S.NUM_STATES, dtype), None
 
-    def step(beliefs, ch: Chunks):
+    def step(carry, ch: Chunks):
+        beliefs, storage = carry if generative else (carry, None)
         b = jnp.where(ch.first[:, None], start, beliefs[ch.cell])
         prior = predict_days(b, ch.days, chain, max_days, weight)
-        if generative:
+        if generative:  # the storage hypothesis is one more, absorbing state
+            store = jnp.where(ch.first, store0, storage[ch.cell]) * keep ** ch.days
             integrate = ch.is_obs
-            lik = outcome_rows(params, ch.sensor, ch.score, ch.confidence, gates, dtype)
-            post, log_z, used = update(prior, lik, integrate, 0.0)
-            cls = S.class_probs(post)
-            cls = cls / jnp.maximum(jnp.sum(cls, axis=-1, keepdims=True), 1e-30)
+            lik = jnp.concatenate([outcome_rows(params, ch.sensor, ch.score, ch.confidence, gates, dtype),
+                                   storage_rows(params, ch.sensor, ch.score, ch.confidence, gates, dtype)[:, None]],
+                                  axis=-1)
+            post, log_z, used = update(jnp.concatenate([prior, store[:, None]], axis=-1), lik, integrate, 0.0)
+            post, store = post[:, :S.NUM_STATES], post[:, S.NUM_STATES]
+            storage = storage.at[ch.cell].set(store)
+            kept = fold_storage(post, store)
+            cls = S.class_probs(kept)
         else:
             prior_class = jnp.argmax(S.class_probs(prior), axis=-1)
             integrate = integrate_mask(ch.sensor, ch.score, prior_class, gates) & ch.is_obs
             lik = likelihood_rows(params, ch.sensor, ch.score, ch.confidence, gates, dtype)
             post, log_z, used = update(prior, lik, integrate, params.uncertainty)
+            kept = post
             cls = S.class_probs(post)
         # A snapshot keeps its prediction: the next event predicts only the remaining days,
         # the same one-day steps in the same order, so the filter is not disturbed.
         beliefs = beliefs.at[ch.cell].set(post)
         out = (cls, integrate, log_z, used)
-        return beliefs, out + (post,) if keep_beliefs else out
+        return (beliefs, storage) if generative else beliefs, out + (kept,) if keep_beliefs else out
 
-    return jax.lax.scan(step, beliefs, chunks)
+    return jax.lax.scan(step, (beliefs, storage) if generative else beliefs, chunks)
 
 
 _scan_chunks_jit = jax.jit(_scan_chunks, static_argnames=("gates", "keep_beliefs", "max_days", "filter"),
-                           donate_argnums=(2,))
+                           donate_argnums=(2, 7))
 
 
 def pad_plan(plan: Plan, num_chunks: int) -> Plan:
@@ -150,11 +162,14 @@ def run_plan(plan: Plan, params: ModelParams = ModelParams(), gates: Gates = Gat
     segments = max(1, min(segments, plan.chunks.cell.shape[0]))
     per = -(-plan.chunks.cell.shape[0] // segments)
     plan = pad_plan(plan, per * segments)
+    generative = filter == "generative"
     state = jnp.asarray(beliefs)
+    storage = jnp.zeros(rows, jnp.float32) if generative else None
     outs = []
     for s in range(segments):
         piece = Chunks(*(jnp.asarray(a[s * per:(s + 1) * per]) for a in plan.chunks))
-        state, out = _scan_chunks_jit(params, gates, state, piece, filter=filter)
+        carry, out = _scan_chunks_jit(params, gates, state, piece, filter=filter, storage=storage)
+        state, storage = carry if generative else (carry, None)
         out = out[:3]
         outs.append(out)
         if progress is not None:
@@ -162,8 +177,8 @@ def run_plan(plan: Plan, params: ModelParams = ModelParams(), gates: Gates = Gat
             progress((s + 1) / segments)
     cls, integ, log_z = (np.concatenate([np.asarray(o[i]) for o in outs]) for i in range(3))
     final = np.asarray(state)
-    if filter == "generative":  # a last snapshot leaves its prediction unnormalised
-        final = final / np.maximum(final.sum(axis=-1, keepdims=True), 1e-30)
+    if generative:  # the state belief: storage folded into *other*, the last prediction normalised
+        final = np.asarray(fold_storage(state, storage))
     return result_from_slots(plan, cls, integ, log_z, final)
 
 

@@ -23,10 +23,12 @@ from tqdm import tqdm
 
 from beefilter import ModelParams
 from beefilter.annotate import annotate
-from beefilter.comb import CombLayout
+from beefilter import states as S
+from beefilter.comb import NEST, CombLayout
 from beefilter.fit import FitConfig, evaluate, fit
+from beefilter.generative import pooled_emergence
 from beefilter.sequences import build_sequences
-from beefilter.simulate import FATE_CAPPED, FATE_EGG, FATE_LARVA, SeasonConfig, simulate_season
+from beefilter.simulate import FATE_CAPPED, FATE_EGG, FATE_LARVA, SeasonConfig, class_at, simulate_season
 from beefilter.states import CLASS_NAMES
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -58,13 +60,19 @@ def true_transition(truth, cfg: SeasonConfig) -> dict[str, float]:
     """The simulated colony's transition parameters in the model's terms, counted on the
     transitions the season holds (as the fit sees them).
 
-    The worker:drone ratio is that of the eggs that hatch into larvae during the season.  The
-    queen's walk visits the drone cells in bouts, so the ratio drifts: ``worker_drone_ratio_all``
-    counts every egg whose brood the season shows, laid up to 24 days before it began, as the
-    previous sessions' tables did.
+    Egg emergence is the chance per day that an empty cell *of the brood nest* gets an egg,
+    as the generative model has it (storage cells beside the nest, ``generative``);
+    ``egg_emergence_all`` spreads the layings over every cell's empty days, as the paper's
+    single rate does.  The worker:drone ratio is that of the eggs that hatch into larvae
+    during the season.  The queen's walk visits the drone cells in bouts, so the ratio
+    drifts: ``worker_drone_ratio_all`` counts every egg whose brood the season shows, laid up
+    to 24 days before it began, as the previous sessions' tables did.
     """
     lay = truth.layings
     other_days = truth.daily_counts[:, 0].sum()
+    nest = np.flatnonzero(truth.cell_zone == NEST)
+    grid = class_at(lay, np.tile(nest, len(truth.daily_t)), np.repeat(truth.daily_t, len(nest)))
+    nest_other_days = np.sum(grid == S.OTHER)
     laid = np.sum((lay["t_lay"] >= truth.daily_t[0]) & (lay["t_lay"] < truth.daily_t[-1]))
     hatched = hatched_in_season(lay, cfg)
 
@@ -74,7 +82,8 @@ def true_transition(truth, cfg: SeasonConfig) -> dict[str, float]:
 
     return {"egg_cannibalism": cfg.egg_cannibalism, "larva_cannibalism": cfg.larva_cannibalism,
             "capped_cannibalism": cfg.capped_cannibalism,
-            "egg_emergence": float(laid / other_days),  # per-day chance that an "other" cell gets an egg
+            "egg_emergence": float(laid / nest_other_days),  # per-day chance that an empty nest cell gets an egg
+            "egg_emergence_all": float(laid / other_days),
             "worker_drone_ratio": ratio(hatched),
             "worker_drone_ratio_all": ratio(np.ones_like(hatched))}
 
@@ -94,24 +103,30 @@ def true_events(truth, cfg: SeasonConfig) -> dict[str, int]:
 
 
 def true_process(season, truth, cfg: SeasonConfig) -> dict[str, float]:
-    """The simulated season's observation process in the objective's terms (``objectives``)."""
+    """The simulated season's observation process in the generative model's terms
+    (``generative``): detection of open nest cells and of storage cells apart."""
     obs, lay = season.observations, truth.layings
     image = obs.sensor <= 1
-    open_img = image & (truth.obs_class != 3)
+    nest = truth.cell_zone == NEST
+    open_img = image & (truth.obs_class != 3) & nest[obs.cell]
+    storage_img = image & ~nest[obs.cell]
     in_season = (lay["t_lay"] >= 0) & (lay["t_lay"] < cfg.days)
     e_rows = obs.sensor == 2
     false = e_rows & ~truth.obs_correct_cell
     noise = ModelParams().b_noise
     return {"open_detection": float(np.mean(obs.sensor[open_img] == 0)),
+            "storage_detection": float(np.mean(obs.sensor[storage_img] == 0)),
+            "nest_share": float(np.mean(nest)),
             "laying_seen": float(np.mean(lay["detected"][in_season])),
             "false_candidate_rate": float(false.sum() / (season.num_cells * cfg.days)),
             "b_open_given_brood": (cfg.b_recall_egg - noise / 2) / (1 - noise)}
 
 
-def scores(params: ModelParams, seqs: dict, bits: int) -> dict:
+def scores(params: ModelParams, seqs: dict, bits: int, paper: ModelParams | None = None) -> dict:
     """Held-out metrics against the §5.4 annotations and against the simulator's truth, for
-    the paper's filter and for the generative model's filter (``evaluate(gated=False)``)."""
-    out = {k: evaluate(params, seq, bits) for k, seq in seqs.items()}
+    the paper's filter (with ``paper`` where given) and for the generative model's filter
+    (``evaluate(gated=False)``)."""
+    out = {k: evaluate(params if paper is None else paper, seq, bits) for k, seq in seqs.items()}
     out.update({f"{k}, generative filter": evaluate(params, seq, bits, gated=False) for k, seq in seqs.items()})
     return out
 
@@ -124,15 +139,20 @@ def run_seed(seed: int, steps: int) -> dict:
             "truth": build_sequences(tobs, n, test_cells, test_truth.obs_class.astype(np.int8))}
     bits = max(1, int(seqs["truth"].days.max()).bit_length())
     out = {"seed": seed, "truth": true_transition(train_truth, TRUTH_CONFIG),
-           "events": true_events(train_truth, TRUTH_CONFIG), "default": scores(ModelParams(), seqs, bits)}
+           "events": true_events(train_truth, TRUTH_CONFIG), "default": scores(ModelParams(), seqs, bits),
+           "process": true_process(train_season, train_truth, TRUTH_CONFIG)}
     for objective in ("supervised", "unsupervised"):
         t = time.perf_counter()
         res = fit([(train_season.observations, train_season.num_cells, train_labels)],
                   FitConfig(objective=objective, optimizer="lbfgs", steps=steps, patience=15, standard_errors=True),
                   progress=False)
         seconds = time.perf_counter() - t
+        # The paper's filter has no storage cells: it reads the generative fit's pooled rate.
+        pooled = pooled_emergence(res.params)
+        paper = res.params.replace(egg_emergence=pooled) if objective == "unsupervised" else None
         out[objective] = {"seconds": seconds, "best_step": res.best_step, "params": res.params.to_dict(),
-                          "se": res.errors.robust, "test": scores(res.params, seqs, bits)}
+                          "pooled_egg_emergence": pooled, "se": res.errors.robust,
+                          "test": scores(res.params, seqs, bits, paper)}
     out["cells"] = train_season.num_cells
     return out
 
@@ -163,6 +183,22 @@ def main() -> None:
             v = [r[obj]["params"][k] for r in runs]
             cells += [ms(v), f"{np.mean(v) / truth - 1:+.0%}"]
         L.append(f"| {k} | {d[k]:.4g} | {ms([r['truth'][k] for r in runs])} | " + " | ".join(cells) + " |")
+    truth = np.mean([r["truth"]["egg_emergence_all"] for r in runs])
+    cells = []
+    for obj, key in (("supervised", None), ("unsupervised", "pooled_egg_emergence")):
+        v = [r[obj][key] if key else r[obj]["params"]["egg_emergence"] for r in runs]
+        cells += [ms(v), f"{np.mean(v) / truth - 1:+.0%}"]
+    L.append(f"| egg_emergence pooled over all cells | {d['egg_emergence']:.4g} | "
+             f"{ms([r['truth']['egg_emergence_all'] for r in runs])} | " + " | ".join(cells) + " |")
+    L += ["", "egg_emergence is the brood nest's rate (the generative model's storage cells are never laid in); "
+          "the supervised fit is the paper's filter, whose single rate is compared on the last row with the "
+          "layings per empty day of every cell, and so is the unsupervised fit's pooled rate "
+          "(`generative.pooled_emergence`), which its paper's-filter scores below use."]
+    L += ["", "## The observation process (unsupervised fit against the training season)", "",
+          "| parameter | default | truth | unsupervised fit |", "|---|---|---|---|"]
+    for k in ("nest_share", "open_detection", "storage_detection", "laying_seen", "false_candidate_rate"):
+        L.append(f"| {k} | {d[k]:.4g} | {ms([r['process'][k] for r in runs])} | "
+                 f"{ms([r['unsupervised']['params'][k] for r in runs])} |")
     L += ["", "Worker:drone truth: the eggs that hatch into larvae during the season. Counted over every egg "
           "whose brood the season shows (laid up to 24 days before it began) it is "
           f"{ms([r['truth']['worker_drone_ratio_all'] for r in runs])}: the queen visits the drone cells in bouts."]
@@ -184,7 +220,8 @@ def main() -> None:
             row += [f"{hit} of {len(runs)}" + ("" if np.isfinite(se).all() else f" ({int(np.sum(~np.isfinite(se)))} undetermined)")]
         L.append(f"| {k} | " + " | ".join(row) + " |")
     for against in ("annotations", "truth", "annotations, generative filter", "truth, generative filter"):
-        L += ["", f"## Held-out per-class F1 against the {against} (annotated cells of the test season)", "",
+        which = "" if "generative" in against else " (the paper's filter: the unsupervised fit with its pooled egg emergence)"
+        L += ["", f"## Held-out per-class F1 against the {against}{which} (annotated cells of the test season)", "",
               "| class | default | supervised fit | unsupervised fit |", "|---|---|---|---|"]
         for c, name in enumerate(CLASS_NAMES):
             f1 = [[(r[m] if m == "default" else r[m]["test"])[against]["f1"][c] for r in runs]

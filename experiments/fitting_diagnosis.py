@@ -42,7 +42,8 @@ WORLDS = {
     "whole comb brood nest, clean E, no jitter, queen tracked 95% of the time, E recall 1":
         {"layout": ALL_NEST, **CLEAN_E, **NO_JITTER, "tracked_share": 0.95, "e_recall": 1.0},
 }
-PROCESS = ("open_detection", "laying_seen", "false_candidate_rate", "b_open_given_brood")
+PROCESS = ("nest_share", "open_detection", "storage_detection", "laying_seen", "false_candidate_rate",
+           "b_open_given_brood")
 # Worlds fitted with something other than the default parameters and trainable set.
 FIT_CHANGES = {"the experiment's world, first belief the long-run distribution alone (new_cell_empty = 0)":
                (ModelParams(new_cell_empty=0.0), tuple(n for n in DEFAULT_TRAINABLE if n != "new_cell_empty"))}

@@ -159,37 +159,58 @@ def first_belief(p: dict, T: np.ndarray) -> np.ndarray:
     return (1 - w) * start / start.sum() + w * np.eye(N_STATES)[START["other"]]
 
 
+def storage_likelihood(p, sensor: int, score: np.float32, conf: float) -> float:
+    """p(row | storage cell): *other*'s entry of generative_likelihood, detected with
+    storage_detection."""
+    return float(generative_likelihood({**p, "open_detection": p["storage_detection"]}, sensor, score, conf)[START["other"]])
+
+
 class GenerativeCell(ReferenceCell):
-    """A cell under beefilter.generative: first belief the long-run distribution mixed with
-    *other* (new_cell_empty), each whole day weighted by
-    "no E row" (1 - laying_seen entering egg day 1, 1 - false_candidate_rate elsewhere),
-    every row integrated, no uniform mixture; a positive E resets the clock."""
+    """A cell under beefilter.generative: a nest cell with probability nest_share, whose first
+    belief is the long-run distribution mixed with *other* (new_cell_empty), each whole day
+    weighted by "no E row" (1 - laying_seen entering egg day 1, 1 - false_candidate_rate
+    elsewhere); or else a storage cell, *other* for ever, detected with storage_detection.
+    Every row integrated, no uniform mixture; a positive E resets the clock.  ``belief`` and
+    ``store`` are the joint weights of the nest states and of the storage hypothesis."""
 
     def __init__(self, p):
         super().__init__()
         self.w = np.full(N_STATES, 1 - p["false_candidate_rate"])
         self.w[START["egg"]] = 1 - p["laying_seen"]
+        self.keep = 1 - p["false_candidate_rate"]
+
+    def folded(self, nest: np.ndarray, store: float) -> np.ndarray:
+        b = nest.copy()
+        b[START["other"]] += store
+        return b / b.sum()
 
     def predicted(self, t: float, T: np.ndarray) -> np.ndarray:
-        b = self.belief.copy()
+        b, store = self.belief.copy(), self.store
         for _ in range(self.days_to(t)):
-            b = (b @ T) * self.w
-        return b / b.sum()
+            b, store = (b @ T) * self.w, store * self.keep
+        return self.folded(b, store)
+
+    def state(self) -> np.ndarray:
+        return self.folded(self.belief, self.store)
 
     def observe(self, p, T, t, sensor, score, conf) -> np.ndarray:
         if self.belief is None:
-            self.belief = first_belief(p, T)
+            self.belief = p["nest_share"] * first_belief(p, T)
+            self.store = 1 - p["nest_share"]
             self.anchor, self.days_done, self.first_t = t, 0, t
         k = self.days_to(t)
         for _ in range(k):
             self.belief = (self.belief @ T) * self.w
+            self.store *= self.keep
         self.days_done += k
         post = self.belief * generative_likelihood(p, sensor, score, conf)
-        self.log_z = np.log(post.sum())
-        self.belief = post / post.sum()
+        post_store = self.store * storage_likelihood(p, sensor, score, conf)
+        z = post.sum() + post_store
+        self.log_z = np.log(z)
+        self.belief, self.store = post / z, post_store / z
         if sensor == 2 and score > HALF:
             self.anchor, self.days_done = t, 0
-        return class_probs(self.belief)
+        return class_probs(self.state())
 
 
 def reference_replay(p: dict, num_cells: int, t, cell, sensor, score, conf, days, generative: bool = False):
@@ -223,6 +244,6 @@ def reference_replay(p: dict, num_cells: int, t, cell, sensor, score, conf, days
         elif len(days) and c.first_t < days[-1]:
             final.append(c.predicted(days[-1], T))
         else:
-            final.append(c.belief)
+            final.append(c.state() if generative else c.belief)
     final = np.array(final)
     return (posts, daily, final, log_z) if generative else (posts, daily, final)

@@ -65,7 +65,11 @@ def test_fit_writes_params_replay_reads(tmp_path, capsys):
     q = tmp_path / "unsupervised.json"
     assert main(["fit", str(s), "-o", str(q), "--objective", "unsupervised", "--optimizer", "lbfgs", "--steps", "30",
                  "-q", "--standard-errors"]) == 0
-    assert "robust standard error" in capsys.readouterr().out
-    errors = json.loads(q.read_text())["fit"]["standard_errors"]
+    out = capsys.readouterr().out
+    assert "robust standard error" in out and "--filter generative" in out
+    fitted = json.loads(q.read_text())
+    nest_rate = fitted["parameters"]["egg_emergence"]
+    assert 0 < fitted["fit"]["pooled_egg_emergence"] < nest_rate  # spread over storage cells too
+    errors = fitted["fit"]["standard_errors"]
     assert errors["uncertainty"] is None  # the likelihood does not read it
     assert errors["egg_cannibalism"] > 0

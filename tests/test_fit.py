@@ -63,8 +63,9 @@ def test_objective_gradients_match_finite_differences():
 
 def sample_from_model(p: dict, num_cells: int, days: float, rng):
     """Observation rows drawn from the unsupervised objective's generative model, written
-    from its docstring: the chain from its first belief (long-run distribution mixed with
-    *other* by ``new_cell_empty``), stepping at the cell's
+    from its docstring: a nest cell with ``nest_share``, whose chain starts from its first
+    belief (long-run distribution mixed with *other* by ``new_cell_empty``), else a storage
+    cell, *other* all season and detected with ``storage_detection``; stepping at the cell's
     whole days; one image every half day (an open cell detected, a B row, with
     ``open_detection``; a capped one with ``2 b_given_capped``; otherwise a C row); in each
     new day an E candidate with ``laying_seen`` where an egg was just laid and
@@ -75,7 +76,10 @@ def sample_from_model(p: dict, num_cells: int, days: float, rng):
     e_out = {True: (p["e_correct"], 1 - p["e_incorrect"]), False: (p["e_given_other"], 1.0)}
     rows = []
     for c in range(num_cells):
-        s = rng.choice(N_STATES, p=start / start.sum())
+        nest = rng.random() < p["nest_share"]
+        Tc = T if nest else np.eye(N_STATES)
+        detection = p["open_detection"] if nest else p["storage_detection"]
+        s = rng.choice(N_STATES, p=start / start.sum()) if nest else START["other"]
         images = list(np.arange(0.3, days, 0.5))
         anchor, done, pending = images[0], 0, None
         while images:
@@ -90,14 +94,14 @@ def sample_from_model(p: dict, num_cells: int, days: float, rng):
                     anchor, done = te, 0
             elif boundary <= images[0]:
                 done += 1
-                s = rng.choice(N_STATES, p=T[s])
+                s = rng.choice(N_STATES, p=Tc[s])
                 laid = s == START["egg"]
                 if rng.random() < (p["laying_seen"] if laid else p["false_candidate_rate"]):
                     pending = (boundary + rng.uniform(0, 1), rng.random(), laid)
             else:
                 t = images.pop(0)
                 capped = CLASS_OF[s] == 3
-                sensor = 0 if rng.random() < (2 * p["b_given_capped"] if capped else p["open_detection"]) else 1
+                sensor = 0 if rng.random() < (2 * p["b_given_capped"] if capped else detection) else 1
                 pos = 0.5 if sensor == 0 and capped else likelihood(p, sensor, np.float32(0.9), 1.0)[s]
                 rows.append((t, c, sensor, 0.9 if rng.random() < pos else 0.1))
     rows.sort(key=lambda r: r[0])
@@ -107,9 +111,10 @@ def sample_from_model(p: dict, num_cells: int, days: float, rng):
 
 def test_unsupervised_fit_recovers_transition_parameters():
     truth = ModelParams(egg_cannibalism=0.35, worker_drone_ratio=8.0, egg_emergence=0.15, laying_seen=0.8,
-                        open_detection=0.6)
+                        open_detection=0.6, nest_share=0.8, storage_detection=0.8)
     obs = sample_from_model(truth.to_dict(), 250, 40.0, np.random.default_rng(0))
-    names = ("egg_cannibalism", "worker_drone_ratio", "egg_emergence", "laying_seen", "open_detection")
+    names = ("egg_cannibalism", "worker_drone_ratio", "egg_emergence", "laying_seen", "open_detection", "nest_share",
+             "storage_detection")
     cfg = FitConfig(objective="unsupervised", trainable=names, steps=100, patience=15, optimizer="lbfgs")
     res = fit([(obs, 250, np.full(len(obs), -1, np.int8))], cfg, progress=False)
     for name in names:
@@ -118,3 +123,17 @@ def test_unsupervised_fit_recovers_transition_parameters():
         if name != "worker_drone_ratio":  # the sex ratio is weakly identified by durations alone
             assert abs(got - want) < 0.25 * want, (name, got)
     assert res.after["loglik_per_obs"] > res.before["loglik_per_obs"]
+
+
+def test_pooled_emergence_spreads_the_nest_rate_over_storage_cells():
+    """The paper filter's single rate from a two-kind fit: layings per empty cell-day, counted
+    with the float64 reference chain's long-run distribution."""
+    from beefilter.generative import pooled_emergence
+
+    p = ModelParams(egg_emergence=0.15, nest_share=0.6, egg_cannibalism=0.3)
+    T = transition_matrix(p.to_dict())
+    long_run = np.full(N_STATES, 1.0 / N_STATES) @ np.linalg.matrix_power(T, 512)
+    nest_empty = 0.6 * long_run[START["other"]] / long_run.sum()
+    layings = nest_empty * 0.15  # per cell and day; storage cells never get an egg
+    np.testing.assert_allclose(pooled_emergence(p), layings / (nest_empty + 0.4), rtol=1e-5)
+    assert np.isclose(pooled_emergence(p.replace(nest_share=1.0)), 0.15, rtol=1e-6)  # the paper's chain

@@ -53,7 +53,7 @@ def test_generative_replay_matches_reference(backend, stream, chunk):
     log normalisers included."""
     num_cells, obs = stream
     params = ModelParams(egg_cannibalism=0.3, egg_emergence=0.1, open_detection=0.6, laying_seen=0.5,
-                         false_candidate_rate=0.02)
+                         false_candidate_rate=0.02, nest_share=0.7, storage_detection=0.85)
     result = replay(obs, num_cells, params, chunk_size=chunk, filter="generative", backend=backend)
     posts, daily, final, log_z = reference_replay(params.to_dict(), num_cells, obs.t, obs.cell, obs.sensor,
                                                   obs.score, obs.position_confidence, result.daily_t,
@@ -74,7 +74,7 @@ def test_generative_replay_and_objective_agree_on_a_season():
 
     season, _ = simulate_season(SeasonConfig(days=6.0, full_scans=12), seed=3)
     obs, n = season.observations, season.num_cells
-    params = ModelParams(egg_cannibalism=0.3, open_detection=0.7)
+    params = ModelParams(egg_cannibalism=0.3, open_detection=0.7, nest_share=0.6, storage_detection=0.8)
     total = replay(obs, n, params, filter="generative").log_normalizer.astype(np.float64).sum()
     seq = build_sequences(obs, n, np.arange(n), np.full(len(obs), -1, np.int8))
     cls, log_z = filter_sequences(params, seq, max(1, int(seq.days.max()).bit_length()), gated=False)

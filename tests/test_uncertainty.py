@@ -61,7 +61,8 @@ CURVATURE_SCRIPT = textwrap.dedent("""
     seq = build_sequences(obs, n, np.arange(n), np.full(m, -1, np.int8))
     bits = int(seq.days.max()).bit_length()
     base = ModelParams(egg_cannibalism=0.2, egg_emergence=0.1)
-    names = ("egg_cannibalism", "egg_emergence", "worker_drone_ratio", "open_detection", "new_cell_empty")
+    names = ("egg_cannibalism", "egg_emergence", "worker_drone_ratio", "open_detection", "new_cell_empty",
+             "nest_share")
     free = to_unconstrained(base, names)
     x0 = jnp.asarray([free[k] for k in names], jnp.float64)
     terms = lambda x: unsupervised_terms(from_unconstrained(dict(zip(names, x)), base), seq, bits)
@@ -84,9 +85,9 @@ def test_curvature_matches_finite_differences():
 
 def test_intervals_cover_the_truth_on_data_from_the_model():
     truth = ModelParams(egg_cannibalism=0.35, egg_emergence=0.15, laying_seen=0.8, open_detection=0.6,
-                        new_cell_empty=0.3)
+                        new_cell_empty=0.3, nest_share=0.8)
     obs = sample_from_model(truth.to_dict(), 250, 40.0, np.random.default_rng(4))
-    names = ("egg_cannibalism", "egg_emergence", "laying_seen", "open_detection", "new_cell_empty")
+    names = ("egg_cannibalism", "egg_emergence", "laying_seen", "open_detection", "new_cell_empty", "nest_share")
     cfg = FitConfig(objective="unsupervised", trainable=names, steps=100, patience=15, optimizer="lbfgs",
                     standard_errors=True)
     res = fit([(obs, 250, None)], cfg, progress=False)

@@ -29,7 +29,10 @@ struct Model {
   const float* day_weight;   // (43,) per-day weight, or null
   const float* rows;         // (6, 43) likelihood of B+, B-, C+, C-, E+, E- at position confidence 0
   const float* egg_slope;    // (6,) d(egg day 1's likelihood)/d(confidence): it is affine in it
+  const float* storage_rows; // (6,) likelihood of each outcome for a storage cell, or null
   float uncertainty;
+  float storage_start;  // weight of the storage hypothesis at a cell's first event (generative)
+  float storage_keep;   // its per-day weight (no false E candidate came)
   float b_positive, c_positive, c_if_larva, c_otherwise, e_positive;
   int32_t gated;        // 1: the paper's gates and mixture; 0: every row integrated (generative)
   int32_t egg_first;    // index of egg day 1
@@ -60,11 +63,12 @@ struct Outputs {
 
 // Class sums for the state order of states.py (checked by replay.py): other = 0, egg = 1-3,
 // larva = 4-15, capped = 16-42.
-inline void ClassProbs(const Vec& b, bool normalise, float* out) {
+// A storage cell (generative filter) is *other*.
+inline void ClassProbs(const Vec& b, float storage, bool normalise, float* out) {
   V larva = b.v[0];
   for (int l = 0; l < W; ++l)
     if (l < 4) larva[l] = 0.f;
-  float acc[4] = {b.v[0][0], b.v[0][1] + b.v[0][2] + b.v[0][3], Sum(larva), Sum(b.v[1] + b.v[2])};
+  float acc[4] = {b.v[0][0] + storage, b.v[0][1] + b.v[0][2] + b.v[0][3], Sum(larva), Sum(b.v[1] + b.v[2])};
   if (normalise) {
     const float s = std::max(acc[0] + acc[1] + acc[2] + acc[3], 1e-30f);
     for (float& a : acc) a /= s;
@@ -89,16 +93,19 @@ inline void PredictDays(Vec& b, int64_t days, const ChainV& c, const Vec* weight
 }
 
 // One cell's state while its events are applied.  In memory it is one 64-byte aligned row of
-// 48 floats: the belief in lanes 0-42 and the clock in the pad lanes (the anchor, a double, in
-// lanes 44-45, the days done, an int64, in 46-47), so an event touches three cache lines.
+// 48 floats: the belief in lanes 0-42, the storage weight (generative filter) in lane 43 and
+// the clock in the other pad lanes (the anchor, a double, in lanes 44-45, the days done, an
+// int64, in 46-47), so an event touches three cache lines.
 struct CellState {
   Vec b;
   double anchor;
   int64_t done;
+  float storage;
 
-  inline void AdvanceTo(double t, const ChainV& chain, const Vec* weight) {
+  inline void AdvanceTo(double t, const ChainV& chain, const Vec* weight, float keep) {
     const int64_t k = static_cast<int64_t>(std::floor(t - anchor)) - done;
     PredictDays(b, k, chain, weight);
+    if (storage != 0.f) storage *= std::pow(keep, static_cast<float>(k));
     done += k;
   }
 };
@@ -110,11 +117,13 @@ inline CellState Load(const float* state, int64_t cell) {
   std::memcpy(&c.b, state + cell * kRow, sizeof(Vec));
   std::memcpy(&c.anchor, &c.b.v[2][12], sizeof(double));
   std::memcpy(&c.done, &c.b.v[2][14], sizeof(int64_t));
+  c.storage = c.b.v[2][K - 2 * W];
   for (int l = K - 2 * W; l < W; ++l) c.b.v[2][l] = 0.f;
   return c;
 }
 
 inline void Store(CellState c, float* state, int64_t cell) {
+  c.b.v[2][K - 2 * W] = c.storage;
   std::memcpy(&c.b.v[2][12], &c.anchor, sizeof(double));
   std::memcpy(&c.b.v[2][14], &c.done, sizeof(int64_t));
   std::memcpy(state + cell * kRow, &c.b, sizeof(Vec));
@@ -127,9 +136,9 @@ void Observe(int64_t m, const Model& md, const ChainV& chain, const Vec* weight,
   const double t = s.t[m];
   CellState c = Load(o.state, cell);
   if (std::isnan(c.anchor)) {
-    c = {LoadRow(md.start), t, 0};
+    c = {LoadRow(md.start), t, 0, md.storage_start};
   }
-  c.AdvanceTo(t, chain, weight);
+  c.AdvanceTo(t, chain, weight, md.storage_keep);
   const int sensor = s.sensor[m];
   const float score = s.score[m];
   int outcome;
@@ -140,7 +149,7 @@ void Observe(int64_t m, const Model& md, const ChainV& chain, const Vec* weight,
   if (md.gated) {
     if (sensor == kSensorC) {
       float cls[4];
-      ClassProbs(c.b, false, cls);
+      ClassProbs(c.b, 0.f, false, cls);
       const int best = Argmax(cls);
       integrate = (best == kLarva && score > md.c_if_larva) || (best != kCapped && score > md.c_otherwise);
     } else if (sensor == kSensorE) {
@@ -160,16 +169,18 @@ void Observe(int64_t m, const Model& md, const ChainV& chain, const Vec* weight,
       joint.v[k] = mixed.v[k] * lik.v[k];
       zv += joint.v[k];
     }
-    const float z = Sum(zv);
+    const float joint_storage = md.storage_rows ? c.storage * md.storage_rows[outcome] : 0.f;
+    const float z = Sum(zv) + joint_storage;
     if (std::isfinite(z) && z > 1e-30f) {
       const float inv = 1.f / z;
       for (int k = 0; k < NV; ++k) c.b.v[k] = joint.v[k] * inv;
+      c.storage = joint_storage * inv;
       log_z = std::log(z);
     } else {
       c.b = mixed;
     }
   }
-  ClassProbs(c.b, md.normalise_class, o.posterior + m * 4);
+  ClassProbs(c.b, c.storage, md.normalise_class, o.posterior + m * 4);
   o.integrated[m] = integrate;
   o.log_normalizer[m] = log_z;
   if (sensor == kSensorE && score > md.e_positive) {
@@ -190,8 +201,8 @@ void Snapshot(int64_t d, int64_t lo, int64_t hi, const Model& md, const ChainV& 
       o.daily_observed[d * n + cell] = 0;
       continue;
     }
-    c.AdvanceTo(s.days[d], chain, weight);
-    ClassProbs(c.b, md.normalise_class, o.daily + (d * n + cell) * 4);
+    c.AdvanceTo(s.days[d], chain, weight, md.storage_keep);
+    ClassProbs(c.b, c.storage, md.normalise_class, o.daily + (d * n + cell) * 4);
     o.daily_observed[d * n + cell] = 1;
     Store(c, o.state, cell);
   }
@@ -252,6 +263,7 @@ void beefilter_replay_init(float* state, int64_t n) {
   for (int i = 0; i < K; ++i) c.b.v[i / W][i % W] = 1.f / K;
   c.anchor = std::nan("");
   c.done = 0;
+  c.storage = 0.f;
   for (int64_t i = 0; i < n; ++i) Store(c, state, i);
 }
 

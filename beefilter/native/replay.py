@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import states as S
-from ..generative import day_weights, first_belief, outcome_rows
+from ..generative import day_weights, first_mixture, fold_storage, outcome_rows, storage_day_weight, storage_rows
 from ..observations import Observations
 from ..params import Gates, ModelParams
 from ..sensors import likelihood_rows
@@ -33,7 +33,8 @@ _U8 = ctypes.POINTER(ctypes.c_uint8)
 
 class _Model(ctypes.Structure):
     _fields_ = [("advance", _F), ("to_other", _F), ("entry", _F), ("start", _F), ("day_weight", _F),
-                ("rows", _F), ("egg_slope", _F), ("uncertainty", ctypes.c_float),
+                ("rows", _F), ("egg_slope", _F), ("storage_rows", _F), ("uncertainty", ctypes.c_float),
+                ("storage_start", ctypes.c_float), ("storage_keep", ctypes.c_float),
                 ("b_positive", ctypes.c_float), ("c_positive", ctypes.c_float), ("c_if_larva", ctypes.c_float),
                 ("c_otherwise", ctypes.c_float), ("e_positive", ctypes.c_float),
                 ("gated", ctypes.c_int32), ("egg_first", ctypes.c_int32), ("normalise_class", ctypes.c_int32)]
@@ -87,12 +88,14 @@ def model_tables(params: ModelParams, gates: Gates, filter: str) -> dict[str, np
     at0, at1 = (np.asarray(row_fn(params, sensor, score, jnp.full(6, c, jnp.float32), gates), np.float32)
                 for c in (0.0, 1.0))
     if generative:
-        start = first_belief(params, transition_matrix(chain))
+        start, store = first_mixture(params, transition_matrix(chain))
         weight = np.asarray(day_weights(params), np.float32)
+        storage = np.asarray(storage_rows(params, sensor, score, jnp.zeros(6, jnp.float32), gates), np.float32)
+        keep = float(storage_day_weight(params))
     else:
-        start = jnp.full((S.NUM_STATES,), 1.0 / S.NUM_STATES, jnp.float32)
-        weight = None
-    return {"advance": np.asarray(chain.advance, np.float32), "to_other": np.asarray(chain.to_other, np.float32),
+        start, store = jnp.full((S.NUM_STATES,), 1.0 / S.NUM_STATES, jnp.float32), 0.0
+        weight, storage, keep = None, None, 1.0
+    return {"storage_rows": storage, "storage_start": float(np.float32(store)), "storage_keep": keep,"advance": np.asarray(chain.advance, np.float32), "to_other": np.asarray(chain.to_other, np.float32),
             "entry": np.asarray(chain.entry_weight, np.float32), "start": np.asarray(start, np.float32),
             "day_weight": weight, "rows": np.ascontiguousarray(at0),
             "egg_slope": np.ascontiguousarray(at1[:, S.EGG_FIRST] - at0[:, S.EGG_FIRST])}
@@ -111,7 +114,9 @@ def replay_native(obs: Observations, num_cells: int, days: np.ndarray, params: M
         _ptr(tables["advance"], _F), _ptr(tables["to_other"], _F), _ptr(tables["entry"], _F),
         _ptr(tables["start"], _F), _ptr(tables["day_weight"], _F) if tables["day_weight"] is not None else None,
         _ptr(tables["rows"], _F), _ptr(tables["egg_slope"], _F),
+        _ptr(tables["storage_rows"], _F) if tables["storage_rows"] is not None else None,
         0.0 if filter == "generative" else float(np.float32(params.uncertainty)),  # no uniform jumps there
+        tables["storage_start"], tables["storage_keep"],
         *(float(np.float32(g)) for g in (gates.b_positive, 0.5, gates.c_if_larva, gates.c_otherwise,
                                          gates.e_positive)),
         int(filter != "generative"), S.EGG_FIRST, int(filter == "generative"))
@@ -140,13 +145,14 @@ def replay_native(obs: Observations, num_cells: int, days: np.ndarray, params: M
                                    ctypes.c_int64(edges[s]), ctypes.c_int64(edges[s + 1]), ctypes.c_int32(s == segments - 1))
         if progress is not None:
             progress((s + 1) / segments)
-    # The rows hold the belief in lanes 0-42 and the clock in 44-47 (replay.cc: CellState); the
-    # final state is a view of them, not a copy (fresh memory is slow to fault in on this VM).
+    # The rows hold the belief in lanes 0-42, the storage weight in 43 and the clock in 44-47
+    # (replay.cc: CellState); the final state is a view of them, not a copy (fresh memory is
+    # slow to fault in on this VM).
     final = state[:, :S.NUM_STATES]
     anchor = np.ascontiguousarray(state[:, 44:46]).view(np.float64)[:, 0]
     done = np.ascontiguousarray(state[:, 46:48]).view(np.int64)[:, 0]
     clock = anchor + done  # NaN where never observed
-    if filter == "generative":  # a last snapshot leaves its prediction unnormalised
-        final = final / np.maximum(final.sum(axis=-1, keepdims=True), 1e-30)
+    if filter == "generative":  # storage (lane 43) folded into *other*, the last prediction normalised
+        final = np.asarray(fold_storage(final, state[:, S.NUM_STATES]))
     return ReplayResult(posterior, integrated.astype(bool), log_norm, days, daily, observed.astype(bool),
                         final, clock)

@@ -37,18 +37,19 @@ paper's chain and sensor tables and adds what they leave out, each needed on tho
 - **... mixed with *other*** by ``new_cell_empty`` (``first_belief``).  A cell enters the
   map at its first detection, and capped brood is never detected, so most cells first seen
   mid-season have just emerged.  The long-run distribution alone gives them egg and larva
-  mass that the next empty days then "cannibalise": on the simulated seasons it inflated
-  egg cannibalism by a quarter (``experiments/fitting_diagnosis.py``).
+  mass that the next empty days then "cannibalise": on a simulated season it put egg
+  cannibalism 19% (one kind of cell) to 41% (storage cells too) above the truth
+  (``experiments/fitting_diagnosis.py``).
 - **Two kinds of cell.**  A comb holds the brood nest and, around it, honey and pollen
-  cells that the queen never lays in.  One egg-emergence rate for both makes a quick
-  relaying in the nest look rare, and the fit then explains a replaced egg as a drone's
-  two days longer open stage (fitted worker:drone ratio 19-41% low on the simulated
-  layout, within 10% where the whole comb is nest).  So a mapped cell is a nest cell with
-  probability ``nest_share``, and otherwise a *storage* cell: *other* all season, detected
-  with ``storage_detection``, scored as *other* by every sensor.  The filter carries the
-  storage hypothesis as one more weight per cell beside the ``(43,)`` belief: in effect a
-  44th, absorbing state (``first_mixture``, ``storage_rows``); a reported belief folds it
-  into *other* (``fold_storage``).
+  cells that the queen never lays in; bees crowd the nest, so its cells are occluded more
+  often.  One egg-emergence rate and one detection rate for both biased the fit on the
+  simulated layout: on one season the worker:drone ratio came out 21% low from all cells,
+  and within 3% from the nest cells alone, zones known (``experiments/fitting_diagnosis.py``).
+  So a mapped cell is a nest cell with probability ``nest_share``, and otherwise a *storage*
+  cell: *other* all season, detected with ``storage_detection``, scored as *other* by every
+  sensor.  The filter carries the storage hypothesis as one more weight per cell beside the
+  ``(43,)`` belief, in effect a 44th, absorbing state (``first_mixture``, ``storage_rows``);
+  a reported belief folds it into *other* (``fold_storage``).
 
 ``open_detection``, ``storage_detection``, ``laying_seen``, ``false_candidate_rate`` and
 ``nest_share`` describe how rows arise, not the brood; the paper's filter never reads them.
@@ -80,6 +81,20 @@ def outcome_rows(params: ModelParams, sensor: jnp.ndarray, score: jnp.ndarray, c
         ``(K, 43)``: Tables 6-8 (negative outcomes included) times the detection factor of B
         and C rows and the candidate factor of E rows (module docstring).
     """
+    return nest_and_storage_rows(params, sensor, score, confidence, gates, dtype)[0]
+
+
+def storage_rows(params: ModelParams, sensor: jnp.ndarray, score: jnp.ndarray, confidence: jnp.ndarray,
+                 gates: Gates = Gates(), dtype=jnp.float32) -> jnp.ndarray:
+    """``(K,)`` likelihood of every row's outcome for a storage cell: *other*'s entry of
+    ``outcome_rows``, with ``storage_detection`` for its detection factor."""
+    return nest_and_storage_rows(params, sensor, score, confidence, gates, dtype)[1]
+
+
+def nest_and_storage_rows(params: ModelParams, sensor: jnp.ndarray, score: jnp.ndarray,
+                          confidence: jnp.ndarray, gates: Gates = Gates(),
+                          dtype=jnp.float32) -> tuple[jnp.ndarray, jnp.ndarray]:
+    """``outcome_rows`` ``(K, 43)`` and ``storage_rows`` ``(K,)`` from one table of Tables 6-8."""
     rows = likelihood_rows(params, sensor, score, confidence, gates, dtype)
     no_laying = jnp.full_like(rows, 1.0 - params.e_given_other)
     no_laying = no_laying.at[:, S.EGG_FIRST].set(1.0 - params.e_correct - params.e_incorrect)
@@ -87,12 +102,14 @@ def outcome_rows(params: ModelParams, sensor: jnp.ndarray, score: jnp.ndarray, c
     rows = jnp.where(negative_e[:, None], no_laying, rows)
     capped = jnp.asarray(S.CLASS_MATRIX[:, S.CAPPED], bool)
     detect = jnp.where(capped, 1.0, params.open_detection)  # B's capped entries already hold it
-    miss = jnp.where(capped, 1.0 - 2.0 * params.b_given_capped, 1.0 - params.open_detection)
+    # a capped cell is detected with 2 b_given_capped, at most 1 (the parameter's range is Table 6's)
+    miss = jnp.where(capped, jnp.maximum(1.0 - 2.0 * params.b_given_capped, 0.0), 1.0 - params.open_detection)
     q, r = params.laying_seen, params.false_candidate_rate
     candidate = jnp.full((S.NUM_STATES,), r / (1.0 - r)).at[S.EGG_FIRST].set(q / (1.0 - q))
-    factor = jnp.where((sensor == SENSOR_B)[:, None], detect,
-                       jnp.where((sensor == SENSOR_C)[:, None], miss, candidate))
-    return rows * factor.astype(dtype)
+    is_b, is_c = sensor == SENSOR_B, sensor == SENSOR_C
+    factor = jnp.where(is_b[:, None], detect, jnp.where(is_c[:, None], miss, candidate))
+    store = jnp.where(is_b, params.storage_detection, jnp.where(is_c, 1.0 - params.storage_detection, r / (1.0 - r)))
+    return rows * factor.astype(dtype), rows[:, S.OTHER] * store.astype(dtype)
 
 
 def day_weights(params: ModelParams, dtype=jnp.float32) -> jnp.ndarray:
@@ -116,14 +133,6 @@ def first_mixture(params: ModelParams, matrix: jnp.ndarray) -> tuple[jnp.ndarray
     times ``nest_share``) and the scalar weight of the storage hypothesis (the rest)."""
     share = jnp.asarray(params.nest_share, matrix.dtype)
     return share * first_belief(params, matrix), 1.0 - share
-
-
-def storage_rows(params: ModelParams, sensor: jnp.ndarray, score: jnp.ndarray, confidence: jnp.ndarray,
-                 gates: Gates = Gates(), dtype=jnp.float32) -> jnp.ndarray:
-    """``(K,)`` likelihood of every row's outcome for a storage cell: *other*'s entry of
-    ``outcome_rows``, with ``storage_detection`` for its detection factor."""
-    store = params.replace(open_detection=params.storage_detection)
-    return outcome_rows(store, sensor, score, confidence, gates, dtype)[:, S.OTHER]
 
 
 def storage_day_weight(params: ModelParams, dtype=jnp.float32) -> jnp.ndarray:

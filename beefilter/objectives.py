@@ -27,7 +27,7 @@ import jax.numpy as jnp
 
 from . import states as S
 from .filter import update
-from .generative import day_weights, first_mixture, fold_storage, outcome_rows, storage_day_weight, storage_rows
+from .generative import day_weights, first_mixture, fold_storage, nest_and_storage_rows, storage_day_weight
 from .params import Gates, ModelParams
 from .sensors import integrate_mask, likelihood_rows
 from .sequences import Sequences
@@ -87,8 +87,8 @@ def filter_sequences(params: ModelParams, seq: Sequences, num_bits: int, gates: 
             post, log_z, _ = update(b, lik, integrate, params.uncertainty)
             return (post, store), (S.class_probs(post), log_z)
         # the storage hypothesis is one more, absorbing state (generative.first_mixture)
-        lik = jnp.concatenate([outcome_rows(params, sensor, score, conf, gates, _float()),
-                               storage_rows(params, sensor, score, conf, gates, _float())[:, None]], axis=-1)
+        nest_lik, store_lik = nest_and_storage_rows(params, sensor, score, conf, gates, _float())
+        lik = jnp.concatenate([nest_lik, store_lik[:, None]], axis=-1)
         post, log_z, _ = update(jnp.concatenate([b, store[:, None]], axis=-1), lik, valid, 0.0)
         post, store = post[:, :S.NUM_STATES], post[:, S.NUM_STATES]
         log_z = log_z + jnp.log(jnp.where(valid, mass, 1.0))

@@ -47,7 +47,8 @@ class ModelParams:
         egg_cannibalism: total probability that an egg is removed during its 3-day stage (0.05, §4.4.1).
         larva_cannibalism: same for the larval stage (0.01).
         capped_cannibalism: same for the capped stage (0.001).
-        egg_emergence: per-day probability that an *other* cell receives an egg (0.05).
+        egg_emergence: per-day probability that an *other* cell receives an egg (0.05); in the
+            generative model, an *other* cell of the brood nest (``nest_share``).
         worker_drone_ratio: worker:drone odds at the egg→larva branch (20:1).
         uncertainty: weight of the uniform mixture added before each update ("5% uncertainty").
         b_open_given_brood: sensor B's pre-noise rate of "open brood" for egg/larva cells.

@@ -23,7 +23,7 @@ import numpy as np
 from . import native
 from . import states as S
 from .filter import predict_days, update
-from .generative import day_weights, first_mixture, fold_storage, outcome_rows, storage_day_weight, storage_rows
+from .generative import day_weights, first_mixture, fold_storage, nest_and_storage_rows, storage_day_weight
 from .observations import Observations
 from .params import Gates, ModelParams
 from .schedule import Chunks, Plan, belief_rows, default_days, plan_replay
@@ -98,9 +98,8 @@ def _scan_chunks(params: ModelParams, gates: Gates, beliefs: jnp.ndarray, chunks
         if generative:  # the storage hypothesis is one more, absorbing state
             store = jnp.where(ch.first, store0, storage[ch.cell]) * keep ** ch.days
             integrate = ch.is_obs
-            lik = jnp.concatenate([outcome_rows(params, ch.sensor, ch.score, ch.confidence, gates, dtype),
-                                   storage_rows(params, ch.sensor, ch.score, ch.confidence, gates, dtype)[:, None]],
-                                  axis=-1)
+            nest_lik, store_lik = nest_and_storage_rows(params, ch.sensor, ch.score, ch.confidence, gates, dtype)
+            lik = jnp.concatenate([nest_lik, store_lik[:, None]], axis=-1)
             post, log_z, used = update(jnp.concatenate([prior, store[:, None]], axis=-1), lik, integrate, 0.0)
             post, store = post[:, :S.NUM_STATES], post[:, S.NUM_STATES]
             storage = storage.at[ch.cell].set(store)

@@ -115,7 +115,7 @@ def true_process(season, truth, cfg: SeasonConfig) -> dict[str, float]:
     false = e_rows & ~truth.obs_correct_cell
     noise = ModelParams().b_noise
     return {"open_detection": float(np.mean(obs.sensor[open_img] == 0)),
-            "storage_detection": float(np.mean(obs.sensor[storage_img] == 0)),
+            "storage_detection": float(np.mean(obs.sensor[storage_img] == 0)) if storage_img.any() else float("nan"),
             "nest_share": float(np.mean(nest)),
             "laying_seen": float(np.mean(lay["detected"][in_season])),
             "false_candidate_rate": float(false.sum() / (season.num_cells * cfg.days)),

@@ -4,7 +4,8 @@ on simulated worlds with departures from the model removed.
     python -m experiments.fitting_diagnosis
 
 Each row simulates one season (seed 0) of ``experiments.fitting.TRUTH_CONFIG`` with some
-features switched off (or one fit with a model feature switched off), fits the default
+features switched off (or one fit with a model feature switched off, or of the nest cells
+alone), fits the default
 trainable parameters with the unsupervised objective
 (L-BFGS, early stopping), and prints the fitted transition and observation-process
 parameters against the season's truth.  Writes experiments/results/fitting_diagnosis.md.
@@ -15,10 +16,14 @@ import dataclasses
 import time
 from pathlib import Path
 
+import numpy as np
+
 from beefilter import ModelParams
-from beefilter.comb import CombLayout
+from beefilter import Observations
+from beefilter.comb import NEST, CombLayout
 from beefilter.constrain import DEFAULT_TRAINABLE
 from beefilter.fit import FitConfig, fit
+from beefilter.generative import pooled_emergence
 from beefilter.simulate import simulate_season
 
 from .fitting import TRANSITION, TRUTH_CONFIG, true_process, true_transition
@@ -32,6 +37,8 @@ NO_JITTER = {"duration_sd": 0.0}
 WORLDS = {
     "the experiment's world": {},
     "the experiment's world, first belief the long-run distribution alone (new_cell_empty = 0)": {},
+    "the experiment's world, one kind of cell (nest_share = 1: no storage cells)": {},
+    "the experiment's world, its brood-nest cells alone (zones known)": {},
     "no stage-duration jitter": NO_JITTER,
     "no occlusion, detection recall 1": NO_OCCLUSION,
     "clean E (right cell, no dry layings, no false candidates)": CLEAN_E,
@@ -46,24 +53,41 @@ PROCESS = ("nest_share", "open_detection", "storage_detection", "laying_seen", "
            "b_open_given_brood")
 # Worlds fitted with something other than the default parameters and trainable set.
 FIT_CHANGES = {"the experiment's world, first belief the long-run distribution alone (new_cell_empty = 0)":
-               (ModelParams(new_cell_empty=0.0), tuple(n for n in DEFAULT_TRAINABLE if n != "new_cell_empty"))}
+               (ModelParams(new_cell_empty=0.0), tuple(n for n in DEFAULT_TRAINABLE if n != "new_cell_empty")),
+               "the experiment's world, one kind of cell (nest_share = 1: no storage cells)":
+               (ModelParams(nest_share=1.0),
+                tuple(n for n in DEFAULT_TRAINABLE if n not in ("nest_share", "storage_detection")))}
+NEST_ONLY = "the experiment's world, its brood-nest cells alone (zones known)"
+
+
+def nest_cells(season, truth) -> tuple[Observations, int]:
+    """The season's rows of its brood-nest cells only, renumbered: what the fit would see if
+    the map knew each cell's zone."""
+    nest = truth.cell_zone == NEST
+    index = np.cumsum(nest) - 1
+    obs = season.observations.take(nest[season.observations.cell])
+    return dataclasses.replace(obs, cell=index[obs.cell]), int(nest.sum())
 
 
 def main() -> None:
     lines = ["# Unsupervised fit on simplified worlds", "", "Command: `python -m experiments.fitting_diagnosis`; "
              "one season (seed 0) per row; fitted / true.", "",
-             "| world | " + " | ".join(TRANSITION) + " | " + " | ".join(PROCESS) + " | s |",
-             "|---|" + "---|" * (len(TRANSITION) + len(PROCESS) + 1)]
+             "| world | " + " | ".join(TRANSITION) + " | egg_emergence pooled | " + " | ".join(PROCESS) + " | s |",
+             "|---|" + "---|" * (len(TRANSITION) + len(PROCESS) + 2)]
     for name, changes in WORLDS.items():
         cfg = dataclasses.replace(TRUTH_CONFIG, **changes)
         season, truth = simulate_season(cfg, seed=0)
         t = time.perf_counter()
         init, trainable = FIT_CHANGES.get(name, (ModelParams(), DEFAULT_TRAINABLE))
-        res = fit([(season.observations, season.num_cells, None)],
+        obs, n = nest_cells(season, truth) if name == NEST_ONLY else (season.observations, season.num_cells)
+        res = fit([(obs, n, None)],
                   FitConfig(objective="unsupervised", optimizer="lbfgs", steps=100, patience=15, trainable=trainable),
                   init=init, progress=False)
         p, tr = res.params.to_dict(), {**true_transition(truth, cfg), **true_process(season, truth, cfg)}
+        if name == NEST_ONLY:
+            tr.update(nest_share=1.0, storage_detection=float("nan"), egg_emergence_all=tr["egg_emergence"])
         row = (f"| {name} | " + " | ".join(f"{p[k]:.3f} / {tr[k]:.3f}" for k in TRANSITION)
+               + f" | {pooled_emergence(res.params):.3f} / {tr['egg_emergence_all']:.3f}"
                + " | " + " | ".join(f"{p[k]:.3f} / {tr[k]:.3f}" for k in PROCESS) + f" | {time.perf_counter() - t:.0f} |")
         lines.append(row)
         print(row, flush=True)

@@ -139,7 +139,7 @@ def generative_likelihood(p, sensor: int, score: np.float32, conf: float) -> np.
     if sensor == 1:
         row = likelihood(p, 1, score, conf)
         row[~capped] *= 1 - p["open_detection"]
-        row[capped] *= 1 - 2 * p["b_given_capped"]
+        row[capped] *= max(1 - 2 * p["b_given_capped"], 0.0)
         return row
     if score > HALF:
         row = likelihood(p, 2, score, conf)

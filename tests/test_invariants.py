@@ -20,18 +20,22 @@ def params(draw):
                        b_open_given_brood=draw(prob), b_open_given_other=draw(prob), b_noise=draw(prob),
                        b_given_capped=draw(prob), c_capped_given_capped=draw(prob),
                        c_capped_given_other=draw(prob), e_correct=draw(st.floats(0, 0.5)),
-                       e_incorrect=draw(st.floats(0, 0.5)), e_given_other=draw(prob))
+                       e_incorrect=draw(st.floats(0, 0.5)), e_given_other=draw(prob),
+                       open_detection=draw(prob), laying_seen=draw(st.floats(0, 0.99)),
+                       false_candidate_rate=draw(st.floats(0, 0.99)), new_cell_empty=draw(prob),
+                       nest_share=draw(prob), storage_detection=draw(prob))
 
 
 @pytest.mark.parametrize("backend", ["xla", pytest.param("native", marks=pytest.mark.skipif(
     not native.available(), reason="no native kernels"))])
+@pytest.mark.parametrize("filter", ["paper", "generative"])
 @settings(max_examples=40, deadline=None)
 @given(params(), st.integers(0, 300), st.integers(1, 5), st.data())
-def test_replay_beliefs_are_distributions(backend, p, m, n, data):
+def test_replay_beliefs_are_distributions(backend, filter, p, m, n, data):
     rng = np.random.default_rng(data.draw(st.integers(0, 2**31)))
     t = np.sort(rng.uniform(0, 30, m))
     obs = Observations.from_arrays(t, rng.integers(0, n, m), rng.integers(0, 3, m), rng.random(m), rng.random(m))
-    r = replay(obs, n, p, backend=backend)
+    r = replay(obs, n, p, backend=backend, filter=filter)
     for a in (r.posterior_class_prob, r.daily_class_prob, r.final_state):
         assert np.isfinite(a).all() and (a >= 0).all()
         np.testing.assert_allclose(a.sum(-1), 1.0, atol=1e-5)

@@ -78,8 +78,9 @@ def _lib():
 
 def model_tables(params: ModelParams, gates: Gates, filter: str) -> dict[str, np.ndarray]:
     """The arrays the kernel reads (float32), from the jitted replay's own functions: the
-    likelihood row of each outcome at position confidence 0, and the slope in the confidence
-    of its egg-day-1 entry (the only entry that reads it, affinely)."""
+    likelihood row of each outcome at position confidence 0, the slope in the confidence of
+    its egg-day-1 entry (the only entry that reads it, affinely), and for the generative
+    filter a storage cell's likelihood of each outcome, first weight and per-day weight."""
     chain = build_chain(params, jnp.float32)
     sensor = jnp.asarray([0, 0, 1, 1, 2, 2])
     score = jnp.asarray([1.0, 0.0, 1.0, 0.0, 1.0, 0.0], jnp.float32)  # each outcome of each sensor
@@ -95,10 +96,11 @@ def model_tables(params: ModelParams, gates: Gates, filter: str) -> dict[str, np
     else:
         start, store = jnp.full((S.NUM_STATES,), 1.0 / S.NUM_STATES, jnp.float32), 0.0
         weight, storage, keep = None, None, 1.0
-    return {"storage_rows": storage, "storage_start": float(np.float32(store)), "storage_keep": keep,"advance": np.asarray(chain.advance, np.float32), "to_other": np.asarray(chain.to_other, np.float32),
+    return {"advance": np.asarray(chain.advance, np.float32), "to_other": np.asarray(chain.to_other, np.float32),
             "entry": np.asarray(chain.entry_weight, np.float32), "start": np.asarray(start, np.float32),
             "day_weight": weight, "rows": np.ascontiguousarray(at0),
-            "egg_slope": np.ascontiguousarray(at1[:, S.EGG_FIRST] - at0[:, S.EGG_FIRST])}
+            "egg_slope": np.ascontiguousarray(at1[:, S.EGG_FIRST] - at0[:, S.EGG_FIRST]),
+            "storage_rows": storage, "storage_start": float(np.float32(store)), "storage_keep": keep}
 
 
 def replay_native(obs: Observations, num_cells: int, days: np.ndarray, params: ModelParams = ModelParams(),

@@ -38,7 +38,7 @@ paper's chain and sensor tables and adds what they leave out, each needed on tho
   map at its first detection, and capped brood is never detected, so most cells first seen
   mid-season have just emerged.  The long-run distribution alone gives them egg and larva
   mass that the next empty days then "cannibalise": on a simulated season it put egg
-  cannibalism 19% (one kind of cell) to 41% (storage cells too) above the truth
+  cannibalism 19% (one kind of cell) to 44% (storage cells too) above the truth
   (``experiments/fitting_diagnosis.py``).
 - **Two kinds of cell.**  A comb holds the brood nest and, around it, honey and pollen
   cells that the queen never lays in; bees crowd the nest, so its cells are occluded more

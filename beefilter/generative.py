@@ -105,10 +105,11 @@ def nest_and_storage_rows(params: ModelParams, sensor: jnp.ndarray, score: jnp.n
     # a capped cell is detected with 2 b_given_capped, at most 1 (the parameter's range is Table 6's)
     miss = jnp.where(capped, jnp.maximum(1.0 - 2.0 * params.b_given_capped, 0.0), 1.0 - params.open_detection)
     q, r = params.laying_seen, params.false_candidate_rate
-    candidate = jnp.full((S.NUM_STATES,), r / (1.0 - r)).at[S.EGG_FIRST].set(q / (1.0 - q))
+    false_odds = r / (1.0 - r)
+    candidate = jnp.full((S.NUM_STATES,), false_odds).at[S.EGG_FIRST].set(q / (1.0 - q))
     is_b, is_c = sensor == SENSOR_B, sensor == SENSOR_C
     factor = jnp.where(is_b[:, None], detect, jnp.where(is_c[:, None], miss, candidate))
-    store = jnp.where(is_b, params.storage_detection, jnp.where(is_c, 1.0 - params.storage_detection, r / (1.0 - r)))
+    store = jnp.where(is_b, params.storage_detection, jnp.where(is_c, 1.0 - params.storage_detection, false_odds))
     return rows * factor.astype(dtype), rows[:, S.OTHER] * store.astype(dtype)
 
 
@@ -138,7 +139,7 @@ def first_mixture(params: ModelParams, matrix: jnp.ndarray) -> tuple[jnp.ndarray
 def storage_day_weight(params: ModelParams, dtype=jnp.float32) -> jnp.ndarray:
     """Weight of one whole day without an E row for a storage cell: no false candidate came
     (*other*'s entry of ``day_weights``)."""
-    return jnp.asarray(1.0 - params.false_candidate_rate, dtype)
+    return day_weights(params, dtype)[S.OTHER]
 
 
 def fold_storage(nest, storage):

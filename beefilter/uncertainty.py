@@ -19,7 +19,7 @@ direction, or a fit not at a minimum) is *undetermined*: its error is ``nan``.  
 pushed close to 0 or 1 the delta method shrinks the error with the logit's slope, so such
 errors are too small to trust.
 
-Cost: one Hessian-vector product per trainable parameter (16 by default) and one forward
+Cost: one Hessian-vector product per trainable parameter (18 by default) and one forward
 pass with as many tangents (``jax.jacfwd``) for the per-sequence gradients.
 """
 from __future__ import annotations

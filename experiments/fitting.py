@@ -22,8 +22,8 @@ import numpy as np
 from tqdm import tqdm
 
 from beefilter import ModelParams
-from beefilter.annotate import annotate
 from beefilter import states as S
+from beefilter.annotate import annotate
 from beefilter.comb import NEST, CombLayout
 from beefilter.fit import FitConfig, evaluate, fit
 from beefilter.generative import pooled_emergence

@@ -5,9 +5,8 @@ on simulated worlds with departures from the model removed.
 
 Each row simulates one season (seed 0) of ``experiments.fitting.TRUTH_CONFIG`` with some
 features switched off (or one fit with a model feature switched off, or of the nest cells
-alone), fits the default
-trainable parameters with the unsupervised objective
-(L-BFGS, early stopping), and prints the fitted transition and observation-process
+alone), fits the default trainable parameters with the unsupervised objective (L-BFGS,
+early stopping), and prints the fitted transition and observation-process
 parameters against the season's truth.  Writes experiments/results/fitting_diagnosis.md.
 """
 from __future__ import annotations
@@ -18,8 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from beefilter import ModelParams
-from beefilter import Observations
+from beefilter import ModelParams, Observations
 from beefilter.comb import NEST, CombLayout
 from beefilter.constrain import DEFAULT_TRAINABLE
 from beefilter.fit import FitConfig, fit

@@ -80,7 +80,10 @@ def _scan_chunks(params: ModelParams, gates: Gates, beliefs: jnp.ndarray, chunks
     storage hypothesis, ``storage`` ``(rows,)`` (zeros where None); the carry is then the
     pair ``(beliefs, storage)``.  Its predictions are sub-stochastic; a snapshot stores its
     prediction unnormalised, so that the next observation's normaliser keeps the whole
-    likelihood, and reports it normalised."""
+    likelihood, and reports it normalised.  The mass lost between two observations of a cell
+    is held in float32: with extreme day weights (``false_candidate_rate`` near 1) it falls
+    below the normalisation floor (1e-30) within weeks, and the reported class probabilities
+    no longer sum to 1; at the default rates a day keeps 0.991 of it."""
     dtype = beliefs.dtype
     chain = build_chain(params, dtype)
     generative = filter == "generative"

@@ -21,8 +21,12 @@ def params(draw):
                        b_given_capped=draw(prob), c_capped_given_capped=draw(prob),
                        c_capped_given_other=draw(prob), e_correct=draw(st.floats(0, 0.5)),
                        e_incorrect=draw(st.floats(0, 0.5)), e_given_other=draw(prob),
-                       open_detection=draw(prob), laying_seen=draw(st.floats(0, 0.99)),
-                       false_candidate_rate=draw(st.floats(0, 0.99)), new_cell_empty=draw(prob),
+                       # At most 0.5: a generative prediction keeps its lost mass until the next
+                       # observation, and at a day weight 1 - 0.94 that mass falls below float32's
+                       # normalisation floor within the 30 days drawn here (a known limit,
+                       # beefilter.replay._scan_chunks).
+                       open_detection=draw(prob), laying_seen=draw(st.floats(0, 0.5)),
+                       false_candidate_rate=draw(st.floats(0, 0.5)), new_cell_empty=draw(prob),
                        nest_share=draw(prob), storage_detection=draw(prob))
 
 

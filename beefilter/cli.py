@@ -175,16 +175,20 @@ def _cmd_fit(args) -> int:
     cfg = FitConfig(objective=args.objective, trainable=trainable, steps=args.steps, patience=args.patience,
                     learning_rate=args.learning_rate, optimizer="lbfgs" if args.optimizer == "lbfgs" else None,
                     val_fraction=args.val_fraction,
-                    class_weighted=args.class_weighted, seed=args.seed, standard_errors=args.standard_errors)
+                    class_weighted=args.class_weighted, seed=args.seed, newton_steps=args.newton_steps,
+                    standard_errors=args.standard_errors)
     res = fit(seasons, cfg, init, progress=not args.quiet)
     summary = {"seasons": [str(p) for p in args.seasons], "objective": cfg.objective, "best_step": res.best_step,
                "validation_before": res.before, "validation_after": res.after}
+    if res.polish is not None:
+        summary["newton_train_losses"] = list(res.polish.losses)
     if res.errors is not None:  # JSON has no NaN: an undetermined parameter's error is null
         summary["standard_errors"] = {k: (v if math.isfinite(v) else None) for k, v in res.errors.robust.items()}
     if cfg.objective == "unsupervised":  # the paper's filter has no storage cells
         summary["pooled_egg_emergence"] = pooled_emergence(res.params)
     save_params(res.params, args.output, extra={"fit": summary})
-    print(f"validation ({cfg.val_fraction:.0%} of cells), before -> after, best step {res.best_step}:")
+    print(f"validation ({cfg.val_fraction:.0%} of cells), before -> after, best step {res.best_step}"
+          + (f" and {len(res.polish.losses) - 1} Newton step(s)" if res.polish is not None else "") + ":")
     print(f"  log-likelihood per observation: {res.before['loglik_per_obs']:.4f} -> {res.after['loglik_per_obs']:.4f}")
     if "cross_entropy" in res.before:
         print(f"  cross-entropy at annotations:   {res.before['cross_entropy']:.4f} -> {res.after['cross_entropy']:.4f}")
@@ -320,6 +324,9 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--val-fraction", type=float, default=0.3, help="share of cells held out")
     f.add_argument("--class-weighted", action="store_true", help="weight labels by inverse frequency")
     f.add_argument("--seed", type=int, default=0)
+    f.add_argument("--newton-steps", type=int, default=1,
+                   help="Newton steps on the training loss after the optimiser (0: none); the "
+                        "unsupervised objective's flat valleys leave early stopping short of the optimum")
     f.add_argument("--standard-errors", action="store_true",
                    help="also report each fitted parameter's robust (sandwich) standard error")
     f.add_argument("-q", "--quiet", action="store_true")

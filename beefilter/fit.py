@@ -4,7 +4,10 @@
 lays them out with ``sequences.build_sequences`` and minimises the chosen objective
 (``objectives``) over the unconstrained parameters (``constrain``) with any optax
 optimiser (Adam by default), stopping early when the validation loss has not improved for
-``patience`` steps and returning the best parameters seen.  Deterministic under its seed.
+``patience`` steps and keeping the best parameters seen.  Optionally it then takes a few
+Newton steps on the training loss from there (``newton``): the unsupervised objective's
+valleys are too flat for early stopping to end anywhere in particular.  Deterministic under
+its seed.
 """
 from __future__ import annotations
 
@@ -18,7 +21,8 @@ import optax
 from tqdm import tqdm
 
 from .constrain import DEFAULT_TRAINABLE, from_unconstrained, to_unconstrained
-from .objectives import filter_sequences, supervised_loss, unsupervised_loss
+from .newton import Polish, newton_polish
+from .objectives import filter_sequences, loss_scale, supervised_loss, unsupervised_loss
 from .observations import Observations
 from .params import Gates, ModelParams
 from .sequences import Sequences, build_sequences, concatenate
@@ -41,9 +45,12 @@ class FitConfig:
         val_fraction: share of each season's cells held out for validation.
         class_weighted: weight the supervised loss by inverse label frequency (Table A.10's imbalance).
         seed: the train/validation split.
+        newton_steps: after the optimiser, at most this many Newton steps on the training
+            loss (``newton.newton_polish``), each one Hessian-vector product per trainable
+            parameter; 0 for none.
         standard_errors: also compute the fitted parameters' standard errors on the training
             cells (``uncertainty.standard_errors``: one Hessian-vector product per trainable
-            parameter).
+            parameter, shared with the Newton steps where they ended at the estimate).
     """
 
     objective: str = "supervised"
@@ -55,6 +62,7 @@ class FitConfig:
     val_fraction: float = 0.3
     class_weighted: bool = False
     seed: int = 0
+    newton_steps: int = 0
     standard_errors: bool = False
 
 
@@ -66,6 +74,7 @@ class FitResult:
     after: dict
     best_step: int
     errors: ParameterErrors | None = None
+    polish: Polish | None = None  # the Newton steps (``config.newton_steps``), in the mean loss's units
 
 
 def season_labels(obs: Observations, annotations) -> np.ndarray:
@@ -191,9 +200,32 @@ def fit(seasons: list[tuple[Observations, int, np.ndarray]], config: FitConfig =
         if i - best_step >= config.patience:
             break
     bar.close()
+    hessian, polish = None, None
+    if config.newton_steps > 0:
+        names = tuple(best)
+
+        def flat_loss(x):
+            return train_loss({n: x[i] for i, n in enumerate(names)})
+
+        newton_bar = tqdm(total=config.newton_steps, desc="Newton", disable=not progress)
+
+        def on_step(k, loss):
+            newton_bar.update(1)
+            newton_bar.set_postfix(train=f"{loss:.6f}")
+
+        polish = newton_polish(flat_loss, jnp.stack([best[n] for n in names]), config.newton_steps,
+                               final_hessian=config.standard_errors, on_step=on_step)
+        newton_bar.close()
+        best = {n: polish.x[i] for i, n in enumerate(names)}
+        if polish.hessian is not None and names == tuple(config.trainable):
+            # the loss is a mean; the standard errors want the Hessian of the summed terms
+            scale = float(loss_scale(train_j, config.objective, weights))
+            hessian = polish.hessian * scale
     params = from_unconstrained(best, init)
     params = ModelParams(**{k: float(v) for k, v in params.to_dict().items()})
     errors = None
     if config.standard_errors:
-        errors = standard_errors(params, train, num_bits, tuple(config.trainable), config.objective, weights, gates)
-    return FitResult(params, history, before, evaluate(params, val, num_bits, gates), best_step, errors)
+        errors = standard_errors(params, train, num_bits, tuple(config.trainable), config.objective, weights, gates,
+                                 hessian=hessian)
+    return FitResult(params, history, before, evaluate(params, val, num_bits, gates), best_step, errors,
+                     polish)

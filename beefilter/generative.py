@@ -38,12 +38,11 @@ paper's chain and sensor tables and adds what they leave out, each needed on tho
   map at its first detection, and capped brood is never detected, so most cells first seen
   mid-season have just emerged.  The long-run distribution alone gives them egg and larva
   mass that the next empty days then "cannibalise": on a simulated season it put egg
-  cannibalism 19% (one kind of cell) to 44% (storage cells too) above the truth
-  (``experiments/fitting_diagnosis.py``).
+  cannibalism a third above the truth (``experiments/fitting_diagnosis.py``).
 - **Two kinds of cell.**  A comb holds the brood nest and, around it, honey and pollen
   cells that the queen never lays in; bees crowd the nest, so its cells are occluded more
   often.  One egg-emergence rate and one detection rate for both biased the fit on the
-  simulated layout: on one season the worker:drone ratio came out 21% low from all cells,
+  simulated layout: on one season the worker:drone ratio came out 28% low from all cells,
   and within 3% from the nest cells alone, zones known (``experiments/fitting_diagnosis.py``).
   So a mapped cell is a nest cell with probability ``nest_share``, and otherwise a *storage*
   cell: *other* all season, detected with ``storage_detection``, scored as *other* by every

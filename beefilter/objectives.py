@@ -121,7 +121,7 @@ def supervised_loss(params: ModelParams, seq: Sequences, num_bits: int, class_we
                     gates: Gates = Gates()) -> jnp.ndarray:
     """Mean (weighted) cross-entropy at annotated events."""
     total = jnp.sum(supervised_terms(params, seq, num_bits, class_weights, gates))
-    return total / jnp.maximum(jnp.sum(label_weights(seq, class_weights)), 1.0)
+    return total / loss_scale(seq, "supervised", class_weights)
 
 
 def unsupervised_terms(params: ModelParams, seq: Sequences, num_bits: int, gates: Gates = Gates()) -> jnp.ndarray:
@@ -133,4 +133,12 @@ def unsupervised_terms(params: ModelParams, seq: Sequences, num_bits: int, gates
 def unsupervised_loss(params: ModelParams, seq: Sequences, num_bits: int, gates: Gates = Gates()) -> jnp.ndarray:
     """Minus the log-likelihood of every recorded outcome, per observation (ungated)."""
     total = jnp.sum(unsupervised_terms(params, seq, num_bits, gates))
-    return total / jnp.maximum(jnp.sum(jnp.asarray(seq.valid)), 1)
+    return total / loss_scale(seq, "unsupervised")
+
+
+def loss_scale(seq: Sequences, objective: str, class_weights=None) -> jnp.ndarray:
+    """What a loss divides its terms' sum by: the (weighted) annotated events for
+    ``"supervised"``, the observations for ``"unsupervised"`` (at least 1)."""
+    if objective == "supervised":
+        return jnp.maximum(jnp.sum(label_weights(seq, class_weights)), 1.0)
+    return jnp.maximum(jnp.sum(jnp.asarray(seq.valid)), 1)

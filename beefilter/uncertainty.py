@@ -30,6 +30,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import newton
 from .constrain import from_unconstrained, to_unconstrained
 from .objectives import _float, supervised_terms, unsupervised_terms
 from .params import Gates, ModelParams
@@ -93,10 +94,7 @@ def curvature(terms, x: jnp.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The Hessian ``(P, P)`` of ``sum(terms(x))`` and the per-term gradients ``(S, P)`` at
     ``x`` ``(P,)``, in float64: one Hessian-vector product per parameter (forward over
     reverse) and one ``jacfwd`` of the ``(S,)`` terms."""
-    grad = jax.grad(lambda y: jnp.sum(terms(y)))
-    hvp = jax.jit(lambda y, v: jax.jvp(grad, (y,), (v,))[1])
-    basis = np.eye(x.size, dtype=x.dtype)
-    hessian = np.stack([np.asarray(hvp(x, jnp.asarray(e)), np.float64) for e in basis])
+    hessian = newton.hessian(lambda y: jnp.sum(terms(y)), x)
     return hessian, np.asarray(jax.jit(jax.jacfwd(terms))(x), np.float64)
 
 
@@ -113,13 +111,17 @@ def _delta(jac: np.ndarray, cov: np.ndarray) -> np.ndarray:
 
 
 def standard_errors(params: ModelParams, seq: Sequences, num_bits: int, trainable: tuple[str, ...],
-                    objective: str = "unsupervised", class_weights=None, gates: Gates = Gates()) -> ParameterErrors:
+                    objective: str = "unsupervised", class_weights=None, gates: Gates = Gates(),
+                    hessian: np.ndarray | None = None) -> ParameterErrors:
     """Standard errors of the ``trainable`` parameters of ``params`` on the sequences ``seq``.
 
     Args:
         params: the fitted parameters (the estimate).
         seq: the sequences the estimate was fitted on (its training cells).
         objective: ``"unsupervised"`` or ``"supervised"``, as in ``fit``.
+        hessian: ``(P, P)`` the Hessian of the summed terms over the unconstrained
+            ``trainable`` (in that order) at ``params``, where already known (``fit``'s
+            Newton polish computes it); otherwise computed here.
     """
     names = tuple(trainable)
     free = to_unconstrained(params, names)
@@ -136,7 +138,10 @@ def standard_errors(params: ModelParams, seq: Sequences, num_bits: int, trainabl
             return supervised_terms(p, seq_j, num_bits, class_weights, gates)
         return unsupervised_terms(p, seq_j, num_bits, gates)
 
-    hessian, scores = curvature(terms, flat)
+    if hessian is None:
+        hessian, scores = curvature(terms, flat)
+    else:
+        scores = np.asarray(jax.jit(jax.jacfwd(terms))(flat), np.float64)
     live = np.asarray(seq.valid).any(axis=1)
     cov_free, h_inv = _sandwich(hessian, scores[live])
 

@@ -1,6 +1,7 @@
 """Fitting time for one season of about 4 000 cells, side by side: Adam and L-BFGS, both
-objectives, in one run; and L-BFGS again with the standard errors (``beefilter.uncertainty``),
-whose extra time is the difference between the two L-BFGS rows.
+objectives, in one run; L-BFGS followed by one Newton step (``beefilter.newton``, what the
+fitting experiments run); and that again with the standard errors (``beefilter.uncertainty``),
+whose extra time is the difference between the last two rows.
 
 Workload: one simulated season of the fitting experiment's colony
 (``experiments.fitting.TRUTH_CONFIG``) on a comb side that is brood nest throughout, so that
@@ -28,9 +29,11 @@ from beefilter.fit import FitConfig, fit  # noqa: E402
 from experiments.fitting import TRUTH_CONFIG, annotated  # noqa: E402
 from experiments.fitting_diagnosis import ALL_NEST  # noqa: E402
 
+LBFGS = dict(optimizer="lbfgs", steps=100, patience=15)
 RUNS = {"Adam (300 steps, patience 40)": dict(steps=300, patience=40),
-        "L-BFGS (100 steps, patience 15)": dict(optimizer="lbfgs", steps=100, patience=15),
-        "L-BFGS + standard errors": dict(optimizer="lbfgs", steps=100, patience=15, standard_errors=True)}
+        "L-BFGS (100 steps, patience 15)": LBFGS,
+        "L-BFGS + 1 Newton step": dict(LBFGS, newton_steps=1),
+        "L-BFGS + Newton + standard errors": dict(LBFGS, newton_steps=1, standard_errors=True)}
 
 
 def main() -> None:
@@ -44,14 +47,16 @@ def main() -> None:
             seconds = time.perf_counter() - t
             results.append({"objective": objective, "optimizer": name, "seconds": seconds,
                             "steps_run": len(res.history), "best_step": res.best_step,
+                            "newton_steps": len(res.polish.losses) - 1 if res.polish else 0,
+                            "train_loss_after_newton": res.polish.losses[-1] if res.polish else None,
                             "val_loglik_after": res.after["loglik_per_obs"],
                             "val_cross_entropy_after": res.after.get("cross_entropy")})
     print(f"machine: {machine()}")
     print(f"season: {season.num_cells} cells, {len(obs)} observations, {int((labels >= 0).sum())} annotated")
-    print(f"{'objective':<13} {'optimizer':<32} {'seconds':>8} {'steps':>6} {'best':>5} {'val loglik':>11} {'val CE':>7}")
+    print(f"{'objective':<13} {'optimizer':<32} {'seconds':>8} {'steps':>6} {'best':>5} {'Newton':>6} {'val loglik':>11} {'val CE':>7}")
     for r in results:
         ce = r["val_cross_entropy_after"]
-        print(f"{r['objective']:<13} {r['optimizer']:<32} {r['seconds']:>8.1f} {r['steps_run']:>6} {r['best_step']:>5} "
+        print(f"{r['objective']:<13} {r['optimizer']:<32} {r['seconds']:>8.1f} {r['steps_run']:>6} {r['best_step']:>5} {r['newton_steps']:>6} "
               f"{r['val_loglik_after']:>11.4f} {ce if ce is None else round(ce, 4)!s:>7}")
     print(json.dumps({"benchmark": "fit", "machine": machine(), "cells": season.num_cells,
                       "observations": len(obs), "results": results}))

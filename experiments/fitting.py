@@ -144,13 +144,15 @@ def run_seed(seed: int, steps: int) -> dict:
     for objective in ("supervised", "unsupervised"):
         t = time.perf_counter()
         res = fit([(train_season.observations, train_season.num_cells, train_labels)],
-                  FitConfig(objective=objective, optimizer="lbfgs", steps=steps, patience=15, standard_errors=True),
+                  FitConfig(objective=objective, optimizer="lbfgs", steps=steps, patience=15, newton_steps=1,
+                            standard_errors=True),
                   progress=False)
         seconds = time.perf_counter() - t
         # The paper's filter has no storage cells: it reads the generative fit's pooled rate.
         pooled = pooled_emergence(res.params)
         paper = res.params.replace(egg_emergence=pooled) if objective == "unsupervised" else None
         out[objective] = {"seconds": seconds, "best_step": res.best_step, "params": res.params.to_dict(),
+                          "newton_train_losses": list(res.polish.losses),
                           "pooled_egg_emergence": pooled, "se": res.errors.robust,
                           "test": scores(res.params, seqs, bits, paper)}
     out["cells"] = train_season.num_cells
@@ -171,7 +173,8 @@ def main() -> None:
     L = [f"# Fitting on simulated seasons ({args.seeds} train/test season pairs)", "",
          f"Command: `python -m experiments.fitting --seeds {args.seeds}`. Truth: egg cannibalism 0.35 per stage, "
          "drone share 1:8, open-brood recall 0.65; 30% of cells annotated (§5.4); scored on another season. "
-         "L-BFGS (`optax.lbfgs`), early stopping on a validation split.", "",
+         "L-BFGS (`optax.lbfgs`), early stopping on a validation split, then one Newton step on the "
+         "training loss (`beefilter.newton`).", "",
          "## Transition parameters (mean ± sd over seeds; relative error of the mean fit)", "",
          "| parameter | paper default | truth | supervised fit | error | unsupervised fit | error |",
          "|---|---|---|---|---|---|---|"]

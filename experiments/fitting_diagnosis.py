@@ -6,7 +6,7 @@ on simulated worlds with departures from the model removed.
 Each row simulates one season (seed 0) of ``experiments.fitting.TRUTH_CONFIG`` with some
 features switched off (or one fit with a model feature switched off, or of the nest cells
 alone), fits the default trainable parameters with the unsupervised objective (L-BFGS,
-early stopping), and prints the fitted transition and observation-process
+early stopping, one Newton step), and prints the fitted transition and observation-process
 parameters against the season's truth.  Writes experiments/results/fitting_diagnosis.md.
 """
 from __future__ import annotations
@@ -69,7 +69,8 @@ def nest_cells(season, truth) -> tuple[Observations, int]:
 
 def main() -> None:
     lines = ["# Unsupervised fit on simplified worlds", "", "Command: `python -m experiments.fitting_diagnosis`; "
-             "one season (seed 0) per row; fitted / true.", "",
+             "one season (seed 0) per row; fitted / true. L-BFGS with early stopping, then one Newton step "
+             "(`beefilter.newton`).", "",
              "| world | " + " | ".join(TRANSITION) + " | egg_emergence pooled | " + " | ".join(PROCESS) + " | s |",
              "|---|" + "---|" * (len(TRANSITION) + len(PROCESS) + 2)]
     for name, changes in WORLDS.items():
@@ -79,7 +80,8 @@ def main() -> None:
         init, trainable = FIT_CHANGES.get(name, (ModelParams(), DEFAULT_TRAINABLE))
         obs, n = nest_cells(season, truth) if name == NEST_ONLY else (season.observations, season.num_cells)
         res = fit([(obs, n, None)],
-                  FitConfig(objective="unsupervised", optimizer="lbfgs", steps=100, patience=15, trainable=trainable),
+                  FitConfig(objective="unsupervised", optimizer="lbfgs", steps=100, patience=15, newton_steps=1,
+                            trainable=trainable),
                   init=init, progress=False)
         p, tr = res.params.to_dict(), {**true_transition(truth, cfg), **true_process(season, truth, cfg)}
         if name == NEST_ONLY:

@@ -35,13 +35,15 @@ def main() -> None:
         events.append(true_events(truth, TRUTH_CONFIG))
     t = time.perf_counter()
     res = fit(seasons, FitConfig(objective="unsupervised", optimizer="lbfgs", steps=100, patience=15,
-                                 standard_errors=True), progress=False)
+                                 newton_steps=1, standard_errors=True), progress=False)
     seconds = time.perf_counter() - t
     e = res.errors
     lines = ["# Unsupervised fit on three seasons at once", "",
              f"Command: `python -m experiments.fitting_pooled`; seasons {', '.join(map(str, SEEDS))} of the fitting "
              f"experiment's world, {sum(s[1] for s in seasons)} cells; {e.num_sequences} training cells; "
-             f"best step {res.best_step}; {seconds:.0f} s with the standard errors.", "",
+             f"L-BFGS best step {res.best_step}, then one Newton step (training loss "
+             f"{res.polish.losses[0]:.7f} -> {res.polish.losses[-1]:.7f} per observation); "
+             f"{seconds:.0f} s with the standard errors.", "",
              "| parameter | truth (mean of the seasons) | fit | robust SE | error | error / SE | events |",
              "|---|---|---|---|---|---|---|"]
     for k in TRANSITION:

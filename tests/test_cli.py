@@ -55,7 +55,8 @@ def test_fit_writes_params_replay_reads(tmp_path, capsys):
     s = tmp_path / "s.h5"
     assert main(["simulate", "-o", str(s), "--days", "8", "--scans", "16", "--annotate", "0.5"]) == 0
     p = tmp_path / "fitted.json"
-    assert main(["fit", str(s), "-o", str(p), "--steps", "5", "-q", "--freeze", "worker_drone_ratio"]) == 0
+    assert main(["fit", str(s), "-o", str(p), "--steps", "5", "-q", "--freeze", "worker_drone_ratio",
+                 "--newton-steps", "0"]) == 0
     out = capsys.readouterr().out
     assert "cross-entropy at annotations" in out and "F1 egg" in out
     doc = json.loads(p.read_text())
@@ -70,6 +71,8 @@ def test_fit_writes_params_replay_reads(tmp_path, capsys):
     fitted = json.loads(q.read_text())
     nest_rate = fitted["parameters"]["egg_emergence"]
     assert 0 < fitted["fit"]["pooled_egg_emergence"] < nest_rate  # spread over storage cells too
+    newton = fitted["fit"]["newton_train_losses"]  # one Newton step by default, never uphill
+    assert len(newton) in (1, 2) and newton[-1] <= newton[0]
     errors = fitted["fit"]["standard_errors"]
     assert errors["uncertainty"] is None  # the likelihood does not read it
     assert errors["egg_cannibalism"] > 0

@@ -1,0 +1,121 @@
+"""Newton steps from where a first-order fit stopped.
+
+The unsupervised objective has flat valleys: the worker:drone ratio and the small
+cannibalism rates move the loss by a few 1e-6 nats per observation over wide ranges.  L-BFGS
+crawls along them, and early stopping on a validation loss that moves by as little ends the
+fit wherever the crawl happens to be (``experiments/README.md``: on the same season, one
+session's fit stopped at step 40 and the next one's at step 90).  A few exact Newton steps, with
+the Hessian that the standard errors compute anyway (one Hessian-vector product per
+parameter), go to the bottom of the valley from anywhere near it.
+
+Directions along which the Hessian has no clear positive curvature (a parameter without
+gradient, or a fit far from a minimum) are left where they are; a step moves no
+coordinate by more than a set amount, and is halved until the training loss falls.
+"""
+from __future__ import annotations
+
+import dataclasses
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+
+def hessian_fn(fn: Callable[[jnp.ndarray], jnp.ndarray], chunk: int = 6) -> Callable[[jnp.ndarray], np.ndarray]:
+    """``x (P,) -> (P, P)`` Hessian of the scalar ``fn`` in float64, symmetrised: one
+    Hessian-vector product (forward over reverse) per parameter, ``chunk`` at a time under
+    ``vmap`` (fewer, wider passes over the data; a chunk holds ``chunk`` copies of the
+    tangents in memory).  Compiled once, on first use."""
+    grad = jax.grad(fn)
+    hvps = jax.jit(jax.vmap(lambda y, v: jax.jvp(grad, (y,), (v,))[1], in_axes=(None, 0)))
+
+    def at(x: jnp.ndarray) -> np.ndarray:
+        p = x.size
+        basis = np.eye(-(-p // chunk) * chunk, p, dtype=x.dtype)  # zero rows pad the last chunk
+        h = np.concatenate([np.asarray(hvps(x, jnp.asarray(basis[i:i + chunk])), np.float64)
+                            for i in range(0, len(basis), chunk)])[:p]
+        return 0.5 * (h + h.T)
+
+    return at
+
+
+def hessian(fn: Callable[[jnp.ndarray], jnp.ndarray], x: jnp.ndarray) -> np.ndarray:
+    """``(P, P)`` Hessian of the scalar ``fn`` at ``x`` ``(P,)`` (``hessian_fn``)."""
+    return hessian_fn(fn)(x)
+
+
+def newton_direction(grad: np.ndarray, hess: np.ndarray, rel_floor: float = 1e-8) -> np.ndarray:
+    """``-H^+ g`` over the eigendirections of ``hess`` whose curvature exceeds ``rel_floor``
+    times the largest (``(P,)``, float64); zero along the others."""
+    vals, vecs = np.linalg.eigh(hess)
+    top = max(float(vals[-1]), 0.0)
+    keep = vals > rel_floor * top if top > 0 else np.zeros_like(vals, bool)
+    coef = np.where(keep, (vecs.T @ grad) / np.where(keep, vals, 1.0), 0.0)
+    return -vecs @ coef
+
+
+@dataclasses.dataclass(frozen=True)
+class Polish:
+    """What ``newton_polish`` did.
+
+    Attributes:
+        x: ``(P,)`` the final point.
+        hessian: ``(P, P)`` the Hessian at ``x`` in float64, or ``None`` if the last one was
+            computed at an earlier point (the step budget ran out after an accepted step).
+        losses: the loss at the start and after each accepted step.
+        decrements: the predicted decrease ``-g.d / 2`` at each Hessian.
+    """
+
+    x: jnp.ndarray
+    hessian: np.ndarray | None
+    losses: tuple[float, ...]
+    decrements: tuple[float, ...]
+
+
+def newton_polish(fn: Callable[[jnp.ndarray], jnp.ndarray], x: jnp.ndarray, max_steps: int = 2,
+                  tol: float = 1e-8, max_halvings: int = 12, max_move: float = 1.0,
+                  final_hessian: bool = False,
+                  on_step: Callable[[int, float], None] | None = None) -> Polish:
+    """Damped Newton steps on the scalar ``fn`` from ``x`` ``(P,)``.
+
+    A step moves no coordinate by more than ``max_move`` (a trust region: in the logit of a
+    rate, 1.0 is a factor of e in its odds; a weakly curved direction would otherwise send
+    a rate to 0 or 1, where the float32 gradient is no longer finite), and is halved until
+    ``fn`` falls and its gradient is finite.  Stops when the predicted decrease of the next
+    step is below ``tol``, when ``max_halvings`` halvings find no such step, or after
+    ``max_steps`` accepted steps; in the first two cases the returned Hessian is the one at
+    the final point, and in the last one only if ``final_hessian`` (one more Hessian, for
+    standard errors at that point).  ``on_step(k, loss)`` is called after the ``k``-th
+    accepted step (progress: a Hessian costs as much as several optimiser steps).
+    """
+    value_and_grad = jax.jit(jax.value_and_grad(fn))
+    hess = hessian_fn(fn)
+    f, g = value_and_grad(x)
+    losses, decrements = [float(f)], []
+
+    def direction(x, g):
+        h = hess(x)
+        d = newton_direction(np.asarray(g, np.float64), h)
+        decrements.append(-0.5 * float(np.asarray(g, np.float64) @ d))
+        return h, d * min(1.0, max_move / max(float(np.abs(d).max(initial=0.0)), 1e-300))
+
+    for _ in range(max_steps):
+        h, d = direction(x, g)
+        if decrements[-1] < tol:
+            return Polish(x, h, tuple(losses), tuple(decrements))
+        step = 1.0
+        for _ in range(max_halvings):
+            trial = x + jnp.asarray(step * d, x.dtype)
+            f_trial, g_trial = value_and_grad(trial)
+            if float(f_trial) < losses[-1] and np.isfinite(np.asarray(g_trial)).all():
+                break
+            step *= 0.5
+        else:
+            return Polish(x, h, tuple(losses), tuple(decrements))
+        x, g = trial, g_trial
+        losses.append(float(f_trial))
+        if on_step is not None:
+            on_step(len(losses) - 1, losses[-1])
+    h = direction(x, g)[0] if final_hessian else None
+    return Polish(x, h, tuple(losses), tuple(decrements))

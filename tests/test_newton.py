@@ -4,7 +4,7 @@ import dataclasses
 
 import jax.numpy as jnp
 import numpy as np
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from test_fit import sample_from_model
 
@@ -57,6 +57,7 @@ def test_flat_directions_are_left_alone():
 
 
 @settings(max_examples=25, deadline=None)
+@example(seed=200, quartic=1.015625)  # a loss near 0: CI found the relative-only tolerance too tight
 @given(st.integers(0, 2**31 - 1), st.floats(0.0, 2.0))
 def test_steps_never_raise_the_loss(seed, quartic):
     """From random starts on random convex-plus-quartic and non-convex (double-well) functions:
@@ -71,7 +72,8 @@ def test_steps_never_raise_the_loss(seed, quartic):
 
     out = newton_polish(f, jnp.asarray(x0, jnp.float32), max_steps=4)
     assert np.all(np.diff(out.losses) < 0)
-    np.testing.assert_allclose(out.losses[-1], float(f(out.x)), rtol=1e-6)
+    # float32, jitted against eager: terms of order 1-10 round at about 1e-6
+    np.testing.assert_allclose(out.losses[-1], float(f(out.x)), rtol=1e-5, atol=1e-5)
     assert np.isfinite(out.x).all()
 
 

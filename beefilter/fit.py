@@ -202,7 +202,7 @@ def fit(seasons: list[tuple[Observations, int, np.ndarray]], config: FitConfig =
     bar.close()
     hessian, polish = None, None
     if config.newton_steps > 0:
-        names = tuple(best)
+        names = tuple(config.trainable)  # the Hessian's order; optax hands dicts back key-sorted
 
         def flat_loss(x):
             return train_loss({n: x[i] for i, n in enumerate(names)})
@@ -217,7 +217,7 @@ def fit(seasons: list[tuple[Observations, int, np.ndarray]], config: FitConfig =
                                final_hessian=config.standard_errors, on_step=on_step)
         newton_bar.close()
         best = {n: polish.x[i] for i, n in enumerate(names)}
-        if polish.hessian is not None and names == tuple(config.trainable):
+        if polish.hessian is not None:
             # the loss is a mean; the standard errors want the Hessian of the summed terms
             scale = float(loss_scale(train_j, config.objective, weights))
             hessian = polish.hessian * scale

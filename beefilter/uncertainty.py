@@ -94,8 +94,13 @@ def curvature(terms, x: jnp.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The Hessian ``(P, P)`` of ``sum(terms(x))`` and the per-term gradients ``(S, P)`` at
     ``x`` ``(P,)``, in float64: one Hessian-vector product per parameter (forward over
     reverse) and one ``jacfwd`` of the ``(S,)`` terms."""
-    hessian = newton.hessian(lambda y: jnp.sum(terms(y)), x)
-    return hessian, np.asarray(jax.jit(jax.jacfwd(terms))(x), np.float64)
+    return newton.hessian(lambda y: jnp.sum(terms(y)), x), term_gradients(terms, x)
+
+
+def term_gradients(terms, x: jnp.ndarray) -> np.ndarray:
+    """``(S, P)`` gradient of each of the ``(S,)`` ``terms(x)`` at ``x`` ``(P,)``, in float64:
+    one forward pass with ``P`` tangents (``jax.jacfwd``)."""
+    return np.asarray(jax.jit(jax.jacfwd(terms))(x), np.float64)
 
 
 def _delta(jac: np.ndarray, cov: np.ndarray) -> np.ndarray:
@@ -141,7 +146,7 @@ def standard_errors(params: ModelParams, seq: Sequences, num_bits: int, trainabl
     if hessian is None:
         hessian, scores = curvature(terms, flat)
     else:
-        scores = np.asarray(jax.jit(jax.jacfwd(terms))(flat), np.float64)
+        scores = term_gradients(terms, flat)
     live = np.asarray(seq.valid).any(axis=1)
     cov_free, h_inv = _sandwich(hessian, scores[live])
 

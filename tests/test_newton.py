@@ -91,6 +91,7 @@ def test_fit_polish_lowers_the_training_loss_and_shares_its_hessian_with_the_err
     assert np.all(np.diff(losses) < 0) and losses[-1] < min(h["train_loss"] for h in plain.history)
     assert polished.after["loglik_per_obs"] > plain.after["loglik_per_obs"] - 1e-4
     # the errors from the polish's own Hessian are those computed afresh at the estimate
+    assert polished.polish.hessian is not None
     none = np.full(len(obs), -1, np.int8)
     tr, va = split_cells(100, none, obs.cell, base.val_fraction, np.random.default_rng(base.seed), False)
     train = build_sequences(obs, 100, tr, none)

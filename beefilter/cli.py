@@ -163,11 +163,16 @@ def _cmd_fit(args) -> int:
     from .states import CLASS_NAMES
 
     init = load_params(args.params) if args.params else ModelParams()
-    frozen = set(args.freeze or [])
-    unknown = sorted(frozen - set(PARAM_NAMES))
-    if unknown:
-        raise ValueError(f"--freeze: unknown parameter(s) {', '.join(unknown)}")
+    frozen, extra = set(args.freeze or []), list(args.train or [])
+    for flag, names in (("--freeze", frozen), ("--train", extra)):
+        unknown = sorted(set(names) - set(PARAM_NAMES))
+        if unknown:
+            raise ValueError(f"{flag}: unknown parameter(s) {', '.join(unknown)}")
+    both = sorted(frozen & set(extra))
+    if both:
+        raise ValueError(f"--train and --freeze both name {', '.join(both)}")
     trainable = tuple(n for n in DEFAULT_TRAINABLE if n not in frozen)
+    trainable += tuple(n for n in dict.fromkeys(extra) if n not in trainable)
     seasons = []
     for path in args.seasons:
         s = read_season(path)
@@ -315,7 +320,9 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("-o", "--output", required=True, help="parameter JSON to write (what --params reads)")
     f.add_argument("--objective", choices=("supervised", "unsupervised"), default="supervised")
     f.add_argument("--params", type=Path, help="starting parameters (default: the paper's)")
-    f.add_argument("--freeze", nargs="*", help="parameters to keep fixed (noise weights are always fixed)")
+    f.add_argument("--freeze", nargs="*", help="parameters to keep fixed, of those fitted by default")
+    f.add_argument("--train", nargs="*", help="parameters to fit beside the default ones (frozen by default: "
+                   "b_noise, c_noise, b_given_capped, e_given_other, early_emergence)")
     f.add_argument("--steps", type=int, default=300)
     f.add_argument("--patience", type=int, default=40, help="early stopping on the validation loss")
     f.add_argument("--optimizer", choices=("adam", "lbfgs"), default="adam",

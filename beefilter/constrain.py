@@ -7,6 +7,13 @@ trained; the rest stays at its value, untouched by gradients (it is not a leaf o
 optimiser sees).  The gating thresholds (``Gates``) are decisions, not parameters: they are
 never fitted.  The noise weights of B and C are frozen by default because they cannot be
 told apart from the base rates they are mixed with (the likelihood only sees the mixture).
+``early_emergence`` is frozen by default, at the paper's 0: on the simulated seasons,
+fitting it removed capped-brood cannibalism's bias but pushed the worker:drone ratio a
+third low (``experiments/README.md``).
+
+A logit cannot leave 0 or 1 (its gradient vanishes there), so a fit starts a trainable
+probability that sits at a closed end of its range just inside it (``start_inside``): the
+paper's chain has no early emergence, ``ModelParams.early_emergence = 0``.
 """
 from __future__ import annotations
 
@@ -15,9 +22,10 @@ import jax.numpy as jnp
 from .params import PARAM_NAMES, ModelParams
 
 _LOG = {"worker_drone_ratio"}
-DEFAULT_FROZEN = ("b_noise", "c_noise", "b_given_capped", "e_given_other")
+DEFAULT_FROZEN = ("b_noise", "c_noise", "b_given_capped", "e_given_other", "early_emergence")
 DEFAULT_TRAINABLE = tuple(n for n in PARAM_NAMES if n not in DEFAULT_FROZEN)
 _EPS = 1e-6
+BOUNDARY_START = 0.05  # where a fit starts a probability given as exactly 0 (1 - this for 1)
 
 
 def _logit(p):
@@ -51,3 +59,19 @@ def from_unconstrained(free: dict[str, jnp.ndarray], base: ModelParams) -> Model
     if "e_incorrect" in free:
         values["e_incorrect"] = (1.0 - e_correct) / (1.0 + jnp.exp(-free["e_incorrect"]))
     return base.replace(**values)
+
+
+def start_inside(params: ModelParams, names=DEFAULT_TRAINABLE) -> ModelParams:
+    """``params`` with each of ``names`` that is a probability at exactly 0 or 1 moved to
+    ``BOUNDARY_START`` inside (``e_incorrect``: that share of ``1 - e_correct``)."""
+    changes = {}
+    for name in names:
+        if name in _LOG:
+            continue
+        v = float(getattr(params, name))
+        scale = 1.0 - float(params.e_correct) if name == "e_incorrect" else 1.0
+        if v <= 0.0:
+            changes[name] = BOUNDARY_START * scale
+        elif v >= scale:
+            changes[name] = (1.0 - BOUNDARY_START) * scale
+    return params.replace(**changes)

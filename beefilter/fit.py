@@ -20,7 +20,7 @@ import numpy as np
 import optax
 from tqdm import tqdm
 
-from .constrain import DEFAULT_TRAINABLE, from_unconstrained, to_unconstrained
+from .constrain import DEFAULT_TRAINABLE, from_unconstrained, start_inside, to_unconstrained
 from .newton import Polish, newton_polish
 from .objectives import filter_sequences, loss_scale, supervised_loss, unsupervised_loss
 from .observations import Observations
@@ -156,8 +156,10 @@ def fit(seasons: list[tuple[Observations, int, np.ndarray]], config: FitConfig =
         counts = np.bincount(train.label[train.label >= 0], minlength=5).astype(float)
         weights = np.where(counts > 0, counts.sum() / np.maximum(counts, 1) / 5.0, 0.0)
 
+    start = start_inside(init, config.trainable)
+
     def loss_fn(free, seq):
-        p = from_unconstrained(free, init)
+        p = from_unconstrained(free, start)
         if supervised:
             return supervised_loss(p, seq, num_bits, weights, gates)
         return unsupervised_loss(p, seq, num_bits, gates)
@@ -166,7 +168,7 @@ def fit(seasons: list[tuple[Observations, int, np.ndarray]], config: FitConfig =
     if isinstance(config.optimizer, str) and not lbfgs:
         raise ValueError(f"optimizer {config.optimizer!r}: expected 'lbfgs' or an optax transformation")
     opt = optax.lbfgs() if lbfgs else (config.optimizer or optax.adam(config.learning_rate))
-    free = to_unconstrained(init, config.trainable)
+    free = to_unconstrained(start, config.trainable)
     state = opt.init(free)
     train_j = jax.tree_util.tree_map(jnp.asarray, train)
     val_j = jax.tree_util.tree_map(jnp.asarray, val)
@@ -221,7 +223,7 @@ def fit(seasons: list[tuple[Observations, int, np.ndarray]], config: FitConfig =
             # the loss is a mean; the standard errors want the Hessian of the summed terms
             scale = float(loss_scale(train_j, config.objective, weights))
             hessian = polish.hessian * scale
-    params = from_unconstrained(best, init)
+    params = from_unconstrained(best, start)
     params = ModelParams(**{k: float(v) for k, v in params.to_dict().items()})
     errors = None
     if config.standard_errors:

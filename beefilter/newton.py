@@ -22,19 +22,22 @@ import jax.numpy as jnp
 import numpy as np
 
 
-def hessian_fn(fn: Callable[[jnp.ndarray], jnp.ndarray], chunk: int = 6) -> Callable[[jnp.ndarray], np.ndarray]:
+def hessian_fn(fn: Callable[[jnp.ndarray], jnp.ndarray], chunk: int = 7) -> Callable[[jnp.ndarray], np.ndarray]:
     """``x (P,) -> (P, P)`` Hessian of the scalar ``fn`` in float64, symmetrised: one
-    Hessian-vector product (forward over reverse) per parameter, ``chunk`` at a time under
-    ``vmap`` (fewer, wider passes over the data; a chunk holds ``chunk`` copies of the
-    tangents in memory).  Compiled once, on first use."""
+    Hessian-vector product (forward over reverse) per parameter, at most ``chunk`` at a time
+    under ``vmap`` (fewer, wider passes over the data; a chunk holds that many copies of the
+    tangents in memory).  The passes are made equally wide, so padding costs at most one
+    product per pass (19 parameters: 3 passes of 7).  Compiled once, on first use."""
     grad = jax.grad(fn)
     hvps = jax.jit(jax.vmap(lambda y, v: jax.jvp(grad, (y,), (v,))[1], in_axes=(None, 0)))
 
     def at(x: jnp.ndarray) -> np.ndarray:
         p = x.size
-        basis = np.eye(-(-p // chunk) * chunk, p, dtype=x.dtype)  # zero rows pad the last chunk
-        h = np.concatenate([np.asarray(hvps(x, jnp.asarray(basis[i:i + chunk])), np.float64)
-                            for i in range(0, len(basis), chunk)])[:p]
+        passes = -(-p // chunk)
+        width = -(-p // passes)
+        basis = np.eye(passes * width, p, dtype=x.dtype)  # zero rows pad the last pass
+        h = np.concatenate([np.asarray(hvps(x, jnp.asarray(basis[i:i + width])), np.float64)
+                            for i in range(0, len(basis), width)])[:p]
         return 0.5 * (h + h.T)
 
     return at

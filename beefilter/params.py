@@ -50,6 +50,14 @@ class ModelParams:
         egg_emergence: per-day probability that an *other* cell receives an egg (0.05); in the
             generative model, an *other* cell of the brood nest (``nest_share``).
         worker_drone_ratio: worker:drone odds at the egg→larva branch (20:1).
+        early_emergence: probability that capped brood emerges one day before its stage's
+            last day (at the end of capped day 12 of 13 for a worker, 13 of 14 for a drone).
+            The paper's chain gives every stage its literature length exactly; development
+            times spread by hours around it, and a chain with fixed lengths can explain an
+            emptied cell before the last day only as capped-brood cannibalism.  Not in the
+            paper: the default 0 is its chain, and a fit leaves it there unless asked to train
+            it (``beefilter fit --train early_emergence``), starting from
+            ``constrain.BOUNDARY_START``, since a logit cannot leave 0.
         uncertainty: weight of the uniform mixture added before each update ("5% uncertainty").
         b_open_given_brood: sensor B's pre-noise rate of "open brood" for egg/larva cells.
         b_open_given_other: sensor B's pre-noise rate of "open brood" for *other* cells.
@@ -100,6 +108,7 @@ class ModelParams:
     capped_cannibalism: Any = 0.001
     egg_emergence: Any = 0.05
     worker_drone_ratio: Any = 20.0
+    early_emergence: Any = 0.0
     uncertainty: Any = 0.05
     b_open_given_brood: Any = _denoise(0.848, _NOISE_B)
     b_open_given_other: Any = _denoise(0.257, _NOISE_B)
@@ -149,6 +158,7 @@ _RANGES: dict[str, tuple[float, float, bool, bool]] = {
     "capped_cannibalism": (0.0, 1.0, True, False),
     "egg_emergence": (0.0, 1.0, True, True),
     "worker_drone_ratio": (0.0, math.inf, False, False),
+    "early_emergence": (0.0, 1.0, True, False),
     "uncertainty": (0.0, 1.0, True, False),
     "b_open_given_brood": (0.0, 1.0, True, True),
     "b_open_given_other": (0.0, 1.0, True, True),

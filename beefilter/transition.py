@@ -17,6 +17,12 @@ Complement rule (the paper: "unspecified transition probabilities are computed a
 complement"): a brood state advances along its path with ``1 - c``; *other* stays with
 ``1 - egg_emergence``; the last capped day goes to *other* with probability one
 (emergence of the adult, or cannibalism on that day).
+
+Early emergence (``ModelParams.early_emergence``, not in the paper; default 0): the
+penultimate capped day also moves to *other*, with ``c + (1 - c) q``, and advances with
+``(1 - c)(1 - q)``.  The chain keeps one path successor per state, so every kernel that
+reads ``Chain`` (native ones included) runs it unchanged.  ``c`` still solves Eq. 5 over the
+full stage: a path that emerges early has one day less to be cannibalised on.
 """
 from __future__ import annotations
 
@@ -119,11 +125,15 @@ def build_chain(params: ModelParams, dtype=jnp.float32) -> Chain:
         per_state_c.append(0.0 if cls == S.OTHER else per_day_cannibalism(cann[cls], stage_duration(i)))
     c = jnp.stack([jnp.asarray(x, dtype) for x in per_state_c])
     terminal = np.zeros(S.NUM_STATES, dtype=bool)
+    penultimate = np.zeros(S.NUM_STATES, dtype=bool)
     for sex in (S.WORKER, S.DRONE):
         terminal[S.CAPPED_LAST[sex]] = True
+        penultimate[S.CAPPED_LAST[sex] - 1] = True
     emergence = jnp.asarray(params.egg_emergence, dtype)
-    advance = jnp.where(jnp.asarray(terminal), 0.0, 1.0 - c).at[S.OTHER].set(emergence)
-    to_other = jnp.where(jnp.asarray(terminal), 1.0, c).at[S.OTHER].set(1.0 - emergence)
+    # c + (1 - c) q, not 1 - (1 - c)(1 - q): float32 would round a small c away.
+    early = jnp.where(jnp.asarray(penultimate), jnp.asarray(params.early_emergence, dtype), 0.0)
+    advance = jnp.where(jnp.asarray(terminal), 0.0, (1.0 - c) * (1.0 - early)).at[S.OTHER].set(emergence)
+    to_other = jnp.where(jnp.asarray(terminal), 1.0, c + (1.0 - c) * early).at[S.OTHER].set(1.0 - emergence)
     ratio = jnp.asarray(params.worker_drone_ratio, dtype)
     entry = jnp.ones(S.NUM_STATES, dtype).at[S.OTHER].set(0.0)
     entry = entry.at[S.LARVA_FIRST[S.WORKER]].set(ratio / (ratio + 1.0))

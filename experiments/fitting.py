@@ -25,16 +25,21 @@ from beefilter import ModelParams
 from beefilter import states as S
 from beefilter.annotate import annotate
 from beefilter.comb import NEST, CombLayout
+from beefilter.constrain import DEFAULT_TRAINABLE
 from beefilter.fit import FitConfig, evaluate, fit
 from beefilter.generative import pooled_emergence
+from beefilter.params import PARAM_NAMES, Gates
+from beefilter.sensors import SENSOR_E
 from beefilter.sequences import build_sequences
-from beefilter.simulate import FATE_CAPPED, FATE_EGG, FATE_LARVA, SeasonConfig, class_at, simulate_season
+from beefilter.simulate import (FATE_CAPPED, FATE_EGG, FATE_EMERGED, FATE_LARVA, SeasonConfig, class_at,
+                               simulate_season)
 from beefilter.states import CLASS_NAMES
 
 RESULTS = Path(__file__).resolve().parent / "results"
 TRUTH_CONFIG = SeasonConfig(egg_cannibalism=0.35, b_recall_egg=0.65, b_recall_larva=0.65,
                             layout=CombLayout(drone_share=1.0 / 9.0))
 TRANSITION = ("egg_cannibalism", "larva_cannibalism", "capped_cannibalism", "egg_emergence", "worker_drone_ratio")
+EXTRA_TRANSITION = ("early_emergence",)  # not in the paper's chain: fitted only when asked (--train)
 
 
 def annotated(seed: int, share: float = 0.3, cfg: SeasonConfig = TRUTH_CONFIG):
@@ -56,7 +61,7 @@ def hatched_in_season(lay: dict, cfg: SeasonConfig) -> np.ndarray:
     return (lay["t_larva"] >= 0) & (lay["t_larva"] < cfg.days) & (lay["fate"] != FATE_EGG)
 
 
-def true_transition(truth, cfg: SeasonConfig) -> dict[str, float]:
+def true_transition(truth, cfg: SeasonConfig, season=None) -> dict[str, float]:
     """The simulated colony's transition parameters in the model's terms, counted on the
     transitions the season holds (as the fit sees them).
 
@@ -66,7 +71,8 @@ def true_transition(truth, cfg: SeasonConfig) -> dict[str, float]:
     single rate does.  The worker:drone ratio is that of the eggs that hatch into larvae
     during the season.  The queen's walk visits the drone cells in bouts, so the ratio
     drifts: ``worker_drone_ratio_all`` counts every egg whose brood the season shows, laid up
-    to 24 days before it began, as the previous sessions' tables did.
+    to 24 days before it began, as the previous sessions' tables did.  Early emergence (with
+    ``season``, whose rows set the filter's day grid): see ``early_emergence``.
     """
     lay = truth.layings
     other_days = truth.daily_counts[:, 0].sum()
@@ -82,10 +88,45 @@ def true_transition(truth, cfg: SeasonConfig) -> dict[str, float]:
 
     return {"egg_cannibalism": cfg.egg_cannibalism, "larva_cannibalism": cfg.larva_cannibalism,
             "capped_cannibalism": cfg.capped_cannibalism,
+            "early_emergence": early_emergence(lay, season, cfg) if season is not None else float("nan"),
             "egg_emergence": float(laid / nest_other_days),  # per-day chance that an empty nest cell gets an egg
             "egg_emergence_all": float(laid / other_days),
             "worker_drone_ratio": ratio(hatched),
             "worker_drone_ratio_all": ratio(np.ones_like(hatched))}
+
+
+def emerged_in_season(lay: dict, cfg: SeasonConfig) -> np.ndarray:
+    """``(L,)`` the layings whose adult emerges during the season."""
+    return (lay["fate"] == FATE_EMERGED) & (lay["t_end"] >= 0) & (lay["t_end"] < cfg.days)
+
+
+def early_emergence(lay: dict, season, cfg: SeasonConfig, gates: Gates = Gates()) -> float:
+    """The chain's ``early_emergence`` that the world's development times amount to, on the
+    filter's own day grid.
+
+    The filter's clock steps whole days from the cell's last positive E row (or its first
+    row), so its brood starts at the laying when the laying's E row came, and otherwise at
+    the first grid step after it.  From that start ``s`` the chain leaves a worker cell at
+    ``s + 3 + 5 + 13`` (drone ``s + 3 + 7 + 14``), and with ``early_emergence`` a day sooner.
+    The simulated times jitter (``SeasonConfig.duration_sd``) and the grid lags unseen
+    layings, so the world's cell is already empty on the share ``clip(s + nominal - exit, 0,
+    1)`` of the chain's last capped day: its mean over the adults that emerge in the season
+    (laid after their cell's first row) is the rate a chain matching those exits would have.
+    """
+    obs = season.observations
+    first = np.full(season.num_cells, np.inf)
+    np.minimum.at(first, obs.cell, obs.t)
+    positive = (obs.sensor == SENSOR_E) & (obs.score > gates.e_positive)
+    sel = emerged_in_season(lay, cfg) & (lay["t_lay"] >= first[lay["cell"]])
+    start = np.empty(int(sel.sum()))
+    reset_t, reset_cell = obs.t[positive], obs.cell[positive]
+    for j, (c, t) in enumerate(zip(lay["cell"][sel], lay["t_lay"][sel])):
+        resets = reset_t[(reset_cell == c) & (reset_t <= t)]
+        ref = max(first[c], resets.max()) if len(resets) else first[c]
+        start[j] = t if ref == t else ref + np.ceil(t - ref)
+    nominal = cfg.egg_days + np.where(lay["drone"][sel], cfg.larva_days[1] + cfg.capped_days[1],
+                                      cfg.larva_days[0] + cfg.capped_days[0])
+    return float(np.mean(np.clip(start + nominal - lay["t_end"][sel], 0.0, 1.0))) if sel.any() else float("nan")
 
 
 def true_events(truth, cfg: SeasonConfig) -> dict[str, int]:
@@ -99,7 +140,8 @@ def true_events(truth, cfg: SeasonConfig) -> dict[str, int]:
             "larva_cannibalism": int(np.sum(larva & (lay["fate"] == FATE_LARVA))),
             "capped_cannibalism": int(np.sum(capped & (lay["fate"] == FATE_CAPPED))),
             "egg_emergence": int(np.sum(start & (lay["t_lay"] < cfg.days))),
-            "worker_drone_ratio": int(np.sum(hatched_in_season(lay, cfg) & lay["drone"]))}
+            "worker_drone_ratio": int(np.sum(hatched_in_season(lay, cfg) & lay["drone"])),
+            "early_emergence": int(np.sum(emerged_in_season(lay, cfg)))}
 
 
 def true_process(season, truth, cfg: SeasonConfig) -> dict[str, float]:
@@ -131,21 +173,21 @@ def scores(params: ModelParams, seqs: dict, bits: int, paper: ModelParams | None
     return out
 
 
-def run_seed(seed: int, steps: int) -> dict:
+def run_seed(seed: int, steps: int, trainable: tuple[str, ...] = DEFAULT_TRAINABLE) -> dict:
     train_season, train_truth, train_labels, _ = annotated(2 * seed)
     test_season, test_truth, test_labels, test_cells = annotated(2 * seed + 1)
     tobs, n = test_season.observations, test_season.num_cells
     seqs = {"annotations": build_sequences(tobs, n, test_cells, test_labels),
             "truth": build_sequences(tobs, n, test_cells, test_truth.obs_class.astype(np.int8))}
     bits = max(1, int(seqs["truth"].days.max()).bit_length())
-    out = {"seed": seed, "truth": true_transition(train_truth, TRUTH_CONFIG),
+    out = {"seed": seed, "truth": true_transition(train_truth, TRUTH_CONFIG, train_season),
            "events": true_events(train_truth, TRUTH_CONFIG), "default": scores(ModelParams(), seqs, bits),
            "process": true_process(train_season, train_truth, TRUTH_CONFIG)}
     for objective in ("supervised", "unsupervised"):
         t = time.perf_counter()
         res = fit([(train_season.observations, train_season.num_cells, train_labels)],
                   FitConfig(objective=objective, optimizer="lbfgs", steps=steps, patience=15, newton_steps=1,
-                            standard_errors=True),
+                            standard_errors=True, trainable=trainable),
                   progress=False)
         seconds = time.perf_counter() - t
         # The paper's filter has no storage cells: it reads the generative fit's pooled rate.
@@ -163,15 +205,20 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--steps", type=int, default=100, help="L-BFGS iterations at most")
+    ap.add_argument("--train", nargs="*", default=[], choices=sorted(set(PARAM_NAMES) - set(DEFAULT_TRAINABLE)),
+                    help="fit these beside the default parameters (results/fitting_<names>.md)")
     args = ap.parse_args()
-    runs = [run_seed(s, args.steps) for s in tqdm(range(args.seeds), desc="seeds")]
+    extra = tuple(dict.fromkeys(args.train))
+    runs = [run_seed(s, args.steps, DEFAULT_TRAINABLE + extra) for s in tqdm(range(args.seeds), desc="seeds")]
+    rows = TRANSITION + tuple(k for k in extra if k in EXTRA_TRANSITION)
+    command = f"python -m experiments.fitting --seeds {args.seeds}" + "".join(f" --train {k}" for k in extra)
 
     def ms(v):
         v = np.asarray(v, float)
         return f"{np.nanmean(v):.3f} ± {np.nanstd(v):.3f}"
 
     L = [f"# Fitting on simulated seasons ({args.seeds} train/test season pairs)", "",
-         f"Command: `python -m experiments.fitting --seeds {args.seeds}`. Truth: egg cannibalism 0.35 per stage, "
+         f"Command: `{command}`. Truth: egg cannibalism 0.35 per stage, "
          "drone share 1:8, open-brood recall 0.65; 30% of cells annotated (§5.4); scored on another season. "
          "L-BFGS (`optax.lbfgs`), early stopping on a validation split, then one Newton step on the "
          "training loss (`beefilter.newton`).", "",
@@ -179,7 +226,7 @@ def main() -> None:
          "| parameter | paper default | truth | supervised fit | error | unsupervised fit | error |",
          "|---|---|---|---|---|---|---|"]
     d = ModelParams().to_dict()
-    for k in TRANSITION:
+    for k in rows:
         truth = np.mean([r["truth"][k] for r in runs])
         cells = []
         for obj in ("supervised", "unsupervised"):
@@ -207,11 +254,12 @@ def main() -> None:
           f"{ms([r['truth']['worker_drone_ratio_all'] for r in runs])}: the queen visits the drone cells in bouts."]
     L += ["", "## How well one season determines them (robust standard errors, `beefilter.uncertainty`)", "",
           "Events: how many of the transition the training season holds (cannibalised eggs, larvae, capped "
-          "cells; layings; drone larvae). SE: the sandwich standard error on the training cells, mean over "
-          "seeds. Covered: seeds whose fit ± 1.96 SE holds the truth.", "",
+          f"cells; layings; drone larvae{'; adults emerged' if 'early_emergence' in rows else ''}). SE: the "
+          "sandwich standard error on the training cells, mean over seeds. Covered: seeds whose fit ± 1.96 SE "
+          "holds the truth.", "",
           "| parameter | events | unsupervised SE | SE / truth | covered | supervised SE | covered |",
           "|---|---|---|---|---|---|---|"]
-    for k in TRANSITION:
+    for k in rows:
         ev = [r["events"][k] for r in runs]
         row = [f"{np.mean(ev):.0f} ± {np.std(ev):.0f}"]
         for obj in ("unsupervised", "supervised"):
@@ -233,7 +281,7 @@ def main() -> None:
     L += ["", f"Fit and standard errors per season (~{np.mean([r['cells'] for r in runs]):.0f} cells): supervised "
           f"{ms([r['supervised']['seconds'] for r in runs])} s, unsupervised {ms([r['unsupervised']['seconds'] for r in runs])} s.", ""]
     RESULTS.mkdir(exist_ok=True)
-    (RESULTS / "fitting.md").write_text("\n".join(L))
+    (RESULTS / ("fitting" + "".join(f"_{k}" for k in extra) + ".md")).write_text("\n".join(L))
     print("\n".join(L))
     print(json.dumps({"experiment": "fitting", "runs": runs}, default=float))
 

@@ -4,7 +4,7 @@ on simulated worlds with departures from the model removed.
     python -m experiments.fitting_diagnosis
 
 Each row simulates one season (seed 0) of ``experiments.fitting.TRUTH_CONFIG`` with some
-features switched off (or one fit with a model feature switched off, or of the nest cells
+features switched off (or one fit with a model feature switched off or added, or of the nest cells
 alone), fits the default trainable parameters with the unsupervised objective (L-BFGS,
 early stopping, one Newton step), and prints the fitted transition and observation-process
 parameters against the season's truth.  Writes experiments/results/fitting_diagnosis.md.
@@ -24,7 +24,7 @@ from beefilter.fit import FitConfig, fit
 from beefilter.generative import pooled_emergence
 from beefilter.simulate import simulate_season
 
-from .fitting import TRANSITION, TRUTH_CONFIG, true_process, true_transition
+from .fitting import EXTRA_TRANSITION, TRANSITION, TRUTH_CONFIG, true_process, true_transition
 
 RESULTS = Path(__file__).resolve().parent / "results"
 NO_OCCLUSION = dict(occlusion_nest=0.0, occlusion_elsewhere=0.0, detection_recall=1.0)
@@ -37,6 +37,7 @@ WORLDS = {
     "the experiment's world, first belief the long-run distribution alone (new_cell_empty = 0)": {},
     "the experiment's world, one kind of cell (nest_share = 1: no storage cells)": {},
     "the experiment's world, its brood-nest cells alone (zones known)": {},
+    "the experiment's world, early emergence fitted too (--train early_emergence)": {},
     "no stage-duration jitter": NO_JITTER,
     "no occlusion, detection recall 1": NO_OCCLUSION,
     "clean E (right cell, no dry layings, no false candidates)": CLEAN_E,
@@ -54,8 +55,11 @@ FIT_CHANGES = {"the experiment's world, first belief the long-run distribution a
                (ModelParams(new_cell_empty=0.0), tuple(n for n in DEFAULT_TRAINABLE if n != "new_cell_empty")),
                "the experiment's world, one kind of cell (nest_share = 1: no storage cells)":
                (ModelParams(nest_share=1.0),
-                tuple(n for n in DEFAULT_TRAINABLE if n not in ("nest_share", "storage_detection")))}
+                tuple(n for n in DEFAULT_TRAINABLE if n not in ("nest_share", "storage_detection"))),
+               "the experiment's world, early emergence fitted too (--train early_emergence)":
+               (ModelParams(), DEFAULT_TRAINABLE + ("early_emergence",))}
 NEST_ONLY = "the experiment's world, its brood-nest cells alone (zones known)"
+COLUMNS = TRANSITION + EXTRA_TRANSITION
 
 
 def nest_cells(season, truth) -> tuple[Observations, int]:
@@ -71,8 +75,8 @@ def main() -> None:
     lines = ["# Unsupervised fit on simplified worlds", "", "Command: `python -m experiments.fitting_diagnosis`; "
              "one season (seed 0) per row; fitted / true. L-BFGS with early stopping, then one Newton step "
              "(`beefilter.newton`).", "",
-             "| world | " + " | ".join(TRANSITION) + " | egg_emergence pooled | " + " | ".join(PROCESS) + " | s |",
-             "|---|" + "---|" * (len(TRANSITION) + len(PROCESS) + 2)]
+             "| world | " + " | ".join(COLUMNS) + " | egg_emergence pooled | " + " | ".join(PROCESS) + " | s |",
+             "|---|" + "---|" * (len(COLUMNS) + len(PROCESS) + 2)]
     for name, changes in WORLDS.items():
         cfg = dataclasses.replace(TRUTH_CONFIG, **changes)
         season, truth = simulate_season(cfg, seed=0)
@@ -83,10 +87,10 @@ def main() -> None:
                   FitConfig(objective="unsupervised", optimizer="lbfgs", steps=100, patience=15, newton_steps=1,
                             trainable=trainable),
                   init=init, progress=False)
-        p, tr = res.params.to_dict(), {**true_transition(truth, cfg), **true_process(season, truth, cfg)}
+        p, tr = res.params.to_dict(), {**true_transition(truth, cfg, season), **true_process(season, truth, cfg)}
         if name == NEST_ONLY:
             tr.update(nest_share=1.0, storage_detection=float("nan"), egg_emergence_all=tr["egg_emergence"])
-        row = (f"| {name} | " + " | ".join(f"{p[k]:.3f} / {tr[k]:.3f}" for k in TRANSITION)
+        row = (f"| {name} | " + " | ".join(f"{p[k]:.3f} / {tr[k]:.3f}" for k in COLUMNS)
                + f" | {pooled_emergence(res.params):.3f} / {tr['egg_emergence_all']:.3f}"
                + " | " + " | ".join(f"{p[k]:.3f} / {tr[k]:.3f}" for k in PROCESS) + f" | {time.perf_counter() - t:.0f} |")
         lines.append(row)

@@ -30,12 +30,15 @@ def transition_matrix(p) -> np.ndarray:
     T[0, 0] = 1.0 - p["egg_emergence"]
     T[0, START["egg"]] = p["egg_emergence"]
 
-    def stage(name, n, total, next_states):
+    def stage(name, n, total, next_states, early=0.0):
         c = 1.0 - (1.0 - total) ** (1.0 / n)  # Eq. 5: 1 - (1 - c)^n = total
         s = START[name]
         for d in range(n):
             T[s + d, 0] += c
-            if d < n - 1:
+            if d == n - 2:  # the adult may leave a day early: one more way to *other*
+                T[s + d, 0] += (1.0 - c) * early
+                T[s + d, s + d + 1] += (1.0 - c) * (1.0 - early)
+            elif d < n - 1:
                 T[s + d, s + d + 1] += 1.0 - c
             else:
                 for target, share in next_states:
@@ -45,8 +48,9 @@ def transition_matrix(p) -> np.ndarray:
     stage("egg", 3, p["egg_cannibalism"], [(START["larva_w"], r / (r + 1)), (START["larva_d"], 1 / (r + 1))])
     stage("larva_w", 5, p["larva_cannibalism"], [(START["capped_w"], 1.0)])
     stage("larva_d", 7, p["larva_cannibalism"], [(START["capped_d"], 1.0)])
-    stage("capped_w", 13, p["capped_cannibalism"], [(0, 1.0)])  # emergence of the adult
-    stage("capped_d", 14, p["capped_cannibalism"], [(0, 1.0)])
+    early = p.get("early_emergence", 0.0)
+    stage("capped_w", 13, p["capped_cannibalism"], [(0, 1.0)], early)  # emergence of the adult
+    stage("capped_d", 14, p["capped_cannibalism"], [(0, 1.0)], early)
     return T
 
 

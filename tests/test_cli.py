@@ -56,11 +56,13 @@ def test_fit_writes_params_replay_reads(tmp_path, capsys):
     assert main(["simulate", "-o", str(s), "--days", "8", "--scans", "16", "--annotate", "0.5"]) == 0
     p = tmp_path / "fitted.json"
     assert main(["fit", str(s), "-o", str(p), "--steps", "5", "-q", "--freeze", "worker_drone_ratio",
-                 "--newton-steps", "0"]) == 0
+                 "--newton-steps", "0", "--train", "early_emergence"]) == 0
     out = capsys.readouterr().out
     assert "cross-entropy at annotations" in out and "F1 egg" in out
     doc = json.loads(p.read_text())
     assert doc["parameters"]["worker_drone_ratio"] == 20.0 and doc["fit"]["objective"] == "supervised"
+    assert 0.01 < doc["parameters"]["early_emergence"] < 1.0  # trained from inside its range, not from 0
+    assert main(["fit", str(s), "-o", str(p), "--train", "uncertainty", "--freeze", "uncertainty"]) == 2
     assert main(["replay", str(s), "-o", str(tmp_path / "b.h5"), "--params", str(p), "-q"]) == 0
     assert main(["fit", str(s), "-o", str(p), "--freeze", "no_such_param"]) == 2
     q = tmp_path / "unsupervised.json"

@@ -7,13 +7,13 @@ from float64 import run_in_float64
 from reference import CLASS_OF, N_STATES, START, first_belief, likelihood, transition_matrix
 
 from beefilter import ModelParams, Observations
-from beefilter.constrain import DEFAULT_TRAINABLE, from_unconstrained, to_unconstrained
+from beefilter.constrain import BOUNDARY_START, DEFAULT_TRAINABLE, from_unconstrained, start_inside, to_unconstrained
 from beefilter.fit import FitConfig, fit, season_labels
 from beefilter.season import Annotations
 
 
 def test_unconstrained_round_trip_and_frozen_fields():
-    p = ModelParams(egg_cannibalism=0.3, worker_drone_ratio=7.0, e_correct=0.7, e_incorrect=0.2)
+    p = ModelParams(egg_cannibalism=0.3, worker_drone_ratio=7.0, early_emergence=0.1, e_correct=0.7, e_incorrect=0.2)
     back = from_unconstrained(to_unconstrained(p), p.replace(b_noise=0.2))
     for name in DEFAULT_TRAINABLE:
         assert np.isclose(float(getattr(back, name)), float(getattr(p, name)), rtol=1e-5), name
@@ -21,6 +21,18 @@ def test_unconstrained_round_trip_and_frozen_fields():
     assert set(free) == {"egg_cannibalism"}
     moved = from_unconstrained({"egg_cannibalism": free["egg_cannibalism"] + 1.0}, p)
     assert float(moved.egg_cannibalism) > 0.3 and moved.larva_cannibalism == p.larva_cannibalism
+
+
+def test_a_fit_starts_probabilities_at_the_edge_of_their_range_inside_it():
+    p = ModelParams(larva_cannibalism=0.0, e_correct=0.8, e_incorrect=0.0, nest_share=1.0)
+    names = ("early_emergence", "larva_cannibalism", "e_incorrect", "nest_share", "egg_cannibalism")
+    start = start_inside(p, names)
+    assert start.early_emergence == BOUNDARY_START and start.larva_cannibalism == BOUNDARY_START
+    assert np.isclose(start.e_incorrect, BOUNDARY_START * 0.2) and start.nest_share == 1 - BOUNDARY_START
+    assert start.egg_cannibalism == p.egg_cannibalism  # inside already
+    assert start_inside(p, ("egg_cannibalism",)) == p  # frozen ones are left as given
+    free = to_unconstrained(start, names)
+    assert all(np.isfinite(float(v)) and abs(float(v)) < 5 for v in free.values())
 
 
 def test_season_labels_match_annotations_to_rows():
@@ -42,7 +54,7 @@ FD_SCRIPT = textwrap.dedent("""
     labels = rng.integers(-1, 5, m).astype(np.int8)
     seq = build_sequences(obs, n, np.arange(n), labels)
     bits = int(seq.days.max()).bit_length()
-    base = ModelParams(egg_cannibalism=0.2, egg_emergence=0.1)
+    base = ModelParams(egg_cannibalism=0.2, egg_emergence=0.1, early_emergence=0.1)
     free = to_unconstrained(base)
     names = sorted(free)
     x0 = jnp.asarray([free[k] for k in names], jnp.float64)
@@ -110,11 +122,11 @@ def sample_from_model(p: dict, num_cells: int, days: float, rng):
 
 
 def test_unsupervised_fit_recovers_transition_parameters():
-    truth = ModelParams(egg_cannibalism=0.35, worker_drone_ratio=8.0, egg_emergence=0.15, laying_seen=0.8,
-                        open_detection=0.6, nest_share=0.8, storage_detection=0.8)
+    truth = ModelParams(egg_cannibalism=0.35, worker_drone_ratio=8.0, egg_emergence=0.15, early_emergence=0.3,
+                        laying_seen=0.8, open_detection=0.6, nest_share=0.8, storage_detection=0.8)
     obs = sample_from_model(truth.to_dict(), 250, 40.0, np.random.default_rng(0))
-    names = ("egg_cannibalism", "worker_drone_ratio", "egg_emergence", "laying_seen", "open_detection", "nest_share",
-             "storage_detection")
+    names = ("egg_cannibalism", "worker_drone_ratio", "egg_emergence", "early_emergence", "laying_seen",
+             "open_detection", "nest_share", "storage_detection")
     cfg = FitConfig(objective="unsupervised", trainable=names, steps=100, patience=15, optimizer="lbfgs")
     res = fit([(obs, 250, np.full(len(obs), -1, np.int8))], cfg, progress=False)
     for name in names:

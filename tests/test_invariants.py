@@ -16,7 +16,8 @@ prob = st.floats(0.0, 1.0)
 def params(draw):
     return ModelParams(egg_cannibalism=draw(st.floats(0, 0.99)), larva_cannibalism=draw(st.floats(0, 0.99)),
                        capped_cannibalism=draw(st.floats(0, 0.99)), egg_emergence=draw(prob),
-                       worker_drone_ratio=draw(st.floats(0.01, 100)), uncertainty=draw(st.floats(0, 0.99)),
+                       worker_drone_ratio=draw(st.floats(0.01, 100)), early_emergence=draw(st.floats(0, 0.99)),
+                       uncertainty=draw(st.floats(0, 0.99)),
                        b_open_given_brood=draw(prob), b_open_given_other=draw(prob), b_noise=draw(prob),
                        b_given_capped=draw(prob), c_capped_given_capped=draw(prob),
                        c_capped_given_other=draw(prob), e_correct=draw(st.floats(0, 0.5)),

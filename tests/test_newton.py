@@ -24,7 +24,7 @@ def test_hessian_matches_the_closed_form_whatever_the_chunk():
         return 0.5 * y @ jnp.asarray(a, y.dtype) @ y + jnp.sum(jnp.exp(jnp.asarray(c, y.dtype) * y))
 
     want = a + np.diag(c**2 * np.exp(c * x))
-    for chunk in (1, 3, 7, 10):  # 3 pads the last chunk; 10 is wider than the parameters
+    for chunk in (1, 3, 5, 7, 10):  # 3 and 5 pad the last pass; 10 is wider than the parameters
         got = hessian_fn(f, chunk)(jnp.asarray(x, jnp.float32))
         np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-4)
 

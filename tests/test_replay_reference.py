@@ -52,7 +52,7 @@ def test_generative_replay_matches_reference(backend, stream, chunk):
     """The generative model's filter (beefilter.generative) against its own per-cell reference,
     log normalisers included."""
     num_cells, obs = stream
-    params = ModelParams(egg_cannibalism=0.3, egg_emergence=0.1, open_detection=0.6, laying_seen=0.5,
+    params = ModelParams(egg_cannibalism=0.3, egg_emergence=0.1, early_emergence=0.2, open_detection=0.6, laying_seen=0.5,
                          false_candidate_rate=0.02, nest_share=0.7, storage_detection=0.85)
     result = replay(obs, num_cells, params, chunk_size=chunk, filter="generative", backend=backend)
     posts, daily, final, log_z = reference_replay(params.to_dict(), num_cells, obs.t, obs.cell, obs.sensor,

@@ -7,12 +7,32 @@ from beefilter.transition import build_chain, per_day_cannibalism, transition_ma
 from reference import transition_matrix as reference_matrix
 
 
-def test_rows_sum_to_one_and_match_reference():
-    p = ModelParams()
+@pytest.mark.parametrize("p", [ModelParams(), ModelParams(early_emergence=0.3, capped_cannibalism=0.2)])
+def test_rows_sum_to_one_and_match_reference(p):
     T = np.asarray(transition_matrix(build_chain(p)))
     np.testing.assert_allclose(T.sum(1), 1.0, atol=1e-6)
     np.testing.assert_allclose(T, reference_matrix(p.to_dict()), atol=1e-7)
     assert (T >= 0).all()
+
+
+def test_early_emergence_shortens_the_capped_stage_by_one_day():
+    q, p_total = 0.3, 0.1
+    p = ModelParams(egg_emergence=0.0, capped_cannibalism=p_total, early_emergence=q)
+    T = np.asarray(transition_matrix(build_chain(p)), dtype=np.float64)
+    for sex in (S.WORKER, S.DRONE):
+        n = S.CAPPED_DAYS[sex]
+        # Closed form from the first capped day: emerge after n - 1 days with (1-c)^(n-1) q,
+        # after n days with (1-c)^(n-1)(1-q); cannibalised otherwise.
+        c = per_day_cannibalism(p_total, n)
+        v = np.zeros(S.NUM_STATES)
+        v[S.CAPPED_FIRST[sex]] = 1.0
+        capped = []
+        for _ in range(n + 1):
+            capped.append(v[S.STATE_CLASS == S.CAPPED].sum())
+            v = v @ T
+        assert np.isclose(capped[n - 1], (1 - c) ** (n - 1) * (1 - q), rtol=1e-5)
+        assert np.isclose(capped[n - 2], (1 - c) ** (n - 2), rtol=1e-5)
+        assert capped[n] == 0.0
 
 
 @pytest.mark.parametrize("total,n", [(0.05, 3), (0.01, 5), (0.01, 7), (0.001, 13), (0.35, 3)])

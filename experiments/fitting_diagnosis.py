@@ -39,6 +39,7 @@ WORLDS = {
     "the experiment's world, its brood-nest cells alone (zones known)": {},
     "the experiment's world, early emergence fitted too (--train early_emergence)": {},
     "no stage-duration jitter": NO_JITTER,
+    "no stage-duration jitter, early emergence fitted too": NO_JITTER,
     "no occlusion, detection recall 1": NO_OCCLUSION,
     "clean E (right cell, no dry layings, no false candidates)": CLEAN_E,
     "whole comb brood nest, clean E, no jitter": {"layout": ALL_NEST, **CLEAN_E, **NO_JITTER},
@@ -57,6 +58,8 @@ FIT_CHANGES = {"the experiment's world, first belief the long-run distribution a
                (ModelParams(nest_share=1.0),
                 tuple(n for n in DEFAULT_TRAINABLE if n not in ("nest_share", "storage_detection"))),
                "the experiment's world, early emergence fitted too (--train early_emergence)":
+               (ModelParams(), DEFAULT_TRAINABLE + ("early_emergence",)),
+               "no stage-duration jitter, early emergence fitted too":
                (ModelParams(), DEFAULT_TRAINABLE + ("early_emergence",))}
 NEST_ONLY = "the experiment's world, its brood-nest cells alone (zones known)"
 COLUMNS = TRANSITION + EXTRA_TRANSITION

@@ -272,6 +272,8 @@ def _cmd_demo(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from .constrain import DEFAULT_FROZEN
+
     p = argparse.ArgumentParser(prog="beefilter", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True)
 
@@ -322,7 +324,7 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--params", type=Path, help="starting parameters (default: the paper's)")
     f.add_argument("--freeze", nargs="*", help="parameters to keep fixed, of those fitted by default")
     f.add_argument("--train", nargs="*", help="parameters to fit beside the default ones (frozen by default: "
-                   "b_noise, c_noise, b_given_capped, e_given_other, early_emergence)")
+                   f"{', '.join(DEFAULT_FROZEN)})")
     f.add_argument("--steps", type=int, default=300)
     f.add_argument("--patience", type=int, default=40, help="early stopping on the validation loss")
     f.add_argument("--optimizer", choices=("adam", "lbfgs"), default="adam",

@@ -24,7 +24,7 @@ import numpy as np
 
 from .observations import Observations
 from .params import Gates
-from .sensors import SENSOR_E
+from .sensors import resets_clock
 
 
 class Chunks(NamedTuple):
@@ -151,7 +151,7 @@ def plan_replay(obs: Observations, num_cells: int, days: np.ndarray | None = Non
     index = np.arange(num_ev)
     group_start = np.maximum.accumulate(np.where(starts, index, 0))
     rank = index - group_start
-    resets = is_obs & (obs.sensor[obs_row] == SENSOR_E) & (obs.score[obs_row] > gates.e_positive)
+    resets = is_obs & resets_clock(obs.sensor[obs_row], obs.score[obs_row], gates)
 
     # Clock recurrence, in closed form over each cell's events (cell-major, time-ordered here).
     # The time of a cell's last prediction is kept as anchor + whole days, the anchor being its

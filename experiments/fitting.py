@@ -29,7 +29,7 @@ from beefilter.constrain import DEFAULT_TRAINABLE
 from beefilter.fit import FitConfig, evaluate, fit
 from beefilter.generative import pooled_emergence
 from beefilter.params import PARAM_NAMES, Gates
-from beefilter.sensors import SENSOR_E
+from beefilter.sensors import resets_clock
 from beefilter.sequences import build_sequences
 from beefilter.simulate import (FATE_CAPPED, FATE_EGG, FATE_EMERGED, FATE_LARVA, SeasonConfig, class_at,
                                simulate_season)
@@ -116,7 +116,7 @@ def early_emergence(lay: dict, season, cfg: SeasonConfig, gates: Gates = Gates()
     obs = season.observations
     first = np.full(season.num_cells, np.inf)
     np.minimum.at(first, obs.cell, obs.t)
-    positive = (obs.sensor == SENSOR_E) & (obs.score > gates.e_positive)
+    positive = resets_clock(obs.sensor, obs.score, gates)
     sel = emerged_in_season(lay, cfg) & (lay["t_lay"] >= first[lay["cell"]])
     start = np.empty(int(sel.sum()))
     reset_t, reset_cell = obs.t[positive], obs.cell[positive]

@@ -42,9 +42,13 @@ TRANSITION = ("egg_cannibalism", "larva_cannibalism", "capped_cannibalism", "egg
 EXTRA_TRANSITION = ("early_emergence",)  # not in the paper's chain: fitted only when asked (--train)
 
 
-def annotated(seed: int, share: float = 0.3, cfg: SeasonConfig = TRUTH_CONFIG):
+def annotated(seed: int, share: float = 0.3, cfg: SeasonConfig = TRUTH_CONFIG, perfect: bool = False):
     """A simulated season of ``cfg`` with ``share`` of its cells annotated as §5.4 describes;
-    returns the season, its truth, ``(M,)`` labels (-1 where none) and the annotated cells."""
+    returns the season, its truth, ``(M,)`` labels (-1 where none) and the annotated cells.
+
+    ``perfect``: the same rows, labelled with the simulator's class instead of §5.4's
+    (which cannot see a brood removed before capping without an E row): what the
+    supervised objective does with labels that hold no protocol bias."""
     season, truth = simulate_season(cfg, seed=seed)
     obs = season.observations
     rng = np.random.default_rng(seed)
@@ -52,7 +56,7 @@ def annotated(seed: int, share: float = 0.3, cfg: SeasonConfig = TRUTH_CONFIG):
     sighting = (obs.sensor == 1) & (truth.obs_class == 3) & truth.obs_visible
     ann, rows = annotate(obs, sighting, cells)
     labels = np.full(len(obs), -1, np.int8)
-    labels[rows] = ann.label
+    labels[rows] = truth.obs_class[rows] if perfect else ann.label
     return season, truth, labels, cells
 
 
@@ -173,8 +177,9 @@ def scores(params: ModelParams, seqs: dict, bits: int, paper: ModelParams | None
     return out
 
 
-def run_seed(seed: int, steps: int, trainable: tuple[str, ...] = DEFAULT_TRAINABLE) -> dict:
-    train_season, train_truth, train_labels, _ = annotated(2 * seed)
+def run_seed(seed: int, steps: int, trainable: tuple[str, ...] = DEFAULT_TRAINABLE,
+             perfect_labels: bool = False) -> dict:
+    train_season, train_truth, train_labels, _ = annotated(2 * seed, perfect=perfect_labels)
     test_season, test_truth, test_labels, test_cells = annotated(2 * seed + 1)
     tobs, n = test_season.observations, test_season.num_cells
     seqs = {"annotations": build_sequences(tobs, n, test_cells, test_labels),
@@ -207,11 +212,18 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=100, help="L-BFGS iterations at most")
     ap.add_argument("--train", nargs="*", default=[], choices=sorted(set(PARAM_NAMES) - set(DEFAULT_TRAINABLE)),
                     help="fit these beside the default parameters (results/fitting_<names>.md)")
+    ap.add_argument("--labels", choices=("annotations", "truth"), default="annotations",
+                    help="label the training season's annotated rows as §5.4 does, or with the simulator's "
+                         "class (results/fitting_truth_labels.md); the test season keeps §5.4's")
     args = ap.parse_args()
     extra = tuple(dict.fromkeys(args.train))
-    runs = [run_seed(s, args.steps, DEFAULT_TRAINABLE + extra) for s in tqdm(range(args.seeds), desc="seeds")]
+    perfect = args.labels == "truth"
+    runs = [run_seed(s, args.steps, DEFAULT_TRAINABLE + extra, perfect)
+            for s in tqdm(range(args.seeds), desc="seeds")]
     rows = TRANSITION + tuple(k for k in extra if k in EXTRA_TRANSITION)
-    command = f"python -m experiments.fitting --seeds {args.seeds}" + "".join(f" --train {k}" for k in extra)
+    command = (f"python -m experiments.fitting --seeds {args.seeds}" + "".join(f" --train {k}" for k in extra)
+               + (" --labels truth" if perfect else ""))
+    out_name = "fitting" + "".join(f"_{k}" for k in extra) + ("_truth_labels" if perfect else "")
 
     def ms(v):
         v = np.asarray(v, float)
@@ -219,7 +231,8 @@ def main() -> None:
 
     L = [f"# Fitting on simulated seasons ({args.seeds} train/test season pairs)", "",
          f"Command: `{command}`. Truth: egg cannibalism 0.35 per stage, "
-         "drone share 1:8, open-brood recall 0.65; 30% of cells annotated (§5.4); scored on another season. "
+         "drone share 1:8, open-brood recall 0.65; 30% of cells annotated (§5.4"
+         + ("'s rows, labelled with the simulator's class" if perfect else "") + "); scored on another season. "
          "L-BFGS (`optax.lbfgs`), early stopping on a validation split, then one Newton step on the "
          "training loss (`beefilter.newton`).", "",
          "## Transition parameters (mean ± sd over seeds; relative error of the mean fit)", "",
@@ -281,7 +294,7 @@ def main() -> None:
     L += ["", f"Fit and standard errors per season (~{np.mean([r['cells'] for r in runs]):.0f} cells): supervised "
           f"{ms([r['supervised']['seconds'] for r in runs])} s, unsupervised {ms([r['unsupervised']['seconds'] for r in runs])} s.", ""]
     RESULTS.mkdir(exist_ok=True)
-    (RESULTS / ("fitting" + "".join(f"_{k}" for k in extra) + ".md")).write_text("\n".join(L))
+    (RESULTS / f"{out_name}.md").write_text("\n".join(L))
     print("\n".join(L))
     print(json.dumps({"experiment": "fitting", "runs": runs}, default=float))
 

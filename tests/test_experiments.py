@@ -72,3 +72,17 @@ def test_capping_delay_and_compactness():
     solid = np.where(xy[:, 0] < 26, S.CAPPED, S.OTHER)
     scattered = np.where(np.arange(100) % 2 == 0, S.CAPPED, S.OTHER)
     assert brood_compactness(xy, solid) > 0.7 > brood_compactness(xy, scattered)
+
+
+def test_perfect_labels_relabel_the_annotated_rows_with_the_truth():
+    from beefilter.simulate import SeasonConfig
+    from experiments.fitting import annotated
+
+    cfg = SeasonConfig(days=4)
+    season, truth, labels, cells = annotated(3, 0.3, cfg)
+    _, _, perfect, cells_p = annotated(3, 0.3, cfg, perfect=True)
+    np.testing.assert_array_equal(cells, cells_p)
+    rows = labels >= 0
+    assert rows.any() and np.array_equal(perfect >= 0, rows)  # the same rows
+    np.testing.assert_array_equal(perfect[rows], truth.obs_class[rows])
+    assert perfect[rows].max() <= 3  # a class, never §5.4's "any open brood"

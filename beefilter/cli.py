@@ -173,10 +173,13 @@ def _cmd_fit(args) -> int:
         raise ValueError(f"--train and --freeze both name {', '.join(both)}")
     trainable = tuple(n for n in DEFAULT_TRAINABLE if n not in frozen)
     trainable += tuple(n for n in dict.fromkeys(extra) if n not in trainable)
-    seasons = []
+    if args.block_mm is not None and not (args.standard_errors and args.block_mm > 0):
+        raise ValueError("--block-mm needs --standard-errors and a positive block side")
+    seasons, cell_xy = [], []
     for path in args.seasons:
         s = read_season(path)
         seasons.append((s.observations, s.num_cells, season_labels(s.observations, s.annotations)))
+        cell_xy.append(s.xy)
     cfg = FitConfig(objective=args.objective, trainable=trainable, steps=args.steps, patience=args.patience,
                     learning_rate=args.learning_rate, optimizer="lbfgs" if args.optimizer == "lbfgs" else None,
                     val_fraction=args.val_fraction,
@@ -189,6 +192,10 @@ def _cmd_fit(args) -> int:
         summary["newton_train_losses"] = list(res.polish.losses)
     if res.errors is not None:  # JSON has no NaN: an undetermined parameter's error is null
         summary["standard_errors"] = {k: (v if math.isfinite(v) else None) for k, v in res.errors.robust.items()}
+    blocked = res.errors.blocked(cell_xy, args.block_mm) if args.block_mm is not None else None
+    if blocked is not None:
+        summary["block_mm"] = args.block_mm
+        summary["block_standard_errors"] = {k: (v if math.isfinite(v) else None) for k, v in blocked.items()}
     if cfg.objective == "unsupervised":  # the paper's filter has no storage cells
         summary["pooled_egg_emergence"] = pooled_emergence(res.params)
     save_params(res.params, args.output, extra={"fit": summary})
@@ -200,10 +207,15 @@ def _cmd_fit(args) -> int:
         for k, name in enumerate(CLASS_NAMES):
             print(f"  F1 {name:<13} {res.before['f1'][k]:.3f} -> {res.after['f1'][k]:.3f}")
     if res.errors is not None:
-        print(f"fitted parameters, robust standard error ({res.errors.num_sequences} training cells):")
+        print(f"fitted parameters, robust standard error ({res.errors.num_sequences} training cells)"
+              + (f", and on {args.block_mm:g} mm blocks" if blocked is not None else "") + ":")
+
+        def shown(se):
+            return f"{se:.2g}" if math.isfinite(se) else "undetermined"
+
         for k in res.errors.names:
-            se = res.errors.robust[k]
-            print(f"  {k:<22} {res.errors.estimate[k]:.4g} +- " + (f"{se:.2g}" if math.isfinite(se) else "undetermined"))
+            print(f"  {k:<22} {res.errors.estimate[k]:.4g} +- {shown(res.errors.robust[k])}"
+                  + (f"  (blocks: +- {shown(blocked[k])})" if blocked is not None else ""))
     if cfg.objective == "unsupervised":
         print(f"these are the generative model's parameters: replay them with --filter generative.  Its "
               f"egg_emergence ({res.params.egg_emergence:.4g}) is the brood nest's; the paper's filter, which has "
@@ -338,6 +350,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "unsupervised objective's flat valleys leave early stopping short of the optimum")
     f.add_argument("--standard-errors", action="store_true",
                    help="also report each fitted parameter's robust (sandwich) standard error")
+    f.add_argument("--block-mm", type=float, metavar="MM",
+                   help="with --standard-errors, also the block sandwich's on square blocks of MM mm: "
+                        "cells in different blocks taken as independent, not every cell")
     f.add_argument("-q", "--quiet", action="store_true")
     f.set_defaults(func=_cmd_fit)
 

@@ -50,7 +50,9 @@ class FitConfig:
             parameter; 0 for none.
         standard_errors: also compute the fitted parameters' standard errors on the training
             cells (``uncertainty.standard_errors``: one Hessian-vector product per trainable
-            parameter, shared with the Newton steps where they ended at the estimate).
+            parameter, shared with the Newton steps where they ended at the estimate).  The
+            block sandwich for any block size follows from them without refitting:
+            ``FitResult.errors.blocked(cell_xy, side)``.
     """
 
     objective: str = "supervised"
@@ -141,13 +143,14 @@ def fit(seasons: list[tuple[Observations, int, np.ndarray]], config: FitConfig =
     supervised = config.objective == "supervised"
     if config.objective not in ("supervised", "unsupervised"):
         raise ValueError(f"objective {config.objective!r}: expected 'supervised' or 'unsupervised'")
-    train, val = [], []
-    for obs, n, labels in seasons:
+    train, val, train_season = [], [], []
+    for k, (obs, n, labels) in enumerate(seasons):
         labels = np.full(len(obs), -1, np.int8) if labels is None else np.asarray(labels)
         if supervised and not (labels >= 0).any():
             raise ValueError("the supervised objective needs annotations (/annotations in the season file)")
         tr, va = split_cells(n, labels, obs.cell, config.val_fraction, rng, supervised)
         train.append(build_sequences(obs, n, tr, labels, gates))
+        train_season.append(np.full(len(tr), k, np.int64))
         val.append(build_sequences(obs, n, va, labels, gates))
     train, val = concatenate(train), concatenate(val)
     num_bits = max(1, int(max(train.days.max(), val.days.max())).bit_length())
@@ -229,5 +232,7 @@ def fit(seasons: list[tuple[Observations, int, np.ndarray]], config: FitConfig =
     if config.standard_errors:
         errors = standard_errors(params, train, num_bits, tuple(config.trainable), config.objective, weights, gates,
                                  hessian=hessian)
+        errors = dataclasses.replace(errors, sequence_cells=np.column_stack([np.concatenate(train_season),
+                                                                             train.cell]))
     return FitResult(params, history, before, evaluate(params, val, num_bits, gates), best_step, errors,
                      polish)

@@ -12,6 +12,15 @@ the likelihood.  ``model_based`` is ``H^-1``, right only where the unsupervised 
 model is exactly true.  Both are mapped to the readable parameters by the delta method
 (the Jacobian of ``from_unconstrained``).
 
+Cells are not quite independent: the queen lays in bouts over neighbouring cells, and the
+drone cells lie together, so a season holds fewer independent cases than cells.  The
+*block* sandwich (``ParameterErrors.blocked``) sums the per-sequence gradients within
+spatial blocks before the outer product, ``J = sum_g (sum_{i in g} d l_i)(...)^T``, times
+``G / (G - 1)`` for ``G`` blocks (the usual small-sample factor of cluster-robust errors):
+it holds wherever cells in different blocks are independent, whatever happens within a
+block.  Any block size can be tried after the fit without refitting: the errors keep the
+per-sequence gradients and ``H^-1``.  With few blocks it is itself noisy.
+
 Caveats.  The sandwich is derived at the training loss's minimum; early stopping leaves
 the estimate a little short of it, and a fit stopped far from it has an indefinite Hessian.
 A parameter along which the Hessian has no positive curvature (no gradient at all, a flat
@@ -42,9 +51,15 @@ class ParameterErrors:
     """Standard errors of ``names`` at ``estimate`` (readable space), from ``num_sequences``.
 
     Attributes:
-        robust: the sandwich's standard error per parameter (``nan`` where undetermined).
+        robust: the sandwich's standard error per parameter (``nan`` where undetermined),
+            cells taken as independent.
         model_based: ``H^-1``'s, valid only where the model is exactly true.
         covariance: ``(P, P)`` the sandwich covariance in readable space, ``names`` order.
+        scores: ``(S, P)`` each sequence's gradient in the unconstrained space (0 for a
+            sequence without observations); bread: ``(P, P)`` ``H^-1`` there (``nan`` rows and
+            columns for undetermined parameters); jacobian: ``(P, P)`` of the readable
+            parameters in the unconstrained ones.  What ``blocked`` recombines.
+        sequence_cells: ``(S, 2)`` each sequence's season (its index in ``fit``'s list) and cell.
     """
 
     names: tuple[str, ...]
@@ -53,11 +68,50 @@ class ParameterErrors:
     model_based: dict[str, float]
     covariance: np.ndarray
     num_sequences: int
+    scores: np.ndarray
+    bread: np.ndarray
+    jacobian: np.ndarray
+    sequence_cells: np.ndarray
 
     def interval(self, name: str, z: float = 1.96) -> tuple[float, float]:
         """``estimate -+ z * robust`` for ``name`` (95% by default)."""
         e, s = self.estimate[name], self.robust[name]
         return e - z * s, e + z * s
+
+    def clustered(self, groups: np.ndarray) -> dict[str, float]:
+        """Standard errors of the block sandwich (module docstring) for ``groups`` ``(S,)``:
+        any integer label per sequence, sequences with equal labels in one block."""
+        groups = np.asarray(groups)
+        if groups.shape != (self.scores.shape[0],):
+            raise ValueError(f"groups {groups.shape}: expected one label per sequence, ({self.scores.shape[0]},)")
+        live = np.any(self.scores != 0.0, axis=1)
+        _, ids = np.unique(groups[live], return_inverse=True)
+        num = int(ids.max(initial=-1)) + 1
+        if num < 2:
+            return {n: float("nan") for n in self.names}
+        summed = np.zeros((num, self.scores.shape[1]))
+        np.add.at(summed, ids.reshape(-1), self.scores[live])
+        b = np.where(np.isnan(self.bread), 0.0, self.bread)
+        cov_free = np.where(np.isnan(self.bread), np.nan, b @ (summed.T @ summed) @ b) * (num / (num - 1))
+        return _sd(_delta(self.jacobian, cov_free), self.names)
+
+    def blocked(self, cell_xy: list[np.ndarray], side: float) -> dict[str, float]:
+        """``clustered`` on square spatial blocks of ``side`` (the units of ``cell_xy``, mm in a
+        season file), each season's blocks its own.
+
+        Args:
+            cell_xy: one ``(N_k, 2)`` array of cell positions per season, in ``fit``'s order.
+        """
+        if not side > 0:
+            raise ValueError(f"block side {side}: expected a positive length")
+        season, cell = self.sequence_cells[:, 0], self.sequence_cells[:, 1]
+        if len(cell_xy) <= int(season.max(initial=0)):
+            raise ValueError(f"{len(cell_xy)} arrays of cell positions for {int(season.max()) + 1} seasons")
+        xy = np.stack([np.asarray(cell_xy[k], np.float64)[c] for k, c in zip(season, cell)]) if len(cell) else \
+            np.zeros((0, 2))
+        keys = np.column_stack([season, np.floor(xy / side).astype(np.int64)])
+        _, groups = np.unique(keys, axis=0, return_inverse=True)
+        return self.clustered(groups.reshape(-1))
 
 
 def _sandwich(hessian: np.ndarray, scores: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -95,6 +149,11 @@ def curvature(terms, x: jnp.ndarray) -> tuple[np.ndarray, np.ndarray]:
     ``x`` ``(P,)``, in float64: one Hessian-vector product per parameter (forward over
     reverse) and one ``jacfwd`` of the ``(S,)`` terms."""
     return newton.hessian(lambda y: jnp.sum(terms(y)), x), term_gradients(terms, x)
+
+
+def _sd(cov: np.ndarray, names: tuple[str, ...]) -> dict[str, float]:
+    """``{name: sqrt(cov[i, i])}``, ``nan`` where undetermined."""
+    return {n: float(np.sqrt(cov[i, i])) if cov[i, i] >= 0 else float("nan") for i, n in enumerate(names)}
 
 
 def term_gradients(terms, x: jnp.ndarray) -> np.ndarray:
@@ -157,8 +216,7 @@ def standard_errors(params: ModelParams, seq: Sequences, num_bits: int, trainabl
     jac = np.asarray(jax.jacfwd(readable)(flat), np.float64)  # (P, P): e_incorrect reads e_correct too
     cov, cov_model = (_delta(jac, c) for c in (cov_free, h_inv))
     est = {n: float(getattr(params, n)) for n in names}
-
-    def sd(c):  # nan where undetermined
-        return {n: float(np.sqrt(c[i, i])) if c[i, i] >= 0 else float("nan") for i, n in enumerate(names)}
-
-    return ParameterErrors(names, est, sd(cov), sd(cov_model), cov, int(live.sum()))
+    scores = np.where(live[:, None], scores, 0.0)
+    cells = np.column_stack([np.zeros(len(seq.cell), np.int64), np.asarray(seq.cell, np.int64)])
+    return ParameterErrors(names, est, _sd(cov, names), _sd(cov_model, names), cov, int(live.sum()), scores, h_inv,
+                           jac, cells)

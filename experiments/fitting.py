@@ -40,6 +40,7 @@ TRUTH_CONFIG = SeasonConfig(egg_cannibalism=0.35, b_recall_egg=0.65, b_recall_la
                             layout=CombLayout(drone_share=1.0 / 9.0))
 TRANSITION = ("egg_cannibalism", "larva_cannibalism", "capped_cannibalism", "egg_emergence", "worker_drone_ratio")
 EXTRA_TRANSITION = ("early_emergence",)  # not in the paper's chain: fitted only when asked (--train)
+BLOCK_MM = (25.0, 50.0)  # block sandwich sides, mm (a simulated side is 416 x 214 mm)
 
 
 def annotated(seed: int, share: float = 0.3, cfg: SeasonConfig = TRUTH_CONFIG, perfect: bool = False):
@@ -201,6 +202,7 @@ def run_seed(seed: int, steps: int, trainable: tuple[str, ...] = DEFAULT_TRAINAB
         out[objective] = {"seconds": seconds, "best_step": res.best_step, "params": res.params.to_dict(),
                           "newton_train_losses": list(res.polish.losses),
                           "pooled_egg_emergence": pooled, "se": res.errors.robust,
+                          "se_blocks": {f"{side:g}": res.errors.blocked([train_season.xy], side) for side in BLOCK_MM},
                           "test": scores(res.params, seqs, bits, paper)}
     out["cells"] = train_season.num_cells
     return out
@@ -268,20 +270,30 @@ def main() -> None:
     L += ["", "## How well one season determines them (robust standard errors, `beefilter.uncertainty`)", "",
           "Events: how many of the transition the training season holds (cannibalised eggs, larvae, capped "
           f"cells; layings; drone larvae{'; adults emerged' if 'early_emergence' in rows else ''}). SE: the "
-          "sandwich standard error on the training cells, mean over seeds. Covered: seeds whose fit ± 1.96 SE "
-          "holds the truth.", "",
-          "| parameter | events | unsupervised SE | SE / truth | covered | supervised SE | covered |",
-          "|---|---|---|---|---|---|---|"]
+          "sandwich standard error on the training cells, mean over seeds; on blocks: the block sandwich on "
+          "square blocks of that side (cells in different blocks independent, `ParameterErrors.blocked`). "
+          "Covered: seeds whose fit ± 1.96 SE holds the truth.", "",
+          "| parameter | events | unsupervised SE | SE / truth | covered | "
+          + " | ".join(f"{b:g} mm blocks: SE / truth | covered" for b in BLOCK_MM) + " | supervised SE | covered |",
+          "|---|---|---|---|---|" + "---|---|" * len(BLOCK_MM) + "---|---|"]
     for k in rows:
         ev = [r["events"][k] for r in runs]
         row = [f"{np.mean(ev):.0f} ± {np.std(ev):.0f}"]
+        tru = np.asarray([r["truth"][k] for r in runs])
+
+        def covered(est, se):
+            hit = int(np.sum(np.abs(est - tru) <= 1.96 * se))
+            return f"{hit} of {len(runs)}" + ("" if np.isfinite(se).all() else f" ({int(np.sum(~np.isfinite(se)))} undetermined)")
+
         for obj in ("unsupervised", "supervised"):
             se = np.asarray([r[obj]["se"][k] for r in runs], float)
             est = np.asarray([r[obj]["params"][k] for r in runs])
-            tru = np.asarray([r["truth"][k] for r in runs])
-            hit = int(np.sum(np.abs(est - tru) <= 1.96 * se))
             row += [f"{np.nanmean(se):.3g}"] + ([f"{np.nanmean(se / tru):.0%}"] if obj == "unsupervised" else [])
-            row += [f"{hit} of {len(runs)}" + ("" if np.isfinite(se).all() else f" ({int(np.sum(~np.isfinite(se)))} undetermined)")]
+            row += [covered(est, se)]
+            if obj == "unsupervised":
+                for b in BLOCK_MM:
+                    sb = np.asarray([r[obj]["se_blocks"][f"{b:g}"][k] for r in runs], float)
+                    row += [f"{np.nanmean(sb / tru):.0%}", covered(est, sb)]
         L.append(f"| {k} | " + " | ".join(row) + " |")
     for against in ("annotations", "truth", "annotations, generative filter", "truth, generative filter"):
         which = "" if "generative" in against else " (the paper's filter: the unsupervised fit with its pooled egg emergence)"

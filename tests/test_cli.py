@@ -66,10 +66,11 @@ def test_fit_writes_params_replay_reads(tmp_path, capsys):
     assert main(["replay", str(s), "-o", str(tmp_path / "b.h5"), "--params", str(p), "-q"]) == 0
     assert main(["fit", str(s), "-o", str(p), "--freeze", "no_such_param"]) == 2
     q = tmp_path / "unsupervised.json"
+    assert main(["fit", str(s), "-o", str(q), "--block-mm", "40"]) == 2  # needs --standard-errors
     assert main(["fit", str(s), "-o", str(q), "--objective", "unsupervised", "--optimizer", "lbfgs", "--steps", "30",
-                 "-q", "--standard-errors"]) == 0
+                 "-q", "--standard-errors", "--block-mm", "40"]) == 0
     out = capsys.readouterr().out
-    assert "robust standard error" in out and "--filter generative" in out
+    assert "robust standard error" in out and "on 40 mm blocks" in out and "--filter generative" in out
     fitted = json.loads(q.read_text())
     nest_rate = fitted["parameters"]["egg_emergence"]
     assert 0 < fitted["fit"]["pooled_egg_emergence"] < nest_rate  # spread over storage cells too
@@ -78,3 +79,5 @@ def test_fit_writes_params_replay_reads(tmp_path, capsys):
     errors = fitted["fit"]["standard_errors"]
     assert errors["uncertainty"] is None  # the likelihood does not read it
     assert errors["egg_cannibalism"] > 0
+    blocks = fitted["fit"]["block_standard_errors"]
+    assert fitted["fit"]["block_mm"] == 40 and blocks["uncertainty"] is None and blocks["egg_cannibalism"] > 0

@@ -4,12 +4,13 @@ data drawn from the model."""
 import textwrap
 
 import numpy as np
+import pytest
 from float64 import run_in_float64
 from test_fit import sample_from_model
 
 from beefilter import ModelParams
 from beefilter.fit import FitConfig, fit
-from beefilter.uncertainty import _delta, _sandwich
+from beefilter.uncertainty import ParameterErrors, _delta, _sandwich
 
 
 def test_sandwich_is_h_inverse_j_h_inverse():
@@ -21,6 +22,59 @@ def test_sandwich_is_h_inverse_j_h_inverse():
     want_inv = np.linalg.inv(h)
     np.testing.assert_allclose(h_inv, want_inv, rtol=1e-12)
     np.testing.assert_allclose(cov, want_inv @ scores.T @ scores @ want_inv, rtol=1e-12)
+
+
+def _errors(h, scores, cells=None):
+    """ParameterErrors of identity-parametrised ``p0, p1, ...`` from a Hessian and scores."""
+    cov, h_inv = _sandwich(h, scores)
+    names = tuple(f"p{i}" for i in range(h.shape[0]))
+    sd = {n: float(np.sqrt(cov[i, i])) for i, n in enumerate(names)}
+    cells = np.column_stack([np.zeros(len(scores), int), np.arange(len(scores))]) if cells is None else cells
+    return ParameterErrors(names, dict.fromkeys(names, 0.0), sd, sd, cov, len(scores), scores, h_inv,
+                           np.eye(h.shape[0]), cells)
+
+
+def test_block_sandwich_sums_scores_within_blocks():
+    rng = np.random.default_rng(3)
+    a = rng.normal(size=(3, 3))
+    h = a @ a.T + 3 * np.eye(3)
+    scores = rng.normal(size=(40, 3))
+    e = _errors(h, scores)
+    groups = rng.integers(0, 7, 40)
+    inv = np.linalg.inv(h)
+    summed = np.stack([scores[groups == g].sum(0) for g in np.unique(groups)])
+    g = len(summed)
+    want = np.sqrt(np.diag(inv @ summed.T @ summed @ inv) * g / (g - 1))
+    np.testing.assert_allclose([e.clustered(groups)[n] for n in e.names], want, rtol=1e-12)
+    # one sequence per block: the plain sandwich times the small-sample factor
+    single = e.clustered(np.arange(40))
+    np.testing.assert_allclose([single[n] / e.robust[n] for n in e.names], np.sqrt(40 / 39), rtol=1e-12)
+    # every cell seen twice: the plain sandwich halves the variance, blocks of the pairs do not
+    twice = _errors(2 * h, np.concatenate([scores, scores]))
+    pairs = twice.clustered(np.concatenate([np.arange(40), np.arange(40)]))
+    for n in e.names:
+        np.testing.assert_allclose(twice.robust[n], e.robust[n] / np.sqrt(2), rtol=1e-12)
+        np.testing.assert_allclose(pairs[n], single[n], rtol=1e-12)
+    with pytest.raises(ValueError, match="one label per sequence"):
+        e.clustered(np.arange(39))
+
+
+def test_blocks_follow_cell_positions_per_season():
+    rng = np.random.default_rng(4)
+    h = np.diag([2.0, 0.0])  # the second parameter is undetermined, and stays so
+    scores = rng.normal(size=(6, 2))
+    scores[:, 1] = 0.0
+    cells = np.array([[0, 0], [0, 1], [0, 2], [1, 0], [1, 1], [1, 2]])
+    e = _errors(h, scores, cells)
+    xy = [np.array([[0.0, 0.0], [5.0, 5.0], [25.0, 0.0]]), np.array([[0.0, 0.0], [1.0, 1.0], [40.0, 0.0]])]
+    got = e.blocked(xy, 20.0)  # blocks: {0, 1}, {2} in season 0 and {3, 4}, {5} in season 1
+    assert got["p0"] == e.clustered(np.array([0, 0, 1, 2, 2, 3]))["p0"] > 0
+    assert got["p0"] != e.clustered(np.arange(6))["p0"]
+    assert np.isnan(got["p1"])
+    with pytest.raises(ValueError, match="positive"):
+        e.blocked(xy, 0.0)
+    with pytest.raises(ValueError, match="2 seasons"):
+        e.blocked(xy[:1], 20.0)
 
 
 def test_undetermined_parameter_is_nan_and_does_not_spread():
@@ -98,3 +152,10 @@ def test_intervals_cover_the_truth_on_data_from_the_model():
         assert 0 < se < 0.25 * want, (name, se)
         assert abs(got - want) < 3.5 * se, (name, got, se)  # fails about 1 time in 2 000 per parameter
         assert 0.5 < se / e.model_based[name] < 2.0, name  # the model is true: both errors agree
+    # blocks smaller than the cell spacing hold one training cell each: the cell sandwich again
+    xy = np.column_stack([10.0 * np.arange(250), np.zeros(250)])
+    alone = e.blocked([xy], 1.0)
+    g = e.num_sequences
+    for name in names:
+        np.testing.assert_allclose(alone[name], e.robust[name] * np.sqrt(g / (g - 1)), rtol=1e-9)
+    assert set(e.sequence_cells[:, 1]) <= set(range(250)) and len(set(e.sequence_cells[:, 1])) == len(e.scores)

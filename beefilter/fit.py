@@ -116,20 +116,23 @@ def evaluate(params: ModelParams, seq: Sequences, num_bits: int, gates: Gates = 
     ``gated`` picks the filter whose class probabilities are scored: the paper's (§5.5
     gates, uniform start and the uncertainty mixture), or, with ``gated=False``, the
     generative model the unsupervised objective scores (``objectives``).  The reported
-    cross-entropy is always the supervised loss (the gated filter's)."""
+    cross-entropy is always the supervised loss (the gated filter's).  F1 is over the events
+    labelled with one class: an "any open brood" label (4) names no class, so its events are
+    left out, as in Table 9 (``experiments.run_all``); the cross-entropy scores them as egg or
+    larva."""
     cls, _ = _filter_jit(params, seq, num_bits, gates, gated)
     cls = np.asarray(cls)
     loglik = -float(_unsupervised_jit(params, seq, num_bits, gates))
     lab = seq.label
     f1 = []
-    sel = lab >= 0
+    sel = (lab >= 0) & (lab < 4)
     pred, true = cls[sel].argmax(-1), lab[sel]
     for k in range(4):
         tp = np.sum((pred == k) & (true == k))
         denom = np.sum(pred == k) + np.sum(true == k)
         f1.append(float(2 * tp / denom) if denom else float("nan"))
     out = {"loglik_per_obs": loglik, "f1": f1}
-    if sel.any():
+    if (lab >= 0).any():
         out["cross_entropy"] = float(_supervised_jit(params, seq, num_bits, None, gates))
     return out
 

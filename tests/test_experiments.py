@@ -86,3 +86,22 @@ def test_perfect_labels_relabel_the_annotated_rows_with_the_truth():
     assert rows.any() and np.array_equal(perfect >= 0, rows)  # the same rows
     np.testing.assert_array_equal(perfect[rows], truth.obs_class[rows])
     assert perfect[rows].max() <= 3  # a class, never §5.4's "any open brood"
+
+
+def test_fit_evaluation_scores_f1_as_table_9_does():
+    from beefilter import ModelParams
+    from beefilter.fit import _filter_jit, evaluate
+    from beefilter.params import Gates
+    from beefilter.sequences import build_sequences
+    from beefilter.simulate import SeasonConfig
+    from experiments.fitting import annotated
+
+    season, _, labels, cells = annotated(0, 0.5, SeasonConfig(days=10))
+    seq = build_sequences(season.observations, season.num_cells, cells, labels)
+    assert (seq.label == 4).any()  # "any open brood" events, which name no class
+    bits = max(1, int(seq.days.max()).bit_length())
+    for gated in (True, False):
+        got = evaluate(ModelParams(), seq, bits, gated=gated)["f1"]
+        cls = np.asarray(_filter_jit(ModelParams(), seq, bits, Gates(), gated)[0])
+        keep = (seq.label >= 0) & (seq.label < 4)
+        np.testing.assert_allclose(got, per_class_metrics(seq.label[keep], cls[keep])["f1"], rtol=1e-12)

@@ -107,8 +107,9 @@ class ParameterErrors:
         season, cell = self.sequence_cells[:, 0], self.sequence_cells[:, 1]
         if len(cell_xy) <= int(season.max(initial=0)):
             raise ValueError(f"{len(cell_xy)} arrays of cell positions for {int(season.max()) + 1} seasons")
-        xy = np.stack([np.asarray(cell_xy[k], np.float64)[c] for k, c in zip(season, cell)]) if len(cell) else \
-            np.zeros((0, 2))
+        xy = np.zeros((len(cell), 2))
+        for k in np.unique(season):
+            xy[season == k] = np.asarray(cell_xy[k], np.float64)[cell[season == k]]
         keys = np.column_stack([season, np.floor(xy / side).astype(np.int64)])
         _, groups = np.unique(keys, axis=0, return_inverse=True)
         return self.clustered(groups.reshape(-1))

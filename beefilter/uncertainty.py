@@ -91,8 +91,7 @@ class ParameterErrors:
             return {n: float("nan") for n in self.names}
         summed = np.zeros((num, self.scores.shape[1]))
         np.add.at(summed, ids.reshape(-1), self.scores[live])
-        b = np.where(np.isnan(self.bread), 0.0, self.bread)
-        cov_free = np.where(np.isnan(self.bread), np.nan, b @ (summed.T @ summed) @ b) * (num / (num - 1))
+        cov_free = _bread_meat_bread(self.bread, summed) * (num / (num - 1))
         return _sd(_delta(self.jacobian, cov_free), self.names)
 
     def blocked(self, cell_xy: list[np.ndarray], side: float) -> dict[str, float]:
@@ -136,13 +135,18 @@ def _sandwich(hessian: np.ndarray, scores: np.ndarray) -> tuple[np.ndarray, np.n
         keep[idx[np.argmax(np.abs(vecs[:, 0]))]] = False
     idx = np.flatnonzero(keep)
     h_inv = np.full((p, p), np.nan)
-    cov = np.full((p, p), np.nan)
     if idx.size:
-        inv = np.linalg.inv(h[np.ix_(idx, idx)])
-        s = scores[:, idx]
-        h_inv[np.ix_(idx, idx)] = inv
-        cov[np.ix_(idx, idx)] = inv @ (s.T @ s) @ inv
-    return cov, h_inv
+        h_inv[np.ix_(idx, idx)] = np.linalg.inv(h[np.ix_(idx, idx)])
+    return _bread_meat_bread(h_inv, scores), h_inv
+
+
+def _bread_meat_bread(h_inv: np.ndarray, scores: np.ndarray) -> np.ndarray:
+    """``H^-1 (scores^T scores) H^-1`` with ``h_inv``'s ``nan`` rows and columns (undetermined
+    parameters) kept ``nan`` and left out of the rest; ``scores`` ``(S, P)``, one row per
+    independent unit (a sequence, or a block's sum)."""
+    undetermined = np.isnan(h_inv)
+    b = np.where(undetermined, 0.0, h_inv)
+    return np.where(undetermined, np.nan, b @ (scores.T @ scores) @ b)
 
 
 def curvature(terms, x: jnp.ndarray) -> tuple[np.ndarray, np.ndarray]:

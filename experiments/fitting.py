@@ -43,6 +43,21 @@ EXTRA_TRANSITION = ("early_emergence",)  # not in the paper's chain: fitted only
 BLOCK_MM = (25.0, 50.0)  # block sandwich sides, mm (a simulated side is 416 x 214 mm)
 
 
+def add_train_option(ap: argparse.ArgumentParser, help: str) -> None:
+    """``--train NAME ...``: parameters frozen by default that a script fits as well."""
+    ap.add_argument("--train", nargs="*", default=[], choices=sorted(set(PARAM_NAMES) - set(DEFAULT_TRAINABLE)),
+                    help=help)
+
+
+def extra_trained(names: list[str]) -> tuple[tuple[str, ...], tuple[str, ...], str, str]:
+    """What ``--train names`` adds: ``(extra, rows, command suffix, file suffix)``: the names
+    once each, the table rows (``TRANSITION`` and the extra transition parameters), the flags
+    as typed and ``_<name>`` per name for the results file."""
+    extra = tuple(dict.fromkeys(names))
+    rows = TRANSITION + tuple(k for k in extra if k in EXTRA_TRANSITION)
+    return extra, rows, "".join(f" --train {k}" for k in extra), "".join(f"_{k}" for k in extra)
+
+
 def annotated(seed: int, share: float = 0.3, cfg: SeasonConfig = TRUTH_CONFIG, perfect: bool = False):
     """A simulated season of ``cfg`` with ``share`` of its cells annotated as §5.4 describes;
     returns the season, its truth, ``(M,)`` labels (-1 where none) and the annotated cells.
@@ -212,20 +227,17 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--steps", type=int, default=100, help="L-BFGS iterations at most")
-    ap.add_argument("--train", nargs="*", default=[], choices=sorted(set(PARAM_NAMES) - set(DEFAULT_TRAINABLE)),
-                    help="fit these beside the default parameters (results/fitting_<names>.md)")
+    add_train_option(ap, "fit these beside the default parameters (results/fitting_<names>.md)")
     ap.add_argument("--labels", choices=("annotations", "truth"), default="annotations",
                     help="label the training season's annotated rows as §5.4 does, or with the simulator's "
                          "class (results/fitting_truth_labels.md); the test season keeps §5.4's")
     args = ap.parse_args()
-    extra = tuple(dict.fromkeys(args.train))
+    extra, rows, flags, suffix = extra_trained(args.train)
     perfect = args.labels == "truth"
     runs = [run_seed(s, args.steps, DEFAULT_TRAINABLE + extra, perfect)
             for s in tqdm(range(args.seeds), desc="seeds")]
-    rows = TRANSITION + tuple(k for k in extra if k in EXTRA_TRANSITION)
-    command = (f"python -m experiments.fitting --seeds {args.seeds}" + "".join(f" --train {k}" for k in extra)
-               + (" --labels truth" if perfect else ""))
-    out_name = "fitting" + "".join(f"_{k}" for k in extra) + ("_truth_labels" if perfect else "")
+    command = f"python -m experiments.fitting --seeds {args.seeds}{flags}" + (" --labels truth" if perfect else "")
+    out_name = "fitting" + suffix + ("_truth_labels" if perfect else "")
 
     def ms(v):
         v = np.asarray(v, float)

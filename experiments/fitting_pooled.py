@@ -22,10 +22,9 @@ import numpy as np
 
 from beefilter.constrain import DEFAULT_TRAINABLE
 from beefilter.fit import FitConfig, fit
-from beefilter.params import PARAM_NAMES
 from beefilter.simulate import simulate_season
 
-from .fitting import EXTRA_TRANSITION, TRANSITION, TRUTH_CONFIG, true_events, true_transition
+from .fitting import TRUTH_CONFIG, add_train_option, extra_trained, true_events, true_transition
 
 BLOCK_MM = 50.0
 
@@ -35,10 +34,8 @@ SEEDS = (0, 2, 4)
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--train", nargs="*", default=[], choices=sorted(set(PARAM_NAMES) - set(DEFAULT_TRAINABLE)),
-                    help="fit these beside the default parameters")
-    extra = tuple(dict.fromkeys(ap.parse_args().train))
-    rows = TRANSITION + tuple(k for k in extra if k in EXTRA_TRANSITION)
+    add_train_option(ap, "fit these beside the default parameters (results/fitting_pooled_<names>.md)")
+    extra, rows, flags, suffix = extra_trained(ap.parse_args().train)
     seasons, truths, events, cell_xy = [], [], [], []
     for seed in SEEDS:
         season, truth = simulate_season(TRUTH_CONFIG, seed=seed)
@@ -54,7 +51,7 @@ def main() -> None:
     e = res.errors
     blocked = e.blocked(cell_xy, BLOCK_MM)
     lines = ["# Unsupervised fit on three seasons at once", "",
-             f"Command: `python -m experiments.fitting_pooled{''.join(f' --train {k}' for k in extra)}`; seasons {', '.join(map(str, SEEDS))} of the fitting "
+             f"Command: `python -m experiments.fitting_pooled{flags}`; seasons {', '.join(map(str, SEEDS))} of the fitting "
              f"experiment's world, {sum(s[1] for s in seasons)} cells; {e.num_sequences} training cells; "
              f"L-BFGS best step {res.best_step}, then one Newton step (training loss "
              f"{res.polish.losses[0]:.7f} -> {res.polish.losses[-1]:.7f} per observation); "
@@ -69,7 +66,7 @@ def main() -> None:
                      f"{(fit_k - truth) / se:+.1f} | {blocked[k]:.2g} | {(fit_k - truth) / blocked[k]:+.1f} | "
                      f"{sum(ev[k] for ev in events)} |")
     RESULTS.mkdir(exist_ok=True)
-    (RESULTS / ("fitting_pooled" + "".join(f"_{k}" for k in extra) + ".md")).write_text("\n".join(lines) + "\n")
+    (RESULTS / f"fitting_pooled{suffix}.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
 

@@ -30,6 +30,13 @@ seasons made here.  What it assumes, and where each default comes from:
   0.911 at the paper's class balance).  E rows come from laying behaviours while the queen
   is tracked (recall 0.989, Table 5), 97.2% on the right cell (212 of 218, §5.5.3), plus
   false candidates (queen stops, 170 of 390 candidates) scored mostly negative.
+
+The defaults are the ``paper`` world.  Further knobs break its assumptions one at a time,
+each off by default (``beefilter.worlds`` names the combinations, ``docs/worlds.md`` says
+what each stands for): overlapping tiles and occlusion kept between a scan's images
+(``tile_overlap``, ``occlusion_persistence``, ``beefilter.robot``), robot down-times,
+capped honey that entered the map open and that C can take for brood, nest-rim cells
+back-filled with nectar, and cleaning times with a spread.
 """
 from __future__ import annotations
 
@@ -40,12 +47,12 @@ from scipy.spatial import cKDTree
 from scipy.special import expit, ndtri
 
 from . import states as S
-from .comb import NEST, CombLayout, build_comb
+from .comb import NEST, CombLayout, build_comb, nest_radius
 from .observations import Observations
+from .robot import downtime_windows, is_tracked, tile_times, tiles_of_cells, tracked_bouts
 from .season import Season
 from .sensors import SENSOR_B, SENSOR_C, SENSOR_E
 
-TILES_PER_SCAN = 462
 FATE_EGG, FATE_LARVA, FATE_CAPPED, FATE_EMERGED = 0, 1, 2, 3
 FATE_NAMES = ("cannibalised_egg", "cannibalised_larva", "cannibalised_capped", "emerged")
 
@@ -70,9 +77,19 @@ class SeasonConfig:
     larva_cannibalism: float = 0.03
     capped_cannibalism: float = 0.005
     cleaning_days: float = 1.0  # before a freed cell can be laid in again
+    cleaning_extra_days: float = 0.0  # mean of an exponential extra cleaning time (0: none)
+    backfill_share: float = 0.0  # share of emptied nest-rim cells back-filled with nectar for good
+    backfill_rim: float = 0.7  # normalised nest radius beyond which a cell is on the rim
+    backfill_capping_days: float = np.inf  # mean days from back-filling to the honey's capping
+    honey_capping_share: float = 0.0  # share of capped honey capped during the season (seen open first)
+    c_capped_honey: float = 0.15  # C's rate of "capped" on a capped honey cell
     tracked_share: float = 0.581  # §3.4
     tracked_bout_minutes: float = 40.0
     full_scans: int = 73  # side 0; 103 on side 1 (§3.4)
+    tile_overlap: float = 0.0  # tile footprint beyond its pitch (robot.tiles_of_cells; 0: one image per scan)
+    occlusion_persistence: float = 0.0  # chance that a cell's next image in a scan keeps the first's bee
+    downtimes: int = 0  # robot down-times: no scan, no queen tracking
+    downtime_days: float = 1.0
     occlusion_nest: float = 0.5
     occlusion_elsewhere: float = 0.3
     detection_recall: float = 0.905  # Table 3, YOLOv5, fully visible cells
@@ -127,10 +144,17 @@ def _scores(rng, positive: np.ndarray, spread: float, tpr, fpr) -> np.ndarray:
 def _lay_eggs(cfg: SeasonConfig, rng, xy, zone, drone):
     """The queen's laying behaviours from ``-burn_in`` to ``days``.
 
+    She lays only into clean, free nest cells, so a crowded nest limits her rate.
+
     Returns:
         eggs: dict of per-egg arrays (cell, t_lay, drone, t_larva, t_capped, t_end, fate);
-        dry: ``(cell, t)`` arrays of laying behaviours that left no egg.
+        dry: ``(cell, t)`` arrays of laying behaviours that left no egg;
+        backfilled: ``(K,)`` time each cell was back-filled with nectar (inf: never).
     """
+    rim = np.flatnonzero((zone == NEST) & (nest_radius(xy, cfg.layout) > cfg.backfill_rim))
+    on_rim = np.zeros(len(xy), bool)
+    on_rim[rim] = True
+    backfilled = np.full(len(xy), np.inf)
     nest = np.flatnonzero(zone == NEST)
     tree = cKDTree(xy[nest])
     free_at = np.full(len(xy), -np.inf)
@@ -163,12 +187,16 @@ def _lay_eggs(cfg: SeasonConfig, rng, xy, zone, drone):
         row = _develop(cfg, rng, c, t, bool(drone[c]))
         eggs.append(row)
         free_at[c] = row[5] + cfg.cleaning_days  # t_end
+        if cfg.cleaning_extra_days > 0:
+            free_at[c] += rng.exponential(cfg.cleaning_extra_days)
+        if cfg.backfill_share > 0 and on_rim[c] and rng.random() < cfg.backfill_share:
+            backfilled[c], free_at[c] = free_at[c], np.inf  # nectar from now on: never laid in again
     names = ("cell", "t_lay", "drone", "t_larva", "t_capped", "t_end", "fate")
     cols = list(zip(*eggs)) if eggs else [[]] * len(names)
     eggs_d = {k: np.asarray(v, dtype=np.int64 if k in ("cell", "fate") else
                             bool if k == "drone" else np.float64) for k, v in zip(names, cols)}
     dry_a = np.asarray(dry, dtype=np.float64).reshape(-1, 2)
-    return eggs_d, (dry_a[:, 0].astype(np.int64), dry_a[:, 1])
+    return eggs_d, (dry_a[:, 0].astype(np.int64), dry_a[:, 1]), backfilled
 
 
 def _develop(cfg, rng, cell, t, is_drone):
@@ -190,22 +218,6 @@ def _develop(cfg, rng, cell, t, is_drone):
     return (cell, t, is_drone, t_larva, t_capped, t_end, fate)
 
 
-def _tracked_bouts(cfg, rng):
-    """Alternating tracked / resting bouts over the season: (starts, ends) of resting bouts."""
-    if not 0.0 < cfg.tracked_share < 1.0:
-        # Scans happen only while the queen rests: at 1 no tile would ever be imaged.
-        raise ValueError(f"SeasonConfig.tracked_share = {cfg.tracked_share!r}: expected a share in (0, 1); "
-                         "the scanning robot images the comb only while the queen is not tracked (§3.4)")
-    mean_on = cfg.tracked_bout_minutes / (24 * 60)
-    mean_off = mean_on * (1 - cfg.tracked_share) / cfg.tracked_share
-    n = int(cfg.days / (mean_on + mean_off) * 1.5) + 10
-    on, off = rng.exponential(mean_on, n), rng.exponential(mean_off, n)
-    edges = np.cumsum(np.stack([on, off], 1).ravel())
-    rest_start, rest_end = edges[0::2], edges[1::2]
-    keep = rest_start < cfg.days
-    return rest_start[keep], np.minimum(rest_end[keep], cfg.days)
-
-
 def class_at(layings: dict, cell: np.ndarray, t: np.ndarray) -> np.ndarray:
     """True class of ``cell`` at time ``t`` (vectorised over rows)."""
     key_l = layings["cell"] * 1e4 + (layings["t_lay"] + 1e3)
@@ -223,30 +235,29 @@ def class_at(layings: dict, cell: np.ndarray, t: np.ndarray) -> np.ndarray:
     return cls
 
 
-def _tile_of_cells(xy: np.ndarray, layout: CombLayout) -> np.ndarray:
-    """Index (0..461) of the scan tile that images each cell: a 22 x 21 grid (§3.2)."""
-    gx, gy = 22, 21
-    ix = np.clip((xy[:, 0] / layout.width * gx).astype(int), 0, gx - 1)
-    iy = np.clip((xy[:, 1] / layout.height * gy).astype(int), 0, gy - 1)
-    col = np.where(iy % 2 == 0, ix, gx - 1 - ix)  # serpentine from the lower-left corner
-    return iy * gx + col
+def _honey_capping_times(cfg: SeasonConfig, rng, capped_honey: np.ndarray, backfilled: np.ndarray) -> np.ndarray:
+    """``(K,)`` time each cell's honey is capped (inf: never; -inf: capped before the season).
+
+    Capped honey is never seen open, so it enters the map only if it was capped during the
+    season (``honey_capping_share``) or back-filled brood cells are capped later on."""
+    t = np.where(capped_honey, -np.inf, np.inf)
+    if cfg.honey_capping_share > 0:
+        late = capped_honey & (rng.random(len(t)) < cfg.honey_capping_share)
+        t[late] = rng.uniform(0.0, cfg.days, late.sum())
+    if np.isfinite(cfg.backfill_capping_days):
+        filled = np.isfinite(backfilled)
+        t[filled] = backfilled[filled] + rng.exponential(cfg.backfill_capping_days, filled.sum())
+    return t
 
 
-def _tile_times(cfg: SeasonConfig, rng) -> tuple[np.ndarray, np.ndarray]:
-    """``(full_scans, 462)`` imaging time of every tile, and the resting bouts' tracked mask helper."""
-    rest_start, rest_end = _tracked_bouts(cfg, rng)
-    rest_len = rest_end - rest_start
-    cum = np.concatenate([[0.0], np.cumsum(rest_len)])
-    total = cfg.full_scans * TILES_PER_SCAN
-    k = (np.arange(total) + 0.5) / total * cum[-1]  # tiles spread over the resting time
-    bout = np.clip(np.searchsorted(cum, k, side="right") - 1, 0, len(rest_len) - 1)
-    times = rest_start[bout] + (k - cum[bout])
-    return times.reshape(cfg.full_scans, TILES_PER_SCAN), np.stack([rest_start, rest_end])
-
-
-def _is_tracked(t: np.ndarray, rest: np.ndarray) -> np.ndarray:
-    i = np.searchsorted(rest[0], t, side="right") - 1
-    return ~((i >= 0) & (t < rest[1][np.clip(i, 0, None)]))
+def _persist_occlusion(visible: np.ndarray, pair_cell: np.ndarray, scans: int, persistence: float, rng) -> np.ndarray:
+    """A cell's later images within one scan keep the first image's occlusion with
+    probability ``persistence`` (a bee sits for minutes; overlapping tiles are minutes apart)."""
+    v = visible.reshape(scans, len(pair_cell))
+    first = np.r_[True, pair_cell[1:] != pair_cell[:-1]]
+    head = np.maximum.accumulate(np.where(first, np.arange(len(pair_cell)), 0))
+    keep = rng.random(v.shape) < persistence
+    return np.where(keep & ~first, v[:, head], v).ravel()
 
 
 def simulate_season(cfg: SeasonConfig = SeasonConfig(), seed: int = 0) -> tuple[Season, Truth]:
@@ -257,18 +268,24 @@ def simulate_season(cfg: SeasonConfig = SeasonConfig(), seed: int = 0) -> tuple[
     """
     rng = np.random.default_rng(seed)
     xy, radius, drone, zone, capped_honey = build_comb(cfg.layout, rng)
-    eggs, (dry_cell, dry_t) = _lay_eggs(cfg, rng, xy, zone, drone)
-    tile_t, rest = _tile_times(cfg, rng)
+    eggs, (dry_cell, dry_t), backfilled = _lay_eggs(cfg, rng, xy, zone, drone)
+    rest = np.stack(tracked_bouts(cfg.days, cfg.tracked_share, cfg.tracked_bout_minutes, rng))
+    down = downtime_windows(cfg.days, cfg.downtimes, cfg.downtime_days, rng)
+    tile_t = tile_times(cfg.days, cfg.full_scans, rest, down)
     n_all = len(xy)
+    honey_capped_at = _honey_capping_times(cfg, rng, capped_honey, backfilled)
 
-    # One imaging per cell and full scan, at its tile's time.
-    tile = _tile_of_cells(xy, cfg.layout)
-    t_img = tile_t[:, tile].ravel()  # (scans * cells,)
-    c_img = np.tile(np.arange(n_all), cfg.full_scans)
+    # Each cell is imaged once per tile that holds it, in every full scan, at the tile's time.
+    pair_cell, pair_tile = tiles_of_cells(xy, cfg.layout, cfg.tile_overlap)
+    t_img = tile_t[:, pair_tile].ravel()  # (scans * pairs,)
+    c_img = np.tile(pair_cell, cfg.full_scans)
     cls = class_at(eggs, c_img, t_img)
-    open_cell = (cls != S.CAPPED) & ~capped_honey[c_img]
+    honey_capped = t_img >= honey_capped_at[c_img]
+    open_cell = (cls != S.CAPPED) & ~honey_capped
     occl = np.where(zone[c_img] == NEST, cfg.occlusion_nest, cfg.occlusion_elsewhere)
     visible = rng.random(t_img.shape) >= occl
+    if cfg.occlusion_persistence > 0:
+        visible = _persist_occlusion(visible, pair_cell, cfg.full_scans, cfg.occlusion_persistence, rng)
     detected = open_cell & visible & (rng.random(t_img.shape) < cfg.detection_recall)
     first_seen = np.full(n_all, np.inf)
     np.minimum.at(first_seen, c_img[detected], t_img[detected])
@@ -277,12 +294,13 @@ def simulate_season(cfg: SeasonConfig = SeasonConfig(), seed: int = 0) -> tuple[
     b_tpr = np.where(cls == S.EGG, cfg.b_recall_egg, cfg.b_recall_larva)
     b_score = _scores(rng, (cls == S.EGG) | (cls == S.LARVA), cfg.score_spread, b_tpr, cfg.b_false_positive)
     c_tpr = np.where(visible, cfg.c_recall, cfg.c_recall_occluded)
-    c_score = _scores(rng, cls == S.CAPPED, cfg.score_spread, c_tpr, cfg.c_false_positive)
+    c_fpr = np.where(honey_capped, cfg.c_capped_honey, cfg.c_false_positive)
+    c_score = _scores(rng, cls == S.CAPPED, cfg.score_spread, c_tpr, c_fpr)
 
     # Egg-laying candidates while the queen is tracked.
     lay_cell = np.concatenate([eggs["cell"], dry_cell])
     lay_t = np.concatenate([eggs["t_lay"], dry_t])
-    seen = (lay_t >= 0) & _is_tracked(lay_t, rest) & (lay_t >= first_seen[lay_cell])
+    seen = (lay_t >= 0) & is_tracked(lay_t, rest, down) & (lay_t >= first_seen[lay_cell])
     n_eggs = len(eggs["cell"])
     detected_egg = np.zeros(n_eggs, bool)
     detected_egg[np.flatnonzero(seen[:n_eggs])] = True
@@ -297,7 +315,7 @@ def simulate_season(cfg: SeasonConfig = SeasonConfig(), seed: int = 0) -> tuple[
     e_conf = np.where(right, rng.beta(8, 2, e_cell.shape), rng.beta(3, 3, e_cell.shape)).astype(np.float32)
     n_false = rng.poisson(cfg.e_false_candidate_ratio * len(e_cell))
     f_t = rng.uniform(0, cfg.days, n_false)
-    f_t = f_t[_is_tracked(f_t, rest)]
+    f_t = f_t[is_tracked(f_t, rest, down)]
     f_cell = mapped[rng.integers(0, len(mapped), f_t.shape)]
     keep_f = f_t >= first_seen[f_cell]
     f_t, f_cell = f_t[keep_f], f_cell[keep_f]

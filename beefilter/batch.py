@@ -66,7 +66,7 @@ def replay_seasons(plans: list[Plan], params: ModelParams = ModelParams(), gates
     # Each process hands over only the shards of its own devices (all of them on one host).
     put = lambda a: jax.make_array_from_callback(a.shape, shard, lambda index: a[index])  # noqa: E731
     chunks, beliefs = Chunks(*(put(np.asarray(a)) for a in chunks)), put(beliefs)
-    final, (cls, integ, log_z, _) = _seasons_jit(params, gates, beliefs, chunks)
+    (final, _), (cls, integ, log_z, _) = _seasons_jit(params, gates, beliefs, chunks)
     if jax.process_count() > 1:
         from jax.experimental import multihost_utils
 
@@ -86,6 +86,6 @@ def replay_sweep(plan: Plan, param_sets: list[ModelParams], gates: Gates = Gates
     rows = belief_rows(plan.num_cells)
     chunks = Chunks(*(jnp.asarray(a) for a in plan.chunks))
     beliefs = jnp.full((rows, S.NUM_STATES), 1.0 / S.NUM_STATES, jnp.float32)
-    final, (cls, integ, log_z, _) = _sweep_jit(stack_params(param_sets), gates, beliefs, chunks)
+    (final, _), (cls, integ, log_z, _) = _sweep_jit(stack_params(param_sets), gates, beliefs, chunks)
     final, cls, integ, log_z = (np.asarray(a) for a in (final, cls, integ, log_z))
     return [result_from_slots(plan, cls[i], integ[i], log_z[i], final[i]) for i in range(len(param_sets))]

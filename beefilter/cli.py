@@ -33,9 +33,11 @@ def _cmd_params(args) -> int:
 def _cmd_simulate(args) -> int:
     from .annotate import annotate
     from .season import write_season
-    from .simulate import SeasonConfig, simulate_season, write_truth
+    from .simulate import simulate_season, write_truth
+    from .worlds import world_config
 
-    cfg = SeasonConfig(days=args.days, full_scans=args.scans, eggs_per_day=args.eggs_per_day)
+    given = {"days": args.days, "full_scans": args.scans, "eggs_per_day": args.eggs_per_day}
+    cfg = world_config(args.world, **{k: v for k, v in given.items() if v is not None})
     season, truth = simulate_season(cfg, seed=args.seed)
     season = dataclasses.replace(season, side=season.side * 0 + args.side)
     if args.annotate > 0:  # §5.4's scheme on a share of the cells, capped sightings from the truth
@@ -54,20 +56,21 @@ def _cmd_simulate(args) -> int:
 
 def replay_files(seasons: list[Path], outputs: list[Path], params_path: Path | None,
                  include_unobserved: bool = True, quiet: bool = False, smooth: bool = False,
-                 timelines: list[Path] | None = None, filter: str = "paper") -> None:
+                 timelines: list[Path] | None = None, filter: str | None = None) -> None:
     """Replay several season files, each to its own beliefs file, with one compiled shape.
 
     With ``smooth`` the beliefs files also get ``/smoothed`` (class probabilities given the
     whole season) and ``/timeline`` (Viterbi brood episodes); ``timelines`` writes the latter
-    as CSV tables too.  ``filter``: ``"paper"`` or ``"generative"`` (``replay.replay``); the
-    smoother and the Viterbi path exist for the paper's filter only."""
-    if smooth and filter != "paper":
-        raise ValueError(f"--smooth runs the paper's filter only, not --filter {filter}")
-    from .params import ModelParams, load_params
+    as CSV tables too.  ``filter``: a model name of ``beefilter.model`` (``replay.replay``;
+    default ``model.DEFAULT_MODEL``); the smoother and the Viterbi path run every model."""
     from . import native
+    from .model import DEFAULT_MODEL
+    from .params import ModelParams, load_params
     from .replay import daily_counts, replay, run_plan
     from .schedule import belief_rows, default_chunk_size, default_days, plan_replay
     from .season import read_season, write_beliefs
+
+    filter = filter or DEFAULT_MODEL
 
     params = load_params(params_path) if params_path else ModelParams()
     loaded = [read_season(p) for p in seasons]  # validate everything before any work
@@ -98,10 +101,10 @@ def replay_files(seasons: list[Path], outputs: list[Path], params_path: Path | N
             from .smoother import run_smoother
             from .viterbi import timeline, viterbi
 
-            sm = run_smoother(plan, params)
+            sm = run_smoother(plan, params, filter=filter)
             result = sm.filtered
             bar.update(segments // 2)
-            table = timeline(viterbi(plan, params, slot_gates=sm.slot_gates))
+            table = timeline(viterbi(plan, params, slot_gates=sm.slot_gates, filter=filter))
             sm_daily = dataclasses.replace(result, daily_class_prob=sm.smoothed_daily_class_prob)
             s_counts, s_std = daily_counts(sm_daily, include_unobserved)
             smoothed = {"class_prob": sm.smoothed_class_prob, "daily_class_prob": sm.smoothed_daily_class_prob,
@@ -285,6 +288,8 @@ def _cmd_demo(args) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     from .constrain import DEFAULT_FROZEN
+    from .model import DEFAULT_MODEL, MODEL_NAMES
+    from .worlds import WORLD_NAMES
 
     p = argparse.ArgumentParser(prog="beefilter", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True)
@@ -293,9 +298,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("-o", "--output", default="season.h5", help="season file to write (default season.h5)")
     s.add_argument("--truth", type=Path, help="truth file (default: OUTPUT with .truth.h5)")
     s.add_argument("--seed", type=int, default=0)
-    s.add_argument("--days", type=float, default=25.0, help="season length in days (default 25, §3.4)")
-    s.add_argument("--scans", type=int, default=73, help="full scans in the season (73 side 0, 103 side 1)")
-    s.add_argument("--eggs-per-day", type=float, default=75.0, help="queen's laying rate on this side")
+    s.add_argument("--world", default="paper", choices=WORLD_NAMES, metavar="NAME",
+                   help="simulated world (docs/worlds.md): " + ", ".join(WORLD_NAMES) + " (default paper)")
+    s.add_argument("--days", type=float, help="season length in days (default: the world's, 25, §3.4)")
+    s.add_argument("--scans", type=int, help="full scans in the season (default: the world's, 73; 103 on side 1)")
+    s.add_argument("--eggs-per-day", type=float, help="queen's laying rate on this side (default: the world's)")
     s.add_argument("--side", type=int, default=0, help="comb side recorded in /cells/side")
     s.add_argument("--annotate", type=float, default=0.0, metavar="SHARE",
                    help="annotate this share of the cells as §5.4 does (for 'beefilter fit')")
@@ -306,8 +313,10 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("-o", "--output", action="append", help="beliefs file, once per season")
     r.add_argument("--out-dir", help="write DIR/<season>.beliefs.h5 for each season instead")
     r.add_argument("--params", type=Path, help="parameter JSON (see 'beefilter params')")
-    r.add_argument("--filter", choices=("paper", "generative"), default="paper",
-                   help="the paper's gated filter, or the generative model's (every outcome, detection "
+    r.add_argument("--filter", choices=MODEL_NAMES, default=DEFAULT_MODEL,
+                   help=f"the brood model (beefilter.model; default {DEFAULT_MODEL}, the best across the simulated "
+                        "worlds): paper, the paper's gated filter; long_run, the same with the chain's long-run first "
+                        "belief for a newly mapped cell; or generative, the generative model's (every outcome, detection "
                         "modelled, storage cells beside the brood nest; what the unsupervised fit scores)")
     r.add_argument("--exclude-unobserved", action="store_true",
                    help="daily totals without cells not yet observed (default: counted as uniform, §5.7.2)")

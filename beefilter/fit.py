@@ -109,18 +109,18 @@ _supervised_jit = jax.jit(supervised_loss, static_argnums=(2, 4))
 
 
 def evaluate(params: ModelParams, seq: Sequences, num_bits: int, gates: Gates = Gates(),
-             gated: bool = True) -> dict:
+             model: str = "paper") -> dict:
     """Validation metrics: per-class F1 and cross-entropy at annotated events, and the
     unsupervised objective's log-likelihood per observation.
 
-    ``gated`` picks the filter whose class probabilities are scored: the paper's (§5.5
-    gates, uniform start and the uncertainty mixture), or, with ``gated=False``, the
-    generative model the unsupervised objective scores (``objectives``).  The reported
-    cross-entropy is always the supervised loss (the gated filter's).  F1 is over the events
+    ``model`` (``beefilter.model``, by name) picks the filter whose class probabilities are
+    scored: the paper's (§5.5 gates, uniform start and the uncertainty mixture) by default,
+    or ``"generative"``, the model the unsupervised objective scores (``objectives``).  The
+    reported cross-entropy is always the supervised loss (the gated filter's).  F1 is over the events
     labelled with one class: an "any open brood" label (4) names no class, so its events are
     left out, as in Table 9 (``experiments.run_all``); the cross-entropy scores them as egg or
     larva."""
-    cls, _ = _filter_jit(params, seq, num_bits, gates, gated)
+    cls, _ = _filter_jit(params, seq, num_bits, gates, model)
     cls = np.asarray(cls)
     loglik = -float(_unsupervised_jit(params, seq, num_bits, gates))
     lab = seq.label

@@ -1,7 +1,7 @@
 """Differentiable filtering of padded cell sequences and the fitting objectives.
 
-``filter_sequences`` runs the replay's kernels (``integrate_mask``, ``likelihood_rows``,
-``update``) over a ``Sequences`` batch, under ``jit`` and ``grad``.  Multi-day predictions
+``filter_sequences`` runs a model of ``beefilter.model`` with the replay's kernels
+(``update``) over a ``Sequences`` batch, under ``jit`` and ``grad``.  Multi-day predictions
 use powers of two of the transition matrix, ``T^(2^j)``, applied where bit ``j`` of a row's
 day count is set: a fixed number of dense steps whatever the gaps, so reverse-mode
 differentiation needs no data-dependent loop (it equals the replay's day-by-day steps up to
@@ -27,9 +27,9 @@ import jax.numpy as jnp
 
 from . import states as S
 from .filter import update
-from .generative import day_weights, first_mixture, fold_storage, nest_and_storage_rows, storage_day_weight
+from .generative import fold_storage
+from .model import BroodModel, get_model
 from .params import Gates, ModelParams
-from .sensors import integrate_mask, likelihood_rows
 from .sequences import Sequences
 from .transition import build_chain, transition_matrix
 
@@ -49,24 +49,26 @@ def _powers(matrix: jnp.ndarray, num_bits: int):
 
 
 def filter_sequences(params: ModelParams, seq: Sequences, num_bits: int, gates: Gates = Gates(),
-                     gated: bool = True):
+                     model: str | BroodModel = "paper"):
     """Filter every sequence; returns class probabilities ``(S, L, 4)`` after each event and
     the log normalisers ``(S, L)`` (0 where not integrated).
 
     Args:
         num_bits: bits of the largest day count (``int(seq.days.max()).bit_length()``, >= 1).
-        gated: the paper's filter (the integration rules of §5.5); False: the generative
-            model (``beefilter.generative``), which the unsupervised objective scores.
+        model: the model (``beefilter.model``) or its name: ``"paper"``, the paper's filter
+            (the integration rules of §5.5), whose class probabilities the supervised loss
+            scores; ``"generative"``, whose likelihood the unsupervised objective scores.
     """
-    matrix = transition_matrix(build_chain(params, _float()))
+    model = get_model(model)
+    dtype = _float()
+    matrix = transition_matrix(build_chain(params, dtype))
     num = seq.days.shape[0]
-    initial = jnp.full((num, S.NUM_STATES), 1.0 / S.NUM_STATES, _float())
-    store0 = jnp.zeros((), _float())  # the paper's filter has no storage cells
-    if not gated:
-        nest0, store0 = first_mixture(params, matrix)
-        initial = jnp.broadcast_to(nest0, initial.shape)
-        log_keep = jnp.log(storage_day_weight(params, _float()))
-        matrix = matrix * day_weights(params, _float())
+    nest0, store0 = model.first(params, matrix)
+    initial = jnp.broadcast_to(nest0.astype(dtype), (num, S.NUM_STATES))
+    weight = model.day_weight(params, dtype)
+    if weight is not None:  # each day's prediction weighted per state entered
+        matrix = matrix * weight
+    log_keep = jnp.log(model.storage_keep(params, dtype))
     powers = _powers(matrix, num_bits)
 
     def step(carry, x):
@@ -76,26 +78,28 @@ def filter_sequences(params: ModelParams, seq: Sequences, num_bits: int, gates: 
         store = jnp.where(first, store0, store)
         for j, p in enumerate(powers):
             b = jnp.where(((days >> j) & 1)[:, None] == 1, b @ p, b)
-        if not gated:  # the days' "no E row" weights made the prediction sub-stochastic
+        if weight is not None:  # the day weights made the prediction sub-stochastic
             store = store * jnp.exp(days * log_keep)
             mass = jnp.sum(b, axis=-1) + store
             b, store = b / mass[:, None], store / mass
         cls = jnp.argmax(S.class_probs(b), axis=-1)
-        if gated:
-            integrate = integrate_mask(sensor, score, cls, gates) & valid
-            lik = likelihood_rows(params, sensor, score, conf, gates, _float())
-            post, log_z, _ = update(b, lik, integrate, params.uncertainty)
-            return (post, store), (S.class_probs(post), log_z)
-        # the storage hypothesis is one more, absorbing state (generative.first_mixture)
-        nest_lik, store_lik = nest_and_storage_rows(params, sensor, score, conf, gates, _float())
-        lik = jnp.concatenate([nest_lik, store_lik[:, None]], axis=-1)
-        post, log_z, _ = update(jnp.concatenate([b, store[:, None]], axis=-1), lik, valid, 0.0)
-        post, store = post[:, :S.NUM_STATES], post[:, S.NUM_STATES]
-        log_z = log_z + jnp.log(jnp.where(valid, mass, 1.0))
-        return (post, store), (S.class_probs(fold_storage(post, store)), log_z)
+        integrate = model.integrate(sensor, score, cls, gates) & valid
+        nest_lik, store_lik = model.rows(params, sensor, score, conf, gates, dtype)
+        if model.storage:  # the storage hypothesis is one more, absorbing state
+            lik = jnp.concatenate([nest_lik, store_lik[:, None]], axis=-1)
+            post, log_z, _ = update(jnp.concatenate([b, store[:, None]], axis=-1), lik, integrate,
+                                    model.uncertainty(params))
+            post, store = post[:, :S.NUM_STATES], post[:, S.NUM_STATES]
+            cls_out = S.class_probs(fold_storage(post, store))
+        else:
+            post, log_z, _ = update(b, nest_lik, integrate, model.uncertainty(params))
+            cls_out = S.class_probs(post)
+        if weight is not None:
+            log_z = log_z + jnp.log(jnp.where(valid, mass, 1.0))
+        return (post, store), (cls_out, log_z)
 
     xs = tuple(jnp.asarray(a).T for a in (seq.days, seq.first, seq.valid, seq.sensor, seq.score, seq.confidence))
-    _, (cls, log_z) = jax.lax.scan(step, (initial, jnp.zeros(num, _float())), xs)
+    _, (cls, log_z) = jax.lax.scan(step, (initial, jnp.zeros(num, dtype)), xs)
     return jnp.swapaxes(cls, 0, 1), log_z.T
 
 
@@ -126,7 +130,7 @@ def supervised_loss(params: ModelParams, seq: Sequences, num_bits: int, class_we
 
 def unsupervised_terms(params: ModelParams, seq: Sequences, num_bits: int, gates: Gates = Gates()) -> jnp.ndarray:
     """``(S,)`` minus the log-likelihood of each sequence's recorded outcomes (ungated)."""
-    _, log_z = filter_sequences(params, seq, num_bits, gates, gated=False)
+    _, log_z = filter_sequences(params, seq, num_bits, gates, model="generative")
     return -jnp.sum(log_z, axis=1)
 
 

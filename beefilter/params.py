@@ -142,14 +142,25 @@ class Gates:
         b_positive: a B score above this is the outcome "open brood", otherwise "other".
         c_if_larva: C is integrated when the current estimate is larva and the score exceeds this.
         c_otherwise: C is integrated when the estimate is not capped brood and the score exceeds this.
+        c_if_capped: C is integrated when the estimate *is* capped brood and the score exceeds
+            this.  The paper's gate never integrates C then (``math.inf``, ``PAPER_GATES``):
+            the filter loses nothing, it already says capped, but the chain it leaves to the
+            smoother and to Viterbi then holds no evidence that a capped cell is still capped.
+            After the 5% uniform mixture has spread a cell's capped phase over all 27 capped
+            states, the smoother puts its emergence anywhere in that silent stretch and turns
+            the second half of many capped stages into *other*.  A confirming C row keeps
+            them capped (``experiments/robustness.py``).
         e_positive: an E event is integrated (and resets the clock) only above this score.
     """
 
     b_positive: float = 0.5
     c_if_larva: float = 0.5
     c_otherwise: float = 0.8
+    c_if_capped: float = 0.8
     e_positive: float = 0.5
 
+
+PAPER_GATES = Gates(c_if_capped=math.inf)  # §5.5.2's gates exactly
 
 # Allowed closed/open ranges: (low, high, low_inclusive, high_inclusive).
 _RANGES: dict[str, tuple[float, float, bool, bool]] = {

@@ -23,11 +23,11 @@ import numpy as np
 from . import native
 from . import states as S
 from .filter import predict_days, update
-from .generative import day_weights, first_mixture, fold_storage, nest_and_storage_rows, storage_day_weight
+from .generative import fold_storage
+from .model import PAPER, BroodModel, get_model
 from .observations import Observations
 from .params import Gates, ModelParams
 from .schedule import Chunks, Plan, belief_rows, default_days, plan_replay
-from .sensors import integrate_mask, likelihood_rows
 from .transition import build_chain, transition_matrix
 
 
@@ -65,66 +65,58 @@ class ReplayResult:
         return np.isfinite(self.final_clock)
 
 
-FILTERS = ("paper", "generative")
-
-
 def _scan_chunks(params: ModelParams, gates: Gates, beliefs: jnp.ndarray, chunks: Chunks,
-                 keep_beliefs: bool = False, max_days: int | None = None, filter: str = "paper",
+                 keep_beliefs: bool = False, max_days: int | None = None, model: BroodModel = PAPER,
                  storage: jnp.ndarray | None = None):
-    """Walk the chunks; per slot: class probs, integrated, log normaliser, likelihood used
-    (and, with ``keep_beliefs``, the ``(43,)`` belief right after the event, for smoothing).
+    """Walk the chunks under ``model`` (``beefilter.model``); per slot: class probs,
+    integrated, log normaliser, likelihood used (and, with ``keep_beliefs``, the ``(43,)``
+    belief right after the event and its storage weight, for smoothing).
 
-    ``filter="generative"`` runs the generative model's filter (``beefilter.generative``):
-    a first belief from the chain's long-run distribution, the days' "no E row" weights, every
-    outcome integrated, no uniform mixture, and beside each cell's belief the weight of the
-    storage hypothesis, ``storage`` ``(rows,)`` (zeros where None); the carry is then the
-    pair ``(beliefs, storage)``.  Its predictions are sub-stochastic; a snapshot stores its
-    prediction unnormalised, so that the next observation's normaliser keeps the whole
-    likelihood, and reports it normalised.  The mass lost between two observations of a cell
-    is held in float32: with extreme day weights (``false_candidate_rate`` near 1) it falls
-    below the normalisation floor (1e-30) within weeks, and the reported class probabilities
-    no longer sum to 1; at the default rates a day keeps 0.991 of it."""
+    The carry is the pair ``(beliefs, storage)``: beside each cell's belief the weight of the
+    storage hypothesis, ``(rows,)`` (zeros where None; it stays 0 for models without one).
+    With a day weight (the generative model's "no E row" days) predictions are
+    sub-stochastic; a snapshot stores its prediction unnormalised, so that the next
+    observation's normaliser keeps the whole likelihood, and reports it normalised.  The mass
+    lost between two observations of a cell is held in float32: with extreme day weights
+    (``false_candidate_rate`` near 1) it falls below the normalisation floor (1e-30) within
+    weeks, and the reported class probabilities no longer sum to 1; at the default rates a
+    day keeps 0.991 of it."""
     dtype = beliefs.dtype
     chain = build_chain(params, dtype)
-    generative = filter == "generative"
-    if generative:
-        start, store0 = first_mixture(params, transition_matrix(chain))
-        weight, keep = day_weights(params, dtype), storage_day_weight(params, dtype)
-        storage = jnp.zeros(beliefs.shape[0], dtype) if storage is None else storage
-    else:
-        start, weight = jnp.full((S.NUM_STATES,), 1.0 / S.NUM_STATES, dtype), None
+    start, store0 = model.first(params, transition_matrix(chain))
+    start, store0 = start.astype(dtype), store0.astype(dtype)
+    weight, keep = model.day_weight(params, dtype), model.storage_keep(params, dtype)
+    storage = jnp.zeros(beliefs.shape[0], dtype) if storage is None else storage
 
     def step(carry, ch: Chunks):
-        beliefs, storage = carry if generative else (carry, None)
+        beliefs, storage = carry
         b = jnp.where(ch.first[:, None], start, beliefs[ch.cell])
         prior = predict_days(b, ch.days, chain, max_days, weight)
-        if generative:  # the storage hypothesis is one more, absorbing state
+        prior_class = jnp.argmax(S.class_probs(prior), axis=-1)
+        integrate = model.integrate(ch.sensor, ch.score, prior_class, gates) & ch.is_obs
+        nest_lik, store_lik = model.rows(params, ch.sensor, ch.score, ch.confidence, gates, dtype)
+        if model.storage:  # the storage hypothesis is one more, absorbing state
             store = jnp.where(ch.first, store0, storage[ch.cell]) * keep ** ch.days
-            integrate = ch.is_obs
-            nest_lik, store_lik = nest_and_storage_rows(params, ch.sensor, ch.score, ch.confidence, gates, dtype)
             lik = jnp.concatenate([nest_lik, store_lik[:, None]], axis=-1)
-            post, log_z, used = update(jnp.concatenate([prior, store[:, None]], axis=-1), lik, integrate, 0.0)
+            post, log_z, used = update(jnp.concatenate([prior, store[:, None]], axis=-1), lik, integrate,
+                                       model.uncertainty(params))
             post, store = post[:, :S.NUM_STATES], post[:, S.NUM_STATES]
             storage = storage.at[ch.cell].set(store)
-            kept = fold_storage(post, store)
-            cls = S.class_probs(kept)
+            cls = S.class_probs(fold_storage(post, store))
         else:
-            prior_class = jnp.argmax(S.class_probs(prior), axis=-1)
-            integrate = integrate_mask(ch.sensor, ch.score, prior_class, gates) & ch.is_obs
-            lik = likelihood_rows(params, ch.sensor, ch.score, ch.confidence, gates, dtype)
-            post, log_z, used = update(prior, lik, integrate, params.uncertainty)
-            kept = post
+            post, log_z, used = update(prior, nest_lik, integrate, model.uncertainty(params))
+            store = jnp.zeros(ch.cell.shape, dtype)
             cls = S.class_probs(post)
         # A snapshot keeps its prediction: the next event predicts only the remaining days,
         # the same one-day steps in the same order, so the filter is not disturbed.
         beliefs = beliefs.at[ch.cell].set(post)
         out = (cls, integrate, log_z, used)
-        return (beliefs, storage) if generative else beliefs, out + (kept,) if keep_beliefs else out
+        return (beliefs, storage), out + (post, store) if keep_beliefs else out
 
-    return jax.lax.scan(step, (beliefs, storage) if generative else beliefs, chunks)
+    return jax.lax.scan(step, (beliefs, storage), chunks)
 
 
-_scan_chunks_jit = jax.jit(_scan_chunks, static_argnames=("gates", "keep_beliefs", "max_days", "filter"),
+_scan_chunks_jit = jax.jit(_scan_chunks, static_argnames=("gates", "keep_beliefs", "max_days", "model"),
                            donate_argnums=(2, 7))
 
 
@@ -144,18 +136,18 @@ def pad_plan(plan: Plan, num_chunks: int) -> Plan:
 
 def run_plan(plan: Plan, params: ModelParams = ModelParams(), gates: Gates = Gates(),
              init_state: np.ndarray | None = None, rows: int | None = None,
-             segments: int = 1, progress=None, filter: str = "paper") -> ReplayResult:
+             segments: int = 1, progress=None, filter: str | BroodModel = "paper") -> ReplayResult:
     """Execute a ``Plan`` on the device and scatter its outputs back (see ``replay``).
 
     Args:
-        filter: ``"paper"`` (the paper's gated filter) or ``"generative"`` (``_scan_chunks``).
+        filter: a model of ``beefilter.model`` or its name (``"paper"``, the paper's gated
+            filter; ``"generative"``; ...), read by ``_scan_chunks``.
         rows: size of the device belief array (>= N + 1; default rounded up to 64) so that
             several seasons can share one compiled shape.
         segments: split the scan into this many equal pieces (one compiled shape), calling
             ``progress(done_fraction)`` between them; an interrupt lands between pieces.
     """
-    if filter not in FILTERS:
-        raise ValueError(f"filter {filter!r}: expected one of {FILTERS}")
+    model = get_model(filter)
     n = plan.num_cells
     rows = rows or belief_rows(n)
     beliefs = np.full((rows, S.NUM_STATES), 1.0 / S.NUM_STATES, dtype=np.float32)
@@ -164,22 +156,18 @@ def run_plan(plan: Plan, params: ModelParams = ModelParams(), gates: Gates = Gat
     segments = max(1, min(segments, plan.chunks.cell.shape[0]))
     per = -(-plan.chunks.cell.shape[0] // segments)
     plan = pad_plan(plan, per * segments)
-    generative = filter == "generative"
-    state = jnp.asarray(beliefs)
-    storage = jnp.zeros(rows, jnp.float32) if generative else None
+    state, storage = jnp.asarray(beliefs), jnp.zeros(rows, jnp.float32)
     outs = []
     for s in range(segments):
         piece = Chunks(*(jnp.asarray(a[s * per:(s + 1) * per]) for a in plan.chunks))
-        carry, out = _scan_chunks_jit(params, gates, state, piece, filter=filter, storage=storage)
-        state, storage = carry if generative else (carry, None)
-        out = out[:3]
-        outs.append(out)
+        (state, storage), out = _scan_chunks_jit(params, gates, state, piece, model=model, storage=storage)
+        outs.append(out[:3])
         if progress is not None:
             jax.block_until_ready(state)
             progress((s + 1) / segments)
     cls, integ, log_z = (np.concatenate([np.asarray(o[i]) for o in outs]) for i in range(3))
     final = np.asarray(state)
-    if generative:  # the state belief: storage folded into *other*, the last prediction normalised
+    if model.storage:  # the state belief: storage folded into *other*, the last prediction normalised
         final = np.asarray(fold_storage(state, storage))
     return result_from_slots(plan, cls, integ, log_z, final)
 
@@ -231,7 +219,7 @@ def scatter_slots(plan: Plan, values: np.ndarray, fill, index: SlotIndex | None 
 
 def replay(obs: Observations, num_cells: int, params: ModelParams = ModelParams(),
            days: np.ndarray | None | str = "auto", gates: Gates = Gates(),
-           chunk_size: int | None = None, filter: str = "paper", backend: str = "auto",
+           chunk_size: int | None = None, filter: str | BroodModel = "paper", backend: str = "auto",
            **run_options) -> ReplayResult:
     """Replay a season through the filter.
 
@@ -243,10 +231,12 @@ def replay(obs: Observations, num_cells: int, params: ModelParams = ModelParams(
             (``schedule.default_days``), ``None`` for no snapshots.
         gates: the integration thresholds.
         chunk_size: events per batched step (default: chosen from ``num_cells``).
-        filter: ``"paper"``, the paper's gated filter; ``"generative"``, the filter of the
-            generative model the unsupervised objective fits (``beefilter.generative``):
-            every outcome integrated, the detection process modelled, no uniform mixture.
-            Its ``log_normalizer`` sums to that model's log-likelihood.
+        filter: the brood model (``beefilter.model``), or its name: ``"paper"``, the paper's
+            gated filter; ``"long_run"``, the same with the chain's long-run first belief;
+            ``"generative"``, the filter of the generative model the unsupervised objective
+            fits (``beefilter.generative``): every outcome integrated, the detection process
+            modelled, no uniform mixture.  Its ``log_normalizer`` sums to that model's
+            log-likelihood.
         backend: ``"auto"`` (default): the compiled replay of ``beefilter.native.replay`` where
             it builds, else the jitted scan; ``"xla"``: the jitted scan over a host plan
             (``schedule.plan_replay``, ``run_plan``); ``"native"``: the compiled replay or an
@@ -261,15 +251,14 @@ def replay(obs: Observations, num_cells: int, params: ModelParams = ModelParams(
     """
     obs.validate(num_cells)
     days_arr = snapshot_days(obs, days)
-    if filter not in FILTERS:
-        raise ValueError(f"filter {filter!r}: expected one of {FILTERS}")
+    model = get_model(filter)
     if run_options.get("init_state") is None and native.use_backend(backend):
         from .native.replay import replay_native
 
-        return replay_native(obs, num_cells, days_arr, params, gates, filter,
+        return replay_native(obs, num_cells, days_arr, params, gates, model,
                              segments=run_options.get("segments", 1), progress=run_options.get("progress"))
     plan = plan_replay(obs, num_cells, days_arr, gates, chunk_size)
-    result = run_plan(plan, params, gates, filter=filter, **run_options)
+    result = run_plan(plan, params, gates, filter=model, **run_options)
     return dataclasses.replace(result, daily_t=days_arr)
 
 

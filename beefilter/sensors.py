@@ -21,7 +21,8 @@ differentiable replay and the reference in the tests):
 * **C's gate reads the predicted belief** at the observation's time (after the whole-day
   prediction, before the uncertainty is added and before the update): "current estimate"
   is the class with the largest aggregated probability.  C is integrated when that class
-  is larva and ``score > 0.5``, or when it is not capped brood and ``score > 0.8``.
+  is larva and ``score > 0.5``, or when it is not capped brood and ``score > 0.8``, or
+  (``Gates.c_if_capped``, not in the paper) when it is capped brood and ``score > 0.8``.
 * **E** is integrated only when ``score > 0.5``.  Its likelihood for *egg day 1* is
   ``conf * e_correct + (1 - conf) * e_incorrect`` with ``conf`` the position confidence
   (the vote share), and ``e_given_other`` for every other state.  An integrated E resets
@@ -102,7 +103,8 @@ def integrate_mask(sensor: jnp.ndarray, score: jnp.ndarray, predicted_class: jnp
         predicted_class: ``(K,)`` most likely class of the predicted belief (C's gate).
     """
     c_ok = ((predicted_class == S.LARVA) & (score > gates.c_if_larva)) | (
-        (predicted_class != S.CAPPED) & (score > gates.c_otherwise))
+        (predicted_class != S.CAPPED) & (score > gates.c_otherwise)) | (
+        (predicted_class == S.CAPPED) & (score > gates.c_if_capped))
     e_ok = score > gates.e_positive
     return jnp.where(sensor == SENSOR_B, True, jnp.where(sensor == SENSOR_C, c_ok, e_ok))
 

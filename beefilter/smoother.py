@@ -12,6 +12,12 @@ the backward pass
 over the same waves in reverse order, and the smoothed marginal at an event is
 ``filtered_e * beta_e`` normalised.
 
+Every model of ``beefilter.model`` runs here.  A model with a day weight ``w`` (the
+generative model's days without an E row) predicts by ``T diag(w)`` per day, so its backward
+step is ``diag(w) T`` per day; its storage hypothesis is a 44th, absorbing lane beside the
+brood states, weighted by the storage rows and by ``storage_keep`` per day.  The generative
+model integrates every row and mixes in no uniform jumps (``u = 0``).
+
 Gates.  Sensor C's gate reads the filtered estimate, so whether an observation enters the
 chain depends on the data seen before it.  The smoother takes the gate decisions of the
 forward pass as fixed (``integrated`` of the filter) and smooths the chain they define;
@@ -19,8 +25,8 @@ observations the filter gated out carry no likelihood in either pass.  The same 
 the rare observation whose likelihood is zero under every state with mass (the filter
 ignores it, so does the smoother).
 
-Memory: the forward pass keeps the ``(43,)`` belief of every event, i.e. ``172 bytes x
-(observations + snapshots)``, on top of the filter's working set.
+Memory: the forward pass keeps the ``(43,)`` belief and the storage weight of every event,
+i.e. ``176 bytes x (observations + snapshots)``, on top of the filter's working set.
 """
 from __future__ import annotations
 
@@ -34,9 +40,10 @@ import numpy as np
 from . import states as S
 from .observations import Observations
 from .params import Gates, ModelParams
+from .generative import fold_storage
+from .model import PAPER, BroodModel, get_model
 from .replay import ReplayResult, _scan_chunks_jit, result_from_slots, scatter_slots, snapshot_days
 from .schedule import Chunks, Plan, belief_rows, plan_replay
-from .sensors import likelihood_rows
 from .transition import Chain, build_chain, retrodict_one_day
 
 _TINY = 1e-30
@@ -63,19 +70,28 @@ class SmoothResult:
     slot_gates: tuple[np.ndarray, np.ndarray] | None = None
 
 
-def retrodict_days(values: jnp.ndarray, days: jnp.ndarray, chain: Chain) -> jnp.ndarray:
-    """``T^days @ v`` per row (the transpose of ``filter.predict_days``)."""
+def retrodict_days(values: jnp.ndarray, days: jnp.ndarray, chain: Chain,
+                   day_weight: jnp.ndarray | None = None) -> jnp.ndarray:
+    """``(T diag(w))^days @ v`` per row: the transpose of ``filter.predict_days``, whose day
+    multiplies the prediction by ``day_weight`` (``w``) after the step."""
     def body(d, v):
-        return jnp.where((d < days)[:, None], retrodict_one_day(v, chain), v)
+        w = v if day_weight is None else v * day_weight
+        return jnp.where((d < days)[:, None], retrodict_one_day(w, chain), v)
 
     return jax.lax.fori_loop(0, jnp.max(days, initial=0), body, values)
 
 
 def _backward(params: ModelParams, gates: Gates, messages: jnp.ndarray, chunks: Chunks,
-              filtered: jnp.ndarray, integrated: jnp.ndarray, used: jnp.ndarray):
-    """Backward pass over chunks given in reverse order; per slot the smoothed class probs."""
-    chain = build_chain(params, messages.dtype)
-    u = params.uncertainty
+              filtered: jnp.ndarray, integrated: jnp.ndarray, used: jnp.ndarray, model: BroodModel = PAPER):
+    """Backward pass over chunks given in reverse order; per slot the smoothed class probs.
+
+    ``messages``: ``(rows, 44)``, the brood states' backward message and, in lane 43, the
+    storage hypothesis' (0 for a model without one, whose forward weight there is 0); ``filtered``: ``(slots, 44)``
+    likewise, the forward pass's belief right after each event."""
+    dtype = messages.dtype
+    chain = build_chain(params, dtype)
+    u = model.uncertainty(params)
+    weight, keep = model.day_weight(params, dtype), model.storage_keep(params, dtype)
 
     def step(messages, x):
         ch, f, integ, use = x
@@ -83,32 +99,45 @@ def _backward(params: ModelParams, gates: Gates, messages: jnp.ndarray, chunks: 
         joint = f * beta
         z = jnp.sum(joint, axis=-1, keepdims=True)
         smoothed = jnp.where(z > _TINY, joint / jnp.where(z > _TINY, z, 1.0), f)
-        lik = likelihood_rows(params, ch.sensor, ch.score, ch.confidence, gates, messages.dtype)
+        nest_lik, store_lik = model.rows(params, ch.sensor, ch.score, ch.confidence, gates, dtype)
+        lik = jnp.concatenate([nest_lik, store_lik[:, None]], axis=-1)
         v = jnp.where(use[:, None], lik * beta, beta)
-        v = jnp.where(integ[:, None], (1.0 - u) * v + u * jnp.mean(v, axis=-1, keepdims=True), v)
-        v = retrodict_days(v, ch.days, chain)
+        lanes = slice(None) if model.storage else slice(0, S.NUM_STATES)  # the mixture's support
+        mixed = (1.0 - u) * v[:, lanes] + u * jnp.mean(v[:, lanes], axis=-1, keepdims=True)
+        v = v.at[:, lanes].set(jnp.where(integ[:, None], mixed, v[:, lanes]))
+        nest = retrodict_days(v[:, :S.NUM_STATES], ch.days, chain, weight)
+        store = v[:, S.NUM_STATES] * keep ** ch.days if model.storage else jnp.zeros(ch.days.shape, dtype)
+        v = jnp.concatenate([nest, store[:, None]], axis=-1)
         scale = jnp.max(v, axis=-1, keepdims=True)  # messages are defined up to a constant
         v = jnp.where(scale > _TINY, v / jnp.where(scale > _TINY, scale, 1.0), jnp.ones_like(v))
         messages = messages.at[ch.cell].set(v)
-        return messages, S.class_probs(smoothed)
+        return messages, S.class_probs(fold_storage(smoothed[:, :S.NUM_STATES], smoothed[:, S.NUM_STATES]))
 
     return jax.lax.scan(step, messages, (chunks, filtered, integrated, used))
 
 
-_backward_jit = jax.jit(_backward, static_argnames=("gates",), donate_argnums=(2,))
+_backward_jit = jax.jit(_backward, static_argnames=("gates", "model"), donate_argnums=(2,))
 
 
-def run_smoother(plan: Plan, params: ModelParams = ModelParams(), gates: Gates = Gates()) -> SmoothResult:
-    """Forward and backward pass over a ``Plan`` (see the module docstring)."""
+def run_smoother(plan: Plan, params: ModelParams = ModelParams(), gates: Gates = Gates(),
+                 filter: str | BroodModel = "paper") -> SmoothResult:
+    """Forward and backward pass over a ``Plan`` under a model of ``beefilter.model`` (see
+    the module docstring)."""
+    model = get_model(filter)
     n = plan.num_cells
     rows = belief_rows(n)
     beliefs = jnp.full((rows, S.NUM_STATES), 1.0 / S.NUM_STATES, jnp.float32)
     chunks = Chunks(*(jnp.asarray(a) for a in plan.chunks))
-    final, (cls, integ, log_z, used, post) = _scan_chunks_jit(params, gates, beliefs, chunks, keep_beliefs=True)
+    (final, storage), (cls, integ, log_z, used, post, store) = _scan_chunks_jit(
+        params, gates, beliefs, chunks, keep_beliefs=True, model=model)
     reverse = partial(jax.tree_util.tree_map, lambda a: a[::-1])
-    messages = jnp.ones((rows, S.NUM_STATES), jnp.float32)
-    _, smoothed = _backward_jit(params, gates, messages, reverse(chunks), post[::-1], integ[::-1], used[::-1])
+    filtered = jnp.concatenate([post, store[..., None]], axis=-1)
+    messages = jnp.ones((rows, S.NUM_STATES + 1), jnp.float32)
+    _, smoothed = _backward_jit(params, gates, messages, reverse(chunks), filtered[::-1], integ[::-1],
+                                used[::-1], model=model)
     smoothed = np.asarray(smoothed)[::-1].reshape(-1, S.NUM_CLASSES)
+    if model.storage:
+        final = fold_storage(final, storage)
     filtered = result_from_slots(plan, *(np.asarray(a) for a in (cls, integ, log_z, final)))
     smoothed_obs, smoothed_daily = scatter_slots(plan, smoothed, 0.25)
     return SmoothResult(filtered, smoothed_obs, smoothed_daily,
@@ -117,9 +146,10 @@ def run_smoother(plan: Plan, params: ModelParams = ModelParams(), gates: Gates =
 
 def smooth(obs: Observations, num_cells: int, params: ModelParams = ModelParams(),
            days: np.ndarray | None | str = "auto", gates: Gates = Gates(),
-           chunk_size: int | None = None) -> SmoothResult:
-    """Filter and smooth a season (arguments as ``replay.replay``)."""
+           chunk_size: int | None = None, filter: str | BroodModel = "paper") -> SmoothResult:
+    """Filter and smooth a season (arguments as ``replay.replay``; every model of
+    ``beefilter.model``)."""
     obs.validate(num_cells)
     days_arr = snapshot_days(obs, days)
-    result = run_smoother(plan_replay(obs, num_cells, days_arr, gates, chunk_size), params, gates)
+    result = run_smoother(plan_replay(obs, num_cells, days_arr, gates, chunk_size), params, gates, filter)
     return dataclasses.replace(result, filtered=dataclasses.replace(result.filtered, daily_t=days_arr))

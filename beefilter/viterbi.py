@@ -6,7 +6,9 @@ from the forward filter.  The forward max-product pass runs in the batched chunk
 log-scores.  A one-day step needs a back-pointer only for *other* (every other state has
 a single predecessor), and the mixture needs one argmax and a "jumped" flag per state, so
 the pass keeps ``max_days + 44`` bytes per event.  Backtracking walks the waves in reverse
-on the host, vectorised over the cells of each chunk.
+on the host, vectorised over the cells of each chunk.  The model (``beefilter.model``)
+gives the first belief, the day weights and, for a model with storage cells, a 44th lane
+that no transition enters or leaves.
 
 ``timeline`` turns the daily path into brood episodes: laying, capping and end times, sex
 and fate, the per-cell table a finished season is summarised by.
@@ -21,45 +23,59 @@ import numpy as np
 
 from . import states as S
 from .params import Gates, ModelParams
+from .model import PAPER, BroodModel, get_model
 from .replay import _scan_chunks_jit
 from .schedule import Chunks, Plan, belief_rows
-from .sensors import likelihood_rows
-from .transition import PREDECESSOR, build_chain
+from .transition import PREDECESSOR, build_chain, transition_matrix
 
 _NEG = -1e30
+STORAGE = S.NUM_STATES  # lane of the storage hypothesis in the max-product scores
 
 
 def _viterbi_forward(params: ModelParams, gates: Gates, scores: jnp.ndarray, chunks: Chunks,
-                     integrated: jnp.ndarray, used: jnp.ndarray, max_days: int):
-    chain = build_chain(params, jnp.float32)
+                     integrated: jnp.ndarray, used: jnp.ndarray, max_days: int, model: BroodModel = PAPER):
+    """Max-product over 44 lanes: the 43 states and, in lane 43, the storage hypothesis of a
+    model that has one (``_NEG`` for a model without)."""
+    dtype = jnp.float32
+    chain = build_chain(params, dtype)
     pred = jnp.asarray(PREDECESSOR)
     # log T[pred[j], j] for every state entered along a path; *other* is handled by its own max.
     log_step = jnp.maximum(jnp.log(jnp.take(chain.advance, pred) * chain.entry_weight), _NEG)
     log_step = jnp.where(jnp.arange(S.NUM_STATES) == S.OTHER, _NEG, log_step)
     log_to_other = jnp.maximum(jnp.log(chain.to_other), _NEG)
-    u = params.uncertainty
+    weight = model.day_weight(params, dtype)
+    log_w = jnp.zeros(S.NUM_STATES, dtype) if weight is None else jnp.maximum(jnp.log(weight), _NEG)
+    log_keep = jnp.maximum(jnp.log(model.storage_keep(params, dtype)), _NEG)
+    start, store0 = model.first(params, transition_matrix(chain))
+    log_start = jnp.concatenate([jnp.maximum(jnp.log(start), _NEG), jnp.maximum(jnp.log(store0), _NEG)[None]])
+    u = model.uncertainty(params)
     log_stay = jnp.log(1.0 - u + u / S.NUM_STATES)
     log_jump = jnp.maximum(jnp.log(u / S.NUM_STATES), _NEG)
 
     def day(carry, d):
         delta, days = carry
-        cand = delta + log_to_other
+        nest = delta[:, :S.NUM_STATES]
+        cand = nest + log_to_other
         bp = jnp.argmax(cand, axis=-1)
-        new = jnp.take(delta, pred, axis=-1) + log_step
-        new = new.at[:, S.OTHER].set(jnp.max(cand, axis=-1))
+        new = jnp.take(nest, pred, axis=-1) + log_step
+        new = new.at[:, S.OTHER].set(jnp.max(cand, axis=-1)) + log_w
+        new = jnp.concatenate([new, delta[:, S.NUM_STATES:] + log_keep], axis=-1)
         delta = jnp.where((d < days)[:, None], new, delta)
         return (delta, days), bp.astype(jnp.int8)
 
     def step(scores, x):
         ch, integ, use = x
-        delta = jnp.where(ch.first[:, None], 0.0, scores[ch.cell])
+        delta = jnp.where(ch.first[:, None], log_start, scores[ch.cell])
         (delta, _), bp_days = jax.lax.scan(day, (delta, ch.days), jnp.arange(max_days))
-        best = jnp.max(delta, axis=-1, keepdims=True)
-        bp_mix = jnp.argmax(delta, axis=-1)
-        jumped = (best + log_jump) > (delta + log_stay)
-        mixed = jnp.where(jumped, best + log_jump, delta + log_stay)
-        delta = jnp.where(integ[:, None], mixed, delta)
-        lik = likelihood_rows(params, ch.sensor, ch.score, ch.confidence, gates)
+        nest = delta[:, :S.NUM_STATES]  # the uniform mixture jumps between brood states only
+        best = jnp.max(nest, axis=-1, keepdims=True)
+        bp_mix = jnp.argmax(nest, axis=-1)
+        jumped = (best + log_jump) > (nest + log_stay)
+        mixed = jnp.where(jumped, best + log_jump, nest + log_stay)
+        nest = jnp.where(integ[:, None], mixed, nest)
+        nest_lik, store_lik = model.rows(params, ch.sensor, ch.score, ch.confidence, gates, dtype)
+        lik = jnp.concatenate([nest_lik, store_lik[:, None]], axis=-1)
+        delta = jnp.concatenate([nest, delta[:, S.NUM_STATES:]], axis=-1)
         delta = jnp.where(use[:, None], delta + jnp.maximum(jnp.log(lik), _NEG), delta)
         delta = delta - jnp.max(delta, axis=-1, keepdims=True)
         scores = scores.at[ch.cell].set(delta)
@@ -68,7 +84,7 @@ def _viterbi_forward(params: ModelParams, gates: Gates, scores: jnp.ndarray, chu
     return jax.lax.scan(step, scores, (chunks, integrated, used))
 
 
-_viterbi_forward_jit = jax.jit(_viterbi_forward, static_argnames=("gates", "max_days"))
+_viterbi_forward_jit = jax.jit(_viterbi_forward, static_argnames=("gates", "max_days", "model"))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -88,33 +104,37 @@ class ViterbiPath:
 
 
 def viterbi(plan: Plan, params: ModelParams = ModelParams(), gates: Gates = Gates(),
-            slot_gates: tuple[np.ndarray, np.ndarray] | None = None) -> ViterbiPath:
+            slot_gates: tuple[np.ndarray, np.ndarray] | None = None,
+            filter: str | BroodModel = "paper") -> ViterbiPath:
     """Most likely state path of every cell of a planned season.
 
     Args:
         slot_gates: the filter's per-slot ``(integrated, used)`` flags for this plan and these
             parameters (``SmoothResult.slot_gates``); ``None`` runs the filter to get them.
+        filter: the model (``beefilter.model``) or its name.  A cell whose most likely path
+            is a storage cell (models with storage cells) is *other* at every step.
     """
+    model = get_model(filter)
     n = plan.num_cells
     rows = belief_rows(n)
     chunks = Chunks(*(jnp.asarray(a) for a in plan.chunks))
     if slot_gates is None:
         beliefs = jnp.full((rows, S.NUM_STATES), 1.0 / S.NUM_STATES, jnp.float32)
-        _, (_, integ, _, used) = _scan_chunks_jit(params, gates, beliefs, chunks)
+        _, (_, integ, _, used) = _scan_chunks_jit(params, gates, beliefs, chunks, model=model)
     else:
         integ, used = (jnp.asarray(a) for a in slot_gates)
     max_days = max(1, int(plan.chunks.days.max(initial=0)))
     final, (bp_days, bp_mix, jumped) = _viterbi_forward_jit(
-        params, gates, jnp.zeros((rows, S.NUM_STATES), jnp.float32), chunks, integ, used, max_days)
+        params, gates, jnp.zeros((rows, S.NUM_STATES + 1), jnp.float32), chunks, integ, used, max_days, model)
     final = np.asarray(final)
     bp_days, bp_mix, jumped = np.asarray(bp_days), np.asarray(bp_mix), np.asarray(jumped)
     cell, days = plan.chunks.cell, plan.chunks.days
     c_count, k_size = cell.shape
     grid = plan.grid_start.reshape(c_count, k_size)
-    current = np.argmax(final, axis=1)  # state at each cell's last event
+    current = np.argmax(final, axis=1)  # state at each cell's last event (STORAGE: a storage cell)
     node_state = np.full(cell.shape, -1, np.int64)
     out_cell, out_t, out_state = [], [], []
-    pred = PREDECESSOR
+    pred = np.append(PREDECESSOR, STORAGE)  # a storage cell stays one
     cell_of_row = plan.cell_of_row()
     for c in range(c_count - 1, -1, -1):
         live = cell[c] < n
@@ -126,7 +146,7 @@ def viterbi(plan: Plan, params: ModelParams = ModelParams(), gates: Gates = Gate
         out_cell.append(cell_of_row[cc])
         out_t.append(grid[c][live] + days[c][live])
         out_state.append(s)
-        jm = jumped[c][live][np.arange(len(s)), s]
+        jm = (s != STORAGE) & jumped[c][live][np.arange(len(s)), np.minimum(s, S.NUM_STATES - 1)]
         s = np.where(jm, bp_mix[c][live], s)
         k = days[c][live]
         for d in range(int(k.max(initial=0)) - 1, -1, -1):
@@ -141,6 +161,7 @@ def viterbi(plan: Plan, params: ModelParams = ModelParams(), gates: Gates = Gate
     cell_a = np.concatenate(out_cell) if out_cell else np.zeros(0, np.int64)
     t_a = np.concatenate(out_t) if out_t else np.zeros(0)
     st_a = np.concatenate(out_state) if out_state else np.zeros(0, np.int64)
+    st_a, node_state = (np.where(a == STORAGE, S.OTHER, a) for a in (st_a, node_state))
     # Rows at the same (cell, time): the day step precedes the event, keep the event's state.
     order = np.lexsort((np.arange(len(t_a))[::-1], t_a, cell_a))
     return ViterbiPath(node_state.reshape(-1), cell_a[order], t_a[order], st_a[order])

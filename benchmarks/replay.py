@@ -34,6 +34,7 @@ from common import best_of, machine  # noqa: E402
 from reference import reference_replay  # noqa: E402
 
 from beefilter import Gates, ModelParams, Observations, native, replay  # noqa: E402
+from beefilter.model import get_model  # noqa: E402
 from beefilter.replay import _scan_chunks_jit, run_plan  # noqa: E402
 from beefilter.schedule import Chunks, belief_rows, default_days, plan_replay  # noqa: E402
 
@@ -87,7 +88,8 @@ def main() -> None:
         b0 = np.full((belief_rows(n), 43), 1 / 43, np.float32)
 
         def device(filter="paper"):
-            jax.block_until_ready(_scan_chunks_jit(params, Gates(), jax.numpy.asarray(b0), chunks, filter=filter))
+            jax.block_until_ready(_scan_chunks_jit(params, Gates(), jax.numpy.asarray(b0), chunks,
+                                                   model=get_model(filter)))
 
         device()  # compile
         device_s = best_of(device, 2)

@@ -187,9 +187,9 @@ def true_process(season, truth, cfg: SeasonConfig) -> dict[str, float]:
 def scores(params: ModelParams, seqs: dict, bits: int, paper: ModelParams | None = None) -> dict:
     """Held-out metrics against the §5.4 annotations and against the simulator's truth, for
     the paper's filter (with ``paper`` where given) and for the generative model's filter
-    (``evaluate(gated=False)``)."""
+    (``evaluate(model="generative")``)."""
     out = {k: evaluate(params if paper is None else paper, seq, bits) for k, seq in seqs.items()}
-    out.update({f"{k}, generative filter": evaluate(params, seq, bits, gated=False) for k, seq in seqs.items()})
+    out.update({f"{k}, generative filter": evaluate(params, seq, bits, model="generative") for k, seq in seqs.items()})
     return out
 
 

@@ -92,7 +92,9 @@ class ReferenceCell:
     observation or the last egg-laying reset, and whole days are counted from it.
     """
 
-    def __init__(self):
+    def __init__(self, c_if_capped: float = HIGH, start: np.ndarray | None = None):
+        self.c_if_capped = c_if_capped  # beefilter.params.Gates.c_if_capped (inf: the paper's gate)
+        self.start = np.full(N_STATES, 1.0 / N_STATES) if start is None else start  # the first belief
         self.belief = None
         self.anchor = None
         self.days_done = 0
@@ -107,8 +109,8 @@ class ReferenceCell:
         return b
 
     def observe(self, p, T, t, sensor, score, conf) -> np.ndarray:
-        if self.belief is None:  # uniform initialisation at the first observation
-            self.belief = np.full(N_STATES, 1.0 / N_STATES)
+        if self.belief is None:  # uniform initialisation at the first observation (the paper)
+            self.belief = self.start.copy()
             self.anchor, self.days_done, self.first_t = t, 0, t
         k = self.days_to(t)
         for _ in range(k):  # Eq. 2 once per whole day
@@ -118,7 +120,7 @@ class ReferenceCell:
         if sensor == 0:
             use = True
         elif sensor == 1:
-            use = (cls == 2 and score > HALF) or (cls != 3 and score > HIGH)
+            use = (cls == 2 and score > HALF) or (cls != 3 and score > HIGH) or (cls == 3 and score > self.c_if_capped)
         else:
             use = score > HALF
         if use:
@@ -217,12 +219,16 @@ class GenerativeCell(ReferenceCell):
         return class_probs(self.state())
 
 
-def reference_replay(p: dict, num_cells: int, t, cell, sensor, score, conf, days, generative: bool = False):
+def reference_replay(p: dict, num_cells: int, t, cell, sensor, score, conf, days, generative: bool = False,
+                     c_if_capped: float = HIGH, long_run: bool = False):
     """Events in global time order; snapshots at each day boundary from obs strictly before.
     ``generative``: cells follow ``GenerativeCell`` instead of the paper's filter, and each
-    observation's log normaliser is returned as a fourth output."""
+    observation's log normaliser is returned as a fourth output.  ``c_if_capped``: C's gate
+    when the estimate is capped (``math.inf`` for the paper's gates).  ``long_run``: the paper's
+    filter with ``first_belief`` as a new cell's belief (beefilter.model's ``long_run``)."""
     T = transition_matrix(p)
-    cells = [GenerativeCell(p) if generative else ReferenceCell() for _ in range(num_cells)]
+    start = first_belief(p, T) if long_run else None
+    cells = [GenerativeCell(p) if generative else ReferenceCell(c_if_capped, start) for _ in range(num_cells)]
     posts = np.zeros((len(t), 4))
     log_z = np.zeros(len(t))
     daily = np.full((len(days), num_cells, 4), 0.25)

@@ -18,6 +18,9 @@ def test_simulate_replay_report(tmp_path, capsys):
     assert main(["replay", str(s), str(s2), "--out-dir", str(tmp_path / "b"), "--params", str(p), "-q"]) == 0
     b = read_beliefs(tmp_path / "b" / "s.beliefs.h5")
     assert b.final_state.shape[1] == 43 and b.counts.shape[1] == 4
+    import h5py
+    with h5py.File(tmp_path / "b" / "s.beliefs.h5") as f:
+        assert f.attrs["filter"] == "long_run"  # model.DEFAULT_MODEL, the best across the worlds
     assert main(["report", str(tmp_path / "b" / "s.beliefs.h5"), "-o", str(tmp_path / "r")]) == 0
     assert main(["replay", str(s), "-o", str(tmp_path / "sm.h5"), "--timeline", str(tmp_path / "tl.csv"), "-q"]) == 0
     sm = read_beliefs(tmp_path / "sm.h5")
@@ -31,8 +34,10 @@ def test_simulate_replay_report(tmp_path, capsys):
     assert main(["replay", str(s), "-o", str(tmp_path / "g.h5"), "--filter", "generative", "-q"]) == 0
     with h5py.File(tmp_path / "g.h5") as f:
         assert f.attrs["filter"] == "generative" and f["posterior/integrated"][:].all()
-    assert main(["replay", str(s), "-o", str(tmp_path / "g2.h5"), "--filter", "generative", "--smooth", "-q"]) == 2
-    assert not (tmp_path / "g2.h5").exists()
+    # every model is smoothed and gets its Viterbi timeline, the generative one too
+    assert main(["replay", str(s), "-o", str(tmp_path / "g2.h5"), "--filter", "generative", "--smooth", "-q"]) == 0
+    g2 = read_beliefs(tmp_path / "g2.h5")
+    assert g2.smoothed["class_prob"].shape == b.posterior_class_prob.shape and len(g2.timeline["cell"]) > 0
 
 
 def test_bad_input_exit_code(tmp_path, capsys):
@@ -81,3 +86,15 @@ def test_fit_writes_params_replay_reads(tmp_path, capsys):
     assert errors["egg_cannibalism"] > 0
     blocks = fitted["fit"]["block_standard_errors"]
     assert fitted["fit"]["block_mm"] == 40 and blocks["uncertainty"] is None and blocks["egg_cannibalism"] > 0
+
+
+def test_simulate_a_named_world(tmp_path):
+    import h5py
+
+    s = tmp_path / "w.h5"
+    assert main(["simulate", "--world", "downtime", "-o", str(s), "--days", "5", "--scans", "8"]) == 0
+    with h5py.File(tmp_path / "w.truth.h5") as f:
+        config = json.loads(f.attrs["config"])
+    assert config["downtimes"] == 3 and config["days"] == 5.0 and config["full_scans"] == 8
+    with pytest.raises(SystemExit):
+        main(["simulate", "--world", "meadow", "-o", str(s)])

@@ -100,8 +100,8 @@ def test_fit_evaluation_scores_f1_as_table_9_does():
     seq = build_sequences(season.observations, season.num_cells, cells, labels)
     assert (seq.label == 4).any()  # "any open brood" events, which name no class
     bits = max(1, int(seq.days.max()).bit_length())
-    for gated in (True, False):
-        got = evaluate(ModelParams(), seq, bits, gated=gated)["f1"]
-        cls = np.asarray(_filter_jit(ModelParams(), seq, bits, Gates(), gated)[0])
+    for model in ("paper", "generative"):
+        got = evaluate(ModelParams(), seq, bits, model=model)["f1"]
+        cls = np.asarray(_filter_jit(ModelParams(), seq, bits, Gates(), model)[0])
         keep = (seq.label >= 0) & (seq.label < 4)
         np.testing.assert_allclose(got, per_class_metrics(seq.label[keep], cls[keep])["f1"], rtol=1e-12)

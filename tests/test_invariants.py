@@ -33,7 +33,7 @@ def params(draw):
 
 @pytest.mark.parametrize("backend", ["xla", pytest.param("native", marks=pytest.mark.skipif(
     not native.available(), reason="no native kernels"))])
-@pytest.mark.parametrize("filter", ["paper", "generative"])
+@pytest.mark.parametrize("filter", ["paper", "long_run", "generative"])
 @settings(max_examples=40, deadline=None)
 @given(params(), st.integers(0, 300), st.integers(1, 5), st.data())
 def test_replay_beliefs_are_distributions(backend, filter, p, m, n, data):

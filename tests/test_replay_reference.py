@@ -6,7 +6,8 @@ from hypothesis import given, settings, strategies as st
 
 from beefilter import native
 
-from beefilter import ModelParams, Observations, replay
+from beefilter import Gates, ModelParams, Observations, replay
+from beefilter.params import PAPER_GATES
 from reference import reference_replay
 
 
@@ -33,13 +34,16 @@ BACKENDS = ["xla", pytest.param("native", marks=pytest.mark.skipif(
 
 @pytest.mark.parametrize("backend", BACKENDS)
 @settings(max_examples=60, deadline=None)
-@given(streams(), st.sampled_from([None, 2, 7]), st.sampled_from([1, 3]))
-def test_replay_matches_reference(backend, stream, chunk, segments):
+@given(streams(), st.sampled_from([None, 2, 7]), st.sampled_from([1, 3]), st.sampled_from([Gates(), PAPER_GATES]),
+       st.sampled_from(["paper", "long_run"]))
+def test_replay_matches_reference(backend, stream, chunk, segments, gates, model):
     num_cells, obs = stream
     params = ModelParams()
-    result = replay(obs, num_cells, params, chunk_size=chunk, backend=backend, segments=segments)
+    result = replay(obs, num_cells, params, gates=gates, chunk_size=chunk, backend=backend, segments=segments,
+                    filter=model)
     posts, daily, final = reference_replay(params.to_dict(), num_cells, obs.t, obs.cell, obs.sensor,
-                                           obs.score, obs.position_confidence, result.daily_t)
+                                           obs.score, obs.position_confidence, result.daily_t,
+                                           c_if_capped=gates.c_if_capped, long_run=model == "long_run")
     np.testing.assert_allclose(result.posterior_class_prob, posts, atol=1e-5)
     np.testing.assert_allclose(result.daily_class_prob, daily, atol=1e-5)
     np.testing.assert_allclose(result.final_state, final, atol=1e-5)
@@ -77,6 +81,6 @@ def test_generative_replay_and_objective_agree_on_a_season():
     params = ModelParams(egg_cannibalism=0.3, open_detection=0.7, nest_share=0.6, storage_detection=0.8)
     total = replay(obs, n, params, filter="generative").log_normalizer.astype(np.float64).sum()
     seq = build_sequences(obs, n, np.arange(n), np.full(len(obs), -1, np.int8))
-    cls, log_z = filter_sequences(params, seq, max(1, int(seq.days.max()).bit_length()), gated=False)
+    cls, log_z = filter_sequences(params, seq, max(1, int(seq.days.max()).bit_length()), model="generative")
     assert total < 0
     np.testing.assert_allclose(total, np.asarray(log_z, np.float64).sum(), rtol=1e-5)

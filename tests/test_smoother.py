@@ -8,7 +8,8 @@ import numpy as np
 from float64 import run_in_float64
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from reference import HALF, HIGH, N_STATES, class_probs, likelihood, transition_matrix
+from reference import (HALF, HIGH, N_STATES, START, class_probs, first_belief, generative_likelihood, likelihood,
+                       storage_likelihood, transition_matrix)
 
 from beefilter import ModelParams, Observations
 from beefilter.smoother import smooth
@@ -37,8 +38,9 @@ def brute_force(p: dict, t, sensor, score, conf, days):
         if is_obs:
             cls = int(np.argmax(class_probs(b)))
             s = np.float32(score[i])
-            use = (sensor[i] == 0 or (sensor[i] == 1 and ((cls == 2 and s > HALF) or (cls != 3 and s > HIGH)))
-                   or (sensor[i] == 2 and s > HALF))
+            # C: Gates() also integrates a confident C on a cell estimated capped (c_if_capped = 0.8)
+            c_ok = (cls == 2 and s > HALF) or (cls != 3 and s > HIGH) or (cls == 3 and s > HIGH)
+            use = sensor[i] == 0 or (sensor[i] == 1 and c_ok) or (sensor[i] == 2 and s > HALF)
             if use:
                 A = A @ M
                 lik = likelihood(p, int(sensor[i]), s, float(conf[i]))
@@ -62,20 +64,82 @@ def brute_force(p: dict, t, sensor, score, conf, days):
     return [(kind, class_probs(marg[e])) for e, kind in enumerate(kinds)]
 
 
-@settings(max_examples=12, deadline=None)
-@given(st.data())
-def test_smoothed_marginals_equal_enumeration(data):
+def one_cell(data):
+    """One cell's stream of 1-2 rows and one snapshot: ``(m, t, sensor, score, conf, days)``."""
     m = data.draw(st.integers(1, 2))
     t = np.cumsum(data.draw(st.lists(st.sampled_from([0.0, 0.4, 1.3, 2.0, 4.5]), min_size=m, max_size=m)))
     t = t + data.draw(st.floats(0.0, 0.9))
     sensor = np.array(data.draw(st.lists(st.integers(0, 2), min_size=m, max_size=m)))
     score = np.array(data.draw(st.lists(st.sampled_from([0.1, 0.6, 0.9]), min_size=m, max_size=m)), np.float32)
     conf = np.array(data.draw(st.lists(st.floats(0, 1), min_size=m, max_size=m)), np.float32)
-    days = np.array([math.floor(t[0]) + 1.0])  # one snapshot: at most 3 events, 43^3 paths
+    return m, t, sensor, score, conf, np.array([math.floor(t[0]) + 1.0])
+
+
+@settings(max_examples=12, deadline=None)
+@given(st.data())
+def test_smoothed_marginals_equal_enumeration(data):
+    m, t, sensor, score, conf, days = one_cell(data)  # one snapshot: at most 3 events, 43^3 paths
     p = ModelParams(egg_emergence=0.2, egg_cannibalism=0.3)
     obs = Observations.from_arrays(t, np.zeros(m, int), sensor, score, conf)
     r = smooth(obs, 1, p, days=days)
     for (is_obs, i), expected in brute_force(p.to_dict(), t, sensor, score, conf, days):
+        got = r.smoothed_class_prob[i] if is_obs else r.smoothed_daily_class_prob[i, 0]
+        np.testing.assert_allclose(got, expected, atol=2e-5)
+
+
+def generative_brute_force(p: dict, t, sensor, score, conf, days):
+    """The same for the generative model (beefilter.generative): 44 states, the nest's 43 and
+    a storage cell; each whole day weighs by "no E row" (nest) or keep (storage); every row
+    integrated with its generative likelihood; the joint of every path built outright."""
+    T = transition_matrix(p)
+    w = np.full(N_STATES, 1 - p["false_candidate_rate"])
+    w[START["egg"]] = 1 - p["laying_seen"]
+    keep = 1 - p["false_candidate_rate"]
+    events = [(float(t[i]), 1, i) for i in range(len(t))]
+    events += [(float(d), 0, j) for j, d in enumerate(days) if len(t) and d > t[0]]
+    events.sort(key=lambda e: (e[0], e[1]))
+    mats, liks, kinds = [], [], []
+    anchor, done = None, 0
+    for time, is_obs, i in events:
+        if anchor is None:
+            anchor, done = time, 0
+        k = math.floor(time - anchor) - done
+        done += k
+        A = np.zeros((N_STATES + 1, N_STATES + 1))
+        A[:N_STATES, :N_STATES] = np.linalg.matrix_power(T * w, k)
+        A[N_STATES, N_STATES] = keep ** k
+        lik = np.ones(N_STATES + 1)
+        if is_obs:
+            s = np.float32(score[i])
+            lik[:N_STATES] = generative_likelihood(p, int(sensor[i]), s, float(conf[i]))
+            lik[N_STATES] = storage_likelihood(p, int(sensor[i]), s, float(conf[i]))
+            if sensor[i] == 2 and s > HALF:
+                anchor, done = time, 0
+        mats.append(A)
+        liks.append(lik)
+        kinds.append((is_obs, i))
+    prior = np.append(p["nest_share"] * first_belief(p, T), 1 - p["nest_share"])
+    joint = (prior @ mats[0]) * liks[0]  # axis e: the state at event e
+    for A, lik in zip(mats[1:], liks[1:]):
+        joint = joint[..., None] * A[(None,) * (joint.ndim - 1)] * lik
+    out = []
+    for e, kind in enumerate(kinds):
+        marg = joint.sum(axis=tuple(a for a in range(joint.ndim) if a != e))
+        nest = marg[:N_STATES].copy()
+        nest[START["other"]] += marg[N_STATES]
+        out.append((kind, class_probs(nest / nest.sum())))
+    return out
+
+
+@settings(max_examples=10, deadline=None)
+@given(st.data())
+def test_generative_smoothed_marginals_equal_enumeration(data):
+    m, t, sensor, score, conf, days = one_cell(data)
+    p = ModelParams(egg_emergence=0.2, egg_cannibalism=0.3, laying_seen=0.5, false_candidate_rate=0.05,
+                    nest_share=0.6, storage_detection=0.7, open_detection=0.8)
+    obs = Observations.from_arrays(t, np.zeros(m, int), sensor, score, conf)
+    r = smooth(obs, 1, p, days=days, filter="generative")
+    for (is_obs, i), expected in generative_brute_force(p.to_dict(), t, sensor, score, conf, days):
         got = r.smoothed_class_prob[i] if is_obs else r.smoothed_daily_class_prob[i, 0]
         np.testing.assert_allclose(got, expected, atol=2e-5)
 

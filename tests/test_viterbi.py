@@ -9,11 +9,20 @@ from beefilter import ModelParams, Observations
 from beefilter.schedule import plan_replay
 from beefilter.smoother import run_smoother
 from beefilter.viterbi import timeline, viterbi
-from reference import N_STATES, class_probs, likelihood, transition_matrix, HALF, HIGH
+from reference import (HALF, HIGH, N_STATES, START, class_probs, first_belief, generative_likelihood, likelihood,
+                       storage_likelihood, transition_matrix)
 
 
 def maxplus(a, b):
     return np.max(a[:, :, None] + b[None, :, :], axis=1)
+
+
+def maxplus_power(log_t, k):
+    """``log_t`` to the max-plus power ``k`` (the identity at 0)."""
+    out = np.where(np.eye(len(log_t)) > 0, 0.0, -np.inf)
+    for _ in range(k):
+        out = maxplus(out, log_t)
+    return out
 
 
 def node_model(p, t, sensor, score, conf):
@@ -21,20 +30,18 @@ def node_model(p, t, sensor, score, conf):
     logT = np.log(np.maximum(transition_matrix(p), 1e-300))
     u = p["uncertainty"]
     logM = np.log((1 - u) * np.eye(N_STATES) + u / N_STATES)
-    eye = np.where(np.eye(N_STATES) > 0, 0.0, -np.inf)
     T = transition_matrix(p)
     anchor, done, b = t[0], 0, np.full(N_STATES, 1 / N_STATES)
     mats, liks = [], []
     for i in range(len(t)):
         k = math.floor(t[i] - anchor) - done
         done += k
-        A = eye
-        for _ in range(k):
-            A = maxplus(A, logT)
+        A = maxplus_power(logT, k)
         b = b @ np.linalg.matrix_power(T, k)
         cls, s = int(np.argmax(class_probs(b))), np.float32(score[i])
-        use = (sensor[i] == 0 or (sensor[i] == 1 and ((cls == 2 and s > HALF) or (cls != 3 and s > HIGH)))
-               or (sensor[i] == 2 and s > HALF))
+        # C: Gates() also integrates a confident C on a cell estimated capped (c_if_capped = 0.8)
+        c_ok = (cls == 2 and s > HALF) or (cls != 3 and s > HIGH) or (cls == 3 and s > HIGH)
+        use = sensor[i] == 0 or (sensor[i] == 1 and c_ok) or (sensor[i] == 2 and s > HALF)
         lik = np.zeros(N_STATES)
         if use:
             A = maxplus(A, logM)
@@ -49,6 +56,15 @@ def node_model(p, t, sensor, score, conf):
     return mats, liks
 
 
+def one_cell(data):
+    """One cell's stream of 1-3 rows: ``(m, t, sensor, score, conf)``."""
+    m = data.draw(st.integers(1, 3))
+    t = np.cumsum(data.draw(st.lists(st.sampled_from([0.0, 0.6, 1.0, 2.5, 6.0]), min_size=m, max_size=m))) + 0.3
+    sensor = np.array(data.draw(st.lists(st.integers(0, 2), min_size=m, max_size=m)))
+    score = np.array(data.draw(st.lists(st.sampled_from([0.2, 0.7, 0.95]), min_size=m, max_size=m)), np.float32)
+    return m, t, sensor, score, np.full(m, 0.9, np.float32)
+
+
 def path_score(mats, liks, states):
     score = liks[0][states[0]]  # the first event starts uniform (a constant under any mixing)
     for e in range(1, len(states)):
@@ -59,11 +75,7 @@ def path_score(mats, liks, states):
 @settings(max_examples=15, deadline=None)
 @given(st.data())
 def test_viterbi_path_is_optimal(data):
-    m = data.draw(st.integers(1, 3))
-    t = np.cumsum(data.draw(st.lists(st.sampled_from([0.0, 0.6, 1.0, 2.5, 6.0]), min_size=m, max_size=m))) + 0.3
-    sensor = np.array(data.draw(st.lists(st.integers(0, 2), min_size=m, max_size=m)))
-    score = np.array(data.draw(st.lists(st.sampled_from([0.2, 0.7, 0.95]), min_size=m, max_size=m)), np.float32)
-    conf = np.full(m, 0.9, np.float32)
+    m, t, sensor, score, conf = one_cell(data)
     p = ModelParams(egg_emergence=0.2)
     obs = Observations.from_arrays(t, np.zeros(m, int), sensor, score, conf)
     plan = plan_replay(obs, 1, None)
@@ -76,6 +88,52 @@ def test_viterbi_path_is_optimal(data):
     mats, liks = node_model(p.to_dict(), t, sensor, score, conf)
     best = max(path_score(mats, liks, s) for s in itertools.product(range(N_STATES), repeat=m))
     assert np.isclose(path_score(mats, liks, got), best, atol=1e-3)
+
+
+def generative_node_model(p, t, sensor, score, conf):
+    """The same for the generative model: 44 states (lane 43 a storage cell, which no step
+    enters or leaves), days weighted by "no E row", every row integrated, a log prior."""
+    w = np.full(N_STATES, 1 - p["false_candidate_rate"])
+    w[START["egg"]] = 1 - p["laying_seen"]
+    logT = np.full((N_STATES + 1, N_STATES + 1), -np.inf)
+    logT[:N_STATES, :N_STATES] = np.log(np.maximum(transition_matrix(p) * w, 1e-300))
+    logT[N_STATES, N_STATES] = np.log(1 - p["false_candidate_rate"])
+    anchor, done = t[0], 0
+    mats, liks = [], []
+    for i in range(len(t)):
+        k = math.floor(t[i] - anchor) - done
+        done += k
+        A = maxplus_power(logT, k)
+        s = np.float32(score[i])
+        lik = np.log(np.append(generative_likelihood(p, int(sensor[i]), s, float(conf[i])),
+                               storage_likelihood(p, int(sensor[i]), s, float(conf[i]))))
+        if sensor[i] == 2 and s > HALF:
+            anchor, done = t[i], 0
+        mats.append(A)
+        liks.append(lik)
+    prior = np.log(np.append(p["nest_share"] * first_belief(p, transition_matrix(p)), 1 - p["nest_share"]))
+    liks[0] = liks[0] + prior
+    return mats, liks
+
+
+@settings(max_examples=10, deadline=None)
+@given(st.data())
+def test_generative_viterbi_path_is_optimal(data):
+    m, t, sensor, score, conf = one_cell(data)
+    # sharp day weights (an unseen laying costs 0.1, a day without a false candidate 0.6),
+    # so that they decide the path
+    p = ModelParams(egg_emergence=0.4, laying_seen=0.9, false_candidate_rate=0.4, nest_share=0.6,
+                    storage_detection=0.7, open_detection=0.8)
+    obs = Observations.from_arrays(t, np.zeros(m, int), sensor, score, conf)
+    plan = plan_replay(obs, 1, None)
+    path = viterbi(plan, p, filter="generative")
+    live = plan.chunks.cell.reshape(-1) < 1
+    got = path.node_state[live][np.argsort(plan.out_index[live])]
+    mats, liks = generative_node_model(p.to_dict(), t, sensor, score, conf)
+    best = max(path_score(mats, liks, s) for s in itertools.product(range(N_STATES + 1), repeat=m))
+    # a storage path is reported as *other* at every event
+    candidates = [got] + ([np.full(m, N_STATES)] if (got == START["other"]).all() else [])
+    assert np.isclose(max(path_score(mats, liks, c) for c in candidates), best, atol=1e-3)
 
 
 def test_timeline_of_a_clear_worker_cell():

@@ -33,7 +33,7 @@ struct Model {
   float uncertainty;
   float storage_start;  // weight of the storage hypothesis at a cell's first event (generative)
   float storage_keep;   // its per-day weight (no false E candidate came)
-  float b_positive, c_positive, c_if_larva, c_otherwise, e_positive;
+  float b_positive, c_positive, c_if_larva, c_otherwise, c_if_capped, e_positive;
   int32_t gated;        // 1: the paper's gates and mixture; 0: every row integrated (generative)
   int32_t egg_first;    // index of egg day 1
   int32_t normalise_class;  // report class probabilities normalised (sub-stochastic beliefs)
@@ -151,7 +151,8 @@ void Observe(int64_t m, const Model& md, const ChainV& chain, const Vec* weight,
       float cls[4];
       ClassProbs(c.b, 0.f, false, cls);
       const int best = Argmax(cls);
-      integrate = (best == kLarva && score > md.c_if_larva) || (best != kCapped && score > md.c_otherwise);
+      integrate = (best == kLarva && score > md.c_if_larva) || (best != kCapped && score > md.c_otherwise) ||
+                  (best == kCapped && score > md.c_if_capped);
     } else if (sensor == kSensorE) {
       integrate = score > md.e_positive;
     }

@@ -1,7 +1,8 @@
 """The compiled season replay (``replay.cc``) on numpy arrays, through ctypes.
 
-Same contract and outputs as ``beefilter.replay.replay`` for both filters.  Each core owns a
-range of cells and reads the whole time-ordered stream once, applying its own cells' events
+Same contract and outputs as ``beefilter.replay.replay`` for every model of
+``beefilter.model``.  Each core owns a range of cells and reads the whole time-ordered stream
+once, applying its own cells' events
 to their packed belief-and-clock rows and taking each day's snapshot when the stream crosses
 that day: no host plan, no sort, no padding.  The model's tables (chain, likelihood row per
 outcome, first belief, day weights) are built here with the same JAX functions the jitted
@@ -18,10 +19,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import states as S
-from ..generative import day_weights, first_mixture, fold_storage, outcome_rows, storage_day_weight, storage_rows
+from ..generative import fold_storage
+from ..model import PAPER, BroodModel
 from ..observations import Observations
 from ..params import Gates, ModelParams
-from ..sensors import likelihood_rows
 from ..transition import build_chain, transition_matrix
 from . import available, library, unavailable_reason
 
@@ -36,7 +37,7 @@ class _Model(ctypes.Structure):
                 ("rows", _F), ("egg_slope", _F), ("storage_rows", _F), ("uncertainty", ctypes.c_float),
                 ("storage_start", ctypes.c_float), ("storage_keep", ctypes.c_float),
                 ("b_positive", ctypes.c_float), ("c_positive", ctypes.c_float), ("c_if_larva", ctypes.c_float),
-                ("c_otherwise", ctypes.c_float), ("e_positive", ctypes.c_float),
+                ("c_otherwise", ctypes.c_float), ("c_if_capped", ctypes.c_float), ("e_positive", ctypes.c_float),
                 ("gated", ctypes.c_int32), ("egg_first", ctypes.c_int32), ("normalise_class", ctypes.c_int32)]
 
 
@@ -76,52 +77,47 @@ def _lib():
     return lib
 
 
-def model_tables(params: ModelParams, gates: Gates, filter: str) -> dict[str, np.ndarray]:
-    """The arrays the kernel reads (float32), from the jitted replay's own functions: the
-    likelihood row of each outcome at position confidence 0, the slope in the confidence of
-    its egg-day-1 entry (the only entry that reads it, affinely), and for the generative
-    filter a storage cell's likelihood of each outcome, first weight and per-day weight."""
+def model_tables(params: ModelParams, gates: Gates, model: BroodModel) -> dict[str, np.ndarray]:
+    """The arrays the kernel reads (float32), from the model's own functions
+    (``beefilter.model``, as the jitted replay reads them): the likelihood row of each
+    outcome at position confidence 0, the slope in the confidence of its egg-day-1 entry (the
+    only entry that reads it, affinely), the first belief, the day weight, and for a model
+    with storage cells a storage cell's likelihood of each outcome, first and per-day weight."""
     chain = build_chain(params, jnp.float32)
     sensor = jnp.asarray([0, 0, 1, 1, 2, 2])
     score = jnp.asarray([1.0, 0.0, 1.0, 0.0, 1.0, 0.0], jnp.float32)  # each outcome of each sensor
-    generative = filter == "generative"
-    row_fn = outcome_rows if generative else likelihood_rows
-    at0, at1 = (np.asarray(row_fn(params, sensor, score, jnp.full(6, c, jnp.float32), gates), np.float32)
-                for c in (0.0, 1.0))
-    if generative:
-        start, store = first_mixture(params, transition_matrix(chain))
-        weight = np.asarray(day_weights(params), np.float32)
-        storage = np.asarray(storage_rows(params, sensor, score, jnp.zeros(6, jnp.float32), gates), np.float32)
-        keep = float(storage_day_weight(params))
-    else:
-        start, store = jnp.full((S.NUM_STATES,), 1.0 / S.NUM_STATES, jnp.float32), 0.0
-        weight, storage, keep = None, None, 1.0
+    (at0, storage), (at1, _) = ((np.asarray(a, np.float32) for a in model.rows(
+        params, sensor, score, jnp.full(6, c, jnp.float32), gates, jnp.float32)) for c in (0.0, 1.0))
+    start, store = model.first(params, transition_matrix(chain))
+    weight = model.day_weight(params, jnp.float32)
     return {"advance": np.asarray(chain.advance, np.float32), "to_other": np.asarray(chain.to_other, np.float32),
             "entry": np.asarray(chain.entry_weight, np.float32), "start": np.asarray(start, np.float32),
-            "day_weight": weight, "rows": np.ascontiguousarray(at0),
+            "day_weight": None if weight is None else np.asarray(weight, np.float32),
+            "rows": np.ascontiguousarray(at0),
             "egg_slope": np.ascontiguousarray(at1[:, S.EGG_FIRST] - at0[:, S.EGG_FIRST]),
-            "storage_rows": storage, "storage_start": float(np.float32(store)), "storage_keep": keep}
+            "storage_rows": np.ascontiguousarray(storage) if model.storage else None,
+            "storage_start": float(np.float32(store)), "storage_keep": float(model.storage_keep(params, jnp.float32))}
 
 
 def replay_native(obs: Observations, num_cells: int, days: np.ndarray, params: ModelParams = ModelParams(),
-                  gates: Gates = Gates(), filter: str = "paper", segments: int = 1,
+                  gates: Gates = Gates(), model: BroodModel = PAPER, segments: int = 1,
                   progress: Callable[[float], None] | None = None):
     """Replay a validated stream; returns the ``ReplayResult`` of ``beefilter.replay.replay``."""
     from ..replay import ReplayResult
 
     lib = _lib()
     m, n, d = len(obs), num_cells, len(days)
-    tables = model_tables(params, gates, filter)
+    tables = model_tables(params, gates, model)
     md = _Model(
         _ptr(tables["advance"], _F), _ptr(tables["to_other"], _F), _ptr(tables["entry"], _F),
         _ptr(tables["start"], _F), _ptr(tables["day_weight"], _F) if tables["day_weight"] is not None else None,
         _ptr(tables["rows"], _F), _ptr(tables["egg_slope"], _F),
         _ptr(tables["storage_rows"], _F) if tables["storage_rows"] is not None else None,
-        0.0 if filter == "generative" else float(np.float32(params.uncertainty)),  # no uniform jumps there
+        float(np.float32(model.uncertainty(params))),
         tables["storage_start"], tables["storage_keep"],
         *(float(np.float32(g)) for g in (gates.b_positive, 0.5, gates.c_if_larva, gates.c_otherwise,
-                                         gates.e_positive)),
-        int(filter != "generative"), S.EGG_FIRST, int(filter == "generative"))
+                                         gates.c_if_capped, gates.e_positive)),
+        int(model.gated), S.EGG_FIRST, int(tables["day_weight"] is not None))
     t = np.ascontiguousarray(obs.t, np.float64)
     cell = np.ascontiguousarray(obs.cell, np.int64)
     sensor = np.ascontiguousarray(obs.sensor, np.uint8)
@@ -154,7 +150,7 @@ def replay_native(obs: Observations, num_cells: int, days: np.ndarray, params: M
     anchor = np.ascontiguousarray(state[:, 44:46]).view(np.float64)[:, 0]
     done = np.ascontiguousarray(state[:, 46:48]).view(np.int64)[:, 0]
     clock = anchor + done  # NaN where never observed
-    if filter == "generative":  # storage (lane 43) folded into *other*, the last prediction normalised
+    if model.storage:  # storage (lane 43) folded into *other*, the last prediction normalised
         final = np.asarray(fold_storage(final, state[:, S.NUM_STATES]))
     return ReplayResult(posterior, integrated.astype(bool), log_norm, days, daily, observed.astype(bool),
                         final, clock)

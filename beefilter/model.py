@@ -1,0 +1,136 @@
+"""Brood models as values: what every kernel reads of one.
+
+A model is a frozen dataclass with four things to say (after dynamax's initial, transition
+and emission components): its first belief for a newly mapped cell, a per-day weight
+multiplied into each whole-day prediction, the likelihood rows of observations, and which
+observations it integrates with how much uniform mixture.  The jitted scan
+(``replay._scan_chunks``), the compiled replay (``native.replay.model_tables``), the
+smoother, Viterbi and the fitting objectives read these and nothing else, so a new variant
+is one new class here, never an ``if`` in each kernel.
+
+A model may also carry a *storage* hypothesis: a cell that is honey or pollen all season,
+*other* to every sensor and never laid in, as one absorbing weight beside the ``(43,)``
+belief (``beefilter.generative``).  ``storage`` says whether it does.  ``gated`` picks the
+integration rule: the paper's gates and uniform mixture (§5.5) or every row counted.  The
+compiled replay runs these two rules only, which is why ``integrate`` is not overridden.
+A new variant subclasses ``BroodModel`` and overrides what differs.
+
+Models (``MODELS``):
+
+- ``paper``: the paper's filter (§4.4.1, §5.5): a uniform first belief over the 43 states.
+- ``long_run``: the paper's filter with the generative model's first belief, the chain's
+  long-run distribution mixed with *other* by ``new_cell_empty`` (``generative.first_belief``).
+  Uniform over 43 states says a newly mapped cell is capped brood with probability 27/43
+  and *other* with 1/43; a cell enters the map at its first detection, when it is open.
+- ``generative``: the generative model of how rows arise (``beefilter.generative``).
+"""
+from __future__ import annotations
+
+import dataclasses
+from typing import ClassVar
+
+import jax.numpy as jnp
+
+from . import states as S
+from .generative import day_weights, first_belief, first_mixture, nest_and_storage_rows, storage_day_weight
+from .params import Gates, ModelParams
+from .sensors import integrate_mask, likelihood_rows
+
+
+@dataclasses.dataclass(frozen=True)
+class BroodModel:
+    """The interface every kernel reads, with the paper's filter's answers as the defaults:
+    a uniform first belief, no day weight, Tables 6-8, the gates and the uniform mixture."""
+
+    name: ClassVar[str] = "paper"
+    storage: ClassVar[bool] = False
+    gated: ClassVar[bool] = True
+
+    def first(self, params: ModelParams, matrix: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:
+        """``(43,)`` belief of a cell at its first row and the storage weight beside it."""
+        return jnp.full((S.NUM_STATES,), 1.0 / S.NUM_STATES, matrix.dtype), jnp.zeros((), matrix.dtype)
+
+    def day_weight(self, params: ModelParams, dtype) -> jnp.ndarray | None:
+        """``(43,)`` weight multiplied into each whole-day prediction, or None for none."""
+        return None
+
+    def storage_keep(self, params: ModelParams, dtype) -> jnp.ndarray:
+        """The storage weight's factor per whole day."""
+        return jnp.ones((), dtype)
+
+    def rows(self, params: ModelParams, sensor: jnp.ndarray, score: jnp.ndarray, confidence: jnp.ndarray,
+             gates: Gates, dtype) -> tuple[jnp.ndarray, jnp.ndarray]:
+        """Likelihood ``(K, 43)`` of each row for the brood states and ``(K,)`` for storage."""
+        return likelihood_rows(params, sensor, score, confidence, gates, dtype), jnp.zeros(sensor.shape, dtype)
+
+    def integrate(self, sensor: jnp.ndarray, score: jnp.ndarray, predicted_class: jnp.ndarray,
+                  gates: Gates) -> jnp.ndarray:
+        """``(K,)`` which rows are integrated, from the predicted belief's most likely class."""
+        if self.gated:
+            return integrate_mask(sensor, score, predicted_class, gates)
+        return jnp.ones(sensor.shape, bool)
+
+    def uncertainty(self, params: ModelParams):
+        """Weight of the uniform mixture before each integrated row."""
+        return params.uncertainty if self.gated else 0.0
+
+
+@dataclasses.dataclass(frozen=True)
+class PaperModel(BroodModel):
+    """The paper's filter (§4.4.1, §5.5) exactly."""
+
+    name: ClassVar[str] = "paper"
+
+
+@dataclasses.dataclass(frozen=True)
+class LongRunModel(BroodModel):
+    """The paper's filter with the long-run first belief mixed with *other* (module docstring)."""
+
+    name: ClassVar[str] = "long_run"
+
+    def first(self, params, matrix):
+        return first_belief(params, matrix), jnp.zeros((), matrix.dtype)
+
+
+@dataclasses.dataclass(frozen=True)
+class GenerativeModel(BroodModel):
+    """The generative model of how rows arise (``beefilter.generative``)."""
+
+    name: ClassVar[str] = "generative"
+    storage: ClassVar[bool] = True
+    gated: ClassVar[bool] = False
+
+    def first(self, params, matrix):
+        nest, store = first_mixture(params, matrix)
+        return nest, jnp.asarray(store, matrix.dtype)
+
+    def day_weight(self, params, dtype):
+        return day_weights(params, dtype)
+
+    def storage_keep(self, params, dtype):
+        return storage_day_weight(params, dtype)
+
+    def rows(self, params, sensor, score, confidence, gates, dtype):
+        return nest_and_storage_rows(params, sensor, score, confidence, gates, dtype)
+
+
+MODELS: dict[str, BroodModel] = {m.name: m for m in (PaperModel(), LongRunModel(), GenerativeModel())}
+MODEL_NAMES = tuple(MODELS)
+PAPER = MODELS["paper"]
+# What ``beefilter replay`` runs unless told otherwise: the variant that did best across the
+# simulated worlds (experiments/README.md, robustness).  ``replay()`` in Python keeps the
+# paper's filter as its default, the reference every other variant is measured against.
+DEFAULT_MODEL = "long_run"
+
+
+def get_model(model: str | BroodModel) -> BroodModel:
+    """A model from its name (``MODELS``) or the model itself.
+
+    Raises:
+        ValueError: for an unknown name, naming the known ones.
+    """
+    if isinstance(model, BroodModel):
+        return model
+    if model not in MODELS:
+        raise ValueError(f"filter {model!r}: expected one of {MODEL_NAMES}")
+    return MODELS[model]

@@ -1,0 +1,201 @@
+"""Every way a user can run the project, in every simulated world (``beefilter.worlds``),
+scored against the simulator's truth.
+
+Ways of running (``METHODS``): the paper's filter with §5.5.2's gates exactly
+(``PAPER_GATES``); the same filter with the default gates (which also integrate a
+confident C row on a cell already estimated capped, ``Gates.c_if_capped``); the paper's
+filter with the chain's long-run first belief (``beefilter.model``'s ``long_run``); and the
+generative filter; each at its default parameters, each filtered, smoothed and its Viterbi
+timeline taken.  Fitted parameters are not in this table (see experiments/README.md).
+
+Scores per world, seed, way and pass (filtered / smoothed):
+
+- F1 per class at every observation (truth: the simulator's class then);
+- daily totals (Eq. 7): mean absolute error over days >= 3, as % of the mean true total;
+- band coverage: share of days >= 3 whose true total lies inside the ±2 sd band (Eq. 8);
+- capping delay: first day boundary whose estimate turns capped minus the true capping
+  (§5.6.3, but against the true capping, not its first sighting), mean over cappings hit
+  within 3 days, and the share hit;
+- egg-cannibalism rate from §5.7.1's procedure on the daily estimates (and from the
+  Viterbi timelines), minus the true rate.
+
+    python -m experiments.robustness [--seeds 3] [--worlds paper field ...]
+
+Writes experiments/results/robustness.md; its last output line is one JSON object.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from beefilter import Gates, ModelParams
+from beefilter import states as S
+from beefilter.params import PAPER_GATES
+from beefilter.schedule import default_days, plan_replay
+from beefilter.simulate import simulate_season
+from beefilter.smoother import run_smoother
+from beefilter.viterbi import timeline, viterbi
+from beefilter.worlds import WORLD_NAMES, describe, world_config
+
+from .cannibalism import cannibalism_rate, classify_layings, timeline_cannibalism_rate
+from .evaluation import capping_delay
+from .metrics import per_class_metrics
+from .smoothing import capping_errors
+
+RESULTS = Path(__file__).resolve().parent / "results"
+METHODS = {"paper filter, paper gates": ("paper", PAPER_GATES),
+           "paper filter, default gates": ("paper", Gates()),
+           "long_run filter": ("long_run", Gates()),
+           "generative filter": ("generative", Gates())}
+BROOD = (S.EGG, S.LARVA, S.CAPPED)
+FIRST_DAY = 3.0  # totals and bands are scored from day 3 on: the map is still filling before
+
+
+def totals_scores(daily_t: np.ndarray, daily_class_prob: np.ndarray, true_t: np.ndarray,
+                  true_counts: np.ndarray) -> dict[str, list[float]]:
+    """Totals error (% of the mean true total) and ±2 sd band coverage per class, days >= 3.
+
+    Args:
+        daily_t: ``(D,)`` snapshot times; daily_class_prob: ``(D, N, 4)``.
+        true_t: ``(D',)`` the truth's days; true_counts: ``(D', 4)``.
+    """
+    p = daily_class_prob.astype(np.float64)
+    est, sd = p.sum(axis=1), np.sqrt((p * (1 - p)).sum(axis=1))
+    days, i_est, i_true = np.intersect1d(daily_t, true_t, return_indices=True)
+    keep = days >= FIRST_DAY
+    est, sd, true = est[i_est][keep], sd[i_est][keep], true_counts[i_true][keep]
+    err = np.abs(est - true).mean(axis=0) / np.maximum(true.mean(axis=0), 1.0) * 100
+    inside = (np.abs(est - true) <= 2 * sd).mean(axis=0) * 100
+    return {"totals_error_pct": err.tolist(), "band_coverage_pct": inside.tolist()}
+
+
+def pass_scores(truth, obs, daily_t, obs_class_prob, daily_class_prob, season_days: float) -> dict:
+    """Every score of one pass (filtered or smoothed) of one season."""
+    f1 = per_class_metrics(truth.obs_class, obs_class_prob)["f1"]
+    lay = truth.layings
+    capped = (lay["t_capped"] < lay["t_end"]) & (lay["t_capped"] >= FIRST_DAY) & (lay["t_capped"] <= season_days)
+    starts: dict[int, list[float]] = {}
+    for c, t in zip(lay["cell"][capped], lay["t_capped"][capped]):
+        starts.setdefault(int(c), []).append(float(t))
+    delay = capping_delay(daily_t, daily_class_prob, {c: np.asarray(v) for c, v in starts.items()})
+    events = classify_layings(obs, daily_t, daily_class_prob, end_t=season_days)
+    return {"f1": f1.tolist(), **totals_scores(daily_t, daily_class_prob, truth.daily_t, truth.daily_counts),
+            "capping_delay": delay["mean_diff"], "capping_hit": delay["detected_share"],
+            "cannibalism_error": cannibalism_rate(events["outcome"]) - truth.egg_cannibalism_rate}
+
+
+def run_season(world: str, seed: int) -> list[dict]:
+    """All methods and passes on one season of ``world``: one row each."""
+    cfg = world_config(world)
+    season, truth = simulate_season(cfg, seed=seed)
+    obs, n = season.observations, season.num_cells
+    days = default_days(obs.t)
+    rows = []
+    base = {"world": world, "seed": seed, "cells": n, "rows_per_cell": len(obs) / n}
+    for name, (model, gates) in METHODS.items():
+        t0 = time.perf_counter()
+        plan = plan_replay(obs, n, days, gates)
+        sm = run_smoother(plan, ModelParams(), gates, model)
+        passes = {"filtered": (sm.filtered.posterior_class_prob, sm.filtered.daily_class_prob),
+                  "smoothed": (sm.smoothed_class_prob, sm.smoothed_daily_class_prob)}
+        tl = timeline(viterbi(plan, ModelParams(), gates, slot_gates=sm.slot_gates, filter=model))
+        errors, n_true = capping_errors(tl, truth.layings, cfg.days)
+        hit = np.abs(errors) <= 3
+        path = {"capping_delay": float(errors[hit].mean()) if hit.any() else float("nan"),
+                "capping_hit": float(hit.sum() / max(n_true, 1)),
+                "cannibalism_error": timeline_cannibalism_rate(tl, 0.0, cfg.days - 13.0) - truth.egg_cannibalism_rate}
+        for pass_name, (post, daily) in passes.items():
+            rows.append({**base, "method": name, "pass": pass_name,
+                         **pass_scores(truth, obs, days, post, daily, cfg.days)})
+        rows.append({**base, "method": name, "pass": "viterbi", **path, "seconds": time.perf_counter() - t0})
+    return rows
+
+
+def _mean(rows: list[dict], key: str, index: int | None = None) -> float:
+    vals = [r[key] if index is None else r[key][index] for r in rows if key in r]
+    return float(np.nanmean(vals)) if vals else float("nan")
+
+
+def summarise(rows: list[dict], worlds: list[str]) -> list[str]:
+    """The markdown table (means over seeds) and the acceptance checks of the issue."""
+    lines = ["| world | way | pass | F1 other | F1 egg | F1 larva | F1 capped | totals err % egg / larva / capped "
+             "| ±2 sd coverage % egg / larva / capped | capping delay d (hit) | cannibalism err |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for w in worlds:
+        for m in METHODS:
+            for p in ("filtered", "smoothed", "viterbi"):
+                sel = [r for r in rows if r["world"] == w and r["method"] == m and r["pass"] == p]
+                if not sel:
+                    continue
+                f1 = " | ".join(f"{100 * _mean(sel, 'f1', k):.1f}" if "f1" in sel[0] else "" for k in range(4))
+                tot = " / ".join(f"{_mean(sel, 'totals_error_pct', k):.1f}" for k in BROOD) if "f1" in sel[0] else ""
+                cov = " / ".join(f"{_mean(sel, 'band_coverage_pct', k):.0f}" for k in BROOD) if "f1" in sel[0] else ""
+                lines.append(f"| {w} | {m} | {p} | {f1} | {tot} | {cov} | {_mean(sel, 'capping_delay'):+.2f} "
+                             f"({_mean(sel, 'capping_hit'):.2f}) | {_mean(sel, 'cannibalism_error'):+.3f} |")
+    return lines
+
+
+def acceptance(rows: list[dict], worlds: list[str], method: str, reference: str) -> list[str]:
+    """The issue's acceptance checks for ``method``, world by world, as table rows."""
+    out = ["| world | totals ≤ 8 % filtered | totals ≤ 6 % smoothed | smoothed F1 ≥ filtered − 0.5 "
+           "| coverage ≥ 90 % | filtered F1 ≥ paper gates' − 1 |", "|---|---|---|---|---|---|"]
+
+    def pick(w, m, p):
+        return [r for r in rows if r["world"] == w and r["method"] == m and r["pass"] == p]
+
+    def mark(ok: bool, text: str) -> str:
+        return f"{'yes' if ok else '**no**'} ({text})"
+
+    for w in worlds:
+        f, s, ref = pick(w, method, "filtered"), pick(w, method, "smoothed"), pick(w, reference, "filtered")
+        ft = max(_mean(f, "totals_error_pct", k) for k in BROOD)
+        st = max(_mean(s, "totals_error_pct", k) for k in BROOD) if s else float("nan")
+        gap = min(100 * (_mean(s, "f1", k) - _mean(f, "f1", k)) for k in range(4)) if s else float("nan")
+        cov = min(_mean(f + s, "band_coverage_pct", k) for k in BROOD)
+        drop = min(100 * (_mean(f, "f1", k) - _mean(ref, "f1", k)) for k in range(4))
+        out.append(f"| {w} | {mark(ft <= 8, f'worst {ft:.1f}')} | {mark(st <= 6, f'worst {st:.1f}')} "
+                   f"| {mark(gap >= -0.5, f'worst {gap:+.1f}')} | {mark(cov >= 90, f'worst {cov:.0f}')} "
+                   f"| {mark(drop >= -1, f'worst {drop:+.1f}')} |")
+    return out
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--seeds", type=int, default=3)
+    ap.add_argument("--worlds", nargs="+", default=list(WORLD_NAMES), choices=WORLD_NAMES)
+    ap.add_argument("--out", type=Path, default=RESULTS / "robustness.md")
+    args = ap.parse_args(argv)
+    t0 = time.perf_counter()
+    rows = []
+    jobs = [(w, s) for w in args.worlds for s in range(args.seeds)]
+    for w, s in tqdm(jobs, desc="world x seed"):
+        rows += run_season(w, s)
+    wall = time.perf_counter() - t0
+    machine = f"{platform.machine()}, {platform.processor() or 'cpu'}, {len(__import__('os').sched_getaffinity(0))} cores"
+    lines = [f"# Robustness across simulated worlds ({args.seeds} seeds each)", "",
+             f"Command: `python -m experiments.robustness --seeds {args.seeds}"
+             + ("" if args.worlds == list(WORLD_NAMES) else " --worlds " + " ".join(args.worlds)) + "`; "
+             f"{time.strftime('%Y-%m-%d')}, {machine}, {wall / 60:.1f} min. Means over seeds; every parameter "
+             "at its default. Totals and coverage over days ≥ 3; capping delay in days (share of true cappings "
+             "hit within 3 days).", "", "## Worlds", "", "| world | rows per cell | what it assumes |", "|---|---|---|"]
+    for w in args.worlds:
+        lines.append(f"| {w} | {_mean([r for r in rows if r['world'] == w], 'rows_per_cell'):.0f} | {describe(w)} |")
+    lines += ["", "## Scores", ""] + summarise(rows, args.worlds)
+    for m in METHODS:
+        lines += ["", f"## Acceptance of the issue, {m}", ""] + acceptance(rows, args.worlds, m, "paper filter, paper gates")
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = args.out.with_suffix(".tmp")
+    tmp.write_text("\n".join(lines) + "\n")
+    tmp.replace(args.out)
+    print("\n".join(lines))
+    print(json.dumps({"experiment": "robustness", "seconds": wall, "rows": rows}))
+
+
+if __name__ == "__main__":
+    main()

@@ -56,13 +56,15 @@ def _cmd_simulate(args) -> int:
 
 def replay_files(seasons: list[Path], outputs: list[Path], params_path: Path | None,
                  include_unobserved: bool = True, quiet: bool = False, smooth: bool = False,
-                 timelines: list[Path] | None = None, filter: str | None = None) -> None:
+                 timelines: list[Path] | None = None, filter: str | None = None,
+                 fill: str = "states") -> None:
     """Replay several season files, each to its own beliefs file, with one compiled shape.
 
     With ``smooth`` the beliefs files also get ``/smoothed`` (class probabilities given the
     whole season) and ``/timeline`` (Viterbi brood episodes); ``timelines`` writes the latter
     as CSV tables too.  ``filter``: a model name of ``beefilter.model`` (``replay.replay``;
-    default ``model.DEFAULT_MODEL``); the smoother and the Viterbi path run every model."""
+    default ``model.DEFAULT_MODEL``); the smoother and the Viterbi path run every model.
+    ``fill``: what the daily totals count for a cell not yet observed (``replay.daily_counts``)."""
     from . import native
     from .model import DEFAULT_MODEL
     from .params import ModelParams, load_params
@@ -80,7 +82,7 @@ def replay_files(seasons: list[Path], outputs: list[Path], params_path: Path | N
         for season, path, out in zip(loaded, seasons, outputs):
             result = replay(season.observations, season.num_cells, params, filter=filter, segments=segments,
                             progress=lambda f: bar.update(1))
-            counts, std = daily_counts(result, include_unobserved)
+            counts, std = daily_counts(result, include_unobserved, fill)
             write_beliefs(out, result, counts, std, params.to_dict(), season_path=str(path), filter=filter)
         bar.close()
         return
@@ -106,7 +108,7 @@ def replay_files(seasons: list[Path], outputs: list[Path], params_path: Path | N
             bar.update(segments // 2)
             table = timeline(viterbi(plan, params, slot_gates=sm.slot_gates, filter=filter))
             sm_daily = dataclasses.replace(result, daily_class_prob=sm.smoothed_daily_class_prob)
-            s_counts, s_std = daily_counts(sm_daily, include_unobserved)
+            s_counts, s_std = daily_counts(sm_daily, include_unobserved, fill)
             smoothed = {"class_prob": sm.smoothed_class_prob, "daily_class_prob": sm.smoothed_daily_class_prob,
                         "daily_counts": s_counts, "daily_counts_std": s_std}
             bar.update(segments - segments // 2)
@@ -114,7 +116,7 @@ def replay_files(seasons: list[Path], outputs: list[Path], params_path: Path | N
             result = run_plan(plan, params, rows=rows, segments=segments, progress=lambda f: bar.update(1),
                               filter=filter)
         result = dataclasses.replace(result, daily_t=days)
-        counts, std = daily_counts(result, include_unobserved)
+        counts, std = daily_counts(result, include_unobserved, fill)
         write_beliefs(out, result, counts, std, params.to_dict(), season_path=str(path),
                       smoothed=smoothed, timeline=table, filter=filter)
         if table is not None and timelines:
@@ -150,7 +152,8 @@ def _cmd_replay(args) -> int:
         timelines = [Path(p) for p in args.timeline]
     t0 = time.perf_counter()
     replay_files(seasons, outputs, args.params, not args.exclude_unobserved, args.quiet,
-                 smooth=args.smooth or timelines is not None, timelines=timelines, filter=args.filter)
+                 smooth=args.smooth or timelines is not None, timelines=timelines, filter=args.filter,
+                 fill=args.unobserved_fill)
     for o in outputs:
         print(f"wrote {o}")
     print(f"replayed {len(seasons)} season(s) in {time.perf_counter() - t0:.1f} s")
@@ -319,7 +322,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "belief for a newly mapped cell; or generative, the generative model's (every outcome, detection "
                         "modelled, storage cells beside the brood nest; what the unsupervised fit scores)")
     r.add_argument("--exclude-unobserved", action="store_true",
-                   help="daily totals without cells not yet observed (default: counted as uniform, §5.7.2)")
+                   help="daily totals without cells not yet observed (default: counted, see --unobserved-fill)")
+    r.add_argument("--unobserved-fill", choices=("states", "classes"), default="states",
+                   help="how the daily totals count a cell not yet observed: 'states', the filter's first belief, "
+                        "uniform over the 43 states (§4.4.1; default); 'classes', 0.25 per class (§5.7.2)")
     r.add_argument("--smooth", action="store_true",
                    help="also smooth (beliefs given the whole season) and write Viterbi brood timelines")
     r.add_argument("--timeline", action="append", help="write the Viterbi timeline CSV (implies --smooth), once per season")

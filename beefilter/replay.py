@@ -273,19 +273,35 @@ def snapshot_days(obs: Observations, days: np.ndarray | None | str) -> np.ndarra
     return days_arr
 
 
-def daily_counts(result: ReplayResult, include_unobserved: bool = True) -> tuple[np.ndarray, np.ndarray]:
+# (4,) class probabilities that ``daily_counts`` counts for a cell not yet observed.
+UNOBSERVED_FILLS = {
+    # §4.4.1's first belief, uniform over the 43 states: 27/43 capped brood.  A cell not yet in
+    # the map has not been seen open, and capped brood never is.
+    "states": S.CLASS_MATRIX.sum(axis=0) / S.NUM_STATES,
+    "classes": np.full(S.NUM_CLASSES, 0.25),  # §5.7.2: uniform over the four classes
+}
+
+
+def daily_counts(result: ReplayResult, include_unobserved: bool = True,
+                 fill: str = "states") -> tuple[np.ndarray, np.ndarray]:
     """Expected number of cells per class and its standard deviation (Eq. 7-8).
 
     Cells are independent Bernoulli variables per class, so ``E = sum p`` and
-    ``sd = sqrt(sum p (1 - p))``.  Cells not yet observed count as uniform over the four
-    classes (§5.7.2) unless ``include_unobserved`` is False, when they are left out.
+    ``sd = sqrt(sum p (1 - p))``.  A cell not yet observed on a day counts with the class
+    probabilities ``UNOBSERVED_FILLS[fill]``, unless ``include_unobserved`` is False, when it
+    is left out.  ``fill="states"`` (default) is the filter's own first belief, uniform over
+    the 43 states (§4.4.1); ``"classes"`` is §5.7.2's uniform over the four classes.  Across
+    the simulated worlds the first halved the egg and capped-brood totals errors of the second
+    and raised the larva error by 1-3 points (``experiments/README.md``, robustness).
 
     Returns:
         ``(D, 4)`` expected counts and ``(D, 4)`` standard deviations, float64.
     """
-    p = result.daily_class_prob.astype(np.float64)
-    if not include_unobserved:
-        p = p * result.daily_observed[..., None]
+    if fill not in UNOBSERVED_FILLS:
+        raise ValueError(f"fill {fill!r}: expected one of {tuple(UNOBSERVED_FILLS)}")
+    seen = result.daily_observed[..., None]
+    unseen = UNOBSERVED_FILLS[fill] if include_unobserved else np.zeros(S.NUM_CLASSES)
+    p = np.where(seen, result.daily_class_prob.astype(np.float64), unseen)
     return p.sum(axis=1), np.sqrt((p * (1.0 - p)).sum(axis=1))
 
 

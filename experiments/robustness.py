@@ -34,7 +34,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from beefilter import Gates, ModelParams
+from beefilter import Gates, ModelParams, ReplayResult, daily_counts
 from beefilter import states as S
 from beefilter.params import PAPER_GATES
 from beefilter.schedule import default_days, plan_replay
@@ -57,16 +57,17 @@ BROOD = (S.EGG, S.LARVA, S.CAPPED)
 FIRST_DAY = 3.0  # totals and bands are scored from day 3 on: the map is still filling before
 
 
-def totals_scores(daily_t: np.ndarray, daily_class_prob: np.ndarray, true_t: np.ndarray,
-                  true_counts: np.ndarray) -> dict[str, list[float]]:
-    """Totals error (% of the mean true total) and ±2 sd band coverage per class, days >= 3.
+def totals_scores(daily_t: np.ndarray, daily_class_prob: np.ndarray, daily_observed: np.ndarray,
+                  true_t: np.ndarray, true_counts: np.ndarray, fill: str = "states") -> dict[str, list[float]]:
+    """Totals error (% of the mean true total) and ±2 sd band coverage per class, days >= 3,
+    of Eq. 7-8 with cells not yet observed counted as ``replay.daily_counts``'s ``fill``.
 
     Args:
-        daily_t: ``(D,)`` snapshot times; daily_class_prob: ``(D, N, 4)``.
+        daily_t: ``(D,)`` snapshot times; daily_class_prob: ``(D, N, 4)``; daily_observed: ``(D, N)``.
         true_t: ``(D',)`` the truth's days; true_counts: ``(D', 4)``.
     """
-    p = daily_class_prob.astype(np.float64)
-    est, sd = p.sum(axis=1), np.sqrt((p * (1 - p)).sum(axis=1))
+    est, sd = daily_counts(ReplayResult(None, None, None, daily_t, daily_class_prob, daily_observed, None, None),
+                           fill=fill)
     days, i_est, i_true = np.intersect1d(daily_t, true_t, return_indices=True)
     keep = days >= FIRST_DAY
     est, sd, true = est[i_est][keep], sd[i_est][keep], true_counts[i_true][keep]
@@ -75,8 +76,9 @@ def totals_scores(daily_t: np.ndarray, daily_class_prob: np.ndarray, true_t: np.
     return {"totals_error_pct": err.tolist(), "band_coverage_pct": inside.tolist()}
 
 
-def pass_scores(truth, obs, daily_t, obs_class_prob, daily_class_prob, season_days: float) -> dict:
-    """Every score of one pass (filtered or smoothed) of one season."""
+def pass_scores(truth, obs, daily_t, obs_class_prob, daily_class_prob, daily_observed, season_days: float) -> dict:
+    """Every score of one pass (filtered or smoothed) of one season; ``totals_error_classes_pct``
+    with §5.7.2's fill of cells not yet observed."""
     f1 = per_class_metrics(truth.obs_class, obs_class_prob)["f1"]
     lay = truth.layings
     capped = (lay["t_capped"] < lay["t_end"]) & (lay["t_capped"] >= FIRST_DAY) & (lay["t_capped"] <= season_days)
@@ -85,7 +87,9 @@ def pass_scores(truth, obs, daily_t, obs_class_prob, daily_class_prob, season_da
         starts.setdefault(int(c), []).append(float(t))
     delay = capping_delay(daily_t, daily_class_prob, {c: np.asarray(v) for c, v in starts.items()})
     events = classify_layings(obs, daily_t, daily_class_prob, end_t=season_days)
-    return {"f1": f1.tolist(), **totals_scores(daily_t, daily_class_prob, truth.daily_t, truth.daily_counts),
+    classes = totals_scores(daily_t, daily_class_prob, daily_observed, truth.daily_t, truth.daily_counts, "classes")
+    return {"f1": f1.tolist(), **totals_scores(daily_t, daily_class_prob, daily_observed, truth.daily_t, truth.daily_counts),
+            "totals_error_classes_pct": classes["totals_error_pct"],
             "capping_delay": delay["mean_diff"], "capping_hit": delay["detected_share"],
             "cannibalism_error": cannibalism_rate(events["outcome"]) - truth.egg_cannibalism_rate}
 
@@ -112,7 +116,7 @@ def run_season(world: str, seed: int) -> list[dict]:
                 "cannibalism_error": timeline_cannibalism_rate(tl, 0.0, cfg.days - 13.0) - truth.egg_cannibalism_rate}
         for pass_name, (post, daily) in passes.items():
             rows.append({**base, "method": name, "pass": pass_name,
-                         **pass_scores(truth, obs, days, post, daily, cfg.days)})
+                         **pass_scores(truth, obs, days, post, daily, sm.filtered.daily_observed, cfg.days)})
         rows.append({**base, "method": name, "pass": "viterbi", **path, "seconds": time.perf_counter() - t0})
     return rows
 
@@ -139,6 +143,20 @@ def summarise(rows: list[dict], worlds: list[str]) -> list[str]:
                 lines.append(f"| {w} | {m} | {p} | {f1} | {tot} | {cov} | {_mean(sel, 'capping_delay'):+.2f} "
                              f"({_mean(sel, 'capping_hit'):.2f}) | {_mean(sel, 'cannibalism_error'):+.3f} |")
     return lines
+
+
+def fill_table(rows: list[dict], worlds: list[str], method: str) -> list[str]:
+    """Totals error of ``method`` with each fill of cells not yet observed (``daily_counts``)."""
+    out = ["| world | filtered, states fill | filtered, §5.7.2 classes fill | smoothed, states fill "
+           "| smoothed, classes fill |", "|---|---|---|---|---|"]
+    for w in worlds:
+        cells = []
+        for p in ("filtered", "smoothed"):
+            sel = [r for r in rows if r["world"] == w and r["method"] == method and r["pass"] == p]
+            for key in ("totals_error_pct", "totals_error_classes_pct"):
+                cells.append(" / ".join(f"{_mean(sel, key, k):.1f}" for k in BROOD))
+        out.append(f"| {w} | " + " | ".join(cells) + " |")
+    return out
 
 
 def acceptance(rows: list[dict], worlds: list[str], method: str, reference: str) -> list[str]:
@@ -182,11 +200,14 @@ def main(argv: list[str] | None = None) -> None:
              f"Command: `python -m experiments.robustness --seeds {args.seeds}"
              + ("" if args.worlds == list(WORLD_NAMES) else " --worlds " + " ".join(args.worlds)) + "`; "
              f"{time.strftime('%Y-%m-%d')}, {machine}, {wall / 60:.1f} min. Means over seeds; every parameter "
-             "at its default. Totals and coverage over days ≥ 3; capping delay in days (share of true cappings "
+             "at its default. Totals and coverage over days ≥ 3, cells not yet observed counted as `daily_counts`' "
+             "default fill (uniform over the 43 states); capping delay in days (share of true cappings "
              "hit within 3 days).", "", "## Worlds", "", "| world | rows per cell | what it assumes |", "|---|---|---|"]
     for w in args.worlds:
         lines.append(f"| {w} | {_mean([r for r in rows if r['world'] == w], 'rows_per_cell'):.0f} | {describe(w)} |")
     lines += ["", "## Scores", ""] + summarise(rows, args.worlds)
+    lines += ["", "## Totals error (egg / larva / capped, %) by the fill of cells not yet observed, long_run filter",
+              ""] + fill_table(rows, args.worlds, "long_run filter")
     for m in METHODS:
         lines += ["", f"## Acceptance of the issue, {m}", ""] + acceptance(rows, args.worlds, m, "paper filter, paper gates")
     args.out.parent.mkdir(parents=True, exist_ok=True)

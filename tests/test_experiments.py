@@ -105,3 +105,23 @@ def test_fit_evaluation_scores_f1_as_table_9_does():
         cls = np.asarray(_filter_jit(ModelParams(), seq, bits, Gates(), model)[0])
         keep = (seq.label >= 0) & (seq.label < 4)
         np.testing.assert_allclose(got, per_class_metrics(seq.label[keep], cls[keep])["f1"], rtol=1e-12)
+
+
+def test_robustness_totals_scores_by_hand():
+    from experiments.robustness import totals_scores
+
+    # two cells, days 2-4: day 2 is before FIRST_DAY; cell 1 is unobserved on day 3
+    days = np.array([2.0, 3.0, 4.0])
+    p = np.zeros((3, 2, 4), np.float32)
+    p[:, 0] = [0.0, 0.0, 0.0, 1.0]  # cell 0: capped
+    p[:, 1] = [0.5, 0.5, 0.0, 0.0]
+    observed = np.array([[True, True], [True, False], [True, True]])
+    true = np.array([[9.0, 9, 9, 9], [0.0, 1, 0, 1], [1.0, 1, 0, 1]])
+    got = totals_scores(days, p, observed, days, true, fill="classes")
+    # day 3: cell 1 counts 0.25 per class; estimates (0.25, 0.25, 0.25, 1.25) and (0.5, 0.5, 0, 1)
+    est = np.array([[0.25, 0.25, 0.25, 1.25], [0.5, 0.5, 0.0, 1.0]])
+    err = np.abs(est - true[1:]).mean(0) / np.maximum(true[1:].mean(0), 1.0) * 100
+    np.testing.assert_allclose(got["totals_error_pct"], err, atol=1e-4)
+    sd = np.sqrt(np.array([[0.25 * 0.75] * 3 + [0.25 * 0.75], [0.25, 0.25, 0.0, 0.0]]))
+    inside = (np.abs(est - true[1:]) <= 2 * sd).mean(0) * 100
+    np.testing.assert_allclose(got["band_coverage_pct"], inside)

@@ -53,3 +53,22 @@ def test_interrupted_write_leaves_nothing(tmp_path):
             raise KeyboardInterrupt
     assert target.read_bytes() == b"previous"  # the old file is untouched
     assert os.listdir(tmp_path) == ["out.h5"]  # and no temporary file is left behind
+
+
+def test_daily_counts_fill_of_cells_not_yet_observed():
+    from beefilter import Observations
+    from beefilter.replay import UNOBSERVED_FILLS
+
+    # cell 0 observed at 0.5, cell 1 only at 3.2: unobserved at the boundaries 1 and 2
+    obs = Observations.from_arrays(np.array([0.5, 3.2]), np.array([0, 1]), np.array([0, 0]),
+                                   np.array([0.9, 0.9], np.float32), np.ones(2))
+    r = replay(obs, 2, days=[1.0, 2.0, 4.0])
+    seen = r.daily_class_prob[:, 0].astype(np.float64)
+    for fill, unseen in UNOBSERVED_FILLS.items():
+        counts, sd = daily_counts(r, fill=fill)
+        np.testing.assert_allclose(counts[:2], seen[:2] + unseen, atol=1e-6)
+        np.testing.assert_allclose(sd[:2] ** 2, seen[:2] * (1 - seen[:2]) + unseen * (1 - unseen), atol=1e-6)
+    np.testing.assert_allclose(UNOBSERVED_FILLS["states"], [1 / 43, 3 / 43, 12 / 43, 27 / 43])
+    np.testing.assert_allclose(daily_counts(r, include_unobserved=False)[0][:2], seen[:2], atol=1e-6)
+    with pytest.raises(ValueError, match="fill"):
+        daily_counts(r, fill="uniform")

@@ -27,27 +27,39 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from . import states as S
+from .generative import fold_storage
+from .model import PAPER, BroodModel, get_model
 from .params import Gates, ModelParams
 from .replay import ReplayResult, _scan_chunks, pad_plan, result_from_slots
 from .schedule import Chunks, Plan, belief_rows
 
 
-@partial(jax.jit, static_argnames=("gates",))
-def _seasons_jit(params: ModelParams, gates: Gates, beliefs, chunks):
-    return jax.vmap(lambda b, c: _scan_chunks(params, gates, b, c))(beliefs, chunks)
+@partial(jax.jit, static_argnames=("gates", "model"))
+def _seasons_jit(params: ModelParams, gates: Gates, beliefs, chunks, model: BroodModel = PAPER):
+    return jax.vmap(lambda b, c: _scan_chunks(params, gates, b, c, model=model))(beliefs, chunks)
 
 
-@partial(jax.jit, static_argnames=("gates",))
-def _sweep_jit(param_batch: ModelParams, gates: Gates, beliefs, chunks):
-    return jax.vmap(lambda p: _scan_chunks(p, gates, beliefs, chunks))(param_batch)
+@partial(jax.jit, static_argnames=("gates", "model"))
+def _sweep_jit(param_batch: ModelParams, gates: Gates, beliefs, chunks, model: BroodModel = PAPER):
+    return jax.vmap(lambda p: _scan_chunks(p, gates, beliefs, chunks, model=model))(param_batch)
+
+
+def _final_states(carry, model: BroodModel) -> np.ndarray:
+    """``(..., rows, 43)`` final beliefs from the scan's carry, storage folded into *other*."""
+    beliefs, storage = (np.asarray(a) for a in carry)
+    if not model.storage:
+        return beliefs
+    return np.asarray(fold_storage(beliefs.reshape(-1, S.NUM_STATES), storage.reshape(-1))).reshape(beliefs.shape)
 
 
 def replay_seasons(plans: list[Plan], params: ModelParams = ModelParams(), gates: Gates = Gates(),
-                   devices=None) -> list[ReplayResult]:
+                   devices=None, filter: str | BroodModel = "paper") -> list[ReplayResult]:
     """Replay planned seasons together, the season axis sharded over ``devices`` (default: all).
 
-    The plans must share a chunk size (plan them with the same ``chunk_size``).
+    The plans must share a chunk size (plan them with the same ``chunk_size``).  ``filter``:
+    the model (``beefilter.model``) or its name, as in ``replay.run_plan``.
     """
+    model = get_model(filter)
     if len({p.chunks.cell.shape[1] for p in plans}) != 1:
         raise ValueError("plans must share one chunk_size")
     devices = list(jax.devices() if devices is None else devices)
@@ -66,12 +78,13 @@ def replay_seasons(plans: list[Plan], params: ModelParams = ModelParams(), gates
     # Each process hands over only the shards of its own devices (all of them on one host).
     put = lambda a: jax.make_array_from_callback(a.shape, shard, lambda index: a[index])  # noqa: E731
     chunks, beliefs = Chunks(*(put(np.asarray(a)) for a in chunks)), put(beliefs)
-    (final, _), (cls, integ, log_z, _) = _seasons_jit(params, gates, beliefs, chunks)
+    carry, (cls, integ, log_z, _) = _seasons_jit(params, gates, beliefs, chunks, model)
     if jax.process_count() > 1:
         from jax.experimental import multihost_utils
 
-        final, cls, integ, log_z = multihost_utils.process_allgather((final, cls, integ, log_z), tiled=True)
-    final, cls, integ, log_z = (np.asarray(a) for a in (final, cls, integ, log_z))
+        carry, cls, integ, log_z = multihost_utils.process_allgather((carry, cls, integ, log_z), tiled=True)
+    final = _final_states(carry, model)
+    cls, integ, log_z = (np.asarray(a) for a in (cls, integ, log_z))
     return [result_from_slots(padded[i], cls[i], integ[i], log_z[i], final[i]) for i in range(len(plans))]
 
 
@@ -81,11 +94,15 @@ def stack_params(param_sets: list[ModelParams]) -> ModelParams:
     return ModelParams(**{k: jnp.asarray([float(getattr(p, k)) for p in param_sets], jnp.float32) for k in fields})
 
 
-def replay_sweep(plan: Plan, param_sets: list[ModelParams], gates: Gates = Gates()) -> list[ReplayResult]:
-    """Replay one planned season under every parameter set at once (``vmap`` over parameters)."""
+def replay_sweep(plan: Plan, param_sets: list[ModelParams], gates: Gates = Gates(),
+                 filter: str | BroodModel = "paper") -> list[ReplayResult]:
+    """Replay one planned season under every parameter set at once (``vmap`` over parameters),
+    under the model ``filter`` (``beefilter.model``, or its name)."""
+    model = get_model(filter)
     rows = belief_rows(plan.num_cells)
     chunks = Chunks(*(jnp.asarray(a) for a in plan.chunks))
     beliefs = jnp.full((rows, S.NUM_STATES), 1.0 / S.NUM_STATES, jnp.float32)
-    (final, _), (cls, integ, log_z, _) = _sweep_jit(stack_params(param_sets), gates, beliefs, chunks)
-    final, cls, integ, log_z = (np.asarray(a) for a in (final, cls, integ, log_z))
+    carry, (cls, integ, log_z, _) = _sweep_jit(stack_params(param_sets), gates, beliefs, chunks, model)
+    final = _final_states(carry, model)
+    cls, integ, log_z = (np.asarray(a) for a in (cls, integ, log_z))
     return [result_from_slots(plan, cls[i], integ[i], log_z[i], final[i]) for i in range(len(param_sets))]

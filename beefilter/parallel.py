@@ -26,10 +26,10 @@ from .schedule import default_chunk_size, plan_replay
 
 def replay_parallel(obs: Observations, num_cells: int, params: ModelParams = ModelParams(),
                     days: np.ndarray | None | str = "auto", gates: Gates = Gates(), groups: int | None = None,
-                    chunk_size: int | None = None) -> ReplayResult:
+                    chunk_size: int | None = None, filter: str = "paper") -> ReplayResult:
     """``replay.replay`` over ``groups`` cell groups (default: the larger of the device and core
-    counts), planned in parallel threads; the arguments and result of ``replay``, for the
-    paper's filter (``filter="paper"``; ``batch.replay_seasons`` runs no other)."""
+    counts), planned in parallel threads; the arguments and result of ``replay``, every model
+    of ``beefilter.model`` (``filter``)."""
     obs.validate(num_cells)
     days_arr = snapshot_days(obs, days)
     groups = max(1, min(num_cells, groups or max(len(jax.devices()), os.cpu_count() or 1)))
@@ -41,7 +41,7 @@ def replay_parallel(obs: Observations, num_cells: int, params: ModelParams = Mod
     chunk = chunk_size or default_chunk_size(max(c.size for c in cells))
     with ThreadPoolExecutor(groups) as pool:
         plans = list(pool.map(lambda g: plan_replay(subs[g], cells[g].size, days_arr, gates, chunk), range(groups)))
-    parts = replay_seasons(plans, params, gates)
+    parts = replay_seasons(plans, params, gates, filter=filter)
     m, d = len(obs), days_arr.size
     posterior = np.empty((m, S.NUM_CLASSES), np.float32)
     integrated = np.empty(m, bool)

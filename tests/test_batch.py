@@ -37,9 +37,11 @@ SCRIPT = textwrap.dedent("""
     n, m = 90, 2000
     t = np.sort(rng.uniform(0, 8, m))
     obs = Observations.from_arrays(t, rng.integers(0, n, m), rng.integers(0, 3, m), rng.random(m), rng.random(m))
-    got, want = replay_parallel(obs, n, chunk_size=16), replay(obs, n, chunk_size=16)  # 4 groups, 4 devices
-    for f in ("posterior_class_prob", "daily_class_prob", "final_state", "final_clock"):
-        np.testing.assert_allclose(getattr(got, f), getattr(want, f), atol=1e-6)
+    for model in ("paper", "generative"):  # 4 groups, 4 devices
+        got = replay_parallel(obs, n, chunk_size=16, filter=model)
+        want = replay(obs, n, chunk_size=16, filter=model, backend="xla")
+        for f in ("posterior_class_prob", "daily_class_prob", "final_state", "final_clock"):
+            np.testing.assert_allclose(getattr(got, f), getattr(want, f), atol=1e-6)
     print("ok")
 """)
 
@@ -58,10 +60,11 @@ def test_parameter_sweep_equals_single_runs():
     obs = Observations.from_arrays(t, rng.integers(0, n, m), rng.integers(0, 3, m), rng.random(m), rng.random(m))
     plan = plan_replay(obs, n, default_days(t))
     sets = [ModelParams(), ModelParams(egg_cannibalism=0.4, uncertainty=0.1), ModelParams(worker_drone_ratio=3.0)]
-    for p, got in zip(sets, replay_sweep(plan, sets)):
-        want = run_plan(plan, p)
-        np.testing.assert_allclose(got.posterior_class_prob, want.posterior_class_prob, atol=1e-5)
-        np.testing.assert_allclose(got.final_state, want.final_state, atol=1e-5)
+    for model in ("paper", "long_run", "generative"):  # every model of beefilter.model
+        for p, got in zip(sets, replay_sweep(plan, sets, filter=model)):
+            want = run_plan(plan, p, filter=model)
+            np.testing.assert_allclose(got.posterior_class_prob, want.posterior_class_prob, atol=1e-5)
+            np.testing.assert_allclose(got.final_state, want.final_state, atol=1e-5)
     assert not np.allclose(replay_sweep(plan, sets)[0].posterior_class_prob,
                            replay_sweep(plan, sets)[1].posterior_class_prob)
 

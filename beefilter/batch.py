@@ -27,10 +27,9 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from . import states as S
-from .generative import fold_storage
 from .model import PAPER, BroodModel, get_model
 from .params import Gates, ModelParams
-from .replay import ReplayResult, _scan_chunks, pad_plan, result_from_slots
+from .replay import ReplayResult, _scan_chunks, final_beliefs, pad_plan, result_from_slots
 from .schedule import Chunks, Plan, belief_rows
 
 
@@ -42,14 +41,6 @@ def _seasons_jit(params: ModelParams, gates: Gates, beliefs, chunks, model: Broo
 @partial(jax.jit, static_argnames=("gates", "model"))
 def _sweep_jit(param_batch: ModelParams, gates: Gates, beliefs, chunks, model: BroodModel = PAPER):
     return jax.vmap(lambda p: _scan_chunks(p, gates, beliefs, chunks, model=model))(param_batch)
-
-
-def _final_states(carry, model: BroodModel) -> np.ndarray:
-    """``(..., rows, 43)`` final beliefs from the scan's carry, storage folded into *other*."""
-    beliefs, storage = (np.asarray(a) for a in carry)
-    if not model.storage:
-        return beliefs
-    return np.asarray(fold_storage(beliefs.reshape(-1, S.NUM_STATES), storage.reshape(-1))).reshape(beliefs.shape)
 
 
 def replay_seasons(plans: list[Plan], params: ModelParams = ModelParams(), gates: Gates = Gates(),
@@ -83,7 +74,7 @@ def replay_seasons(plans: list[Plan], params: ModelParams = ModelParams(), gates
         from jax.experimental import multihost_utils
 
         carry, cls, integ, log_z = multihost_utils.process_allgather((carry, cls, integ, log_z), tiled=True)
-    final = _final_states(carry, model)
+    final = final_beliefs(*carry, model)
     cls, integ, log_z = (np.asarray(a) for a in (cls, integ, log_z))
     return [result_from_slots(padded[i], cls[i], integ[i], log_z[i], final[i]) for i in range(len(plans))]
 
@@ -103,6 +94,6 @@ def replay_sweep(plan: Plan, param_sets: list[ModelParams], gates: Gates = Gates
     chunks = Chunks(*(jnp.asarray(a) for a in plan.chunks))
     beliefs = jnp.full((rows, S.NUM_STATES), 1.0 / S.NUM_STATES, jnp.float32)
     carry, (cls, integ, log_z, _) = _sweep_jit(stack_params(param_sets), gates, beliefs, chunks, model)
-    final = _final_states(carry, model)
+    final = final_beliefs(*carry, model)
     cls, integ, log_z = (np.asarray(a) for a in (cls, integ, log_z))
     return [result_from_slots(plan, cls[i], integ[i], log_z[i], final[i]) for i in range(len(param_sets))]

@@ -68,7 +68,7 @@ def replay_files(seasons: list[Path], outputs: list[Path], params_path: Path | N
     from . import native
     from .model import DEFAULT_MODEL
     from .params import ModelParams, load_params
-    from .replay import daily_counts, replay, run_plan
+    from .replay import daily_counts, expected_totals, replay, run_plan
     from .schedule import belief_rows, default_chunk_size, default_days, plan_replay
     from .season import read_season, write_beliefs
 
@@ -107,8 +107,8 @@ def replay_files(seasons: list[Path], outputs: list[Path], params_path: Path | N
             result = sm.filtered
             bar.update(segments // 2)
             table = timeline(viterbi(plan, params, slot_gates=sm.slot_gates, filter=filter))
-            sm_daily = dataclasses.replace(result, daily_class_prob=sm.smoothed_daily_class_prob)
-            s_counts, s_std = daily_counts(sm_daily, include_unobserved, fill)
+            s_counts, s_std = expected_totals(sm.smoothed_daily_class_prob, result.daily_observed,
+                                              include_unobserved, fill)
             smoothed = {"class_prob": sm.smoothed_class_prob, "daily_class_prob": sm.smoothed_daily_class_prob,
                         "daily_counts": s_counts, "daily_counts_std": s_std}
             bar.update(segments - segments // 2)

@@ -142,10 +142,10 @@ def storage_day_weight(params: ModelParams, dtype=jnp.float32) -> jnp.ndarray:
 
 
 def fold_storage(nest, storage):
-    """``(K, 43)`` state belief of cells whose nest belief is ``nest`` ``(K, 43)`` and whose
-    storage weight is ``storage`` ``(K,)``: a storage cell is *other*, normalised.  Numpy
+    """``(..., 43)`` state belief of cells whose nest belief is ``nest`` ``(..., 43)`` and whose
+    storage weight is ``storage`` ``(...)``: a storage cell is *other*, normalised.  Numpy
     or JAX arrays in, the same kind out."""
-    b = nest + storage[:, None] * _ONE_HOT_OTHER
+    b = nest + storage[..., None] * _ONE_HOT_OTHER
     return b / b.sum(axis=-1, keepdims=True).clip(min=1e-30)
 
 

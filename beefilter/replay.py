@@ -166,10 +166,15 @@ def run_plan(plan: Plan, params: ModelParams = ModelParams(), gates: Gates = Gat
             jax.block_until_ready(state)
             progress((s + 1) / segments)
     cls, integ, log_z = (np.concatenate([np.asarray(o[i]) for o in outs]) for i in range(3))
-    final = np.asarray(state)
-    if model.storage:  # the state belief: storage folded into *other*, the last prediction normalised
-        final = np.asarray(fold_storage(state, storage))
-    return result_from_slots(plan, cls, integ, log_z, final)
+    return result_from_slots(plan, cls, integ, log_z, final_beliefs(state, storage, model))
+
+
+def final_beliefs(beliefs, storage, model: BroodModel) -> np.ndarray:
+    """``(..., rows, 43)`` final state from the scan's carry ``(beliefs, storage)``: for a
+    model with storage cells, storage folded into *other* and the last prediction normalised."""
+    if not model.storage:
+        return np.asarray(beliefs)
+    return np.asarray(fold_storage(np.asarray(beliefs), np.asarray(storage)))
 
 
 def result_from_slots(plan: Plan, cls: np.ndarray, integ: np.ndarray, log_z: np.ndarray,
@@ -297,11 +302,17 @@ def daily_counts(result: ReplayResult, include_unobserved: bool = True,
     Returns:
         ``(D, 4)`` expected counts and ``(D, 4)`` standard deviations, float64.
     """
+    return expected_totals(result.daily_class_prob, result.daily_observed, include_unobserved, fill)
+
+
+def expected_totals(daily_class_prob: np.ndarray, daily_observed: np.ndarray, include_unobserved: bool = True,
+                    fill: str = "states") -> tuple[np.ndarray, np.ndarray]:
+    """``daily_counts`` of any daily class probabilities ``(D, N, 4)`` (filtered or smoothed)
+    with their ``(D, N)`` observed mask."""
     if fill not in UNOBSERVED_FILLS:
         raise ValueError(f"fill {fill!r}: expected one of {tuple(UNOBSERVED_FILLS)}")
-    seen = result.daily_observed[..., None]
     unseen = UNOBSERVED_FILLS[fill] if include_unobserved else np.zeros(S.NUM_CLASSES)
-    p = np.where(seen, result.daily_class_prob.astype(np.float64), unseen)
+    p = np.where(daily_observed[..., None], daily_class_prob.astype(np.float64), unseen)
     return p.sum(axis=1), np.sqrt((p * (1.0 - p)).sum(axis=1))
 
 

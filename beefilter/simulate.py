@@ -151,9 +151,7 @@ def _lay_eggs(cfg: SeasonConfig, rng, xy, zone, drone):
         dry: ``(cell, t)`` arrays of laying behaviours that left no egg;
         backfilled: ``(K,)`` time each cell was back-filled with nectar (inf: never).
     """
-    rim = np.flatnonzero((zone == NEST) & (nest_radius(xy, cfg.layout) > cfg.backfill_rim))
-    on_rim = np.zeros(len(xy), bool)
-    on_rim[rim] = True
+    on_rim = (zone == NEST) & (nest_radius(xy, cfg.layout) > cfg.backfill_rim)
     backfilled = np.full(len(xy), np.inf)
     nest = np.flatnonzero(zone == NEST)
     tree = cKDTree(xy[nest])

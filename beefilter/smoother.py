@@ -42,7 +42,7 @@ from .observations import Observations
 from .params import Gates, ModelParams
 from .generative import fold_storage
 from .model import PAPER, BroodModel, get_model
-from .replay import ReplayResult, _scan_chunks_jit, result_from_slots, scatter_slots, snapshot_days
+from .replay import ReplayResult, _scan_chunks_jit, final_beliefs, result_from_slots, scatter_slots, snapshot_days
 from .schedule import Chunks, Plan, belief_rows, plan_replay
 from .transition import Chain, build_chain, retrodict_one_day
 
@@ -136,9 +136,8 @@ def run_smoother(plan: Plan, params: ModelParams = ModelParams(), gates: Gates =
     _, smoothed = _backward_jit(params, gates, messages, reverse(chunks), filtered[::-1], integ[::-1],
                                 used[::-1], model=model)
     smoothed = np.asarray(smoothed)[::-1].reshape(-1, S.NUM_CLASSES)
-    if model.storage:
-        final = fold_storage(final, storage)
-    filtered = result_from_slots(plan, *(np.asarray(a) for a in (cls, integ, log_z, final)))
+    filtered = result_from_slots(plan, *(np.asarray(a) for a in (cls, integ, log_z)),
+                                 final_beliefs(final, storage, model))
     smoothed_obs, smoothed_daily = scatter_slots(plan, smoothed, 0.25)
     return SmoothResult(filtered, smoothed_obs, smoothed_daily,
                         float(filtered.log_normalizer.astype(np.float64).sum()), (np.asarray(integ), np.asarray(used)))

@@ -34,7 +34,8 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from beefilter import Gates, ModelParams, ReplayResult, daily_counts
+from beefilter import Gates, ModelParams
+from beefilter.replay import expected_totals
 from beefilter import states as S
 from beefilter.params import PAPER_GATES
 from beefilter.schedule import default_days, plan_replay
@@ -66,8 +67,7 @@ def totals_scores(daily_t: np.ndarray, daily_class_prob: np.ndarray, daily_obser
         daily_t: ``(D,)`` snapshot times; daily_class_prob: ``(D, N, 4)``; daily_observed: ``(D, N)``.
         true_t: ``(D',)`` the truth's days; true_counts: ``(D', 4)``.
     """
-    est, sd = daily_counts(ReplayResult(None, None, None, daily_t, daily_class_prob, daily_observed, None, None),
-                           fill=fill)
+    est, sd = expected_totals(daily_class_prob, daily_observed, fill=fill)
     days, i_est, i_true = np.intersect1d(daily_t, true_t, return_indices=True)
     keep = days >= FIRST_DAY
     est, sd, true = est[i_est][keep], sd[i_est][keep], true_counts[i_true][keep]

@@ -1,6 +1,6 @@
-"""The ``beefilter`` command line: simulate, replay, report, demo, params, fit, detect, map.
+"""The ``beefilter`` command line: simulate, replay, report, demo, params, fit, check, detect, map.
 
-Exit codes: 0 success, 2 bad input (the message names the file, dataset and row),
+Exit codes: 0 success, 1 a misfit found by ``check --strict``, 2 bad input (the message names the file, dataset and row),
 130 interrupted (no output file is left half-written: every write is atomic).
 """
 from __future__ import annotations
@@ -373,7 +373,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     from detection.cli import add_commands
 
+    from .cli_check import add_commands as add_check
+
     add_commands(sub)
+    add_check(sub)
 
     a = sub.add_parser("params", help="write the paper's default parameters as JSON, or check a file")
     a.add_argument("-o", "--output", default="params.json")

@@ -117,6 +117,36 @@ def _small_stable_argsort(keys: np.ndarray) -> np.ndarray:
     return np.argsort(keys, kind="stable")
 
 
+def day_steps(time: np.ndarray, starts: np.ndarray, resets: np.ndarray
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The filter's clock over events sorted by cell, then time: how many whole days each
+    event predicts.
+
+    A cell's clock is kept as anchor + whole days, the anchor being its first event or its
+    last clock reset (an integrated E, §5.5.3) *before* the event, so day counts are exact
+    integers: ``k_i = floor(t_i - anchor) - floor(t_{i-1} - anchor)``, in closed form.
+
+    Args:
+        time: ``(K,)`` event times.
+        starts: ``(K,)`` bool, the first event of its cell.
+        resets: ``(K,)`` bool, the event resets its cell's clock.
+
+    Returns:
+        ``k`` ``(K,)`` int64 days predicted before each event, ``grid_start`` ``(K,)`` the time of
+        the cell's last whole day before that prediction, and ``last_anchor`` ``(K,)`` the index
+        of the anchor in force after each event.
+    """
+    index = np.arange(time.size)
+    last_anchor = np.maximum.accumulate(np.where(starts | resets, index, 0)) if time.size else index
+    prev = np.maximum(index - 1, 0)
+    anchor_t = time[last_anchor[prev]]  # the anchor in force before event i (same cell unless i starts one)
+    done_before = np.floor(time[prev] - anchor_t)
+    k = np.where(starts, 0, np.floor(time - anchor_t) - done_before).astype(np.int64)
+    if (k < 0).any():
+        raise AssertionError("negative day count: the stream was not time-sorted")
+    return k, np.where(starts, time, anchor_t + done_before), last_anchor
+
+
 def plan_replay(obs: Observations, num_cells: int, days: np.ndarray | None = None,
                 gates: Gates = Gates(), chunk_size: int | None = None) -> Plan:
     """Cut a validated stream (plus daily snapshots at ``days``) into waves and chunks."""
@@ -153,20 +183,9 @@ def plan_replay(obs: Observations, num_cells: int, days: np.ndarray | None = Non
     rank = index - group_start
     resets = is_obs & resets_clock(obs.sensor[obs_row], obs.score[obs_row], gates)
 
-    # Clock recurrence, in closed form over each cell's events (cell-major, time-ordered here).
-    # The time of a cell's last prediction is kept as anchor + whole days, the anchor being its
-    # first event or its last clock reset *before* the event, so day counts are exact integers:
-    # k_i = floor(t_i - anchor) - floor(t_{i-1} - anchor).  A snapshot predicts and writes back
-    # like any event (splitting a k-day prediction in two leaves the result unchanged, bit for bit).
-    is_anchor = starts | resets
-    last_anchor = np.maximum.accumulate(np.where(is_anchor, index, 0))
-    prev = np.maximum(index - 1, 0)
-    anchor_t = ev_time[last_anchor[prev]]  # the anchor in force before event i (same cell unless i starts one)
-    done_before = np.floor(ev_time[prev] - anchor_t)
-    k = np.where(starts, 0, np.floor(ev_time - anchor_t) - done_before).astype(np.int64)
-    grid_start = np.where(starts, ev_time, anchor_t + done_before)
-    if (k < 0).any():
-        raise AssertionError("negative day count: the stream was not time-sorted")
+    # A snapshot predicts and writes back like any event (splitting a k-day prediction in two
+    # leaves the result unchanged, bit for bit).
+    k, grid_start, last_anchor = day_steps(ev_time, starts, resets)
     clock = np.full(n, np.nan)
     if num_ev:
         last = np.flatnonzero(np.append(starts[1:], True))  # each cell's last event

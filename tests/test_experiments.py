@@ -125,3 +125,13 @@ def test_robustness_totals_scores_by_hand():
     sd = np.sqrt(np.array([[0.25 * 0.75] * 3 + [0.25 * 0.75], [0.25, 0.25, 0.0, 0.0]]))
     inside = (np.abs(est - true[1:]) <= 2 * sd).mean(0) * 100
     np.testing.assert_allclose(got["band_coverage_pct"], inside)
+
+
+def test_model_check_table_marks_misfits():
+    from beefilter.check import STATISTICS
+    from experiments.model_check import table
+
+    stats = {s.name: {"season": 2.0, "model_mean": 1.0, "misfit": s.name == "C_capped_per_day"} for s in STATISTICS}
+    lines = table([{"world": "paper", "seed": 0, "statistics": stats}], ["paper"])
+    assert len(lines) == 2 + len(STATISTICS)
+    assert [line for line in lines if "**" in line] == ["| C_capped_per_day (rows/day) | **2 / 1** |"]

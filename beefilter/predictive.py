@@ -1,0 +1,253 @@
+"""Seasons drawn from the model given a season: the replicates ``beefilter check`` compares with.
+
+A posterior predictive check (Gelman et al., *Bayesian Data Analysis*, ch. 6) asks whether
+data the model would make, given what it learned from the season, look like the season.
+The replicates here are drawn from the generative model (``beefilter.generative``: the
+paper's chain and Tables 6-8 plus how rows arise) with a season's parameters:
+
+1. **Hidden paths** ``(draws, N, D)`` from the posterior given the season, by forward
+   filtering and backward sampling over the whole days of each cell's own clock, as the
+   filters count them (``cell_clock``: day 0 starts at the cell's first row, an integrated E
+   restarts the clock at its time), parallel over cells.  Day 0 holds the model's first
+   belief (``generative.first_mixture``); lane 43 is the storage hypothesis (a cell that is
+   honey or pollen all season).  A day's evidence is the product of its rows' likelihoods
+   (``generative.nest_and_storage_rows``) times the day weight of no E row.
+2. **Rows** from those paths.  Every image of the season (its B and C rows, at their times and
+   cells) is imaged again: the cell is detected with ``open_detection`` when open,
+   ``2 b_given_capped`` when capped, ``storage_detection`` when storage, and a detection is a
+   B row and a miss a C row, each with its outcome drawn from Table 6 or 7.  E rows come from
+   the paths: a laying gives a candidate with ``laying_seen``, every other cell-day one with
+   ``false_candidate_rate``, and Table 8 draws its outcome.  A laying on a day that an E row of
+   the season started is placed at that row's time; any other candidate at the season's E
+   rows' time of day.  Scores and position confidence are drawn from the season's own values
+   of the same sensor and outcome.
+
+The images are the season's, not drawn: where and when the robot looked is not what the
+model explains.
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from . import states as S
+from .generative import day_weights, first_mixture, nest_and_storage_rows, storage_day_weight
+from .observations import Observations
+from .params import Gates, ModelParams
+from .schedule import day_steps
+from .sensors import SENSOR_B, SENSOR_C, SENSOR_E, b_table, c_table, resets_clock
+from .transition import build_chain, transition_matrix
+
+STORAGE = S.NUM_STATES  # the 44th lane: a storage cell
+NUM_LANES = S.NUM_STATES + 1
+UNMAPPED = -1  # a day after the cell's last row
+_CELL_BLOCK = 8192  # cells per forward pass: bounds the (cells, days, 44) evidence array
+
+
+@dataclasses.dataclass(frozen=True)
+class CellClock:
+    """Every row's whole day in its cell's own clock, as the filters count days
+    (``schedule.day_steps``: day 0 starts at the cell's first row, an integrated E restarts
+    the clock at its time without a step), and what places a new row on that clock.
+
+    Attributes:
+        day: ``(M,)`` int64 each row's day in its cell's clock.
+        num_days: ``(N,)`` int64 each cell's days, its last row's day + 1 (0 for a cell without rows).
+        order: ``(M,)`` the rows sorted by cell, then time.
+        anchor_t, anchor_day, anchor_is_e: ``(M,)`` per row in ``order``: the time and day of the
+            anchor in force after it, and whether that anchor is an E row (else the first row).
+    """
+
+    day: np.ndarray
+    num_days: np.ndarray
+    order: np.ndarray
+    anchor_t: np.ndarray
+    anchor_day: np.ndarray
+    anchor_is_e: np.ndarray
+
+
+def cell_clock(obs: Observations, num_cells: int, gates: Gates = Gates()) -> CellClock:
+    """The filters' day count of every row (``CellClock``)."""
+    order = np.lexsort((obs.t, obs.cell))
+    cell, t = obs.cell[order], obs.t[order]
+    starts = np.r_[True, cell[1:] != cell[:-1]] if t.size else np.zeros(0, bool)
+    resets = np.asarray(resets_clock(obs.sensor[order], obs.score[order], gates), bool)
+    k, _, last_anchor = day_steps(t, starts, resets)
+    total = np.cumsum(k)
+    day_sorted = total - total[np.maximum.accumulate(np.where(starts, np.arange(t.size), 0))] if t.size else k
+    day = np.empty_like(day_sorted)
+    day[order] = day_sorted
+    num_days = np.zeros(num_cells, np.int64)
+    np.maximum.at(num_days, cell, day_sorted + 1)
+    return CellClock(day, num_days, order, t[last_anchor], day_sorted[last_anchor], resets[last_anchor])
+
+
+@dataclasses.dataclass(frozen=True)
+class Paths:
+    """Hidden paths drawn from the posterior, per day of each cell's clock (``CellClock``).
+
+    Attributes:
+        state: ``(draws, N, D)`` int8 state per day (0-42, or ``STORAGE``); days at or beyond
+            a cell's ``clock.num_days`` are ``UNMAPPED``.
+        clock: the season's ``CellClock``.
+    """
+
+    state: np.ndarray
+    clock: CellClock
+
+
+def lane_transition(params: ModelParams) -> np.ndarray:
+    """``(44, 44)`` float64 one-day transition: the chain's ``(43, 43)`` and storage absorbing."""
+    t = np.zeros((NUM_LANES, NUM_LANES))
+    t[:S.NUM_STATES, :S.NUM_STATES] = np.asarray(transition_matrix(build_chain(params)), np.float64)
+    t[STORAGE, STORAGE] = 1.0
+    return t / t.sum(axis=1, keepdims=True)
+
+
+def lane_prior(params: ModelParams) -> np.ndarray:
+    """``(44,)`` a cell's belief on the day of its first row (``generative.first_mixture``)."""
+    nest, store = first_mixture(params, transition_matrix(build_chain(params)))
+    p = np.append(np.asarray(nest, np.float64), float(store))
+    return p / p.sum()
+
+
+def log_evidence(obs: Observations, cells: np.ndarray, day: np.ndarray, num_cells: int, num_days: int,
+                 params: ModelParams, gates: Gates = Gates()) -> np.ndarray:
+    """``(num_cells, D, 44)`` float64 log-likelihood of each cell-day's rows per lane, the day
+    weight of no E row included; ``obs`` and ``day`` are the rows of the cells ``cells``
+    (local indices ``0..num_cells-1``)."""
+    out = np.zeros((num_cells * num_days, NUM_LANES))
+    key = cells * num_days + day
+    order = np.argsort(key, kind="stable")
+    for lo in range(0, len(obs), 1 << 18):  # the (K, 44) rows in pieces, summed per cell-day
+        part = order[lo:lo + (1 << 18)]
+        nest, store = nest_and_storage_rows(params, obs.sensor[part], obs.score[part],
+                                            obs.position_confidence[part], gates)
+        rows = np.concatenate([np.asarray(nest, np.float64), np.asarray(store, np.float64)[:, None]], axis=1)
+        k = key[part]
+        starts = np.flatnonzero(np.r_[True, k[1:] != k[:-1]])
+        out[k[starts]] += np.add.reduceat(np.log(np.maximum(rows, 1e-300)), starts, axis=0)
+    weight = np.append(np.asarray(day_weights(params), np.float64), float(storage_day_weight(params)))
+    return out.reshape(num_cells, num_days, NUM_LANES) + np.log(np.maximum(weight, 1e-300))
+
+
+def _categorical(p: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """One draw per leading index from unnormalised weights ``p`` ``(..., K)``."""
+    c = np.cumsum(p, axis=-1)
+    u = rng.random(p.shape[:-1])[..., None] * c[..., -1:]
+    return np.minimum((c <= u).sum(axis=-1), p.shape[-1] - 1)
+
+
+def _draw_block(log_e: np.ndarray, num_days: np.ndarray, trans: np.ndarray, prior: np.ndarray, draws: int,
+                rng: np.random.Generator) -> np.ndarray:
+    """Forward filtering, backward sampling for one block of cells: ``(draws, n, D)`` int8.
+    Every cell's chain starts on day 0 with ``prior``; days beyond ``num_days`` carry no rows."""
+    n, total_days, _ = log_e.shape
+    alpha = np.zeros((n, total_days, NUM_LANES))
+    for d in range(total_days):
+        e = np.exp(log_e[:, d] - log_e[:, d].max(axis=1, keepdims=True))
+        a = (alpha[:, d - 1] @ trans if d else np.broadcast_to(prior, (n, NUM_LANES))) * e
+        alpha[:, d] = a / np.maximum(a.sum(axis=1, keepdims=True), 1e-300)
+    out = np.empty((draws, n, total_days), np.int8)
+    x = _categorical(np.broadcast_to(alpha[:, -1], (draws, n, NUM_LANES)), rng)
+    out[:, :, -1] = x
+    for d in range(total_days - 2, -1, -1):
+        x = _categorical(alpha[None, :, d] * trans.T[x], rng)  # p(x_d | rows to d) p(x_{d+1} | x_d)
+        out[:, :, d] = x
+    return np.where(np.arange(total_days) < num_days[None, :, None], out, UNMAPPED).astype(np.int8)
+
+
+def draw_paths(obs: Observations, num_cells: int, params: ModelParams = ModelParams(), draws: int = 20,
+               seed: int = 0, gates: Gates = Gates()) -> Paths:
+    """Hidden paths of every cell drawn from the posterior given ``obs`` (module docstring).
+
+    Args:
+        obs: the season's rows.
+        num_cells: ``N``.
+        draws: number of paths per cell.
+
+    Returns:
+        ``Paths`` with ``state`` ``(draws, N, D)``, ``D`` the most days of any cell.
+    """
+    rng = np.random.default_rng(seed)
+    clock = cell_clock(obs, num_cells, gates)
+    total_days = max(int(clock.num_days.max()) if num_cells else 0, 1)
+    trans, prior = lane_transition(params), lane_prior(params)
+    state = np.empty((draws, num_cells, total_days), np.int8)
+    sorted_cell = obs.cell[clock.order]
+    bounds = np.searchsorted(sorted_cell, np.arange(0, num_cells + _CELL_BLOCK, _CELL_BLOCK))
+    for b, lo in enumerate(range(0, num_cells, _CELL_BLOCK)):
+        hi = min(lo + _CELL_BLOCK, num_cells)
+        rows = clock.order[bounds[b]:bounds[b + 1]]
+        block = obs.take(rows)
+        log_e = log_evidence(block, block.cell - lo, clock.day[rows], hi - lo, total_days, params, gates)
+        state[:, lo:hi] = _draw_block(log_e, clock.num_days[lo:hi], trans, prior, draws, rng)
+    return Paths(state, clock)
+
+
+def _resample(values: np.ndarray, size: int, fallback: float, rng: np.random.Generator) -> np.ndarray:
+    return rng.choice(values, size) if values.size else np.full(size, fallback, values.dtype)
+
+
+def _candidate_times(clock: CellClock, cell: np.ndarray, day: np.ndarray, frac: np.ndarray,
+                     sorted_cell: np.ndarray) -> np.ndarray:
+    """Times of new E rows on days ``day`` of cells ``cell`` of their clocks: on a day that an
+    E row of the season restarted, at that row's time (the clock starts there); on any other
+    day, ``frac`` of a day after the day's start."""
+    sorted_day = clock.day[clock.order]
+    span = int(clock.num_days.max(initial=0)) + 2
+    key = sorted_cell * span + sorted_day
+    i = np.maximum(np.searchsorted(key, cell * span + day, side="right") - 1, 0)  # last row on or before
+    at_anchor = clock.anchor_is_e[i] & (clock.anchor_day[i] == day)
+    return np.where(at_anchor, clock.anchor_t[i], clock.anchor_t[i] + (day - clock.anchor_day[i]) + frac)
+
+
+def draw_rows(obs: Observations, paths: Paths, draw: int, params: ModelParams = ModelParams(),
+              seed: int = 0, gates: Gates = Gates()) -> Observations:
+    """One replicate season's rows from path ``draw`` of ``paths`` (module docstring), time-sorted."""
+    rng = np.random.default_rng([seed, draw])
+    state, clock = paths.state[draw], paths.clock
+    lane_class = np.append(S.STATE_CLASS, S.OTHER)
+    detect = np.where(lane_class == S.CAPPED, min(2.0 * float(params.b_given_capped), 1.0),
+                      float(params.open_detection))
+    detect[STORAGE] = float(params.storage_detection)
+    b_pos = np.asarray(b_table(params), np.float64)
+    b_pos = b_pos[0] / (b_pos[0] + b_pos[1])  # an outcome given a detection
+    c_pos = np.asarray(c_table(params), np.float64)[0]
+
+    imaged = np.flatnonzero(obs.sensor != SENSOR_E)
+    lane = state[obs.cell[imaged], clock.day[imaged]].astype(np.int64)
+    cls = lane_class[lane]
+    is_b = rng.random(imaged.size) < detect[lane]
+    positive = rng.random(imaged.size) < np.where(is_b, b_pos[cls], c_pos[cls])
+    sensor = np.where(is_b, SENSOR_B, SENSOR_C)
+
+    mapped_cell, mapped_day = np.nonzero(state >= 0)
+    s = state[mapped_cell, mapped_day]
+    laid = s == S.EGG_FIRST
+    rate = np.where(laid, float(params.laying_seen), float(params.false_candidate_rate))
+    cand = rng.random(s.size) < rate
+    p_pos = np.where(laid, min(float(params.e_correct + params.e_incorrect), 1.0), float(params.e_given_other))
+    e_cell, e_day, e_pos = mapped_cell[cand], mapped_day[cand], rng.random(int(cand.sum())) < p_pos[cand]
+    data_e = obs.sensor == SENSOR_E
+    frac = _resample((obs.t[data_e] - np.floor(obs.t[data_e])), e_cell.size, 0.5, rng)
+    e_t = _candidate_times(clock, e_cell, e_day, frac, obs.cell[clock.order])
+
+    t = np.concatenate([obs.t[imaged], e_t])
+    cell = np.concatenate([obs.cell[imaged], e_cell])
+    sens = np.concatenate([sensor, np.full(e_cell.size, SENSOR_E)]).astype(np.uint8)
+    pos = np.concatenate([positive, e_pos])
+    score = np.empty(t.size, np.float32)
+    conf = np.ones(t.size, np.float32)
+    threshold = {SENSOR_B: gates.b_positive, SENSOR_C: 0.5, SENSOR_E: gates.e_positive}
+    for code, cut in threshold.items():
+        data_pos = obs.score > cut
+        for outcome in (True, False):
+            want = (sens == code) & (pos == outcome)
+            have = (obs.sensor == code) & (data_pos == outcome)
+            score[want] = _resample(obs.score[have], int(want.sum()), 0.75 if outcome else 0.25, rng)
+            if code == SENSOR_E:
+                conf[want] = _resample(obs.position_confidence[have], int(want.sum()), 1.0, rng)
+    order = np.argsort(t, kind="stable")
+    return Observations(t[order], cell[order].astype(np.int64), sens[order], score[order], conf[order])

@@ -29,7 +29,7 @@ import numpy as np
 from .observations import Observations
 from .params import Gates, ModelParams
 from .predictive import draw_paths, draw_rows
-from .sensors import SENSOR_B, SENSOR_C, SENSOR_E
+from .sensors import SENSOR_B, SENSOR_C, SENSOR_E, positive_outcome
 
 
 @dataclasses.dataclass(frozen=True)
@@ -114,7 +114,7 @@ def _capped_runs(obs: Observations) -> tuple[np.ndarray, np.ndarray]:
     order = np.lexsort((obs.t[imaged], obs.cell[imaged]))
     cell, t = obs.cell[imaged][order], obs.t[imaged][order]
     sensor, score = obs.sensor[imaged][order], obs.score[imaged][order]
-    capped = (sensor == SENSOR_C) & (score > 0.5)
+    capped = (sensor == SENSOR_C) & positive_outcome(sensor, score)
     run = np.cumsum(np.r_[True, cell[1:] != cell[:-1]] | (sensor == SENSOR_B))
     run_of, rows = np.unique(run[capped], return_counts=True)
     first = np.full(run_of.shape, np.inf)
@@ -128,12 +128,12 @@ def _capped_runs(obs: Observations) -> tuple[np.ndarray, np.ndarray]:
 def season_statistics(obs: Observations, num_days: int, gates: Gates = Gates()) -> dict[str, float]:
     """Every statistic of ``STATISTICS`` for the rows ``obs`` over ``num_days`` days."""
     out: dict[str, float] = {}
-    cut = {SENSOR_B: gates.b_positive, SENSOR_C: 0.5, SENSOR_E: gates.e_positive}
+    positive = positive_outcome(obs.sensor, obs.score, gates)
     names = {SENSOR_B: ("B_open", "B_other"), SENSOR_C: ("C_capped", "C_otherwise"),
              SENSOR_E: ("E_positive", "E_negative")}
     for code, (pos, neg) in names.items():
         mine = obs.sensor == code
-        hits = int((mine & (obs.score > cut[code])).sum())
+        hits = int((mine & positive).sum())
         out[f"{pos}_per_day"] = hits / max(num_days, 1)
         out[f"{neg}_per_day"] = (int(mine.sum()) - hits) / max(num_days, 1)
     rows, duration = _capped_runs(obs)
@@ -142,9 +142,9 @@ def season_statistics(obs: Observations, num_days: int, gates: Gates = Gates()) 
     out["capped_run_p90"] = _quantile(duration, 0.9)
     span = float(obs.t.max() - obs.t.min()) + 1.0 if len(obs) else 1.0
     key = obs.cell * (2.0 * span + 2.0) + (obs.t - (obs.t.min() if len(obs) else 0.0))
-    laid = (obs.sensor == SENSOR_E) & (obs.score > gates.e_positive)
+    laid = (obs.sensor == SENSOR_E) & positive
     for name, to in (("laying_to_b", obs.sensor == SENSOR_B),
-                     ("laying_to_capped", (obs.sensor == SENSOR_C) & (obs.score > 0.5))):
+                     ("laying_to_capped", (obs.sensor == SENSOR_C) & positive)):
         delay = _next_after(key[laid], key[to], obs.cell[laid], obs.cell[to], obs.t[laid], obs.t[to])
         delay = delay[np.isfinite(delay)]
         if name == "laying_to_capped":

@@ -36,7 +36,7 @@ from .generative import day_weights, first_mixture, nest_and_storage_rows, stora
 from .observations import Observations
 from .params import Gates, ModelParams
 from .schedule import day_steps
-from .sensors import SENSOR_B, SENSOR_C, SENSOR_E, b_table, c_table, resets_clock
+from .sensors import SENSOR_B, SENSOR_C, SENSOR_E, b_table, c_table, positive_outcome, resets_clock
 from .transition import build_chain, transition_matrix
 
 STORAGE = S.NUM_STATES  # the 44th lane: a storage cell
@@ -240,9 +240,8 @@ def draw_rows(obs: Observations, paths: Paths, draw: int, params: ModelParams = 
     pos = np.concatenate([positive, e_pos])
     score = np.empty(t.size, np.float32)
     conf = np.ones(t.size, np.float32)
-    threshold = {SENSOR_B: gates.b_positive, SENSOR_C: 0.5, SENSOR_E: gates.e_positive}
-    for code, cut in threshold.items():
-        data_pos = obs.score > cut
+    data_pos = positive_outcome(obs.sensor, obs.score, gates)
+    for code in (SENSOR_B, SENSOR_C, SENSOR_E):
         for outcome in (True, False):
             want = (sens == code) & (pos == outcome)
             have = (obs.sensor == code) & (data_pos == outcome)

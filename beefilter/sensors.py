@@ -36,6 +36,7 @@ from __future__ import annotations
 from typing import Final
 
 import jax.numpy as jnp
+import numpy as np
 
 from . import states as S
 from .params import Gates, ModelParams
@@ -112,3 +113,11 @@ def integrate_mask(sensor: jnp.ndarray, score: jnp.ndarray, predicted_class: jnp
 def resets_clock(sensor, score, gates: Gates = Gates()):
     """Whether an observation resets its cell's clock: an integrated E event (§5.5.3)."""
     return (sensor == SENSOR_E) & (score > gates.e_positive)
+
+
+def positive_outcome(sensor: np.ndarray, score: np.ndarray, gates: Gates = Gates()) -> np.ndarray:
+    """``(K,)`` bool, numpy: whether each row's outcome is its sensor's positive class (B open
+    brood, C capped brood, E a laying), its score thresholded as the filters threshold it, at
+    the score's precision."""
+    cut = np.where(sensor == SENSOR_B, gates.b_positive, np.where(sensor == SENSOR_C, 0.5, gates.e_positive))
+    return score > cut.astype(score.dtype)

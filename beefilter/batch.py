@@ -43,7 +43,7 @@ def _sweep_jit(param_batch: ModelParams, gates: Gates, beliefs, chunks, model: B
     return jax.vmap(lambda p: _scan_chunks(p, gates, beliefs, chunks, model=model))(param_batch)
 
 
-def replay_seasons(plans: list[Plan], params: ModelParams = ModelParams(), gates: Gates = Gates(),
+def replay_seasons(plans: list[Plan], params: ModelParams | None = None, gates: Gates = Gates(),
                    devices=None, filter: str | BroodModel = "paper") -> list[ReplayResult]:
     """Replay planned seasons together, the season axis sharded over ``devices`` (default: all).
 
@@ -51,6 +51,7 @@ def replay_seasons(plans: list[Plan], params: ModelParams = ModelParams(), gates
     the model (``beefilter.model``) or its name, as in ``replay.run_plan``.
     """
     model = get_model(filter)
+    params = model.default_params() if params is None else params
     if len({p.chunks.cell.shape[1] for p in plans}) != 1:
         raise ValueError("plans must share one chunk_size")
     devices = list(jax.devices() if devices is None else devices)

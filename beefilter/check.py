@@ -26,6 +26,7 @@ from typing import Callable
 
 import numpy as np
 
+from .model import MODELS
 from .observations import Observations
 from .params import Gates, ModelParams
 from .predictive import draw_paths, draw_rows
@@ -190,14 +191,15 @@ def compare(season: dict[str, float], replicates: list[dict[str, float]], tolera
     return rows
 
 
-def check_season(obs: Observations, num_cells: int, params: ModelParams = ModelParams(), draws: int = 20,
+def check_season(obs: Observations, num_cells: int, params: ModelParams | None = None, draws: int = 20,
                  seed: int = 0, tolerance: float = 0.05, gates: Gates = Gates(),
                  progress: Callable[[int], None] | None = None) -> list[CheckRow]:
     """Compare the season's statistics with ``draws`` seasons drawn from the model given it.
 
     Args:
         obs: the season's rows; num_cells: ``N``.
-        params: the model's parameters (a beliefs file's, or a fit's).
+        params: the model's parameters (a beliefs file's, or a fit's; default the generative
+            model's, ``BroodModel.default_params``).
         draws: replicate seasons; the flag needs the season outside all of them.
         tolerance: the relative difference below which a statistic is never flagged.
         progress: called with 1 after each replicate.
@@ -205,6 +207,7 @@ def check_season(obs: Observations, num_cells: int, params: ModelParams = ModelP
     Returns:
         one ``CheckRow`` per statistic of ``STATISTICS``.
     """
+    params = MODELS["generative"].default_params() if params is None else params
     num_days = int(np.floor(obs.t.max()) - np.floor(obs.t.min())) + 1 if len(obs) else 0
     paths = draw_paths(obs, num_cells, params, draws, seed, gates)
     replicates = []

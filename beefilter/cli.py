@@ -19,14 +19,19 @@ EXIT_OK, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 2, 130
 
 
 def _cmd_params(args) -> int:
+    from .model import get_model
     from .params import ModelParams, load_params, save_params
 
     if args.check:
         p = load_params(args.check)
         print(f"{args.check}: valid; {sum(1 for _ in p.to_dict())} parameters")
         return EXIT_OK
-    save_params(ModelParams(), args.output, extra={"source": "Janota et al., §4.4.1 and Tables 6-8"})
-    print(f"wrote the paper's default parameters to {args.output}")
+    params = get_model(args.filter).default_params()
+    source = "Janota et al., §4.4.1 and Tables 6-8"
+    if params != ModelParams():
+        source += f"; the {args.filter} model's own defaults where they differ (beefilter.model)"
+    save_params(params, args.output, extra={"source": source, "filter": args.filter})
+    print(f"wrote the default parameters of the {args.filter} filter to {args.output}")
     return EXIT_OK
 
 
@@ -54,89 +59,6 @@ def _cmd_simulate(args) -> int:
     return EXIT_OK
 
 
-def replay_files(seasons: list[Path], outputs: list[Path], params_path: Path | None,
-                 include_unobserved: bool = True, quiet: bool = False, smooth: bool = False,
-                 timelines: list[Path] | None = None, filter: str | None = None,
-                 fill: str = "states") -> None:
-    """Replay several season files, each to its own beliefs file, with one compiled shape.
-
-    With ``smooth`` the beliefs files also get ``/smoothed`` (class probabilities given the
-    whole season) and ``/timeline`` (Viterbi brood episodes); ``timelines`` writes the latter
-    as CSV tables too.  ``filter``: a model name of ``beefilter.model`` (``replay.replay``;
-    default ``model.DEFAULT_MODEL``); the smoother and the Viterbi path run every model.
-    ``fill``: what the daily totals count for a cell not yet observed (``replay.daily_counts``)."""
-    from . import native
-    from .model import DEFAULT_MODEL
-    from .params import ModelParams, load_params
-    from .replay import daily_counts, expected_totals, replay, run_plan
-    from .schedule import belief_rows, default_chunk_size, default_days, plan_replay
-    from .season import read_season, write_beliefs
-
-    filter = filter or DEFAULT_MODEL
-
-    params = load_params(params_path) if params_path else ModelParams()
-    loaded = [read_season(p) for p in seasons]  # validate everything before any work
-    segments = 8
-    bar = tqdm(total=len(loaded) * segments, desc="replay", unit="piece", disable=quiet)
-    if not smooth and native.available():  # the compiled replay: no plans, no compiled shapes
-        for season, path, out in zip(loaded, seasons, outputs):
-            result = replay(season.observations, season.num_cells, params, filter=filter, segments=segments,
-                            progress=lambda f: bar.update(1))
-            counts, std = daily_counts(result, include_unobserved, fill)
-            write_beliefs(out, result, counts, std, params.to_dict(), season_path=str(path), filter=filter)
-        bar.close()
-        return
-    max_cells = max(s.num_cells for s in loaded)
-    chunk = default_chunk_size(max_cells)
-    plans = [plan_replay(s.observations, s.num_cells, default_days(s.observations.t), chunk_size=chunk)
-             for s in loaded]
-    num_chunks = max(p.chunks.cell.shape[0] for p in plans)
-    num_chunks = -(-num_chunks // segments) * segments
-    rows = belief_rows(max_cells)
-    from .replay import pad_plan
-
-    for i, (season, plan, path, out) in enumerate(zip(loaded, plans, seasons, outputs)):
-        plan = pad_plan(plan, num_chunks)
-        days = default_days(season.observations.t)
-        smoothed = table = None
-        if smooth:
-            from .smoother import run_smoother
-            from .viterbi import timeline, viterbi
-
-            sm = run_smoother(plan, params, filter=filter)
-            result = sm.filtered
-            bar.update(segments // 2)
-            table = timeline(viterbi(plan, params, slot_gates=sm.slot_gates, filter=filter))
-            s_counts, s_std = expected_totals(sm.smoothed_daily_class_prob, result.daily_observed,
-                                              include_unobserved, fill)
-            smoothed = {"class_prob": sm.smoothed_class_prob, "daily_class_prob": sm.smoothed_daily_class_prob,
-                        "daily_counts": s_counts, "daily_counts_std": s_std}
-            bar.update(segments - segments // 2)
-        else:
-            result = run_plan(plan, params, rows=rows, segments=segments, progress=lambda f: bar.update(1),
-                              filter=filter)
-        result = dataclasses.replace(result, daily_t=days)
-        counts, std = daily_counts(result, include_unobserved, fill)
-        write_beliefs(out, result, counts, std, params.to_dict(), season_path=str(path),
-                      smoothed=smoothed, timeline=table, filter=filter)
-        if table is not None and timelines:
-            write_timeline_csv(timelines[i], table)
-    bar.close()
-
-
-def write_timeline_csv(path: Path, table: dict) -> None:
-    """The Viterbi brood episodes as a CSV table (atomically)."""
-    from .params import atomic_write_text
-    from .viterbi import FATES, TIMELINE_FIELDS
-
-    lines = [",".join(TIMELINE_FIELDS)]
-    for row in zip(*(table[k] for k in TIMELINE_FIELDS)):
-        cell, lay, cap, end, drone, fate = row
-        lines.append(f"{cell},{lay:.3f},{'' if np.isnan(cap) else f'{cap:.3f}'},"
-                     f"{'' if np.isnan(end) else f'{end:.3f}'},{int(drone)},{FATES[fate]}")
-    atomic_write_text(Path(path), "\n".join(lines) + "\n")
-
-
 def _cmd_replay(args) -> int:
     seasons = [Path(p) for p in args.seasons]
     if args.output and len(args.output) == len(seasons):
@@ -151,9 +73,11 @@ def _cmd_replay(args) -> int:
             raise ValueError(f"give one --timeline per season ({len(seasons)})")
         timelines = [Path(p) for p in args.timeline]
     t0 = time.perf_counter()
+    from .cli_replay import replay_files
+
     replay_files(seasons, outputs, args.params, not args.exclude_unobserved, args.quiet,
                  smooth=args.smooth or timelines is not None, timelines=timelines, filter=args.filter,
-                 fill=args.unobserved_fill)
+                 fill=args.unobserved_fill, rate_sets=args.rate_bands)
     for o in outputs:
         print(f"wrote {o}")
     print(f"replayed {len(seasons)} season(s) in {time.perf_counter() - t0:.1f} s")
@@ -223,7 +147,7 @@ def _cmd_fit(args) -> int:
             print(f"  {k:<22} {res.errors.estimate[k]:.4g} +- {shown(res.errors.robust[k])}"
                   + (f"  (blocks: +- {shown(blocked[k])})" if blocked is not None else ""))
     if cfg.objective == "unsupervised":
-        print(f"these are the generative model's parameters: replay them with --filter generative.  Its "
+        print(f"these are the generative model's parameters (replay's default --filter generative).  Its "
               f"egg_emergence ({res.params.egg_emergence:.4g}) is the brood nest's; the paper's filter, which has "
               f"no storage cells, would read the pooled {summary['pooled_egg_emergence']:.4g}")
     print(f"wrote {args.output}")
@@ -271,6 +195,8 @@ def _cmd_demo(args) -> int:
 
     out = Path(args.out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    from .cli_replay import replay_files
+
     steps = tqdm(total=3, desc="demo", unit="step")
     t0 = time.perf_counter()
     season, truth = simulate_season(SeasonConfig(), seed=args.seed)
@@ -318,14 +244,19 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--params", type=Path, help="parameter JSON (see 'beefilter params')")
     r.add_argument("--filter", choices=MODEL_NAMES, default=DEFAULT_MODEL,
                    help=f"the brood model (beefilter.model; default {DEFAULT_MODEL}, the best across the simulated "
-                        "worlds): paper, the paper's gated filter; long_run, the same with the chain's long-run first "
-                        "belief for a newly mapped cell; or generative, the generative model's (every outcome, detection "
-                        "modelled, storage cells beside the brood nest; what the unsupervised fit scores)")
+                        "worlds): generative, the generative model's (every outcome, detection modelled, storage cells "
+                        "beside the brood nest; what the unsupervised fit scores); paper, the paper's gated filter; or "
+                        "long_run, the same with the chain's long-run first belief for a newly mapped cell")
     r.add_argument("--exclude-unobserved", action="store_true",
                    help="daily totals without cells not yet observed (default: counted, see --unobserved-fill)")
-    r.add_argument("--unobserved-fill", choices=("states", "classes"), default="states",
-                   help="how the daily totals count a cell not yet observed: 'states', the filter's first belief, "
-                        "uniform over the 43 states (§4.4.1; default); 'classes', 0.25 per class (§5.7.2)")
+    r.add_argument("--unobserved-fill", choices=("model", "states", "classes"), default="model",
+                   help="how the daily totals count a cell not yet observed: 'model' (default), the model's belief "
+                        "of a cell imaged on every scan but not yet detected open (beefilter.premap: mostly capped "
+                        "brood); 'states', uniform over the 43 states (§4.4.1); 'classes', 0.25 per class (§5.7.2)")
+    r.add_argument("--rate-bands", type=int, default=0, metavar="K",
+                   help="also write the daily totals' sd with the model's uncertainty about its rates: the season "
+                        "replayed under K parameter sets over beefilter.bands.RATE_RANGES (e.g. 16; K times the "
+                        "replay's time), as /daily/counts_std_rates (and /smoothed/daily_counts_std_rates)")
     r.add_argument("--smooth", action="store_true",
                    help="also smooth (beliefs given the whole season) and write Viterbi brood timelines")
     r.add_argument("--timeline", action="append", help="write the Viterbi timeline CSV (implies --smooth), once per season")
@@ -378,8 +309,11 @@ def build_parser() -> argparse.ArgumentParser:
     add_commands(sub)
     add_check(sub)
 
-    a = sub.add_parser("params", help="write the paper's default parameters as JSON, or check a file")
+    a = sub.add_parser("params", help="write a filter's default parameters as JSON, or check a file")
     a.add_argument("-o", "--output", default="params.json")
+    a.add_argument("--filter", choices=MODEL_NAMES, default=DEFAULT_MODEL,
+                   help=f"whose defaults (default {DEFAULT_MODEL}): the paper's, but the generative model's "
+                        "egg_emergence is the brood nest's rate")
     a.add_argument("--check", type=Path, help="validate this parameter file instead")
     a.set_defaults(func=_cmd_params)
     return p

@@ -69,6 +69,15 @@ from .transition import build_chain, transition_matrix
 _ONE_HOT_OTHER = np.eye(S.NUM_STATES, dtype=np.float32)[S.OTHER]
 
 
+# The generative model's default ``egg_emergence``: a rate per empty cell of the brood nest and
+# day.  The paper's 0.05 is its chain's rate over every *other* cell, storage cells included;
+# this model keeps storage cells apart, never laid in, so its nest rate is higher.  0.15 is
+# chosen across the simulated worlds (experiments/README.md, robustness: filtered egg totals
+# error 4-12 points lower in all 8 worlds than at 0.05, F1 at most 0.2 lower); the unsupervised fit
+# of the ``paper`` world finds 0.20 (experiments/results/paper_world_fit.json).
+NEST_EGG_EMERGENCE = 0.15
+
+
 def outcome_rows(params: ModelParams, sensor: jnp.ndarray, score: jnp.ndarray, confidence: jnp.ndarray,
                  gates: Gates = Gates(), dtype=jnp.float32) -> jnp.ndarray:
     """Likelihood ``(K, 43)`` of every row's recorded outcome under the generative model.

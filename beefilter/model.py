@@ -15,6 +15,10 @@ integration rule: the paper's gates and uniform mixture (§5.5) or every row cou
 compiled replay runs these two rules only, which is why ``integrate`` is not overridden.
 A new variant subclasses ``BroodModel`` and overrides what differs.
 
+Every entry point that takes a model (``replay``, ``run_plan``, the smoother, Viterbi, the
+batched and parallel replays, the premap fill) runs it at ``default_params()`` when given no
+parameters: the paper's, but for the generative model's nest laying rate.
+
 Models (``MODELS``):
 
 - ``paper``: the paper's filter (§4.4.1, §5.5): a uniform first belief over the 43 states.
@@ -32,7 +36,8 @@ from typing import ClassVar
 import jax.numpy as jnp
 
 from . import states as S
-from .generative import day_weights, first_belief, first_mixture, nest_and_storage_rows, storage_day_weight
+from .generative import (NEST_EGG_EMERGENCE, day_weights, first_belief, first_mixture, nest_and_storage_rows,
+                         storage_day_weight)
 from .params import Gates, ModelParams
 from .sensors import integrate_mask, likelihood_rows
 
@@ -74,6 +79,10 @@ class BroodModel:
         """Weight of the uniform mixture before each integrated row."""
         return params.uncertainty if self.gated else 0.0
 
+    def default_params(self) -> ModelParams:
+        """The parameters the model runs at when none are given: the paper's."""
+        return ModelParams()
+
 
 @dataclasses.dataclass(frozen=True)
 class PaperModel(BroodModel):
@@ -113,14 +122,21 @@ class GenerativeModel(BroodModel):
     def rows(self, params, sensor, score, confidence, gates, dtype):
         return nest_and_storage_rows(params, sensor, score, confidence, gates, dtype)
 
+    def default_params(self):
+        """The paper's, but for ``egg_emergence``: the brood nest's rate
+        (``generative.NEST_EGG_EMERGENCE``), not the paper's rate over every *other* cell."""
+        return ModelParams(egg_emergence=NEST_EGG_EMERGENCE)
+
 
 MODELS: dict[str, BroodModel] = {m.name: m for m in (PaperModel(), LongRunModel(), GenerativeModel())}
 MODEL_NAMES = tuple(MODELS)
 PAPER = MODELS["paper"]
 # What ``beefilter replay`` runs unless told otherwise: the variant that did best across the
-# simulated worlds (experiments/README.md, robustness).  ``replay()`` in Python keeps the
-# paper's filter as its default, the reference every other variant is measured against.
-DEFAULT_MODEL = "long_run"
+# simulated worlds (experiments/README.md, robustness): the smallest worst-class totals error,
+# smoothed in every world and filtered in 7 of 8, and smoothing that never loses F1 to its
+# filter.  ``replay()`` in Python keeps the paper's
+# filter as its default, the reference every other variant is measured against.
+DEFAULT_MODEL = "generative"
 
 
 def get_model(model: str | BroodModel) -> BroodModel:

@@ -24,7 +24,7 @@ from .replay import ReplayResult, snapshot_days
 from .schedule import default_chunk_size, plan_replay
 
 
-def replay_parallel(obs: Observations, num_cells: int, params: ModelParams = ModelParams(),
+def replay_parallel(obs: Observations, num_cells: int, params: ModelParams | None = None,
                     days: np.ndarray | None | str = "auto", gates: Gates = Gates(), groups: int | None = None,
                     chunk_size: int | None = None, filter: str = "paper") -> ReplayResult:
     """``replay.replay`` over ``groups`` cell groups (default: the larger of the device and core

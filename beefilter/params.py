@@ -74,8 +74,13 @@ class ModelParams:
             The paper's filter never reads it: Table 6 leaves a missed open cell out of the
             model (its "no observation" entry is 0 for open classes).  Only the generative
             model does (``beefilter.generative``: the unsupervised objective and
-            ``replay(filter="generative")``).  Default: YOLOv5's recall on fully visible cells
-            (0.905, Table 3).
+            ``replay(filter="generative")``), and the belief of a cell not yet in the map
+            (``beefilter.premap``).  Default 0.6: YOLOv5's recall is 0.905 on fully visible
+            cells and 0.837 on partly occluded ones (Tables 3-4), and a cell under a bee is
+            not detected at all, which the paper calls "a high level of occlusions" (§1)
+            without a share; 0.6 assumes about a third of open cells covered per image.
+            Across the simulated worlds (bees on 30-50 % of cells) it beat 0.905, 0.7 and
+            0.5 (experiments/README.md, robustness); the unsupervised fit learns it.
         laying_seen: probability that a laying is recorded as a candidate E event at all (the
             queen tracked at the time and her stop found).  Table 8 is conditional on a
             candidate ("we do omit the performance of candidate selection", §5.5.3), so the
@@ -100,7 +105,10 @@ class ModelParams:
             default is the midpoint.
         storage_detection: ``open_detection`` of a storage cell (bees crowd the brood nest,
             so its cells are occluded more often); generative model only.  Default: that of
-            the nest.
+            the nest.  A storage cell whose honey is capped is not detected at all; at 0.905
+            a long run of misses made such a cell capped brood (capped F1 72 in the ``field``
+            world against 95 at 0.6), and below ``open_detection`` storage explains the
+            nest's misses instead.
     """
 
     egg_cannibalism: Any = 0.05
@@ -120,12 +128,12 @@ class ModelParams:
     e_correct: Any = 0.808
     e_incorrect: Any = 0.023
     e_given_other: Any = 0.001
-    open_detection: Any = 0.905
+    open_detection: Any = 0.6
     laying_seen: Any = 0.581
     false_candidate_rate: Any = 0.009
     new_cell_empty: Any = 0.5
     nest_share: Any = 0.5
-    storage_detection: Any = 0.905
+    storage_detection: Any = 0.6
 
     def replace(self, **changes: Any) -> "ModelParams":
         return dataclasses.replace(self, **changes)

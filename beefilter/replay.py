@@ -134,7 +134,7 @@ def pad_plan(plan: Plan, num_chunks: int) -> Plan:
     return plan._replace(chunks=chunks, out_index=out, grid_start=grid, rank=rank)
 
 
-def run_plan(plan: Plan, params: ModelParams = ModelParams(), gates: Gates = Gates(),
+def run_plan(plan: Plan, params: ModelParams | None = None, gates: Gates = Gates(),
              init_state: np.ndarray | None = None, rows: int | None = None,
              segments: int = 1, progress=None, filter: str | BroodModel = "paper") -> ReplayResult:
     """Execute a ``Plan`` on the device and scatter its outputs back (see ``replay``).
@@ -148,6 +148,7 @@ def run_plan(plan: Plan, params: ModelParams = ModelParams(), gates: Gates = Gat
             ``progress(done_fraction)`` between them; an interrupt lands between pieces.
     """
     model = get_model(filter)
+    params = model.default_params() if params is None else params
     n = plan.num_cells
     rows = rows or belief_rows(n)
     beliefs = np.full((rows, S.NUM_STATES), 1.0 / S.NUM_STATES, dtype=np.float32)
@@ -222,7 +223,7 @@ def scatter_slots(plan: Plan, values: np.ndarray, fill, index: SlotIndex | None 
     return per_obs, per_day.reshape((plan.num_days, plan.num_cells) + values.shape[1:])
 
 
-def replay(obs: Observations, num_cells: int, params: ModelParams = ModelParams(),
+def replay(obs: Observations, num_cells: int, params: ModelParams | None = None,
            days: np.ndarray | None | str = "auto", gates: Gates = Gates(),
            chunk_size: int | None = None, filter: str | BroodModel = "paper", backend: str = "auto",
            **run_options) -> ReplayResult:
@@ -231,7 +232,8 @@ def replay(obs: Observations, num_cells: int, params: ModelParams = ModelParams(
     Args:
         obs: the observation stream (validated here; bad rows raise ``ValueError``).
         num_cells: ``N``, the number of map cells.
-        params: model parameters (the paper's by default).
+        params: model parameters; by default the model's own (``BroodModel.default_params``:
+            the paper's, the generative model's nest ``egg_emergence`` aside).
         days: snapshot times; ``"auto"`` for every day boundary of the season
             (``schedule.default_days``), ``None`` for no snapshots.
         gates: the integration thresholds.
@@ -257,6 +259,7 @@ def replay(obs: Observations, num_cells: int, params: ModelParams = ModelParams(
     obs.validate(num_cells)
     days_arr = snapshot_days(obs, days)
     model = get_model(filter)
+    params = model.default_params() if params is None else params
     if run_options.get("init_state") is None and native.use_backend(backend):
         from .native.replay import replay_native
 
@@ -278,7 +281,9 @@ def snapshot_days(obs: Observations, days: np.ndarray | None | str) -> np.ndarra
     return days_arr
 
 
-# (4,) class probabilities that ``daily_counts`` counts for a cell not yet observed.
+# (4,) class probabilities that ``daily_counts`` counts for a cell not yet observed, when
+# the model's own belief (``beefilter.premap``, ``fill="model"`` of ``beefilter replay``) is
+# not asked for.
 UNOBSERVED_FILLS = {
     # §4.4.1's first belief, uniform over the 43 states: 27/43 capped brood.  A cell not yet in
     # the map has not been seen open, and capped brood never is.
@@ -288,16 +293,16 @@ UNOBSERVED_FILLS = {
 
 
 def daily_counts(result: ReplayResult, include_unobserved: bool = True,
-                 fill: str = "states") -> tuple[np.ndarray, np.ndarray]:
+                 fill: str | np.ndarray = "states") -> tuple[np.ndarray, np.ndarray]:
     """Expected number of cells per class and its standard deviation (Eq. 7-8).
 
     Cells are independent Bernoulli variables per class, so ``E = sum p`` and
     ``sd = sqrt(sum p (1 - p))``.  A cell not yet observed on a day counts with the class
-    probabilities ``UNOBSERVED_FILLS[fill]``, unless ``include_unobserved`` is False, when it
-    is left out.  ``fill="states"`` (default) is the filter's own first belief, uniform over
-    the 43 states (§4.4.1); ``"classes"`` is §5.7.2's uniform over the four classes.  Across
-    the simulated worlds the first halved the egg and capped-brood totals errors of the second
-    and raised the larva error by 1-3 points (``experiments/README.md``, robustness).
+    probabilities ``fill``, unless ``include_unobserved`` is False, when it is left out.
+    ``fill`` is a name of ``UNOBSERVED_FILLS`` or a ``(D, N, 4)`` array of per-cell beliefs
+    (``premap.model_fill``: the model's belief of a cell imaged but not yet detected, what
+    ``beefilter replay`` counts).  ``"states"`` is the paper filter's first belief, uniform
+    over the 43 states (§4.4.1); ``"classes"`` is §5.7.2's uniform over the four classes.
 
     Returns:
         ``(D, 4)`` expected counts and ``(D, 4)`` standard deviations, float64.
@@ -306,12 +311,20 @@ def daily_counts(result: ReplayResult, include_unobserved: bool = True,
 
 
 def expected_totals(daily_class_prob: np.ndarray, daily_observed: np.ndarray, include_unobserved: bool = True,
-                    fill: str = "states") -> tuple[np.ndarray, np.ndarray]:
+                    fill: str | np.ndarray = "states") -> tuple[np.ndarray, np.ndarray]:
     """``daily_counts`` of any daily class probabilities ``(D, N, 4)`` (filtered or smoothed)
     with their ``(D, N)`` observed mask."""
-    if fill not in UNOBSERVED_FILLS:
-        raise ValueError(f"fill {fill!r}: expected one of {tuple(UNOBSERVED_FILLS)}")
-    unseen = UNOBSERVED_FILLS[fill] if include_unobserved else np.zeros(S.NUM_CLASSES)
+    if isinstance(fill, str):
+        if fill not in UNOBSERVED_FILLS:
+            raise ValueError(f"fill {fill!r}: expected one of {tuple(UNOBSERVED_FILLS)} or a (D, N, 4) array")
+        unseen = UNOBSERVED_FILLS[fill]
+    else:
+        unseen = np.asarray(fill, dtype=np.float64)
+        if unseen.shape != daily_class_prob.shape:
+            raise ValueError(f"fill: shape {unseen.shape}, expected the daily class probabilities' "
+                             f"{daily_class_prob.shape}")
+    if not include_unobserved:
+        unseen = np.zeros(S.NUM_CLASSES)
     p = np.where(daily_observed[..., None], daily_class_prob.astype(np.float64), unseen)
     return p.sum(axis=1), np.sqrt((p * (1.0 - p)).sum(axis=1))
 

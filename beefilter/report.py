@@ -18,8 +18,10 @@ CLASS_COLORS = ("#d62728", "#1f77b4", "#9467bd", "#2ca02c")  # other, egg, larva
 def plot_totals(beliefs: Beliefs, path: Path, truth_t=None, truth_counts=None) -> None:
     """Expected totals per class with +-2 sd bands over time (Fig. 16), log scale."""
     fig, ax = plt.subplots(figsize=(8, 4.5))
+    rates = beliefs.counts_std_rates is not None
     for k, name in enumerate(CLASS_NAMES):
-        mu, sd = beliefs.counts[:, k], beliefs.counts_std[:, k]
+        mu = beliefs.counts[:, k]
+        sd = (beliefs.counts_std_rates if rates else beliefs.counts_std)[:, k]
         ax.plot(beliefs.daily_t, mu, color=CLASS_COLORS[k], label=name)
         ax.fill_between(beliefs.daily_t, np.maximum(mu - 2 * sd, 0.5), mu + 2 * sd, color=CLASS_COLORS[k], alpha=0.25)
         if truth_counts is not None:
@@ -27,7 +29,7 @@ def plot_totals(beliefs: Beliefs, path: Path, truth_t=None, truth_counts=None) -
     ax.set_yscale("log")
     ax.set_xlabel("day of season")
     ax.set_ylabel("expected number of cells")
-    title = "Comb state over time (bands: ±2 sd, Eq. 8)"
+    title = "Comb state over time (bands: ±2 sd, " + ("Eq. 8 and the rates" if rates else "Eq. 8") + ")"
     ax.set_title(title + ("; dotted: simulator truth" if truth_counts is not None else ""))
     ax.legend(loc="lower right", fontsize=8)
     fig.tight_layout()
@@ -63,7 +65,8 @@ def summary_text(beliefs: Beliefs, season: Season) -> str:
              "", "expected totals (± sd) at the last day boundary:"]
     if beliefs.daily_t.size:
         for k, name in enumerate(CLASS_NAMES):
-            lines.append(f"  {name:<13} {beliefs.counts[-1, k]:8.1f} ± {beliefs.counts_std[-1, k]:.1f}")
+            rates = "" if beliefs.counts_std_rates is None else f" (± {beliefs.counts_std_rates[-1, k]:.1f} with the rates)"
+            lines.append(f"  {name:<13} {beliefs.counts[-1, k]:8.1f} ± {beliefs.counts_std[-1, k]:.1f}{rates}")
     cls = np.asarray(class_probs(beliefs.final_state)).argmax(axis=1)
     lines.append("")
     lines.append("final map, most likely class: " + ", ".join(

@@ -189,13 +189,15 @@ def _bad_row(source: str, name: str, bad: np.ndarray, what: str) -> None:
 
 def write_beliefs(path: str | os.PathLike, result, counts: np.ndarray, counts_std: np.ndarray,
                   params: dict, season_path: str | None = None, smoothed: dict | None = None,
-                  timeline: dict | None = None, filter: str = "paper") -> None:
+                  timeline: dict | None = None, filter: str = "paper",
+                  counts_std_rates: np.ndarray | None = None) -> None:
     """Write a replay's outputs (a ``ReplayResult`` and its daily totals) atomically.
 
     ``smoothed`` (optional) maps ``class_prob``, ``daily_class_prob``, ``daily_counts`` and
     ``daily_counts_std`` to arrays for the ``/smoothed`` group; ``timeline`` the columns of
     the Viterbi brood table for ``/timeline``; ``filter`` which filter made the beliefs
-    (``replay(filter=...)``).
+    (``replay(filter=...)``); ``counts_std_rates`` the totals' sd with the rates' uncertainty
+    (``bands.rate_bands``; ``smoothed`` may hold ``daily_counts_std_rates`` too).
     """
     with atomic_h5(path) as f:
         f.attrs.update(format=BELIEFS_FORMAT, version=VERSION, time_unit="day",
@@ -211,6 +213,8 @@ def write_beliefs(path: str | os.PathLike, result, counts: np.ndarray, counts_st
         f["daily/observed"] = result.daily_observed.astype(bool)
         f["daily/counts"] = counts.astype(np.float64)
         f["daily/counts_std"] = counts_std.astype(np.float64)
+        if counts_std_rates is not None:
+            f["daily/counts_std_rates"] = np.asarray(counts_std_rates, np.float64)
         f["final/state"] = result.final_state.astype(np.float32)
         f["final/clock"] = result.final_clock.astype(np.float64)
         for name, value in (smoothed or {}).items():
@@ -235,6 +239,7 @@ class Beliefs:
     season: str | None
     smoothed: dict | None = None  # the /smoothed group, where the replay smoothed
     timeline: dict | None = None  # the /timeline group (Viterbi brood episodes)
+    counts_std_rates: np.ndarray | None = None  # (D, 4) with the rates' uncertainty (--rate-bands)
 
 
 def read_beliefs(path: str | os.PathLike) -> Beliefs:
@@ -260,6 +265,9 @@ def read_beliefs(path: str | os.PathLike) -> Beliefs:
                 "daily_class_prob": _read(f, "smoothed/daily_class_prob", np.float32, (n, 4), d),
                 "daily_counts": _read(f, "smoothed/daily_counts", np.float64, (4,), d),
                 "daily_counts_std": _read(f, "smoothed/daily_counts_std", np.float64, (4,), d)}
+            if "smoothed/daily_counts_std_rates" in f:
+                smoothed["daily_counts_std_rates"] = _read(f, "smoothed/daily_counts_std_rates", np.float64, (4,), d)
+        rates = _read(f, "daily/counts_std_rates", np.float64, (4,), d) if "daily/counts_std_rates" in f else None
         if "timeline" in f:
             timeline = {k: f[f"timeline/{k}"][()] for k in f["timeline"]}
-    return Beliefs(post, dt, daily, seen, counts, std, state, clock, params, season, smoothed, timeline)
+    return Beliefs(post, dt, daily, seen, counts, std, state, clock, params, season, smoothed, timeline, rates)

@@ -119,11 +119,12 @@ def _backward(params: ModelParams, gates: Gates, messages: jnp.ndarray, chunks: 
 _backward_jit = jax.jit(_backward, static_argnames=("gates", "model"), donate_argnums=(2,))
 
 
-def run_smoother(plan: Plan, params: ModelParams = ModelParams(), gates: Gates = Gates(),
+def run_smoother(plan: Plan, params: ModelParams | None = None, gates: Gates = Gates(),
                  filter: str | BroodModel = "paper") -> SmoothResult:
     """Forward and backward pass over a ``Plan`` under a model of ``beefilter.model`` (see
     the module docstring)."""
     model = get_model(filter)
+    params = model.default_params() if params is None else params
     n = plan.num_cells
     rows = belief_rows(n)
     beliefs = jnp.full((rows, S.NUM_STATES), 1.0 / S.NUM_STATES, jnp.float32)
@@ -143,7 +144,7 @@ def run_smoother(plan: Plan, params: ModelParams = ModelParams(), gates: Gates =
                         float(filtered.log_normalizer.astype(np.float64).sum()), (np.asarray(integ), np.asarray(used)))
 
 
-def smooth(obs: Observations, num_cells: int, params: ModelParams = ModelParams(),
+def smooth(obs: Observations, num_cells: int, params: ModelParams | None = None,
            days: np.ndarray | None | str = "auto", gates: Gates = Gates(),
            chunk_size: int | None = None, filter: str | BroodModel = "paper") -> SmoothResult:
     """Filter and smooth a season (arguments as ``replay.replay``; every model of

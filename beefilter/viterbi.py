@@ -103,7 +103,7 @@ class ViterbiPath:
     state: np.ndarray
 
 
-def viterbi(plan: Plan, params: ModelParams = ModelParams(), gates: Gates = Gates(),
+def viterbi(plan: Plan, params: ModelParams | None = None, gates: Gates = Gates(),
             slot_gates: tuple[np.ndarray, np.ndarray] | None = None,
             filter: str | BroodModel = "paper") -> ViterbiPath:
     """Most likely state path of every cell of a planned season.
@@ -115,6 +115,7 @@ def viterbi(plan: Plan, params: ModelParams = ModelParams(), gates: Gates = Gate
             is a storage cell (models with storage cells) is *other* at every step.
     """
     model = get_model(filter)
+    params = model.default_params() if params is None else params
     n = plan.num_cells
     rows = belief_rows(n)
     chunks = Chunks(*(jnp.asarray(a) for a in plan.chunks))

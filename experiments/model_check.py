@@ -1,7 +1,7 @@
 """``beefilter check`` in every simulated world (``beefilter.worlds``): which statistics each
 world's departures make misfit, with one set of parameters for all.
 
-The parameters are the model being checked: by default the paper's, or a file (``--params``,
+The parameters are the model being checked: by default the generative model's, or a file (``--params``,
 e.g. a fit of the paper world: ``beefilter fit S.h5 --objective unsupervised --train b_noise
 c_noise -o P.json``).  A statistic the `paper` world already flags is the model's misfit of the
 paper world; one flagged only elsewhere is that world's departure.
@@ -22,6 +22,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from beefilter.check import STATISTICS, check_season
+from beefilter.model import get_model
 from beefilter.params import ModelParams, atomic_write_text, load_params
 from beefilter.simulate import simulate_season
 from beefilter.worlds import WORLD_NAMES, world_config
@@ -58,13 +59,13 @@ def table(results: list[dict], worlds: list[str]) -> list[str]:
 
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--params", type=Path, help="parameter JSON (default: the paper's)")
+    ap.add_argument("--params", type=Path, help="parameter JSON (default: the generative model's defaults)")
     ap.add_argument("--seeds", type=int, default=2)
     ap.add_argument("--draws", type=int, default=20)
     ap.add_argument("--worlds", nargs="+", default=list(WORLD_NAMES), choices=WORLD_NAMES)
     ap.add_argument("--out", type=Path, default=RESULTS / "model_check.md")
     args = ap.parse_args(argv)
-    params = load_params(args.params) if args.params else ModelParams()
+    params = load_params(args.params) if args.params else get_model("generative").default_params()
     t0 = time.perf_counter()
     jobs = [(w, s) for w in args.worlds for s in range(args.seeds)]
     results = [check_world(w, s, params, args.draws) for w, s in tqdm(jobs, desc="world x seed")]
@@ -77,7 +78,7 @@ def main(argv: list[str] | None = None) -> None:
     lines = [f"# Model check across simulated worlds ({args.seeds} seeds each)", "",
              f"Command: `{command}`; {time.strftime('%Y-%m-%d')}, {machine}, {wall / 60:.1f} min; "
              f"{args.draws} seasons drawn from the model per season.  Parameters: "
-             + (f"`{args.params}`" if args.params else "the paper's defaults") + ".", "",
+             + (f"`{args.params}`" if args.params else "the generative model's defaults") + ".", "",
              "Each cell: the season's value / the mean of the seasons drawn from the model, in bold where "
              "`beefilter check` calls it a misfit; one entry per seed.", ""] + table(results, args.worlds)
     lines += ["", "## Misfits per world (any seed)", "", "| world | misfit statistics |", "|---|---|"]

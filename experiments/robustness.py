@@ -11,7 +11,9 @@ timeline taken.  Fitted parameters are not in this table (see experiments/README
 Scores per world, seed, way and pass (filtered / smoothed):
 
 - F1 per class at every observation (truth: the simulator's class then);
-- daily totals (Eq. 7): mean absolute error over days >= 3, as % of the mean true total;
+- daily totals (Eq. 7): mean absolute error over days >= 3, as % of the mean true total, cells
+  not yet observed counted as the model's belief of a cell imaged but never detected
+  (``beefilter.premap``; the fixed fills of ``replay.UNOBSERVED_FILLS`` in a table beside);
 - band coverage: share of days >= 3 whose true total lies inside the ±2 sd band (Eq. 8);
 - capping delay: first day boundary whose estimate turns capped minus the true capping
   (§5.6.3, but against the true capping, not its first sighting), mean over cappings hit
@@ -37,7 +39,9 @@ from tqdm import tqdm
 from beefilter import Gates, ModelParams
 from beefilter.replay import expected_totals
 from beefilter import states as S
+from beefilter.model import get_model
 from beefilter.params import PAPER_GATES
+from beefilter.premap import model_fill
 from beefilter.schedule import default_days, plan_replay
 from beefilter.simulate import simulate_season
 from beefilter.smoother import run_smoother
@@ -59,7 +63,7 @@ FIRST_DAY = 3.0  # totals and bands are scored from day 3 on: the map is still f
 
 
 def totals_scores(daily_t: np.ndarray, daily_class_prob: np.ndarray, daily_observed: np.ndarray,
-                  true_t: np.ndarray, true_counts: np.ndarray, fill: str = "states") -> dict[str, list[float]]:
+                  true_t: np.ndarray, true_counts: np.ndarray, fill: str | np.ndarray = "states") -> dict[str, list[float]]:
     """Totals error (% of the mean true total) and ±2 sd band coverage per class, days >= 3,
     of Eq. 7-8 with cells not yet observed counted as ``replay.daily_counts``'s ``fill``.
 
@@ -76,9 +80,11 @@ def totals_scores(daily_t: np.ndarray, daily_class_prob: np.ndarray, daily_obser
     return {"totals_error_pct": err.tolist(), "band_coverage_pct": inside.tolist()}
 
 
-def pass_scores(truth, obs, daily_t, obs_class_prob, daily_class_prob, daily_observed, season_days: float) -> dict:
-    """Every score of one pass (filtered or smoothed) of one season; ``totals_error_classes_pct``
-    with §5.7.2's fill of cells not yet observed."""
+def pass_scores(truth, obs, daily_t, obs_class_prob, daily_class_prob, daily_observed, season_days: float,
+                fill: np.ndarray) -> dict:
+    """Every score of one pass (filtered or smoothed) of one season, cells not yet observed
+    counted as ``fill`` ``(D, N, 4)`` (the model's belief, ``premap.model_fill``);
+    ``totals_error_states_pct`` and ``totals_error_classes_pct`` with the fixed fills."""
     f1 = per_class_metrics(truth.obs_class, obs_class_prob)["f1"]
     lay = truth.layings
     capped = (lay["t_capped"] < lay["t_end"]) & (lay["t_capped"] >= FIRST_DAY) & (lay["t_capped"] <= season_days)
@@ -87,36 +93,46 @@ def pass_scores(truth, obs, daily_t, obs_class_prob, daily_class_prob, daily_obs
         starts.setdefault(int(c), []).append(float(t))
     delay = capping_delay(daily_t, daily_class_prob, {c: np.asarray(v) for c, v in starts.items()})
     events = classify_layings(obs, daily_t, daily_class_prob, end_t=season_days)
-    classes = totals_scores(daily_t, daily_class_prob, daily_observed, truth.daily_t, truth.daily_counts, "classes")
-    return {"f1": f1.tolist(), **totals_scores(daily_t, daily_class_prob, daily_observed, truth.daily_t, truth.daily_counts),
-            "totals_error_classes_pct": classes["totals_error_pct"],
+    fixed = {name: totals_scores(daily_t, daily_class_prob, daily_observed, truth.daily_t, truth.daily_counts, name)
+             for name in ("states", "classes")}
+    return {"f1": f1.tolist(),
+            **totals_scores(daily_t, daily_class_prob, daily_observed, truth.daily_t, truth.daily_counts, fill),
+            "totals_error_states_pct": fixed["states"]["totals_error_pct"],
+            "totals_error_classes_pct": fixed["classes"]["totals_error_pct"],
             "capping_delay": delay["mean_diff"], "capping_hit": delay["detected_share"],
             "cannibalism_error": cannibalism_rate(events["outcome"]) - truth.egg_cannibalism_rate}
 
 
-def run_season(world: str, seed: int) -> list[dict]:
-    """All methods and passes on one season of ``world``: one row each."""
+def run_season(world: str, seed: int, changes: dict | None = None,
+               methods: tuple[str, ...] = tuple(METHODS)) -> list[dict]:
+    """``methods`` (all by default) and their passes on one season of ``world``, each at its
+    model's default parameters (``BroodModel.default_params``) with ``changes``: one row each."""
     cfg = world_config(world)
     season, truth = simulate_season(cfg, seed=seed)
     obs, n = season.observations, season.num_cells
     days = default_days(obs.t)
     rows = []
     base = {"world": world, "seed": seed, "cells": n, "rows_per_cell": len(obs) / n}
-    for name, (model, gates) in METHODS.items():
+    for name in methods:
+        model, gates = METHODS[name]
+        params = get_model(model).default_params().replace(**(changes or {}))
         t0 = time.perf_counter()
         plan = plan_replay(obs, n, days, gates)
-        sm = run_smoother(plan, ModelParams(), gates, model)
-        passes = {"filtered": (sm.filtered.posterior_class_prob, sm.filtered.daily_class_prob),
-                  "smoothed": (sm.smoothed_class_prob, sm.smoothed_daily_class_prob)}
-        tl = timeline(viterbi(plan, ModelParams(), gates, slot_gates=sm.slot_gates, filter=model))
+        sm = run_smoother(plan, params, gates, model)
+        observed = sm.filtered.daily_observed
+        passes = {"filtered": (sm.filtered.posterior_class_prob, sm.filtered.daily_class_prob,
+                               model_fill(obs, days, observed, params, model, smoothed=False)),
+                  "smoothed": (sm.smoothed_class_prob, sm.smoothed_daily_class_prob,
+                               model_fill(obs, days, observed, params, model, smoothed=True))}
+        tl = timeline(viterbi(plan, params, gates, slot_gates=sm.slot_gates, filter=model))
         errors, n_true = capping_errors(tl, truth.layings, cfg.days)
         hit = np.abs(errors) <= 3
         path = {"capping_delay": float(errors[hit].mean()) if hit.any() else float("nan"),
                 "capping_hit": float(hit.sum() / max(n_true, 1)),
                 "cannibalism_error": timeline_cannibalism_rate(tl, 0.0, cfg.days - 13.0) - truth.egg_cannibalism_rate}
-        for pass_name, (post, daily) in passes.items():
+        for pass_name, (post, daily, fill) in passes.items():
             rows.append({**base, "method": name, "pass": pass_name,
-                         **pass_scores(truth, obs, days, post, daily, sm.filtered.daily_observed, cfg.days)})
+                         **pass_scores(truth, obs, days, post, daily, observed, cfg.days, fill)})
         rows.append({**base, "method": name, "pass": "viterbi", **path, "seconds": time.perf_counter() - t0})
     return rows
 
@@ -147,13 +163,13 @@ def summarise(rows: list[dict], worlds: list[str]) -> list[str]:
 
 def fill_table(rows: list[dict], worlds: list[str], method: str) -> list[str]:
     """Totals error of ``method`` with each fill of cells not yet observed (``daily_counts``)."""
-    out = ["| world | filtered, states fill | filtered, §5.7.2 classes fill | smoothed, states fill "
-           "| smoothed, classes fill |", "|---|---|---|---|---|"]
+    out = ["| world | filtered, model fill | filtered, states fill | filtered, §5.7.2 classes fill "
+           "| smoothed, model fill | smoothed, states fill | smoothed, classes fill |", "|---|---|---|---|---|---|---|"]
     for w in worlds:
         cells = []
         for p in ("filtered", "smoothed"):
             sel = [r for r in rows if r["world"] == w and r["method"] == method and r["pass"] == p]
-            for key in ("totals_error_pct", "totals_error_classes_pct"):
+            for key in ("totals_error_pct", "totals_error_states_pct", "totals_error_classes_pct"):
                 cells.append(" / ".join(f"{_mean(sel, key, k):.1f}" for k in BROOD))
         out.append(f"| {w} | " + " | ".join(cells) + " |")
     return out
@@ -187,29 +203,46 @@ def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--worlds", nargs="+", default=list(WORLD_NAMES), choices=WORLD_NAMES)
+    ap.add_argument("--methods", nargs="+", default=list(METHODS), choices=list(METHODS), metavar="METHOD",
+                    help=f"ways of running to score (default all: {', '.join(METHODS)})")
+    ap.add_argument("--set", nargs="+", default=[], metavar="NAME=VALUE",
+                    help="parameters other than the defaults, for every way (e.g. open_detection=0.905)")
     ap.add_argument("--out", type=Path, default=RESULTS / "robustness.md")
     args = ap.parse_args(argv)
+    changes = {}
+    for item in args.set:
+        name, _, value = item.partition("=")
+        if name not in ModelParams.__dataclass_fields__ or not value:
+            ap.error(f"--set {item!r}: expected NAME=VALUE with NAME a field of ModelParams")
+        changes[name] = float(value)
     t0 = time.perf_counter()
     rows = []
     jobs = [(w, s) for w in args.worlds for s in range(args.seeds)]
     for w, s in tqdm(jobs, desc="world x seed"):
-        rows += run_season(w, s)
+        rows += run_season(w, s, changes, tuple(args.methods))
     wall = time.perf_counter() - t0
     machine = f"{platform.machine()}, {platform.processor() or 'cpu'}, {len(__import__('os').sched_getaffinity(0))} cores"
     lines = [f"# Robustness across simulated worlds ({args.seeds} seeds each)", "",
              f"Command: `python -m experiments.robustness --seeds {args.seeds}"
-             + ("" if args.worlds == list(WORLD_NAMES) else " --worlds " + " ".join(args.worlds)) + "`; "
+             + ("" if args.worlds == list(WORLD_NAMES) else " --worlds " + " ".join(args.worlds))
+             + ("" if args.methods == list(METHODS) else " --methods " + " ".join(f"'{m}'" for m in args.methods))
+             + ("" if not args.set else " --set " + " ".join(args.set)) + "`; "
              f"{time.strftime('%Y-%m-%d')}, {machine}, {wall / 60:.1f} min. Means over seeds; every parameter "
-             "at its default. Totals and coverage over days ≥ 3, cells not yet observed counted as `daily_counts`' "
-             "default fill (uniform over the 43 states); capping delay in days (share of true cappings "
+             "at its model's default (`BroodModel.default_params`: the paper's, the generative model's "
+             "`egg_emergence` 0.15 aside)" + ("" if not changes else " but " + ", ".join(args.set)) + ". Totals and coverage over days ≥ 3, cells not yet observed counted as the "
+             "model's belief of a cell imaged but not yet detected (`beefilter.premap`, what `beefilter replay` "
+             "counts); capping delay in days (share of true cappings "
              "hit within 3 days).", "", "## Worlds", "", "| world | rows per cell | what it assumes |", "|---|---|---|"]
     for w in args.worlds:
         lines.append(f"| {w} | {_mean([r for r in rows if r['world'] == w], 'rows_per_cell'):.0f} | {describe(w)} |")
     lines += ["", "## Scores", ""] + summarise(rows, args.worlds)
-    lines += ["", "## Totals error (egg / larva / capped, %) by the fill of cells not yet observed, long_run filter",
-              ""] + fill_table(rows, args.worlds, "long_run filter")
-    for m in METHODS:
-        lines += ["", f"## Acceptance of the issue, {m}", ""] + acceptance(rows, args.worlds, m, "paper filter, paper gates")
+    for m in args.methods:
+        lines += ["", f"## Totals error (egg / larva / capped, %) by the fill of cells not yet observed, {m}",
+                  ""] + fill_table(rows, args.worlds, m)
+    reference = "paper filter, paper gates"
+    for m in args.methods:
+        if reference in args.methods:
+            lines += ["", f"## Acceptance of the issue, {m}", ""] + acceptance(rows, args.worlds, m, reference)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     tmp = args.out.with_suffix(".tmp")
     tmp.write_text("\n".join(lines) + "\n")

@@ -130,7 +130,7 @@ MATCHED_PARAMS = ModelParams(
     b_noise=0.0, b_open_given_brood=0.8, b_open_given_other=0.2, c_noise=0.0, c_capped_given_capped=0.918,
     c_capped_given_other=0.0147, e_correct=0.96, e_incorrect=0.02, e_given_other=0.01, egg_cannibalism=0.29,
     larva_cannibalism=0.03, capped_cannibalism=0.005, egg_emergence=0.2, nest_share=0.55,
-    false_candidate_rate=0.0062, laying_seen=0.63)
+    false_candidate_rate=0.0062, laying_seen=0.63, open_detection=0.905, storage_detection=0.905)
 
 
 def _flags(world: str, seed: int = 0, **changes) -> dict:

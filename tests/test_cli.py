@@ -15,12 +15,17 @@ def test_simulate_replay_report(tmp_path, capsys):
     p = tmp_path / "p.json"
     assert main(["params", "-o", str(p)]) == 0
     assert json.loads(p.read_text())["parameters"]["egg_cannibalism"] == 0.05
+    # the default filter's own defaults: the paper's, the generative model's nest laying rate aside
+    assert json.loads(p.read_text())["parameters"]["egg_emergence"] == 0.15
+    paper = tmp_path / "paper.json"
+    assert main(["params", "--filter", "paper", "-o", str(paper)]) == 0
+    assert json.loads(paper.read_text())["parameters"]["egg_emergence"] == 0.05
     assert main(["replay", str(s), str(s2), "--out-dir", str(tmp_path / "b"), "--params", str(p), "-q"]) == 0
     b = read_beliefs(tmp_path / "b" / "s.beliefs.h5")
     assert b.final_state.shape[1] == 43 and b.counts.shape[1] == 4
     import h5py
     with h5py.File(tmp_path / "b" / "s.beliefs.h5") as f:
-        assert f.attrs["filter"] == "long_run"  # model.DEFAULT_MODEL, the best across the worlds
+        assert f.attrs["filter"] == "generative"  # model.DEFAULT_MODEL, the best across the worlds
     assert main(["report", str(tmp_path / "b" / "s.beliefs.h5"), "-o", str(tmp_path / "r")]) == 0
     assert main(["replay", str(s), "-o", str(tmp_path / "sm.h5"), "--timeline", str(tmp_path / "tl.csv"), "-q"]) == 0
     sm = read_beliefs(tmp_path / "sm.h5")
@@ -38,6 +43,22 @@ def test_simulate_replay_report(tmp_path, capsys):
     assert main(["replay", str(s), "-o", str(tmp_path / "g2.h5"), "--filter", "generative", "--smooth", "-q"]) == 0
     g2 = read_beliefs(tmp_path / "g2.h5")
     assert g2.smoothed["class_prob"].shape == b.posterior_class_prob.shape and len(g2.timeline["cell"]) > 0
+
+
+def test_replay_runs_each_model_at_its_own_defaults():
+    import numpy as np
+
+    from beefilter import ModelParams, replay
+    from beefilter.generative import NEST_EGG_EMERGENCE
+    from beefilter.simulate import SeasonConfig, simulate_season
+
+    season, _ = simulate_season(SeasonConfig(days=4, full_scans=6), seed=3)
+    obs, n = season.observations, season.num_cells
+    own = replay(obs, n, filter="generative")
+    given = replay(obs, n, ModelParams(egg_emergence=NEST_EGG_EMERGENCE), filter="generative")
+    np.testing.assert_array_equal(own.posterior_class_prob, given.posterior_class_prob)
+    assert not np.array_equal(own.posterior_class_prob, replay(obs, n, ModelParams(), filter="generative").posterior_class_prob)
+    np.testing.assert_array_equal(replay(obs, n).posterior_class_prob, replay(obs, n, ModelParams()).posterior_class_prob)
 
 
 def test_bad_input_exit_code(tmp_path, capsys):

@@ -128,9 +128,10 @@ def test_unsupervised_fit_recovers_transition_parameters():
     names = ("egg_cannibalism", "worker_drone_ratio", "egg_emergence", "early_emergence", "laying_seen",
              "open_detection", "nest_share", "storage_detection")
     cfg = FitConfig(objective="unsupervised", trainable=names, steps=100, patience=15, optimizer="lbfgs")
-    res = fit([(obs, 250, np.full(len(obs), -1, np.int8))], cfg, progress=False)
+    init = ModelParams(open_detection=0.9, storage_detection=0.9)  # the defaults (0.6) would be the truth
+    res = fit([(obs, 250, np.full(len(obs), -1, np.int8))], cfg, init, progress=False)
     for name in names:
-        got, want, start = (float(getattr(x, name)) for x in (res.params, truth, ModelParams()))
+        got, want, start = (float(getattr(x, name)) for x in (res.params, truth, init))
         assert abs(got - want) < abs(start - want), (name, got)  # every estimate moves toward the truth
         if name != "worker_drone_ratio":  # the sex ratio is weakly identified by durations alone
             assert abs(got - want) < 0.25 * want, (name, got)

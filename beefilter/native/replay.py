@@ -99,7 +99,7 @@ def model_tables(params: ModelParams, gates: Gates, model: BroodModel) -> dict[s
             "storage_start": float(np.float32(store)), "storage_keep": float(model.storage_keep(params, jnp.float32))}
 
 
-def replay_native(obs: Observations, num_cells: int, days: np.ndarray, params: ModelParams = ModelParams(),
+def replay_native(obs: Observations, num_cells: int, days: np.ndarray, params: ModelParams | None = None,
                   gates: Gates = Gates(), model: BroodModel = PAPER, segments: int = 1,
                   progress: Callable[[float], None] | None = None):
     """Replay a validated stream; returns the ``ReplayResult`` of ``beefilter.replay.replay``."""
@@ -107,6 +107,7 @@ def replay_native(obs: Observations, num_cells: int, days: np.ndarray, params: M
 
     lib = _lib()
     m, n, d = len(obs), num_cells, len(days)
+    params = model.default_params() if params is None else params
     tables = model_tables(params, gates, model)
     md = _Model(
         _ptr(tables["advance"], _F), _ptr(tables["to_other"], _F), _ptr(tables["entry"], _F),

@@ -1,0 +1,126 @@
+"""``beefilter replay``: season files to beliefs files, filtered or smoothed, with their daily totals."""
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+
+def replay_files(seasons: list[Path], outputs: list[Path], params_path: Path | None,
+                 include_unobserved: bool = True, quiet: bool = False, smooth: bool = False,
+                 timelines: list[Path] | None = None, filter: str | None = None,
+                 fill: str = "model", rate_sets: int = 0) -> None:
+    """Replay several season files, each to its own beliefs file, with one compiled shape.
+
+    With ``smooth`` the beliefs files also get ``/smoothed`` (class probabilities given the
+    whole season) and ``/timeline`` (Viterbi brood episodes); ``timelines`` writes the latter
+    as CSV tables too.  ``filter``: a model name of ``beefilter.model`` (``replay.replay``;
+    default ``model.DEFAULT_MODEL``); the smoother and the Viterbi path run every model.
+    ``fill``: what the daily totals count for a cell not yet observed: ``"model"``, the model's
+    own belief (``premap.model_fill``), or a name of ``replay.UNOBSERVED_FILLS``.  ``rate_sets``
+    > 0 also writes the totals' sd with the rates' uncertainty (``bands.season_rate_bands``
+    over that many parameter sets) as ``counts_std_rates``."""
+    from . import native
+    from .model import DEFAULT_MODEL, get_model
+    from .params import load_params
+    from .replay import daily_counts, expected_totals, replay, run_plan
+    from .schedule import belief_rows, default_chunk_size, default_days, plan_replay
+    from .season import read_season, write_beliefs
+
+    filter = filter or DEFAULT_MODEL
+
+    params = load_params(params_path) if params_path else get_model(filter).default_params()
+    loaded = [read_season(p) for p in seasons]  # validate everything before any work
+    segments = 8
+    bar = tqdm(total=len(loaded) * segments, desc="replay", unit="piece", disable=quiet)
+    if not smooth and native.available():  # the compiled replay: no plans, no compiled shapes
+        for season, path, out in zip(loaded, seasons, outputs):
+            result = replay(season.observations, season.num_cells, params, filter=filter, segments=segments,
+                            progress=lambda f: bar.update(1))
+            counts, std = daily_counts(result, include_unobserved, _fill(fill, season, result, params, filter))
+            rates = _rate_sd(season, params, filter, std, rate_sets, include_unobserved, fill, quiet)
+            write_beliefs(out, result, counts, std, params.to_dict(), season_path=str(path), filter=filter,
+                          counts_std_rates=rates)
+        bar.close()
+        return
+    max_cells = max(s.num_cells for s in loaded)
+    chunk = default_chunk_size(max_cells)
+    plans = [plan_replay(s.observations, s.num_cells, default_days(s.observations.t), chunk_size=chunk)
+             for s in loaded]
+    num_chunks = max(p.chunks.cell.shape[0] for p in plans)
+    num_chunks = -(-num_chunks // segments) * segments
+    rows = belief_rows(max_cells)
+    from .replay import pad_plan
+
+    for i, (season, plan, path, out) in enumerate(zip(loaded, plans, seasons, outputs)):
+        plan = pad_plan(plan, num_chunks)
+        days = default_days(season.observations.t)
+        smoothed = table = None
+        if smooth:
+            from .smoother import run_smoother
+            from .viterbi import timeline, viterbi
+
+            sm = run_smoother(plan, params, filter=filter)
+            result = sm.filtered
+            bar.update(segments // 2)
+            table = timeline(viterbi(plan, params, slot_gates=sm.slot_gates, filter=filter))
+            s_fill = _fill(fill, season, dataclasses.replace(result, daily_t=days), params, filter, smoothed=True)
+            s_counts, s_std = expected_totals(sm.smoothed_daily_class_prob, result.daily_observed,
+                                              include_unobserved, s_fill)
+            smoothed = {"class_prob": sm.smoothed_class_prob, "daily_class_prob": sm.smoothed_daily_class_prob,
+                        "daily_counts": s_counts, "daily_counts_std": s_std}
+            s_rates = _rate_sd(season, params, filter, s_std, rate_sets, include_unobserved, fill, quiet, plan)
+            if s_rates is not None:
+                smoothed["daily_counts_std_rates"] = s_rates
+            bar.update(segments - segments // 2)
+        else:
+            result = run_plan(plan, params, rows=rows, segments=segments, progress=lambda f: bar.update(1),
+                              filter=filter)
+        result = dataclasses.replace(result, daily_t=days)
+        counts, std = daily_counts(result, include_unobserved, _fill(fill, season, result, params, filter))
+        rates = _rate_sd(season, params, filter, std, rate_sets, include_unobserved, fill, quiet)
+        write_beliefs(out, result, counts, std, params.to_dict(), season_path=str(path),
+                      smoothed=smoothed, timeline=table, filter=filter, counts_std_rates=rates)
+        if table is not None and timelines:
+            write_timeline_csv(timelines[i], table)
+    bar.close()
+
+
+def _rate_sd(season, params, filter: str, own_sd, rate_sets: int, include_unobserved: bool, fill: str,
+             quiet: bool, plan=None):
+    """The daily totals' sd with the rates' uncertainty (``bands.season_rate_bands``), filtered
+    or, given ``plan``, smoothed; None when ``rate_sets`` is 0."""
+    if rate_sets <= 0:
+        return None
+    from .bands import season_rate_bands
+
+    what = "smoothed" if plan is not None else "filtered"
+    with tqdm(total=rate_sets, desc=f"rate bands, {what}", unit="set", disable=quiet) as bar:
+        return season_rate_bands(season.observations, season.num_cells, params, filter, own_sd, rate_sets,
+                                 include_unobserved=include_unobserved, fill=fill, plan=plan,
+                                 progress=bar.update)
+
+
+def _fill(fill: str, season, result, params, filter: str, smoothed: bool = False):
+    """What ``daily_counts`` counts for a cell not yet observed: ``fill`` itself, or for
+    ``"model"`` the model's belief (``premap.model_fill``) of each such cell."""
+    if fill != "model" or result.daily_observed is None:
+        return fill
+    from .premap import model_fill
+
+    return model_fill(season.observations, result.daily_t, result.daily_observed, params, filter, smoothed)
+
+
+def write_timeline_csv(path: Path, table: dict) -> None:
+    """The Viterbi brood episodes as a CSV table (atomically)."""
+    from .params import atomic_write_text
+    from .viterbi import FATES, TIMELINE_FIELDS
+
+    lines = [",".join(TIMELINE_FIELDS)]
+    for row in zip(*(table[k] for k in TIMELINE_FIELDS)):
+        cell, lay, cap, end, drone, fate = row
+        lines.append(f"{cell},{lay:.3f},{'' if np.isnan(cap) else f'{cap:.3f}'},"
+                     f"{'' if np.isnan(end) else f'{end:.3f}'},{int(drone)},{FATES[fate]}")
+    atomic_write_text(Path(path), "\n".join(lines) + "\n")

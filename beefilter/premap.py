@@ -1,0 +1,150 @@
+"""What a cell was before it entered the map: the daily totals' belief of cells not yet observed.
+
+A cell enters the map at its first detection as an open cell (§3.3), so a cell that the
+season's map holds but that has no row yet on day ``d`` was imaged on every scan before
+``d`` and never detected.  That is evidence: capped brood (and a bee-covered cell) is not
+detected, so after a few days of scans such a cell is almost surely capped.  Counting it
+with a fixed fill (the 43 states uniformly, 27/43 capped; or §5.7.2's four classes) puts
+hundreds of these capped cells into the egg and larva totals of the first two weeks.
+
+This module gives each such cell the model's own belief, by a forward-backward pass over
+whole days on the model's chain (a storage lane beside it for models with one):
+
+- the comb before the first scan: the chain's long-run distribution (``generative.stationary``;
+  for a model with storage, split by ``nest_share``);
+- each day's images without a detection: ``(1 - open_detection) ** k`` for the open states,
+  ``(1 - 2 b_given_capped) ** k`` for capped brood, ``(1 - storage_detection) ** k`` for
+  storage, where ``k`` is the day's images per mapped cell (the robot scans the whole comb);
+- *filtered* (causal): the belief on day ``d`` given no detection up to ``d``;
+- *smoothed*: also given the detection in the interval where the cell's first row falls
+  (``1 - (1 - q) ** k`` for each state's detection rate ``q``).  Later rows are not used:
+  the cell's own smoothed belief takes over from that day on.
+
+The pass runs in float64 numpy: it is ``D`` steps of a ``(44, 44)`` matrix, whatever the
+number of cells.  Cells are grouped by the snapshot at which they are first observed, so the
+result is one table ``(D + 1, D, 4)`` for all cells.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from . import states as S
+from .model import BroodModel, get_model
+from .observations import Observations
+from .params import ModelParams
+
+SENSOR_E = 2
+
+
+def interval_images(obs: Observations, days: np.ndarray) -> np.ndarray:
+    """``(D,)`` B and C rows per mapped cell in each interval before a snapshot: the first from
+    the season's first row to ``days[0]``, then ``(days[j - 1], days[j]]``.  A cell counts as
+    mapped in an interval when it has a B or C row in it."""
+    days = np.asarray(days, dtype=np.float64)
+    image = obs.sensor != SENSOR_E
+    t, cell = obs.t[image], obs.cell[image]
+    j = np.searchsorted(days, t, side="left")  # t in (days[j-1], days[j]]
+    keep = j < len(days)
+    j, cell = j[keep], cell[keep]
+    rows = np.bincount(j, minlength=len(days)).astype(np.float64)
+    pairs = np.unique(j * (int(cell.max(initial=0)) + 1) + cell)
+    cells = np.bincount(pairs // (int(cell.max(initial=0)) + 1), minlength=len(days)).astype(np.float64)
+    return np.divide(rows, cells, out=np.zeros_like(rows), where=cells > 0)
+
+
+def _chain(model: BroodModel, params: ModelParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The daily transition matrix ``(L, L)``, the long-run prior ``(L,)`` and each lane's
+    per-image detection rate ``(L,)``: 43 brood states, and a last storage lane for models
+    with one."""
+    from .generative import stationary
+    from .transition import build_chain, transition_matrix
+
+    a = np.asarray(transition_matrix(build_chain(params)), dtype=np.float64)
+    prior = np.asarray(stationary(a.astype(np.float32)), dtype=np.float64)
+    capped = S.CLASS_MATRIX[:, S.CAPPED] > 0
+    detect = np.where(capped, min(2.0 * float(params.b_given_capped), 1.0), float(params.open_detection))
+    if model.storage:
+        share = float(params.nest_share)
+        a = np.pad(a, ((0, 1), (0, 1)))
+        a[-1, -1] = 1.0
+        prior = np.r_[share * prior, 1.0 - share]
+        detect = np.r_[detect, float(params.storage_detection)]
+    return a, prior / prior.sum(), detect
+
+
+def _class_probs(lanes: np.ndarray, storage: bool) -> np.ndarray:
+    """``(..., 4)`` class probabilities of lane beliefs ``(..., L)`` (storage is *other*)."""
+    brood = lanes[..., : S.NUM_STATES] @ S.CLASS_MATRIX.astype(np.float64)
+    if storage:
+        brood[..., S.OTHER] += lanes[..., -1]
+    return brood / brood.sum(axis=-1, keepdims=True).clip(min=1e-300)
+
+
+def _normalise(weights: np.ndarray, fallback: np.ndarray) -> np.ndarray:
+    """``weights`` normalised, or ``fallback`` where the evidence had no probability under the
+    model (a detection that the model rules out, e.g. no images in the interval)."""
+    total = weights.sum()
+    return weights / total if total > 1e-300 else fallback / fallback.sum()
+
+
+def unmapped_tables(days: np.ndarray, images: np.ndarray, params: ModelParams | None = None,
+                    model: str | BroodModel = "paper", start: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Class probabilities of a cell not yet observed, per snapshot and first-observed snapshot.
+
+    Args:
+        days: ``(D,)`` snapshot times; images: ``(D,)`` images per cell in each interval
+            (``interval_images``); start: the season's first time (default ``days[0] - 1``).
+
+    Returns:
+        ``filtered``, ``smoothed``: ``(D + 1, D, 4)``; entry ``[m, j]`` is the belief on
+        snapshot ``j`` of a cell first observed by snapshot ``m`` (``m = D``: after the last),
+        meaningful for ``j < m``.
+    """
+    model = get_model(model)
+    params = model.default_params() if params is None else params
+    days = np.asarray(days, dtype=np.float64)
+    images = np.asarray(images, dtype=np.float64)
+    num = len(days)
+    a, prior, detect = _chain(model, params)
+    start = days[0] - 1.0 if start is None else float(start)
+    gaps = np.diff(np.r_[start, days])
+    steps = [np.linalg.matrix_power(a, max(int(round(g)), 0)) for g in gaps]
+    missed = (1.0 - detect)[None, :] ** images[:, None]  # (D, L)
+    alpha = np.empty((num, len(prior)))
+    belief = prior
+    for j in range(num):  # the filter: predicted, then the interval's images, none detected
+        predicted = belief @ steps[j]
+        belief = _normalise(predicted * missed[j], predicted)
+        alpha[j] = belief
+    storage = model.storage
+    filtered = np.broadcast_to(_class_probs(alpha, storage), (num + 1, num, S.NUM_CLASSES)).copy()
+    smoothed = filtered.copy()
+    for m in range(1, num):  # first observed in interval m: detected there, missed before
+        beta = 1.0 - missed[m]
+        for j in range(m - 1, -1, -1):
+            beta = steps[j + 1] @ beta
+            smoothed[m, j] = _class_probs(_normalise(alpha[j] * beta, alpha[j]), storage)
+            beta = beta * missed[j]
+    return filtered, smoothed
+
+
+def unmapped_fill(table: np.ndarray, daily_observed: np.ndarray) -> np.ndarray:
+    """``(D, N, 4)`` belief of every cell on every snapshot from ``unmapped_tables``' ``table``,
+    for the entries where ``daily_observed`` ``(D, N)`` is False (elsewhere unspecified)."""
+    num = daily_observed.shape[0]
+    seen = daily_observed.any(axis=0)
+    first = np.where(seen, daily_observed.argmax(axis=0), num)  # (N,)
+    return np.transpose(table[first, :, :], (1, 0, 2))
+
+
+def model_fill(obs: Observations, days: np.ndarray, daily_observed: np.ndarray, params: ModelParams,
+               model: str | BroodModel, smoothed: bool) -> np.ndarray:
+    """``(D, N, 4)`` the model's belief of each cell not yet observed (``unmapped_tables``)
+    for the days ``days`` of the season ``obs``: filtered, or with ``smoothed`` also given
+    the interval of its first row."""
+    if daily_observed.shape[0] == 0:
+        return np.zeros((*daily_observed.shape, S.NUM_CLASSES))
+    images = interval_images(obs, days)
+    start = float(obs.t.min()) if len(obs) else None
+    tables = unmapped_tables(days, images, params, model, start)
+    return unmapped_fill(tables[1] if smoothed else tables[0], daily_observed)

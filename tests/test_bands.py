@@ -1,0 +1,76 @@
+"""Bands with the rates' uncertainty (beefilter.bands): closed forms and the command line."""
+import numpy as np
+import pytest
+
+from beefilter import ModelParams
+from beefilter.bands import RATE_RANGES, parameter_sets, rate_bands, total_sd
+from beefilter.cli import main
+from beefilter.season import read_beliefs
+
+
+def test_parameter_sets_fill_each_stratum_once():
+    base = ModelParams(b_noise=0.3)
+    sets = parameter_sets(base, 8, seed=2)
+    assert len(sets) == 8
+    for name, (lo, hi) in RATE_RANGES.items():
+        values = np.array([getattr(p, name) for p in sets])
+        assert ((values >= lo) & (values <= hi)).all()
+        strata = np.floor((values - lo) / (hi - lo) * 8).astype(int)  # a Latin hypercube: one per stratum
+        assert sorted(strata) == list(range(8))
+    assert all(p.storage_detection == p.open_detection and p.b_noise == 0.3 for p in sets)
+    with pytest.raises(ValueError, match="at least 2"):
+        parameter_sets(base, 1)
+    with pytest.raises(ValueError, match="unknown"):
+        parameter_sets(base, 4, ranges={"queen_mood": (0.0, 1.0)})
+
+
+def test_total_variance_in_closed_form():
+    own = np.array([[3.0, 4.0, 0.0, 1.0]])
+    sets = np.array([[[10.0, 0.0, 5.0, 1.0]], [[18.0, 0.0, 5.0, 1.0]], [[14.0, 0.0, 5.0, 1.0]]])
+    # between-set variances (ddof 1): 16, 0, 0, 0
+    np.testing.assert_allclose(total_sd(own, sets), [[5.0, 4.0, 0.0, 1.0]])
+
+
+def test_rate_bands_of_totals_linear_in_a_rate():
+    own = np.full((2, 4), 1.0)
+    seen = []
+
+    def totals_of(p):
+        seen.append(p.egg_emergence)
+        return np.full((2, 4), 100.0 * p.egg_emergence)
+
+    calls = []
+    sd = rate_bands(totals_of, ModelParams(), own, num_sets=5, seed=1, progress=calls.append)
+    want = np.sqrt(1.0 + np.var(100.0 * np.array(seen), ddof=1))
+    np.testing.assert_allclose(sd, want)
+    assert calls == [1] * 5
+
+
+def test_replay_writes_rate_bands(tmp_path):
+    s = tmp_path / "s.h5"
+    assert main(["simulate", "-o", str(s), "--days", "6", "--scans", "12", "--seed", "1"]) == 0
+    for extra in ([], ["--smooth"]):
+        b = tmp_path / f"b{len(extra)}.h5"
+        assert main(["replay", str(s), "-o", str(b), "--rate-bands", "3", "-q", *extra]) == 0
+        beliefs = read_beliefs(b)
+        assert beliefs.counts_std_rates.shape == beliefs.counts_std.shape
+        assert (beliefs.counts_std_rates >= beliefs.counts_std - 1e-9).all()
+        assert (beliefs.counts_std_rates[2:, 1:] > beliefs.counts_std[2:, 1:]).any()
+        if extra:
+            sm = beliefs.smoothed
+            assert (sm["daily_counts_std_rates"] >= sm["daily_counts_std"] - 1e-9).all()
+    plain = tmp_path / "plain.h5"
+    assert main(["replay", str(s), "-o", str(plain), "-q"]) == 0
+    assert read_beliefs(plain).counts_std_rates is None
+    assert main(["report", str(tmp_path / "b0.h5"), "-o", str(tmp_path / "r")]) == 0
+    assert "with the rates" in (tmp_path / "r" / "summary.txt").read_text()
+
+
+def test_band_coverage_by_hand():
+    from experiments.bands import coverage
+
+    days = np.array([2.0, 3.0, 4.0])
+    est = np.array([[0.0, 10, 10, 10], [0.0, 10, 10, 10], [0.0, 10, 10, 10]])
+    sd = np.full((3, 4), 1.0)
+    true = np.array([[0.0, 99, 99, 99], [0.0, 11, 13, 10], [0.0, 12, 10, 7]])  # day 2 not scored
+    np.testing.assert_allclose(coverage(days, est, sd, days, true), [100, 100, 50, 50])

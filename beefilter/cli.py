@@ -189,13 +189,16 @@ def _cmd_report(args) -> int:
     return EXIT_OK
 
 
+DEMO_RATE_SETS = 8  # parameter sets of the demo's rate bands (beefilter.bands)
+
+
 def _cmd_demo(args) -> int:
+    from .cli_replay import replay_files
     from .season import write_season
     from .simulate import SeasonConfig, simulate_season, write_truth
 
     out = Path(args.out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    from .cli_replay import replay_files
 
     steps = tqdm(total=3, desc="demo", unit="step")
     t0 = time.perf_counter()
@@ -203,7 +206,8 @@ def _cmd_demo(args) -> int:
     write_season(out / "season.h5", season)
     write_truth(out / "season.truth.h5", truth)
     steps.update(1)
-    replay_files([out / "season.h5"], [out / "beliefs.h5"], None, quiet=True)
+    # the totals' bands with the rates' uncertainty: Eq. 8's alone miss the truth on most days
+    replay_files([out / "season.h5"], [out / "beliefs.h5"], None, quiet=True, rate_sets=DEMO_RATE_SETS)
     steps.update(1)
     text = report_files(out / "beliefs.h5", out / "season.h5", out / "season.truth.h5", out)
     steps.update(1)

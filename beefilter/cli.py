@@ -92,7 +92,11 @@ def _cmd_fit(args) -> int:
     from .season import read_season
     from .states import CLASS_NAMES
 
-    init = load_params(args.params) if args.params else ModelParams()
+    from .model import get_model
+
+    # the unsupervised objective is the generative model's likelihood: start from its defaults
+    default = get_model("generative").default_params() if args.objective == "unsupervised" else ModelParams()
+    init = load_params(args.params) if args.params else default
     frozen, extra = set(args.freeze or []), list(args.train or [])
     for flag, names in (("--freeze", frozen), ("--train", extra)):
         unknown = sorted(set(names) - set(PARAM_NAMES))
@@ -283,7 +287,7 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("seasons", nargs="+", help="season file(s); the supervised objective needs /annotations")
     f.add_argument("-o", "--output", required=True, help="parameter JSON to write (what --params reads)")
     f.add_argument("--objective", choices=("supervised", "unsupervised"), default="supervised")
-    f.add_argument("--params", type=Path, help="starting parameters (default: the paper's)")
+    f.add_argument("--params", type=Path, help="starting parameters (default: the paper's; for --objective unsupervised the generative model's, beefilter params)")
     f.add_argument("--freeze", nargs="*", help="parameters to keep fixed, of those fitted by default")
     f.add_argument("--train", nargs="*", help="parameters to fit beside the default ones (frozen by default: "
                    f"{', '.join(DEFAULT_FROZEN)})")

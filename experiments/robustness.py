@@ -6,7 +6,9 @@ Ways of running (``METHODS``): the paper's filter with §5.5.2's gates exactly
 confident C row on a cell already estimated capped, ``Gates.c_if_capped``); the paper's
 filter with the chain's long-run first belief (``beefilter.model``'s ``long_run``); and the
 generative filter; each at its default parameters, each filtered, smoothed and its Viterbi
-timeline taken.  Fitted parameters are not in this table (see experiments/README.md).
+timeline taken.  ``--methods ... 'generative filter, self-fitted'`` adds the generative filter at
+the parameters of its unsupervised fit on each season itself (about a minute or two per season
+here; not in the default run).
 
 Scores per world, seed, way and pass (filtered / smoothed):
 
@@ -21,7 +23,8 @@ Scores per world, seed, way and pass (filtered / smoothed):
 - egg-cannibalism rate from §5.7.1's procedure on the daily estimates (and from the
   Viterbi timelines), minus the true rate.
 
-    python -m experiments.robustness [--seeds 3] [--worlds paper field ...]
+    python -m experiments.robustness [--seeds 3] [--worlds paper field ...] [--methods NAME ...]
+                                     [--set NAME=VALUE ...]
 
 Writes experiments/results/robustness.md; its last output line is one JSON object.
 """
@@ -57,7 +60,10 @@ RESULTS = Path(__file__).resolve().parent / "results"
 METHODS = {"paper filter, paper gates": ("paper", PAPER_GATES),
            "paper filter, default gates": ("paper", Gates()),
            "long_run filter": ("long_run", Gates()),
-           "generative filter": ("generative", Gates())}
+           "generative filter": ("generative", Gates()),
+           # the same at the parameters of its unsupervised fit on the season itself (--fit)
+           "generative filter, self-fitted": ("generative", Gates())}
+FITTED = "generative filter, self-fitted"
 BROOD = (S.EGG, S.LARVA, S.CAPPED)
 FIRST_DAY = 3.0  # totals and bands are scored from day 3 on: the map is still filling before
 
@@ -117,6 +123,11 @@ def run_season(world: str, seed: int, changes: dict | None = None,
         model, gates = METHODS[name]
         params = get_model(model).default_params().replace(**(changes or {}))
         t0 = time.perf_counter()
+        if name == FITTED:
+            params = self_fit(obs, n, params)
+            base_fit = {"fit_seconds": time.perf_counter() - t0}
+        else:
+            base_fit = {}
         plan = plan_replay(obs, n, days, gates)
         sm = run_smoother(plan, params, gates, model)
         observed = sm.filtered.daily_observed
@@ -133,8 +144,20 @@ def run_season(world: str, seed: int, changes: dict | None = None,
         for pass_name, (post, daily, fill) in passes.items():
             rows.append({**base, "method": name, "pass": pass_name,
                          **pass_scores(truth, obs, days, post, daily, observed, cfg.days, fill)})
-        rows.append({**base, "method": name, "pass": "viterbi", **path, "seconds": time.perf_counter() - t0})
+        rows.append({**base, "method": name, "pass": "viterbi", **path, **base_fit,
+                     "seconds": time.perf_counter() - t0})
     return rows
+
+
+def self_fit(obs, num_cells: int, init: ModelParams) -> ModelParams:
+    """What ``beefilter fit S.h5 --objective unsupervised --optimizer lbfgs`` gives on the season
+    itself (its default trainable parameters and steps), from ``init``."""
+    from beefilter.constrain import DEFAULT_TRAINABLE
+    from beefilter.fit import FitConfig, fit
+
+    cfg = FitConfig(objective="unsupervised", trainable=DEFAULT_TRAINABLE, steps=300, patience=40,
+                    optimizer="lbfgs")
+    return fit([(obs, num_cells, np.full(len(obs), -1, np.int8))], cfg, init, progress=False).params
 
 
 def _mean(rows: list[dict], key: str, index: int | None = None) -> float:
@@ -203,8 +226,9 @@ def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--worlds", nargs="+", default=list(WORLD_NAMES), choices=WORLD_NAMES)
-    ap.add_argument("--methods", nargs="+", default=list(METHODS), choices=list(METHODS), metavar="METHOD",
-                    help=f"ways of running to score (default all: {', '.join(METHODS)})")
+    ap.add_argument("--methods", nargs="+", default=[m for m in METHODS if m != FITTED], choices=list(METHODS),
+                    metavar="METHOD", help=f"ways of running to score (default all but {FITTED!r}, which fits "
+                                           f"each season first: {', '.join(METHODS)})")
     ap.add_argument("--set", nargs="+", default=[], metavar="NAME=VALUE",
                     help="parameters other than the defaults, for every way (e.g. open_detection=0.905)")
     ap.add_argument("--out", type=Path, default=RESULTS / "robustness.md")
@@ -225,7 +249,8 @@ def main(argv: list[str] | None = None) -> None:
     lines = [f"# Robustness across simulated worlds ({args.seeds} seeds each)", "",
              f"Command: `python -m experiments.robustness --seeds {args.seeds}"
              + ("" if args.worlds == list(WORLD_NAMES) else " --worlds " + " ".join(args.worlds))
-             + ("" if args.methods == list(METHODS) else " --methods " + " ".join(f"'{m}'" for m in args.methods))
+             + ("" if args.methods == [m for m in METHODS if m != FITTED]
+                else " --methods " + " ".join(f"'{m}'" for m in args.methods))
              + ("" if not args.set else " --set " + " ".join(args.set)) + "`; "
              f"{time.strftime('%Y-%m-%d')}, {machine}, {wall / 60:.1f} min. Means over seeds; every parameter "
              "at its model's default (`BroodModel.default_params`: the paper's, the generative model's "

@@ -12,8 +12,9 @@ parameters, and combines them by the law of total variance:
     Var[total] = Var_Eq.8 (the replay's own) + Var over the sets of the expected total.
 
 The ranges are a prior, not a fit: what a season of a hive the model has never seen may
-plausibly need.  Each is named with where it comes from.  The band is centred on the replay's
-own totals; only its width changes.
+plausibly need.  Each is named with where it comes from.  Parameters fitted with standard errors
+(``beefilter fit --standard-errors``) replace them by the fit's own ±2 se (``fit_ranges``).  The
+band is centred on the replay's own totals; only its width changes.
 """
 from __future__ import annotations
 
@@ -38,10 +39,11 @@ RATE_RANGES: dict[str, tuple[float, float]] = {
 
 def parameter_sets(base: ModelParams, num_sets: int, seed: int = 0,
                    ranges: dict[str, tuple[float, float]] | None = None) -> list[ModelParams]:
-    """``num_sets`` parameter sets: ``base`` with the ``ranges`` (default ``RATE_RANGES``)
-    drawn by a Latin hypercube, ``storage_detection`` set to each set's ``open_detection``."""
+    """``num_sets`` parameter sets: ``base`` with the ``ranges`` drawn by a Latin hypercube;
+    by default ``RATE_RANGES``, with ``storage_detection`` set to each set's ``open_detection``."""
     from scipy.stats import qmc
 
+    tie_storage = ranges is None  # RATE_RANGES' convention; a fit's ranges spread what it fitted
     ranges = RATE_RANGES if ranges is None else ranges
     if num_sets < 2:
         raise ValueError(f"num_sets {num_sets}: a spread needs at least 2 parameter sets")
@@ -52,10 +54,38 @@ def parameter_sets(base: ModelParams, num_sets: int, seed: int = 0,
     sets = []
     for row in u:
         values = {name: lo + (hi - lo) * x for (name, (lo, hi)), x in zip(ranges.items(), row)}
-        if "open_detection" in values:
+        if tie_storage:
             values["storage_detection"] = values["open_detection"]
         sets.append(base.replace(**values))
     return sets
+
+
+def fit_ranges(estimate: ModelParams, errors: dict[str, float | None], z: float = 2.0) -> dict[str, tuple[float, float]]:
+    """Ranges ``estimate -+ z * error`` from a fit's standard errors (``beefilter fit
+    --standard-errors``), clipped inside each parameter's valid range; parameters whose
+    error is missing, undetermined (None or nan) or zero are left out."""
+    from .params import _RANGES
+
+    out = {}
+    for name, se in errors.items():
+        if name not in _RANGES:
+            raise ValueError(f"standard errors: unknown parameter {name!r}")
+        if se is None or not np.isfinite(se) or se <= 0:
+            continue
+        lo, hi, _, _ = _RANGES[name]
+        est = float(getattr(estimate, name))
+        out[name] = (max(est - z * se, lo + 1e-6), min(est + z * se, hi - 1e-6))  # inside open bounds
+    return out
+
+
+def ranges_in_file(path) -> dict[str, float | None] | None:
+    """The standard errors a parameter file's fit recorded (the spatial-block ones where
+    there, else the cell sandwich's), or None for a file without them."""
+    import json
+    from pathlib import Path
+
+    fit = json.loads(Path(path).read_text()).get("fit") or {}
+    return fit.get("block_standard_errors") or fit.get("standard_errors")
 
 
 def total_sd(own_sd: np.ndarray, set_totals: np.ndarray) -> np.ndarray:
@@ -66,7 +96,8 @@ def total_sd(own_sd: np.ndarray, set_totals: np.ndarray) -> np.ndarray:
 
 
 def rate_bands(totals_of: Callable[[ModelParams], np.ndarray], base: ModelParams, own_sd: np.ndarray,
-               num_sets: int = 16, seed: int = 0, progress: Callable[[int], None] | None = None) -> np.ndarray:
+               num_sets: int = 16, seed: int = 0, progress: Callable[[int], None] | None = None,
+               ranges: dict[str, tuple[float, float]] | None = None) -> np.ndarray:
     """``(D, 4)`` sd of the daily totals with the rates' uncertainty (module docstring).
 
     Args:
@@ -74,9 +105,11 @@ def rate_bands(totals_of: Callable[[ModelParams], np.ndarray], base: ModelParams
             set (filtered or smoothed, with the same fill of cells not yet observed).
         base: the replay's own parameters; own_sd: its Eq. 8 sd ``(D, 4)``.
         progress: called with 1 after each parameter set.
+        ranges: the parameters to spread and their ranges (default ``RATE_RANGES``; a fit's
+            own, ``fit_ranges``).
     """
     totals = []
-    for params in parameter_sets(base, num_sets, seed):
+    for params in parameter_sets(base, num_sets, seed, ranges):
         totals.append(np.asarray(totals_of(params), dtype=np.float64))
         if progress is not None:
             progress(1)
@@ -85,7 +118,8 @@ def rate_bands(totals_of: Callable[[ModelParams], np.ndarray], base: ModelParams
 
 def season_rate_bands(obs, num_cells: int, params: ModelParams, filter: str, own_sd: np.ndarray,
                       num_sets: int = 16, seed: int = 0, include_unobserved: bool = True,
-                      fill: str = "model", plan=None, progress: Callable[[int], None] | None = None) -> np.ndarray:
+                      fill: str = "model", plan=None, progress: Callable[[int], None] | None = None,
+                      ranges: dict[str, tuple[float, float]] | None = None) -> np.ndarray:
     """``rate_bands`` of a season's daily totals as ``beefilter replay`` counts them: filtered
     (``replay``), or smoothed where ``plan`` (``schedule.plan_replay`` of the season) is given.
     ``fill``: ``"model"`` (``premap.model_fill`` at each set) or a name of ``UNOBSERVED_FILLS``."""
@@ -107,4 +141,4 @@ def season_rate_bands(obs, num_cells: int, params: ModelParams, filter: str, own
         f = model_fill(obs, days, observed, p, filter, smoothed=plan is not None) if fill == "model" else fill
         return expected_totals(daily, observed, include_unobserved, f)[0]
 
-    return rate_bands(totals_of, params, own_sd, num_sets, seed, progress)
+    return rate_bands(totals_of, params, own_sd, num_sets, seed, progress, ranges)

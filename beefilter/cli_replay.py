@@ -32,6 +32,12 @@ def replay_files(seasons: list[Path], outputs: list[Path], params_path: Path | N
     filter = filter or DEFAULT_MODEL
 
     params = load_params(params_path) if params_path else get_model(filter).default_params()
+    ranges = None
+    if rate_sets > 0 and params_path:  # a fit's own standard errors, where it recorded them
+        from .bands import fit_ranges, ranges_in_file
+
+        errors = ranges_in_file(params_path)
+        ranges = (fit_ranges(params, errors) if errors else None) or None  # none determined: RATE_RANGES
     loaded = [read_season(p) for p in seasons]  # validate everything before any work
     segments = 8
     bar = tqdm(total=len(loaded) * segments, desc="replay", unit="piece", disable=quiet)
@@ -40,7 +46,8 @@ def replay_files(seasons: list[Path], outputs: list[Path], params_path: Path | N
             result = replay(season.observations, season.num_cells, params, filter=filter, segments=segments,
                             progress=lambda f: bar.update(1))
             counts, std = daily_counts(result, include_unobserved, _fill(fill, season, result, params, filter))
-            rates = _rate_sd(season, params, filter, std, rate_sets, include_unobserved, fill, quiet)
+            rates = _rate_sd(season, params, filter, std, rate_sets, include_unobserved, fill, quiet,
+                             ranges=ranges)
             write_beliefs(out, result, counts, std, params.to_dict(), season_path=str(path), filter=filter,
                           counts_std_rates=rates)
         bar.close()
@@ -71,7 +78,8 @@ def replay_files(seasons: list[Path], outputs: list[Path], params_path: Path | N
                                               include_unobserved, s_fill)
             smoothed = {"class_prob": sm.smoothed_class_prob, "daily_class_prob": sm.smoothed_daily_class_prob,
                         "daily_counts": s_counts, "daily_counts_std": s_std}
-            s_rates = _rate_sd(season, params, filter, s_std, rate_sets, include_unobserved, fill, quiet, plan)
+            s_rates = _rate_sd(season, params, filter, s_std, rate_sets, include_unobserved, fill, quiet, plan,
+                               ranges)
             if s_rates is not None:
                 smoothed["daily_counts_std_rates"] = s_rates
             bar.update(segments - segments // 2)
@@ -80,7 +88,7 @@ def replay_files(seasons: list[Path], outputs: list[Path], params_path: Path | N
                               filter=filter)
         result = dataclasses.replace(result, daily_t=days)
         counts, std = daily_counts(result, include_unobserved, _fill(fill, season, result, params, filter))
-        rates = _rate_sd(season, params, filter, std, rate_sets, include_unobserved, fill, quiet)
+        rates = _rate_sd(season, params, filter, std, rate_sets, include_unobserved, fill, quiet, ranges=ranges)
         write_beliefs(out, result, counts, std, params.to_dict(), season_path=str(path),
                       smoothed=smoothed, timeline=table, filter=filter, counts_std_rates=rates)
         if table is not None and timelines:
@@ -89,9 +97,10 @@ def replay_files(seasons: list[Path], outputs: list[Path], params_path: Path | N
 
 
 def _rate_sd(season, params, filter: str, own_sd, rate_sets: int, include_unobserved: bool, fill: str,
-             quiet: bool, plan=None):
-    """The daily totals' sd with the rates' uncertainty (``bands.season_rate_bands``), filtered
-    or, given ``plan``, smoothed; None when ``rate_sets`` is 0."""
+             quiet: bool, plan=None, ranges=None):
+    """The daily totals' sd with the rates' uncertainty (``bands.season_rate_bands``, over
+    ``ranges`` or ``bands.RATE_RANGES``), filtered or, given ``plan``, smoothed; None when
+    ``rate_sets`` is 0."""
     if rate_sets <= 0:
         return None
     from .bands import season_rate_bands
@@ -100,7 +109,7 @@ def _rate_sd(season, params, filter: str, own_sd, rate_sets: int, include_unobse
     with tqdm(total=rate_sets, desc=f"rate bands, {what}", unit="set", disable=quiet) as bar:
         return season_rate_bands(season.observations, season.num_cells, params, filter, own_sd, rate_sets,
                                  include_unobserved=include_unobserved, fill=fill, plan=plan,
-                                 progress=bar.update)
+                                 progress=bar.update, ranges=ranges)
 
 
 def _fill(fill: str, season, result, params, filter: str, smoothed: bool = False):

@@ -74,3 +74,36 @@ def test_band_coverage_by_hand():
     sd = np.full((3, 4), 1.0)
     true = np.array([[0.0, 99, 99, 99], [0.0, 11, 13, 10], [0.0, 12, 10, 7]])  # day 2 not scored
     np.testing.assert_allclose(coverage(days, est, sd, days, true), [100, 100, 50, 50])
+
+
+def test_fit_ranges_from_standard_errors():
+    from beefilter.bands import fit_ranges
+
+    est = ModelParams(egg_cannibalism=0.3, worker_drone_ratio=10.0, open_detection=0.99)
+    got = fit_ranges(est, {"egg_cannibalism": 0.05, "worker_drone_ratio": 2.0, "open_detection": 0.1,
+                           "laying_seen": None, "nest_share": float("nan"), "b_noise": 0.0})
+    assert set(got) == {"egg_cannibalism", "worker_drone_ratio", "open_detection"}
+    np.testing.assert_allclose(got["egg_cannibalism"], (0.2, 0.4))
+    np.testing.assert_allclose(got["worker_drone_ratio"], (6.0, 14.0))
+    assert got["open_detection"][0] == pytest.approx(0.79) and got["open_detection"][1] < 1.0  # clipped inside
+    with pytest.raises(ValueError, match="unknown"):
+        fit_ranges(est, {"queen_mood": 0.1})
+    # a fit's ranges spread its own parameters only: storage keeps its own value
+    sets = parameter_sets(est, 4, ranges=got)
+    assert all(p.storage_detection == est.storage_detection for p in sets)
+
+
+def test_replay_reads_a_fits_standard_errors(tmp_path):
+    import json
+
+    s = tmp_path / "s.h5"
+    assert main(["simulate", "-o", str(s), "--days", "6", "--scans", "12", "--seed", "1"]) == 0
+    p = tmp_path / "p.json"
+    assert main(["params", "-o", str(p)]) == 0
+    doc = json.loads(p.read_text())
+    doc["fit"] = {"standard_errors": {"egg_emergence": 1e-7}}  # a fit that pins its one rate
+    p.write_text(json.dumps(doc))
+    b = tmp_path / "b.h5"
+    assert main(["replay", str(s), "-o", str(b), "--params", str(p), "--rate-bands", "3", "-q"]) == 0
+    beliefs = read_beliefs(b)
+    np.testing.assert_allclose(beliefs.counts_std_rates, beliefs.counts_std, rtol=1e-3, atol=1e-3)

@@ -123,7 +123,7 @@ def season_rate_bands(obs, num_cells: int, params: ModelParams, filter: str, own
     """``rate_bands`` of a season's daily totals as ``beefilter replay`` counts them: filtered
     (``replay``), or smoothed where ``plan`` (``schedule.plan_replay`` of the season) is given.
     ``fill``: ``"model"`` (``premap.model_fill`` at each set) or a name of ``UNOBSERVED_FILLS``."""
-    from .premap import model_fill
+    from .premap import resolve_fill
     from .replay import expected_totals, replay
     from .schedule import default_days
 
@@ -138,7 +138,7 @@ def season_rate_bands(obs, num_cells: int, params: ModelParams, filter: str, own
 
             sm = run_smoother(plan, p, filter=filter)
             daily, observed = sm.smoothed_daily_class_prob, sm.filtered.daily_observed
-        f = model_fill(obs, days, observed, p, filter, smoothed=plan is not None) if fill == "model" else fill
+        f = resolve_fill(fill, obs, days, observed, p, filter, smoothed=plan is not None)
         return expected_totals(daily, observed, include_unobserved, f)[0]
 
     return rate_bands(totals_of, params, own_sd, num_sets, seed, progress, ranges)

@@ -25,7 +25,8 @@ def replay_files(seasons: list[Path], outputs: list[Path], params_path: Path | N
     from . import native
     from .model import DEFAULT_MODEL, get_model
     from .params import load_params
-    from .replay import daily_counts, expected_totals, replay, run_plan
+    from .premap import resolve_fill
+    from .replay import expected_totals, replay, run_plan
     from .schedule import belief_rows, default_chunk_size, default_days, plan_replay
     from .season import read_season, write_beliefs
 
@@ -36,8 +37,7 @@ def replay_files(seasons: list[Path], outputs: list[Path], params_path: Path | N
     if rate_sets > 0 and params_path:  # a fit's own standard errors, where it recorded them
         from .bands import fit_ranges, ranges_in_file
 
-        errors = ranges_in_file(params_path)
-        ranges = (fit_ranges(params, errors) if errors else None) or None  # none determined: RATE_RANGES
+        ranges = fit_ranges(params, ranges_in_file(params_path) or {}) or None  # none: RATE_RANGES
     loaded = [read_season(p) for p in seasons]  # validate everything before any work
     segments = 8
     bar = tqdm(total=len(loaded) * segments, desc="replay", unit="piece", disable=quiet)
@@ -45,9 +45,8 @@ def replay_files(seasons: list[Path], outputs: list[Path], params_path: Path | N
         for season, path, out in zip(loaded, seasons, outputs):
             result = replay(season.observations, season.num_cells, params, filter=filter, segments=segments,
                             progress=lambda f: bar.update(1))
-            counts, std = daily_counts(result, include_unobserved, _fill(fill, season, result, params, filter))
-            rates = _rate_sd(season, params, filter, std, rate_sets, include_unobserved, fill, quiet,
-                             ranges=ranges)
+            counts, std, rates = _filtered_totals(season, result, params, filter, include_unobserved, fill,
+                                                  rate_sets, ranges, quiet)
             write_beliefs(out, result, counts, std, params.to_dict(), season_path=str(path), filter=filter,
                           counts_std_rates=rates)
         bar.close()
@@ -73,7 +72,8 @@ def replay_files(seasons: list[Path], outputs: list[Path], params_path: Path | N
             result = sm.filtered
             bar.update(segments // 2)
             table = timeline(viterbi(plan, params, slot_gates=sm.slot_gates, filter=filter))
-            s_fill = _fill(fill, season, dataclasses.replace(result, daily_t=days), params, filter, smoothed=True)
+            s_fill = resolve_fill(fill, season.observations, days, result.daily_observed, params, filter,
+                                  smoothed=True)
             s_counts, s_std = expected_totals(sm.smoothed_daily_class_prob, result.daily_observed,
                                               include_unobserved, s_fill)
             smoothed = {"class_prob": sm.smoothed_class_prob, "daily_class_prob": sm.smoothed_daily_class_prob,
@@ -87,8 +87,8 @@ def replay_files(seasons: list[Path], outputs: list[Path], params_path: Path | N
             result = run_plan(plan, params, rows=rows, segments=segments, progress=lambda f: bar.update(1),
                               filter=filter)
         result = dataclasses.replace(result, daily_t=days)
-        counts, std = daily_counts(result, include_unobserved, _fill(fill, season, result, params, filter))
-        rates = _rate_sd(season, params, filter, std, rate_sets, include_unobserved, fill, quiet, ranges=ranges)
+        counts, std, rates = _filtered_totals(season, result, params, filter, include_unobserved, fill,
+                                              rate_sets, ranges, quiet)
         write_beliefs(out, result, counts, std, params.to_dict(), season_path=str(path),
                       smoothed=smoothed, timeline=table, filter=filter, counts_std_rates=rates)
         if table is not None and timelines:
@@ -112,14 +112,18 @@ def _rate_sd(season, params, filter: str, own_sd, rate_sets: int, include_unobse
                                  progress=bar.update, ranges=ranges)
 
 
-def _fill(fill: str, season, result, params, filter: str, smoothed: bool = False):
-    """What ``daily_counts`` counts for a cell not yet observed: ``fill`` itself, or for
-    ``"model"`` the model's belief (``premap.model_fill``) of each such cell."""
-    if fill != "model" or result.daily_observed is None:
-        return fill
-    from .premap import model_fill
+def _filtered_totals(season, result, params, filter: str, include_unobserved: bool, fill: str,
+                     rate_sets: int, ranges, quiet: bool):
+    """The filtered daily totals written to ``/daily``: counts and sd (Eq. 7-8, cells not yet
+    observed counted as ``fill``) and the sd with the rates' uncertainty (None without
+    ``rate_sets``)."""
+    from .premap import resolve_fill
+    from .replay import daily_counts
 
-    return model_fill(season.observations, result.daily_t, result.daily_observed, params, filter, smoothed)
+    unseen = resolve_fill(fill, season.observations, result.daily_t, result.daily_observed, params, filter)
+    counts, std = daily_counts(result, include_unobserved, unseen)
+    return counts, std, _rate_sd(season, params, filter, std, rate_sets, include_unobserved, fill, quiet,
+                                 ranges=ranges)
 
 
 def write_timeline_csv(path: Path, table: dict) -> None:

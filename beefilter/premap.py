@@ -32,8 +32,7 @@ from . import states as S
 from .model import BroodModel, get_model
 from .observations import Observations
 from .params import ModelParams
-
-SENSOR_E = 2
+from .sensors import SENSOR_E
 
 
 def interval_images(obs: Observations, days: np.ndarray) -> np.ndarray:
@@ -47,8 +46,9 @@ def interval_images(obs: Observations, days: np.ndarray) -> np.ndarray:
     keep = j < len(days)
     j, cell = j[keep], cell[keep]
     rows = np.bincount(j, minlength=len(days)).astype(np.float64)
-    pairs = np.unique(j * (int(cell.max(initial=0)) + 1) + cell)
-    cells = np.bincount(pairs // (int(cell.max(initial=0)) + 1), minlength=len(days)).astype(np.float64)
+    stride = int(cell.max(initial=0)) + 1
+    pairs = np.unique(j * stride + cell)  # (interval, cell) once each
+    cells = np.bincount(pairs // stride, minlength=len(days)).astype(np.float64)
     return np.divide(rows, cells, out=np.zeros_like(rows), where=cells > 0)
 
 
@@ -148,3 +148,12 @@ def model_fill(obs: Observations, days: np.ndarray, daily_observed: np.ndarray, 
     start = float(obs.t.min()) if len(obs) else None
     tables = unmapped_tables(days, images, params, model, start)
     return unmapped_fill(tables[1] if smoothed else tables[0], daily_observed)
+
+
+def resolve_fill(fill: str, obs: Observations, days: np.ndarray, daily_observed: np.ndarray | None,
+                 params: ModelParams, model: str | BroodModel, smoothed: bool = False):
+    """What ``replay.expected_totals`` counts for a cell not yet observed: for ``"model"`` the
+    model's belief (``model_fill``), else ``fill`` itself (a name of ``UNOBSERVED_FILLS``)."""
+    if fill != "model" or daily_observed is None:
+        return fill
+    return model_fill(obs, days, daily_observed, params, model, smoothed)

@@ -119,24 +119,26 @@ def rate_bands(totals_of: Callable[[ModelParams], np.ndarray], base: ModelParams
 def season_rate_bands(obs, num_cells: int, params: ModelParams, filter: str, own_sd: np.ndarray,
                       num_sets: int = 16, seed: int = 0, include_unobserved: bool = True,
                       fill: str = "model", plan=None, progress: Callable[[int], None] | None = None,
-                      ranges: dict[str, tuple[float, float]] | None = None) -> np.ndarray:
+                      ranges: dict[str, tuple[float, float]] | None = None, first: str = "model") -> np.ndarray:
     """``rate_bands`` of a season's daily totals as ``beefilter replay`` counts them: filtered
     (``replay``), or smoothed where ``plan`` (``schedule.plan_replay`` of the season) is given.
-    ``fill``: ``"model"`` (``premap.model_fill`` at each set) or a name of ``UNOBSERVED_FILLS``."""
-    from .premap import resolve_fill
+    ``fill``: ``"model"`` (``premap.model_fill`` at each set) or a name of ``UNOBSERVED_FILLS``;
+    ``first``: a newly mapped cell's belief (``premap.resolve_first``), at each set."""
+    from .premap import resolve_fill, resolve_first
     from .replay import expected_totals, replay
     from .schedule import default_days
 
     days = default_days(obs.t)
 
     def totals_of(p: ModelParams) -> np.ndarray:
+        starts = resolve_first(first, obs, num_cells, p, filter)
         if plan is None:
-            result = replay(obs, num_cells, p, filter=filter)
+            result = replay(obs, num_cells, p, filter=filter, first=starts)
             daily, observed = result.daily_class_prob, result.daily_observed
         else:
             from .smoother import run_smoother
 
-            sm = run_smoother(plan, p, filter=filter)
+            sm = run_smoother(plan, p, filter=filter, first=starts)
             daily, observed = sm.smoothed_daily_class_prob, sm.filtered.daily_observed
         f = resolve_fill(fill, obs, days, observed, p, filter, smoothed=plan is not None)
         return expected_totals(daily, observed, include_unobserved, f)[0]

@@ -77,7 +77,7 @@ def _cmd_replay(args) -> int:
 
     replay_files(seasons, outputs, args.params, not args.exclude_unobserved, args.quiet,
                  smooth=args.smooth or timelines is not None, timelines=timelines, filter=args.filter,
-                 fill=args.unobserved_fill, rate_sets=args.rate_bands)
+                 fill=args.unobserved_fill, rate_sets=args.rate_bands, first=args.first_belief)
     for o in outputs:
         print(f"wrote {o}")
     print(f"replayed {len(seasons)} season(s) in {time.perf_counter() - t0:.1f} s")
@@ -261,6 +261,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="how the daily totals count a cell not yet observed: 'model' (default), the model's belief "
                         "of a cell imaged on every scan but not yet detected open (beefilter.premap: mostly capped "
                         "brood); 'states', uniform over the 43 states (§4.4.1); 'classes', 0.25 per class (§5.7.2)")
+    r.add_argument("--first-belief", choices=("model", "premap"), default="model",
+                   help="a newly mapped cell's belief at its first row: 'model' (default), the model's own "
+                        "(BroodModel.first); 'premap', the model's belief of a cell imaged on every earlier scan "
+                        "without a detection (beefilter.premap.first_beliefs: mapped late, it has most often just "
+                        "emerged from capped brood)")
     r.add_argument("--rate-bands", type=int, default=0, metavar="K",
                    help="also write the daily totals' sd with the model's uncertainty about its rates: the season "
                         "replayed under K parameter sets over beefilter.bands.RATE_RANGES (e.g. 16; K times the "

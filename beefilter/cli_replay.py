@@ -11,7 +11,7 @@ from tqdm import tqdm
 def replay_files(seasons: list[Path], outputs: list[Path], params_path: Path | None,
                  include_unobserved: bool = True, quiet: bool = False, smooth: bool = False,
                  timelines: list[Path] | None = None, filter: str | None = None,
-                 fill: str = "model", rate_sets: int = 0) -> None:
+                 fill: str = "model", rate_sets: int = 0, first: str = "model") -> None:
     """Replay several season files, each to its own beliefs file, with one compiled shape.
 
     With ``smooth`` the beliefs files also get ``/smoothed`` (class probabilities given the
@@ -21,11 +21,13 @@ def replay_files(seasons: list[Path], outputs: list[Path], params_path: Path | N
     ``fill``: what the daily totals count for a cell not yet observed: ``"model"``, the model's
     own belief (``premap.model_fill``), or a name of ``replay.UNOBSERVED_FILLS``.  ``rate_sets``
     > 0 also writes the totals' sd with the rates' uncertainty (``bands.season_rate_bands``
-    over that many parameter sets) as ``counts_std_rates``."""
+    over that many parameter sets) as ``counts_std_rates``.  ``first``: a newly mapped cell's
+    belief, ``"model"`` (``BroodModel.first``) or ``"premap"`` (``premap.first_beliefs``: from the
+    scans that imaged it before without a detection; ``premap.resolve_first``)."""
     from . import native
     from .model import DEFAULT_MODEL, get_model
     from .params import load_params
-    from .premap import resolve_fill
+    from .premap import resolve_fill, resolve_first
     from .replay import expected_totals, replay, run_plan
     from .schedule import belief_rows, default_chunk_size, default_days, plan_replay
     from .season import read_season, write_beliefs
@@ -43,12 +45,13 @@ def replay_files(seasons: list[Path], outputs: list[Path], params_path: Path | N
     bar = tqdm(total=len(loaded) * segments, desc="replay", unit="piece", disable=quiet)
     if not smooth and native.available():  # the compiled replay: no plans, no compiled shapes
         for season, path, out in zip(loaded, seasons, outputs):
+            starts = resolve_first(first, season.observations, season.num_cells, params, filter)
             result = replay(season.observations, season.num_cells, params, filter=filter, segments=segments,
-                            progress=lambda f: bar.update(1))
+                            progress=lambda f: bar.update(1), first=starts)
             counts, std, rates = _filtered_totals(season, result, params, filter, include_unobserved, fill,
-                                                  rate_sets, ranges, quiet)
+                                                  rate_sets, ranges, quiet, first)
             write_beliefs(out, result, counts, std, params.to_dict(), season_path=str(path), filter=filter,
-                          counts_std_rates=rates)
+                          counts_std_rates=rates, first_belief=first)
         bar.close()
         return
     max_cells = max(s.num_cells for s in loaded)
@@ -64,14 +67,15 @@ def replay_files(seasons: list[Path], outputs: list[Path], params_path: Path | N
         plan = pad_plan(plan, num_chunks)
         days = default_days(season.observations.t)
         smoothed = table = None
+        starts = resolve_first(first, season.observations, season.num_cells, params, filter)
         if smooth:
             from .smoother import run_smoother
             from .viterbi import timeline, viterbi
 
-            sm = run_smoother(plan, params, filter=filter)
+            sm = run_smoother(plan, params, filter=filter, first=starts)
             result = sm.filtered
             bar.update(segments // 2)
-            table = timeline(viterbi(plan, params, slot_gates=sm.slot_gates, filter=filter))
+            table = timeline(viterbi(plan, params, slot_gates=sm.slot_gates, filter=filter, first=starts))
             s_fill = resolve_fill(fill, season.observations, days, result.daily_observed, params, filter,
                                   smoothed=True)
             s_counts, s_std = expected_totals(sm.smoothed_daily_class_prob, result.daily_observed,
@@ -79,25 +83,25 @@ def replay_files(seasons: list[Path], outputs: list[Path], params_path: Path | N
             smoothed = {"class_prob": sm.smoothed_class_prob, "daily_class_prob": sm.smoothed_daily_class_prob,
                         "daily_counts": s_counts, "daily_counts_std": s_std}
             s_rates = _rate_sd(season, params, filter, s_std, rate_sets, include_unobserved, fill, quiet, plan,
-                               ranges)
+                               ranges, first)
             if s_rates is not None:
                 smoothed["daily_counts_std_rates"] = s_rates
             bar.update(segments - segments // 2)
         else:
             result = run_plan(plan, params, rows=rows, segments=segments, progress=lambda f: bar.update(1),
-                              filter=filter)
+                              filter=filter, first=starts)
         result = dataclasses.replace(result, daily_t=days)
         counts, std, rates = _filtered_totals(season, result, params, filter, include_unobserved, fill,
-                                              rate_sets, ranges, quiet)
+                                              rate_sets, ranges, quiet, first)
         write_beliefs(out, result, counts, std, params.to_dict(), season_path=str(path),
-                      smoothed=smoothed, timeline=table, filter=filter, counts_std_rates=rates)
+                      smoothed=smoothed, timeline=table, filter=filter, counts_std_rates=rates, first_belief=first)
         if table is not None and timelines:
             write_timeline_csv(timelines[i], table)
     bar.close()
 
 
 def _rate_sd(season, params, filter: str, own_sd, rate_sets: int, include_unobserved: bool, fill: str,
-             quiet: bool, plan=None, ranges=None):
+             quiet: bool, plan=None, ranges=None, first: str = "model"):
     """The daily totals' sd with the rates' uncertainty (``bands.season_rate_bands``, over
     ``ranges`` or ``bands.RATE_RANGES``), filtered or, given ``plan``, smoothed; None when
     ``rate_sets`` is 0."""
@@ -109,11 +113,11 @@ def _rate_sd(season, params, filter: str, own_sd, rate_sets: int, include_unobse
     with tqdm(total=rate_sets, desc=f"rate bands, {what}", unit="set", disable=quiet) as bar:
         return season_rate_bands(season.observations, season.num_cells, params, filter, own_sd, rate_sets,
                                  include_unobserved=include_unobserved, fill=fill, plan=plan,
-                                 progress=bar.update, ranges=ranges)
+                                 progress=bar.update, ranges=ranges, first=first)
 
 
 def _filtered_totals(season, result, params, filter: str, include_unobserved: bool, fill: str,
-                     rate_sets: int, ranges, quiet: bool):
+                     rate_sets: int, ranges, quiet: bool, first: str = "model"):
     """The filtered daily totals written to ``/daily``: counts and sd (Eq. 7-8, cells not yet
     observed counted as ``fill``) and the sd with the rates' uncertainty (None without
     ``rate_sets``)."""
@@ -123,7 +127,7 @@ def _filtered_totals(season, result, params, filter: str, include_unobserved: bo
     unseen = resolve_fill(fill, season.observations, result.daily_t, result.daily_observed, params, filter)
     counts, std = daily_counts(result, include_unobserved, unseen)
     return counts, std, _rate_sd(season, params, filter, std, rate_sets, include_unobserved, fill, quiet,
-                                 ranges=ranges)
+                                 ranges=ranges, first=first)
 
 
 def write_timeline_csv(path: Path, table: dict) -> None:

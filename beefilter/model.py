@@ -6,7 +6,9 @@ multiplied into each whole-day prediction, the likelihood rows of observations, 
 observations it integrates with how much uniform mixture.  The jitted scan
 (``replay._scan_chunks``), the compiled replay (``native.replay.model_tables``), the
 smoother, Viterbi and the fitting objectives read these and nothing else, so a new variant
-is one new class here, never an ``if`` in each kernel.
+is one new class here, never an ``if`` in each kernel.  The replays, the smoother and Viterbi
+also take a first belief per cell in place of ``first`` (``premap.first_beliefs``, from the
+scans that imaged a cell before without a detection); the objectives keep ``first``.
 
 A model may also carry a *storage* hypothesis: a cell that is honey or pollen all season,
 *other* to every sensor and never laid in, as one absorbing weight beside the ``(43,)``

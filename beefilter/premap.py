@@ -20,11 +20,17 @@ whole days on the model's chain (a storage lane beside it for models with one):
   (``1 - (1 - q) ** k`` for each state's detection rate ``q``).  Later rows are not used:
   the cell's own smoothed belief takes over from that day on.
 
+The same filter gives a cell's own belief at its first row (``first_beliefs``), which the
+kernels take as ``first=`` in place of the model's fixed first belief (``BroodModel.first``):
+``beefilter replay --first-belief premap``.
+
 The pass runs in float64 numpy: it is ``D`` steps of a ``(44, 44)`` matrix, whatever the
 number of cells.  Cells are grouped by the snapshot at which they are first observed, so the
 result is one table ``(D + 1, D, 4)`` for all cells.
 """
 from __future__ import annotations
+
+from typing import NamedTuple
 
 import numpy as np
 
@@ -87,6 +93,26 @@ def _normalise(weights: np.ndarray, fallback: np.ndarray) -> np.ndarray:
     return weights / total if total > 1e-300 else fallback / fallback.sum()
 
 
+def _undetected(days: np.ndarray, images: np.ndarray, params: ModelParams, model: BroodModel,
+                start: float | None) -> tuple[np.ndarray, np.ndarray, list[np.ndarray], np.ndarray]:
+    """The filter of a cell imaged and never detected: the prior ``(L,)``, the belief on each
+    snapshot ``(D, L)``, each interval's transition ``(L, L)`` and its miss weight ``(D, L)``."""
+    days = np.asarray(days, dtype=np.float64)
+    images = np.asarray(images, dtype=np.float64)
+    a, prior, detect = _chain(model, params)
+    start = days[0] - 1.0 if start is None else float(start)
+    gaps = np.diff(np.r_[start, days])
+    steps = [np.linalg.matrix_power(a, max(int(round(g)), 0)) for g in gaps]
+    missed = (1.0 - detect)[None, :] ** images[:, None]  # (D, L)
+    alpha = np.empty((len(days), len(prior)))
+    belief = prior
+    for j in range(len(days)):  # predicted, then the interval's images, none detected
+        predicted = belief @ steps[j]
+        belief = _normalise(predicted * missed[j], predicted)
+        alpha[j] = belief
+    return prior, alpha, steps, missed
+
+
 def unmapped_tables(days: np.ndarray, images: np.ndarray, params: ModelParams | None = None,
                     model: str | BroodModel = "paper", start: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Class probabilities of a cell not yet observed, per snapshot and first-observed snapshot.
@@ -102,20 +128,8 @@ def unmapped_tables(days: np.ndarray, images: np.ndarray, params: ModelParams | 
     """
     model = get_model(model)
     params = model.default_params() if params is None else params
-    days = np.asarray(days, dtype=np.float64)
-    images = np.asarray(images, dtype=np.float64)
     num = len(days)
-    a, prior, detect = _chain(model, params)
-    start = days[0] - 1.0 if start is None else float(start)
-    gaps = np.diff(np.r_[start, days])
-    steps = [np.linalg.matrix_power(a, max(int(round(g)), 0)) for g in gaps]
-    missed = (1.0 - detect)[None, :] ** images[:, None]  # (D, L)
-    alpha = np.empty((num, len(prior)))
-    belief = prior
-    for j in range(num):  # the filter: predicted, then the interval's images, none detected
-        predicted = belief @ steps[j]
-        belief = _normalise(predicted * missed[j], predicted)
-        alpha[j] = belief
+    _, alpha, steps, missed = _undetected(days, images, params, model, start)
     storage = model.storage
     filtered = np.broadcast_to(_class_probs(alpha, storage), (num + 1, num, S.NUM_CLASSES)).copy()
     smoothed = filtered.copy()
@@ -157,3 +171,78 @@ def resolve_fill(fill: str, obs: Observations, days: np.ndarray, daily_observed:
     if fill != "model" or daily_observed is None:
         return fill
     return model_fill(obs, days, daily_observed, params, model, smoothed)
+
+
+def first_table(days: np.ndarray, images: np.ndarray, params: ModelParams | None = None,
+                model: str | BroodModel = "paper", start: float | None = None) -> np.ndarray:
+    """``(D + 1, 44)`` float32 belief of a cell on the day of its first row, by the interval the
+    row falls in (``first_beliefs``; arguments as ``unmapped_tables``'): row 0 the prior, row
+    ``j`` the belief on snapshot ``j - 1`` given no detection, carried one day further."""
+    model = get_model(model)
+    params = model.default_params() if params is None else params
+    a, prior, _ = _chain(model, params)
+    alpha = np.zeros((0, len(prior)))
+    if len(days):
+        alpha = _undetected(days, images, params, model, start)[1] @ a  # the day's step, not its images
+        alpha /= alpha.sum(axis=1, keepdims=True).clip(min=1e-300)
+    lanes = np.vstack([prior, alpha])
+    table = np.zeros((len(lanes), S.NUM_STATES + 1), np.float32)
+    table[:, : lanes.shape[1]] = lanes
+    return table
+
+
+class FirstBeliefs(NamedTuple):
+    """Each cell's belief at its first row, for the kernels' ``first`` argument.
+
+    Attributes:
+        table: ``(G, 44)`` float32 rows: the 43 brood states, then the storage weight (0 for a
+            model without storage cells); each row sums to 1.
+        group: ``(N,)`` int32, the row of ``table`` each cell starts from.
+    """
+
+    table: np.ndarray
+    group: np.ndarray
+
+
+def first_beliefs(obs: Observations, num_cells: int, params: ModelParams | None = None,
+                  model: str | BroodModel = "paper") -> FirstBeliefs:
+    """The model's belief of each cell just before its first row, given that every scan before
+    it imaged the cell without a detection (the filter of ``unmapped_tables``, on every day
+    boundary of the season, ``schedule.default_days``).
+
+    A cell whose first row falls in ``(days[j - 1], days[j]]`` starts from the belief on
+    ``days[j - 1]`` carried one day further (a capped cell emerges with a day's step, and
+    the row that maps a cell late is most often the first sight of it just emerged); a cell
+    first seen before the first boundary from the prior (the chain's long-run distribution,
+    split by ``nest_share`` for a model with storage cells).  Images of the cell earlier on
+    the day of its first row are not used.  This replaces a model's fixed
+    first belief (``BroodModel.first``): a cell first detected after a week of scans was, with
+    high probability, capped brood that has just emerged, and one mapped in the first scan is
+    any cell of the comb.
+    """
+    from .schedule import default_days
+
+    days = default_days(obs.t) if len(obs) else np.zeros(0)
+    images = interval_images(obs, days) if len(days) else np.zeros(0)
+    table = first_table(days, images, params, model, float(obs.t.min()) if len(obs) else None)
+    first_time = np.full(num_cells, np.inf)
+    np.minimum.at(first_time, obs.cell, obs.t)
+    group = np.searchsorted(days, first_time, side="left")  # first row in (days[g-1], days[g]]
+    group = np.where(np.isfinite(first_time), group, 0).astype(np.int32)
+    return FirstBeliefs(table, group)
+
+
+FIRST_BELIEFS = ("model", "premap")
+
+
+def resolve_first(first: str, obs: Observations, num_cells: int, params: ModelParams,
+                  model: str | BroodModel) -> FirstBeliefs | None:
+    """The kernels' ``first`` argument for a name of ``FIRST_BELIEFS``: None (``"model"``, the
+    model's own first belief, ``BroodModel.first``) or ``first_beliefs`` (``"premap"``).
+
+    Raises:
+        ValueError: for another name.
+    """
+    if first not in FIRST_BELIEFS:
+        raise ValueError(f"first belief {first!r}: expected one of {FIRST_BELIEFS}")
+    return None if first == "model" else first_beliefs(obs, num_cells, params, model)

@@ -67,10 +67,13 @@ class ReplayResult:
 
 def _scan_chunks(params: ModelParams, gates: Gates, beliefs: jnp.ndarray, chunks: Chunks,
                  keep_beliefs: bool = False, max_days: int | None = None, model: BroodModel = PAPER,
-                 storage: jnp.ndarray | None = None):
+                 storage: jnp.ndarray | None = None, first: tuple[jnp.ndarray, jnp.ndarray] | None = None):
     """Walk the chunks under ``model`` (``beefilter.model``); per slot: class probs,
     integrated, log normaliser, likelihood used (and, with ``keep_beliefs``, the ``(43,)``
     belief right after the event and its storage weight, for smoothing).
+
+    ``first``: each cell's belief at its first row, ``(table (G, 44), group (rows,))`` as
+    ``premap.FirstBeliefs`` indexed by belief row; None for the model's own (``BroodModel.first``).
 
     The carry is the pair ``(beliefs, storage)``: beside each cell's belief the weight of the
     storage hypothesis, ``(rows,)`` (zeros where None; it stays 0 for models without one).
@@ -87,9 +90,11 @@ def _scan_chunks(params: ModelParams, gates: Gates, beliefs: jnp.ndarray, chunks
     start, store0 = start.astype(dtype), store0.astype(dtype)
     weight, keep = model.day_weight(params, dtype), model.storage_keep(params, dtype)
     storage = jnp.zeros(beliefs.shape[0], dtype) if storage is None else storage
+    start_of = first_rows(start, store0, first, dtype)
 
     def step(carry, ch: Chunks):
         beliefs, storage = carry
+        start, store0 = start_of(ch.cell)
         b = jnp.where(ch.first[:, None], start, beliefs[ch.cell])
         prior = predict_days(b, ch.days, chain, max_days, weight)
         prior_class = jnp.argmax(S.class_probs(prior), axis=-1)
@@ -116,6 +121,29 @@ def _scan_chunks(params: ModelParams, gates: Gates, beliefs: jnp.ndarray, chunks
     return jax.lax.scan(step, (beliefs, storage), chunks)
 
 
+def first_rows(start: jnp.ndarray, store0: jnp.ndarray, first: tuple[jnp.ndarray, jnp.ndarray] | None, dtype):
+    """A function of the ``(K,)`` belief rows of a chunk giving their first beliefs ``(K, 43)``
+    (or ``(43,)``) and storage weights ``(K,)`` (or ``()``): the model's own ``start`` and
+    ``store0`` where ``first`` is None, else the rows of its table."""
+    if first is None:
+        return lambda cell: (start, store0)
+    table, group = first
+
+    def rows(cell):
+        row = table[group[cell]].astype(dtype)
+        return row[:, :S.NUM_STATES], row[:, S.NUM_STATES]
+    return rows
+
+
+def first_by_row(first, plan: Plan, rows: int) -> tuple[jnp.ndarray, jnp.ndarray] | None:
+    """``premap.FirstBeliefs`` (by cell) as the scan's ``first`` (by belief row), or None."""
+    if first is None:
+        return None
+    group = np.zeros(rows, np.int32)
+    group[plan.row_of_cell] = first.group
+    return jnp.asarray(first.table), jnp.asarray(group)
+
+
 _scan_chunks_jit = jax.jit(_scan_chunks, static_argnames=("gates", "keep_beliefs", "max_days", "model"),
                            donate_argnums=(2, 7))
 
@@ -136,7 +164,8 @@ def pad_plan(plan: Plan, num_chunks: int) -> Plan:
 
 def run_plan(plan: Plan, params: ModelParams | None = None, gates: Gates = Gates(),
              init_state: np.ndarray | None = None, rows: int | None = None,
-             segments: int = 1, progress=None, filter: str | BroodModel = "paper") -> ReplayResult:
+             segments: int = 1, progress=None, filter: str | BroodModel = "paper",
+             first=None) -> ReplayResult:
     """Execute a ``Plan`` on the device and scatter its outputs back (see ``replay``).
 
     Args:
@@ -146,6 +175,8 @@ def run_plan(plan: Plan, params: ModelParams | None = None, gates: Gates = Gates
             several seasons can share one compiled shape.
         segments: split the scan into this many equal pieces (one compiled shape), calling
             ``progress(done_fraction)`` between them; an interrupt lands between pieces.
+        first: ``premap.FirstBeliefs``, each cell's belief at its first row; None for the
+            model's own first belief.
     """
     model = get_model(filter)
     params = model.default_params() if params is None else params
@@ -158,10 +189,12 @@ def run_plan(plan: Plan, params: ModelParams | None = None, gates: Gates = Gates
     per = -(-plan.chunks.cell.shape[0] // segments)
     plan = pad_plan(plan, per * segments)
     state, storage = jnp.asarray(beliefs), jnp.zeros(rows, jnp.float32)
+    first_rows_ = first_by_row(first, plan, rows)
     outs = []
     for s in range(segments):
         piece = Chunks(*(jnp.asarray(a[s * per:(s + 1) * per]) for a in plan.chunks))
-        (state, storage), out = _scan_chunks_jit(params, gates, state, piece, model=model, storage=storage)
+        (state, storage), out = _scan_chunks_jit(params, gates, state, piece, model=model, storage=storage,
+                                                 first=first_rows_)
         outs.append(out[:3])
         if progress is not None:
             jax.block_until_ready(state)
@@ -264,7 +297,8 @@ def replay(obs: Observations, num_cells: int, params: ModelParams | None = None,
         from .native.replay import replay_native
 
         return replay_native(obs, num_cells, days_arr, params, gates, model,
-                             segments=run_options.get("segments", 1), progress=run_options.get("progress"))
+                             segments=run_options.get("segments", 1), progress=run_options.get("progress"),
+                             first=run_options.get("first"))
     plan = plan_replay(obs, num_cells, days_arr, gates, chunk_size)
     result = run_plan(plan, params, gates, filter=model, **run_options)
     return dataclasses.replace(result, daily_t=days_arr)

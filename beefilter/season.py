@@ -190,18 +190,19 @@ def _bad_row(source: str, name: str, bad: np.ndarray, what: str) -> None:
 def write_beliefs(path: str | os.PathLike, result, counts: np.ndarray, counts_std: np.ndarray,
                   params: dict, season_path: str | None = None, smoothed: dict | None = None,
                   timeline: dict | None = None, filter: str = "paper",
-                  counts_std_rates: np.ndarray | None = None) -> None:
+                  counts_std_rates: np.ndarray | None = None, first_belief: str = "model") -> None:
     """Write a replay's outputs (a ``ReplayResult`` and its daily totals) atomically.
 
     ``smoothed`` (optional) maps ``class_prob``, ``daily_class_prob``, ``daily_counts`` and
     ``daily_counts_std`` to arrays for the ``/smoothed`` group; ``timeline`` the columns of
     the Viterbi brood table for ``/timeline``; ``filter`` which filter made the beliefs
     (``replay(filter=...)``); ``counts_std_rates`` the totals' sd with the rates' uncertainty
-    (``bands.rate_bands``; ``smoothed`` may hold ``daily_counts_std_rates`` too).
+    (``bands.rate_bands``; ``smoothed`` may hold ``daily_counts_std_rates`` too);
+    ``first_belief`` a newly mapped cell's belief (``premap.FIRST_BELIEFS``).
     """
     with atomic_h5(path) as f:
         f.attrs.update(format=BELIEFS_FORMAT, version=VERSION, time_unit="day",
-                       parameters=json.dumps(params, sort_keys=True), filter=filter)
+                       parameters=json.dumps(params, sort_keys=True), filter=filter, first_belief=first_belief)
         if season_path is not None:
             f.attrs["season"] = str(season_path)
         f["posterior/class_prob"] = result.posterior_class_prob.astype(np.float32)

@@ -42,7 +42,7 @@ from .observations import Observations
 from .params import Gates, ModelParams
 from .generative import fold_storage
 from .model import PAPER, BroodModel, get_model
-from .replay import ReplayResult, _scan_chunks_jit, final_beliefs, result_from_slots, scatter_slots, snapshot_days
+from .replay import ReplayResult, _scan_chunks_jit, final_beliefs, first_by_row, result_from_slots, scatter_slots, snapshot_days
 from .schedule import Chunks, Plan, belief_rows, plan_replay
 from .transition import Chain, build_chain, retrodict_one_day
 
@@ -120,9 +120,10 @@ _backward_jit = jax.jit(_backward, static_argnames=("gates", "model"), donate_ar
 
 
 def run_smoother(plan: Plan, params: ModelParams | None = None, gates: Gates = Gates(),
-                 filter: str | BroodModel = "paper") -> SmoothResult:
+                 filter: str | BroodModel = "paper", first=None) -> SmoothResult:
     """Forward and backward pass over a ``Plan`` under a model of ``beefilter.model`` (see
-    the module docstring)."""
+    the module docstring); ``first`` as ``replay.run_plan``'s (the first beliefs enter the
+    forward pass only: the backward messages do not depend on them)."""
     model = get_model(filter)
     params = model.default_params() if params is None else params
     n = plan.num_cells
@@ -130,7 +131,7 @@ def run_smoother(plan: Plan, params: ModelParams | None = None, gates: Gates = G
     beliefs = jnp.full((rows, S.NUM_STATES), 1.0 / S.NUM_STATES, jnp.float32)
     chunks = Chunks(*(jnp.asarray(a) for a in plan.chunks))
     (final, storage), (cls, integ, log_z, used, post, store) = _scan_chunks_jit(
-        params, gates, beliefs, chunks, keep_beliefs=True, model=model)
+        params, gates, beliefs, chunks, keep_beliefs=True, model=model, first=first_by_row(first, plan, rows))
     reverse = partial(jax.tree_util.tree_map, lambda a: a[::-1])
     filtered = jnp.concatenate([post, store[..., None]], axis=-1)
     messages = jnp.ones((rows, S.NUM_STATES + 1), jnp.float32)
@@ -146,10 +147,10 @@ def run_smoother(plan: Plan, params: ModelParams | None = None, gates: Gates = G
 
 def smooth(obs: Observations, num_cells: int, params: ModelParams | None = None,
            days: np.ndarray | None | str = "auto", gates: Gates = Gates(),
-           chunk_size: int | None = None, filter: str | BroodModel = "paper") -> SmoothResult:
+           chunk_size: int | None = None, filter: str | BroodModel = "paper", first=None) -> SmoothResult:
     """Filter and smooth a season (arguments as ``replay.replay``; every model of
     ``beefilter.model``)."""
     obs.validate(num_cells)
     days_arr = snapshot_days(obs, days)
-    result = run_smoother(plan_replay(obs, num_cells, days_arr, gates, chunk_size), params, gates, filter)
+    result = run_smoother(plan_replay(obs, num_cells, days_arr, gates, chunk_size), params, gates, filter, first)
     return dataclasses.replace(result, filtered=dataclasses.replace(result.filtered, daily_t=days_arr))

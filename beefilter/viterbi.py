@@ -24,7 +24,7 @@ import numpy as np
 from . import states as S
 from .params import Gates, ModelParams
 from .model import PAPER, BroodModel, get_model
-from .replay import _scan_chunks_jit
+from .replay import _scan_chunks_jit, first_by_row, first_rows
 from .schedule import Chunks, Plan, belief_rows
 from .transition import PREDECESSOR, build_chain, transition_matrix
 
@@ -33,9 +33,10 @@ STORAGE = S.NUM_STATES  # lane of the storage hypothesis in the max-product scor
 
 
 def _viterbi_forward(params: ModelParams, gates: Gates, scores: jnp.ndarray, chunks: Chunks,
-                     integrated: jnp.ndarray, used: jnp.ndarray, max_days: int, model: BroodModel = PAPER):
+                     integrated: jnp.ndarray, used: jnp.ndarray, max_days: int, model: BroodModel = PAPER,
+                     first: tuple[jnp.ndarray, jnp.ndarray] | None = None):
     """Max-product over 44 lanes: the 43 states and, in lane 43, the storage hypothesis of a
-    model that has one (``_NEG`` for a model without)."""
+    model that has one (``_NEG`` for a model without); ``first`` as ``replay._scan_chunks``'."""
     dtype = jnp.float32
     chain = build_chain(params, dtype)
     pred = jnp.asarray(PREDECESSOR)
@@ -46,8 +47,13 @@ def _viterbi_forward(params: ModelParams, gates: Gates, scores: jnp.ndarray, chu
     weight = model.day_weight(params, dtype)
     log_w = jnp.zeros(S.NUM_STATES, dtype) if weight is None else jnp.maximum(jnp.log(weight), _NEG)
     log_keep = jnp.maximum(jnp.log(model.storage_keep(params, dtype)), _NEG)
-    start, store0 = model.first(params, transition_matrix(chain))
-    log_start = jnp.concatenate([jnp.maximum(jnp.log(start), _NEG), jnp.maximum(jnp.log(store0), _NEG)[None]])
+    start_of = first_rows(*model.first(params, transition_matrix(chain)), first, dtype)
+
+    def log_start(cell):
+        start, store0 = start_of(cell)
+        start = jnp.broadcast_to(start, (cell.shape[0], S.NUM_STATES))
+        store0 = jnp.broadcast_to(store0, cell.shape)
+        return jnp.maximum(jnp.log(jnp.concatenate([start, store0[:, None]], axis=-1)), _NEG)
     u = model.uncertainty(params)
     log_stay = jnp.log(1.0 - u + u / S.NUM_STATES)
     log_jump = jnp.maximum(jnp.log(u / S.NUM_STATES), _NEG)
@@ -65,7 +71,7 @@ def _viterbi_forward(params: ModelParams, gates: Gates, scores: jnp.ndarray, chu
 
     def step(scores, x):
         ch, integ, use = x
-        delta = jnp.where(ch.first[:, None], log_start, scores[ch.cell])
+        delta = jnp.where(ch.first[:, None], log_start(ch.cell), scores[ch.cell])
         (delta, _), bp_days = jax.lax.scan(day, (delta, ch.days), jnp.arange(max_days))
         nest = delta[:, :S.NUM_STATES]  # the uniform mixture jumps between brood states only
         best = jnp.max(nest, axis=-1, keepdims=True)
@@ -105,7 +111,7 @@ class ViterbiPath:
 
 def viterbi(plan: Plan, params: ModelParams | None = None, gates: Gates = Gates(),
             slot_gates: tuple[np.ndarray, np.ndarray] | None = None,
-            filter: str | BroodModel = "paper") -> ViterbiPath:
+            filter: str | BroodModel = "paper", first=None) -> ViterbiPath:
     """Most likely state path of every cell of a planned season.
 
     Args:
@@ -113,6 +119,9 @@ def viterbi(plan: Plan, params: ModelParams | None = None, gates: Gates = Gates(
             parameters (``SmoothResult.slot_gates``); ``None`` runs the filter to get them.
         filter: the model (``beefilter.model``) or its name.  A cell whose most likely path
             is a storage cell (models with storage cells) is *other* at every step.
+        first: ``premap.FirstBeliefs``, each cell's belief at its first row (as
+            ``replay.run_plan``'s; None for the model's own); the same as the filter's that
+            gave ``slot_gates``.
     """
     model = get_model(filter)
     params = model.default_params() if params is None else params
@@ -121,12 +130,14 @@ def viterbi(plan: Plan, params: ModelParams | None = None, gates: Gates = Gates(
     chunks = Chunks(*(jnp.asarray(a) for a in plan.chunks))
     if slot_gates is None:
         beliefs = jnp.full((rows, S.NUM_STATES), 1.0 / S.NUM_STATES, jnp.float32)
-        _, (_, integ, _, used) = _scan_chunks_jit(params, gates, beliefs, chunks, model=model)
+        _, (_, integ, _, used) = _scan_chunks_jit(params, gates, beliefs, chunks, model=model,
+                                                  first=first_by_row(first, plan, rows))
     else:
         integ, used = (jnp.asarray(a) for a in slot_gates)
     max_days = max(1, int(plan.chunks.days.max(initial=0)))
     final, (bp_days, bp_mix, jumped) = _viterbi_forward_jit(
-        params, gates, jnp.zeros((rows, S.NUM_STATES + 1), jnp.float32), chunks, integ, used, max_days, model)
+        params, gates, jnp.zeros((rows, S.NUM_STATES + 1), jnp.float32), chunks, integ, used, max_days, model,
+        first_by_row(first, plan, rows))
     final = np.asarray(final)
     bp_days, bp_mix, jumped = np.asarray(bp_days), np.asarray(bp_mix), np.asarray(jumped)
     cell, days = plan.chunks.cell, plan.chunks.days

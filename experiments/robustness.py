@@ -5,8 +5,9 @@ Ways of running (``METHODS``): the paper's filter with §5.5.2's gates exactly
 (``PAPER_GATES``); the same filter with the default gates (which also integrate a
 confident C row on a cell already estimated capped, ``Gates.c_if_capped``); the paper's
 filter with the chain's long-run first belief (``beefilter.model``'s ``long_run``); and the
-generative filter; each at its default parameters, each filtered, smoothed and its Viterbi
-timeline taken.  ``--methods ... 'generative filter, self-fitted'`` adds the generative filter at
+generative filter, also with each cell's own first belief from the scans that missed it
+(``premap.first_beliefs``, ``replay --first-belief premap``); each at its default parameters,
+each filtered, smoothed and its Viterbi timeline taken.  ``--methods ... 'generative filter, self-fitted'`` adds the generative filter at
 the parameters of its unsupervised fit on each season itself (about a minute or two per season
 here; not in the default run).
 
@@ -44,7 +45,7 @@ from beefilter.replay import expected_totals
 from beefilter import states as S
 from beefilter.model import get_model
 from beefilter.params import PAPER_GATES
-from beefilter.premap import model_fill
+from beefilter.premap import first_beliefs, model_fill
 from beefilter.schedule import default_days, plan_replay
 from beefilter.simulate import simulate_season
 from beefilter.smoother import run_smoother
@@ -61,9 +62,12 @@ METHODS = {"paper filter, paper gates": ("paper", PAPER_GATES),
            "paper filter, default gates": ("paper", Gates()),
            "long_run filter": ("long_run", Gates()),
            "generative filter": ("generative", Gates()),
+           # each cell's first belief from the scans that missed it (premap.first_beliefs)
+           "generative filter, premap first": ("generative", Gates()),
            # the same at the parameters of its unsupervised fit on the season itself (--fit)
            "generative filter, self-fitted": ("generative", Gates())}
 FITTED = "generative filter, self-fitted"
+PREMAP_FIRST = {"generative filter, premap first"}
 BROOD = (S.EGG, S.LARVA, S.CAPPED)
 FIRST_DAY = 3.0  # totals and bands are scored from day 3 on: the map is still filling before
 
@@ -128,14 +132,15 @@ def run_season(world: str, seed: int, changes: dict | None = None,
             base_fit = {"fit_seconds": time.perf_counter() - t0}
         else:
             base_fit = {}
+        first = first_beliefs(obs, n, params, model) if name in PREMAP_FIRST else None
         plan = plan_replay(obs, n, days, gates)
-        sm = run_smoother(plan, params, gates, model)
+        sm = run_smoother(plan, params, gates, model, first)
         observed = sm.filtered.daily_observed
         passes = {"filtered": (sm.filtered.posterior_class_prob, sm.filtered.daily_class_prob,
                                model_fill(obs, days, observed, params, model, smoothed=False)),
                   "smoothed": (sm.smoothed_class_prob, sm.smoothed_daily_class_prob,
                                model_fill(obs, days, observed, params, model, smoothed=True))}
-        tl = timeline(viterbi(plan, params, gates, slot_gates=sm.slot_gates, filter=model))
+        tl = timeline(viterbi(plan, params, gates, slot_gates=sm.slot_gates, filter=model, first=first))
         errors, n_true = capping_errors(tl, truth.layings, cfg.days)
         hit = np.abs(errors) <= 3
         path = {"capping_delay": float(errors[hit].mean()) if hit.any() else float("nan"),

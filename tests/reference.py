@@ -179,8 +179,9 @@ class GenerativeCell(ReferenceCell):
     Every row integrated, no uniform mixture; a positive E resets the clock.  ``belief`` and
     ``store`` are the joint weights of the nest states and of the storage hypothesis."""
 
-    def __init__(self, p):
+    def __init__(self, p, start: np.ndarray | None = None):
         super().__init__()
+        self.first = start  # (44,) nest states and storage at the first row, or None for the model's
         self.w = np.full(N_STATES, 1 - p["false_candidate_rate"])
         self.w[START["egg"]] = 1 - p["laying_seen"]
         self.keep = 1 - p["false_candidate_rate"]
@@ -201,8 +202,11 @@ class GenerativeCell(ReferenceCell):
 
     def observe(self, p, T, t, sensor, score, conf) -> np.ndarray:
         if self.belief is None:
-            self.belief = p["nest_share"] * first_belief(p, T)
-            self.store = 1 - p["nest_share"]
+            if self.first is None:
+                self.belief = p["nest_share"] * first_belief(p, T)
+                self.store = 1 - p["nest_share"]
+            else:
+                self.belief, self.store = self.first[:N_STATES].copy(), float(self.first[N_STATES])
             self.anchor, self.days_done, self.first_t = t, 0, t
         k = self.days_to(t)
         for _ in range(k):
@@ -220,15 +224,20 @@ class GenerativeCell(ReferenceCell):
 
 
 def reference_replay(p: dict, num_cells: int, t, cell, sensor, score, conf, days, generative: bool = False,
-                     c_if_capped: float = HIGH, long_run: bool = False):
+                     c_if_capped: float = HIGH, long_run: bool = False, first=None):
     """Events in global time order; snapshots at each day boundary from obs strictly before.
     ``generative``: cells follow ``GenerativeCell`` instead of the paper's filter, and each
     observation's log normaliser is returned as a fourth output.  ``c_if_capped``: C's gate
     when the estimate is capped (``math.inf`` for the paper's gates).  ``long_run``: the paper's
-    filter with ``first_belief`` as a new cell's belief (beefilter.model's ``long_run``)."""
+    filter with ``first_belief`` as a new cell's belief (beefilter.model's ``long_run``).
+    ``first``: ``(table (G, 44), group (N,))``, cell i's first belief is ``table[group[i]]``
+    (its 43 brood states for the paper's filter)."""
     T = transition_matrix(p)
     start = first_belief(p, T) if long_run else None
-    cells = [GenerativeCell(p) if generative else ReferenceCell(c_if_capped, start) for _ in range(num_cells)]
+    starts = [None] * num_cells if first is None else [np.asarray(first[0], np.float64)[g] for g in first[1]]
+    cells = [GenerativeCell(p, starts[i]) if generative
+             else ReferenceCell(c_if_capped, start if starts[i] is None else starts[i][:N_STATES])
+             for i in range(num_cells)]
     posts = np.zeros((len(t), 4))
     log_z = np.zeros(len(t))
     daily = np.full((len(days), num_cells, 4), 0.25)

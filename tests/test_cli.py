@@ -45,6 +45,34 @@ def test_simulate_replay_report(tmp_path, capsys):
     assert g2.smoothed["class_prob"].shape == b.posterior_class_prob.shape and len(g2.timeline["cell"]) > 0
 
 
+def test_replay_first_belief_premap(tmp_path):
+    """``--first-belief premap``: each cell starts from the scans that missed it, in the compiled
+    replay and in the smoother alike, and the file says so."""
+    import h5py
+    import numpy as np
+
+    from beefilter import replay
+    from beefilter.premap import first_beliefs
+    from beefilter.season import read_season
+
+    s = tmp_path / "s.h5"
+    assert main(["simulate", "-o", str(s), "--days", "8", "--scans", "16", "--seed", "4"]) == 0
+    for extra in ([], ["--smooth"]):
+        out = tmp_path / f"b{len(extra)}.h5"
+        assert main(["replay", str(s), "-o", str(out), "--first-belief", "premap", "-q", *extra]) == 0
+        with h5py.File(out) as f:
+            assert f.attrs["first_belief"] == "premap"
+            got = f["posterior/class_prob"][:]
+        season = read_season(s)
+        obs, n = season.observations, season.num_cells
+        own = replay(obs, n, filter="generative", first=first_beliefs(obs, n, model="generative"))
+        np.testing.assert_allclose(got, own.posterior_class_prob, atol=1e-5)
+        assert not np.allclose(got, replay(obs, n, filter="generative").posterior_class_prob, atol=1e-3)
+    assert main(["replay", str(s), "-o", str(tmp_path / "m.h5"), "-q"]) == 0
+    with h5py.File(tmp_path / "m.h5") as f:
+        assert f.attrs["first_belief"] == "model"
+
+
 def test_replay_runs_each_model_at_its_own_defaults():
     import numpy as np
 

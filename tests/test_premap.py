@@ -100,3 +100,55 @@ def test_model_fill_counts_in_daily_totals():
     assert fill[1, 1, S.CAPPED] > 0.8  # about two images a day before, none detected
     with pytest.raises(ValueError, match="shape"):
         daily_counts(r, fill=fill[:, :1])
+
+
+@pytest.mark.parametrize("model", ["long_run", "generative"])
+def test_first_table_matches_an_event_by_event_simulation(model):
+    """Row m: the class of a cell on day m (before that day's images) given no detection in the
+    intervals before."""
+    from beefilter.premap import first_table
+
+    days, n = 6, 200_000
+    images = np.array([1, 2, 1, 1, 2, 1], float)
+    table = first_table(np.arange(1.0, days + 1), images, PARAMS, model, start=0.0)
+    assert table.shape == (days + 1, 44)
+    np.testing.assert_allclose(table.sum(1), 1.0, atol=1e-6)
+    lanes = table.astype(np.float64)
+    cls = lanes[:, :S.NUM_STATES] @ S.CLASS_MATRIX
+    cls[:, S.OTHER] += lanes[:, S.NUM_STATES]
+    classes, first = _simulate(model, days, images, n, seed=2)
+    for m in range(days):
+        sel = first >= m
+        freq = np.bincount(classes[m, sel], minlength=4) / sel.sum()
+        sd = np.sqrt(freq * (1 - freq) / sel.sum())
+        assert np.all(np.abs(freq - cls[m]) <= 5 * sd + 1e-3), (m, freq, cls[m])
+
+
+def test_first_beliefs_group_each_cell_by_the_interval_of_its_first_row():
+    from beefilter.premap import first_beliefs, first_table
+
+    # day boundaries 1, 2, 3 (schedule.default_days); cell 3 never observed
+    obs = Observations.from_arrays([0.2, 0.5, 1.5, 2.0, 2.5, 2.7], [0, 1, 1, 2, 0, 4], [0, 1, 0, 0, 2, 0],
+                                   np.full(6, 0.9, np.float32))
+    fb = first_beliefs(obs, 5, PARAMS, "generative")
+    # cell 2 at t = 2.0 in (1, 2]: row 1, the belief on day 1 carried to day 2; cell 4 in (2, 3]
+    np.testing.assert_array_equal(fb.group, [0, 0, 1, 0, 2])
+    expected = first_table(np.array([1.0, 2.0, 3.0]), interval_images(obs, np.array([1.0, 2.0, 3.0])),
+                           PARAMS, "generative", start=0.2)
+    np.testing.assert_allclose(fb.table, expected)
+    paper = first_beliefs(obs, 5, PARAMS, "paper").table
+    np.testing.assert_array_equal(paper[:, S.NUM_STATES], 0.0)  # no storage lane
+    np.testing.assert_allclose(paper.sum(1), 1.0, atol=1e-6)
+
+
+def test_a_cell_first_seen_after_a_week_of_misses_starts_mostly_capped_or_just_emerged():
+    from beefilter.premap import first_table
+
+    days, images = np.arange(1.0, 11), np.full(10, 3.0)
+    table = first_table(days, images, ModelParams(), "generative", 0.0).astype(np.float64)
+    before = unmapped_tables(days, images, ModelParams(), "generative", 0.0)[0][10]
+    brood = table[8, :S.NUM_STATES]
+    assert brood @ S.CLASS_MATRIX[:, S.CAPPED] > 0.75  # seen on day 8 after a week of misses: capped ...
+    # ... or emerged with day 8's step: many more empty cells than on snapshot 7, where open cells were missed
+    assert brood[S.OTHER] > 5 * before[7, S.OTHER]
+    np.testing.assert_allclose(table[0, :S.NUM_STATES].sum(), ModelParams().nest_share, atol=1e-6)

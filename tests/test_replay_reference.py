@@ -69,6 +69,28 @@ def test_generative_replay_matches_reference(backend, stream, chunk):
     assert result.integrated.all()
 
 
+@pytest.mark.parametrize("backend", BACKENDS)
+@settings(max_examples=30, deadline=None)
+@given(streams(), st.sampled_from(["paper", "generative"]), st.integers(0, 2**31 - 1))
+def test_replay_with_first_beliefs_per_cell_matches_reference(backend, stream, model, seed):
+    """``first``: each cell starts from its own row of a table (``premap.FirstBeliefs``)."""
+    from beefilter.premap import FirstBeliefs
+
+    num_cells, obs = stream
+    rng = np.random.default_rng(seed)
+    storage = model == "generative"
+    table = rng.dirichlet(np.full(44 if storage else 43, 0.3), size=3).astype(np.float32)
+    table = np.pad(table, ((0, 0), (0, 44 - table.shape[1])))
+    first = FirstBeliefs(table, rng.integers(0, 3, num_cells).astype(np.int32))
+    params = ModelParams(open_detection=0.7) if storage else ModelParams()
+    result = replay(obs, num_cells, params, filter=model, backend=backend, first=first)
+    out = reference_replay(params.to_dict(), num_cells, obs.t, obs.cell, obs.sensor, obs.score,
+                           obs.position_confidence, result.daily_t, generative=storage, first=first)
+    np.testing.assert_allclose(result.posterior_class_prob, out[0], atol=1e-5)
+    np.testing.assert_allclose(result.daily_class_prob, out[1], atol=1e-5)
+    np.testing.assert_allclose(result.final_state, out[2], atol=1e-5)
+
+
 def test_generative_replay_and_objective_agree_on_a_season():
     """Two implementations of the generative likelihood: the replay's waves (path-form days,
     snapshots in between) and the fitting objective's padded sequences (binary matrix powers)."""

@@ -87,7 +87,7 @@ def test_smoothed_marginals_equal_enumeration(data):
         np.testing.assert_allclose(got, expected, atol=2e-5)
 
 
-def generative_brute_force(p: dict, t, sensor, score, conf, days):
+def generative_brute_force(p: dict, t, sensor, score, conf, days, start=None):
     """The same for the generative model (beefilter.generative): 44 states, the nest's 43 and
     a storage cell; each whole day weighs by "no E row" (nest) or keep (storage); every row
     integrated with its generative likelihood; the joint of every path built outright."""
@@ -118,7 +118,7 @@ def generative_brute_force(p: dict, t, sensor, score, conf, days):
         mats.append(A)
         liks.append(lik)
         kinds.append((is_obs, i))
-    prior = np.append(p["nest_share"] * first_belief(p, T), 1 - p["nest_share"])
+    prior = np.append(p["nest_share"] * first_belief(p, T), 1 - p["nest_share"]) if start is None else start
     joint = (prior @ mats[0]) * liks[0]  # axis e: the state at event e
     for A, lik in zip(mats[1:], liks[1:]):
         joint = joint[..., None] * A[(None,) * (joint.ndim - 1)] * lik
@@ -138,8 +138,15 @@ def test_generative_smoothed_marginals_equal_enumeration(data):
     p = ModelParams(egg_emergence=0.2, egg_cannibalism=0.3, laying_seen=0.5, false_candidate_rate=0.05,
                     nest_share=0.6, storage_detection=0.7, open_detection=0.8)
     obs = Observations.from_arrays(t, np.zeros(m, int), sensor, score, conf)
-    r = smooth(obs, 1, p, days=days, filter="generative")
-    for (is_obs, i), expected in generative_brute_force(p.to_dict(), t, sensor, score, conf, days):
+    first = None
+    if data.draw(st.booleans()):  # the cell's own first belief (premap.FirstBeliefs)
+        from beefilter.premap import FirstBeliefs
+
+        start = np.random.default_rng(m).dirichlet(np.full(N_STATES + 1, 0.5)).astype(np.float32)
+        first = FirstBeliefs(start[None], np.zeros(1, np.int32))
+    r = smooth(obs, 1, p, days=days, filter="generative", first=first)
+    own = None if first is None else first.table[0].astype(np.float64)
+    for (is_obs, i), expected in generative_brute_force(p.to_dict(), t, sensor, score, conf, days, own):
         got = r.smoothed_class_prob[i] if is_obs else r.smoothed_daily_class_prob[i, 0]
         np.testing.assert_allclose(got, expected, atol=2e-5)
 

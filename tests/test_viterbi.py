@@ -90,9 +90,10 @@ def test_viterbi_path_is_optimal(data):
     assert np.isclose(path_score(mats, liks, got), best, atol=1e-3)
 
 
-def generative_node_model(p, t, sensor, score, conf):
+def generative_node_model(p, t, sensor, score, conf, start=None):
     """The same for the generative model: 44 states (lane 43 a storage cell, which no step
-    enters or leaves), days weighted by "no E row", every row integrated, a log prior."""
+    enters or leaves), days weighted by "no E row", every row integrated, a log prior
+    (``start`` ``(44,)``, else the model's first belief)."""
     w = np.full(N_STATES, 1 - p["false_candidate_rate"])
     w[START["egg"]] = 1 - p["laying_seen"]
     logT = np.full((N_STATES + 1, N_STATES + 1), -np.inf)
@@ -111,8 +112,9 @@ def generative_node_model(p, t, sensor, score, conf):
             anchor, done = t[i], 0
         mats.append(A)
         liks.append(lik)
-    prior = np.log(np.append(p["nest_share"] * first_belief(p, transition_matrix(p)), 1 - p["nest_share"]))
-    liks[0] = liks[0] + prior
+    if start is None:
+        start = np.append(p["nest_share"] * first_belief(p, transition_matrix(p)), 1 - p["nest_share"])
+    liks[0] = liks[0] + np.log(np.maximum(start, 1e-300))
     return mats, liks
 
 
@@ -120,16 +122,25 @@ def generative_node_model(p, t, sensor, score, conf):
 @given(st.data())
 def test_generative_viterbi_path_is_optimal(data):
     m, t, sensor, score, conf = one_cell(data)
+    # the model's first belief, or a cell's own (premap.FirstBeliefs)
+    start = data.draw(st.sampled_from([None, "own"]))
+    first = None
+    if start == "own":
+        from beefilter.premap import FirstBeliefs
+
+        start = np.random.default_rng(m).dirichlet(np.full(N_STATES + 1, 0.5))
+        first = FirstBeliefs(start[None].astype(np.float32), np.zeros(1, np.int32))
     # sharp day weights (an unseen laying costs 0.1, a day without a false candidate 0.6),
     # so that they decide the path
     p = ModelParams(egg_emergence=0.4, laying_seen=0.9, false_candidate_rate=0.4, nest_share=0.6,
                     storage_detection=0.7, open_detection=0.8)
     obs = Observations.from_arrays(t, np.zeros(m, int), sensor, score, conf)
     plan = plan_replay(obs, 1, None)
-    path = viterbi(plan, p, filter="generative")
+    path = viterbi(plan, p, filter="generative", first=first)
     live = plan.chunks.cell.reshape(-1) < 1
     got = path.node_state[live][np.argsort(plan.out_index[live])]
-    mats, liks = generative_node_model(p.to_dict(), t, sensor, score, conf)
+    mats, liks = generative_node_model(p.to_dict(), t, sensor, score, conf,
+                                       None if first is None else first.table[0].astype(np.float64))
     best = max(path_score(mats, liks, s) for s in itertools.product(range(N_STATES + 1), repeat=m))
     # a storage path is reported as *other* at every event
     candidates = [got] + ([np.full(m, N_STATES)] if (got == START["other"]).all() else [])

@@ -25,13 +25,14 @@ struct Model {
   const float* advance;      // (43,) the chain's path form
   const float* to_other;     // (43,)
   const float* entry;        // (43,)
-  const float* start;        // (43,) first belief of a cell
+  const float* start;        // (G, 43) first beliefs: row start_group[cell] (row 0 without groups)
+  const float* storage_start;   // (G,) the storage hypothesis's weight beside each (generative)
+  const int32_t* start_group;   // (N,) a cell's row of start, or null for row 0 for every cell
   const float* day_weight;   // (43,) per-day weight, or null
   const float* rows;         // (6, 43) likelihood of B+, B-, C+, C-, E+, E- at position confidence 0
   const float* egg_slope;    // (6,) d(egg day 1's likelihood)/d(confidence): it is affine in it
   const float* storage_rows; // (6,) likelihood of each outcome for a storage cell, or null
   float uncertainty;
-  float storage_start;  // weight of the storage hypothesis at a cell's first event (generative)
   float storage_keep;   // its per-day weight (no false E candidate came)
   float b_positive, c_positive, c_if_larva, c_otherwise, c_if_capped, e_positive;
   int32_t gated;        // 1: the paper's gates and mixture; 0: every row integrated (generative)
@@ -129,14 +130,15 @@ inline void Store(CellState c, float* state, int64_t cell) {
   std::memcpy(state + cell * kRow, &c.b, sizeof(Vec));
 }
 
-// Observation m on its cell (a cell's first starts from md.start).
+// Observation m on its cell (a cell's first starts from its row of md.start).
 void Observe(int64_t m, const Model& md, const ChainV& chain, const Vec* weight, const Stream& s,
              const Outputs& o) {
   const int64_t cell = s.cell[m];
   const double t = s.t[m];
   CellState c = Load(o.state, cell);
   if (std::isnan(c.anchor)) {
-    c = {LoadRow(md.start), t, 0, md.storage_start};
+    const int64_t g = md.start_group ? md.start_group[cell] : 0;
+    c = {LoadRow(md.start + g * K), t, 0, md.storage_start[g]};
   }
   c.AdvanceTo(t, chain, weight, md.storage_keep);
   const int sensor = s.sensor[m];

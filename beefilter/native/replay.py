@@ -29,13 +29,15 @@ from . import available, library, unavailable_reason
 _F = ctypes.POINTER(ctypes.c_float)
 _D = ctypes.POINTER(ctypes.c_double)
 _I64 = ctypes.POINTER(ctypes.c_int64)
+_I32 = ctypes.POINTER(ctypes.c_int32)
 _U8 = ctypes.POINTER(ctypes.c_uint8)
 
 
 class _Model(ctypes.Structure):
-    _fields_ = [("advance", _F), ("to_other", _F), ("entry", _F), ("start", _F), ("day_weight", _F),
+    _fields_ = [("advance", _F), ("to_other", _F), ("entry", _F), ("start", _F), ("storage_start", _F),
+                ("start_group", _I32), ("day_weight", _F),
                 ("rows", _F), ("egg_slope", _F), ("storage_rows", _F), ("uncertainty", ctypes.c_float),
-                ("storage_start", ctypes.c_float), ("storage_keep", ctypes.c_float),
+                ("storage_keep", ctypes.c_float),
                 ("b_positive", ctypes.c_float), ("c_positive", ctypes.c_float), ("c_if_larva", ctypes.c_float),
                 ("c_otherwise", ctypes.c_float), ("c_if_capped", ctypes.c_float), ("e_positive", ctypes.c_float),
                 ("gated", ctypes.c_int32), ("egg_first", ctypes.c_int32), ("normalise_class", ctypes.c_int32)]
@@ -82,7 +84,8 @@ def model_tables(params: ModelParams, gates: Gates, model: BroodModel) -> dict[s
     (``beefilter.model``, as the jitted replay reads them): the likelihood row of each
     outcome at position confidence 0, the slope in the confidence of its egg-day-1 entry (the
     only entry that reads it, affinely), the first belief, the day weight, and for a model
-    with storage cells a storage cell's likelihood of each outcome, first and per-day weight."""
+    with storage cells a storage cell's likelihood of each outcome, first and per-day weight
+    (the first belief as a one-row table: ``start`` ``(1, 43)``, ``storage_start`` ``(1,)``)."""
     chain = build_chain(params, jnp.float32)
     sensor = jnp.asarray([0, 0, 1, 1, 2, 2])
     score = jnp.asarray([1.0, 0.0, 1.0, 0.0, 1.0, 0.0], jnp.float32)  # each outcome of each sensor
@@ -91,31 +94,41 @@ def model_tables(params: ModelParams, gates: Gates, model: BroodModel) -> dict[s
     start, store = model.first(params, transition_matrix(chain))
     weight = model.day_weight(params, jnp.float32)
     return {"advance": np.asarray(chain.advance, np.float32), "to_other": np.asarray(chain.to_other, np.float32),
-            "entry": np.asarray(chain.entry_weight, np.float32), "start": np.asarray(start, np.float32),
+            "entry": np.asarray(chain.entry_weight, np.float32), "start": np.asarray(start, np.float32)[None],
             "day_weight": None if weight is None else np.asarray(weight, np.float32),
             "rows": np.ascontiguousarray(at0),
             "egg_slope": np.ascontiguousarray(at1[:, S.EGG_FIRST] - at0[:, S.EGG_FIRST]),
             "storage_rows": np.ascontiguousarray(storage) if model.storage else None,
-            "storage_start": float(np.float32(store)), "storage_keep": float(model.storage_keep(params, jnp.float32))}
+            "storage_start": np.asarray(store, np.float32).reshape(1),
+            "storage_keep": float(model.storage_keep(params, jnp.float32))}
 
 
 def replay_native(obs: Observations, num_cells: int, days: np.ndarray, params: ModelParams | None = None,
                   gates: Gates = Gates(), model: BroodModel = PAPER, segments: int = 1,
-                  progress: Callable[[float], None] | None = None):
-    """Replay a validated stream; returns the ``ReplayResult`` of ``beefilter.replay.replay``."""
+                  progress: Callable[[float], None] | None = None, first=None):
+    """Replay a validated stream; returns the ``ReplayResult`` of ``beefilter.replay.replay``.
+    ``first``: ``premap.FirstBeliefs``, each cell's belief at its first row (None: the model's)."""
     from ..replay import ReplayResult
 
     lib = _lib()
     m, n, d = len(obs), num_cells, len(days)
     params = model.default_params() if params is None else params
     tables = model_tables(params, gates, model)
+    if first is not None:
+        tables["start"] = np.ascontiguousarray(first.table[:, :S.NUM_STATES], np.float32)
+        tables["storage_start"] = np.ascontiguousarray(first.table[:, S.NUM_STATES], np.float32)
+        group = np.ascontiguousarray(first.group, np.int32)
+        if group.shape != (n,) or (group < 0).any() or (group >= len(tables["start"])).any():
+            raise ValueError(f"first: group of shape {group.shape} with rows outside the table of "
+                             f"{len(tables['start'])}, expected ({n},)")
     md = _Model(
         _ptr(tables["advance"], _F), _ptr(tables["to_other"], _F), _ptr(tables["entry"], _F),
-        _ptr(tables["start"], _F), _ptr(tables["day_weight"], _F) if tables["day_weight"] is not None else None,
+        _ptr(tables["start"], _F), _ptr(tables["storage_start"], _F),
+        _ptr(group, _I32) if first is not None else None,
+        _ptr(tables["day_weight"], _F) if tables["day_weight"] is not None else None,
         _ptr(tables["rows"], _F), _ptr(tables["egg_slope"], _F),
         _ptr(tables["storage_rows"], _F) if tables["storage_rows"] is not None else None,
-        float(np.float32(model.uncertainty(params))),
-        tables["storage_start"], tables["storage_keep"],
+        float(np.float32(model.uncertainty(params))), tables["storage_keep"],
         *(float(np.float32(g)) for g in (gates.b_positive, 0.5, gates.c_if_larva, gates.c_otherwise,
                                          gates.c_if_capped, gates.e_positive)),
         int(model.gated), S.EGG_FIRST, int(tables["day_weight"] is not None))

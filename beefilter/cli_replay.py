@@ -11,7 +11,8 @@ from tqdm import tqdm
 def replay_files(seasons: list[Path], outputs: list[Path], params_path: Path | None,
                  include_unobserved: bool = True, quiet: bool = False, smooth: bool = False,
                  timelines: list[Path] | None = None, filter: str | None = None,
-                 fill: str = "model", rate_sets: int = 0, first: str = "model") -> None:
+                 fill: str = "model", rate_sets: int = 0, first: str = "model",
+                 compression: str = "none") -> None:
     """Replay several season files, each to its own beliefs file, with one compiled shape.
 
     With ``smooth`` the beliefs files also get ``/smoothed`` (class probabilities given the
@@ -23,7 +24,8 @@ def replay_files(seasons: list[Path], outputs: list[Path], params_path: Path | N
     > 0 also writes the totals' sd with the rates' uncertainty (``bands.season_rate_bands``
     over that many parameter sets) as ``counts_std_rates``.  ``first``: a newly mapped cell's
     belief, ``"model"`` (``BroodModel.first``) or ``"premap"`` (``premap.first_beliefs``: from the
-    scans that imaged it before without a detection; ``premap.resolve_first``)."""
+    scans that imaged it before without a detection; ``premap.resolve_first``).  ``compression``:
+    of the class probabilities in the beliefs files (``season.COMPRESSIONS``)."""
     from . import native
     from .model import DEFAULT_MODEL, get_model
     from .params import load_params
@@ -51,7 +53,7 @@ def replay_files(seasons: list[Path], outputs: list[Path], params_path: Path | N
             counts, std, rates = _filtered_totals(season, result, params, filter, include_unobserved, fill,
                                                   rate_sets, ranges, quiet, first)
             write_beliefs(out, result, counts, std, params.to_dict(), season_path=str(path), filter=filter,
-                          counts_std_rates=rates, first_belief=first)
+                          counts_std_rates=rates, first_belief=first, compression=compression)
         bar.close()
         return
     max_cells = max(s.num_cells for s in loaded)
@@ -94,7 +96,8 @@ def replay_files(seasons: list[Path], outputs: list[Path], params_path: Path | N
         counts, std, rates = _filtered_totals(season, result, params, filter, include_unobserved, fill,
                                               rate_sets, ranges, quiet, first)
         write_beliefs(out, result, counts, std, params.to_dict(), season_path=str(path),
-                      smoothed=smoothed, timeline=table, filter=filter, counts_std_rates=rates, first_belief=first)
+                      smoothed=smoothed, timeline=table, filter=filter, counts_std_rates=rates, first_belief=first,
+                      compression=compression)
         if table is not None and timelines:
             write_timeline_csv(timelines[i], table)
     bar.close()

@@ -19,10 +19,10 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
+from .choices import DEFAULT_FROZEN
 from .params import PARAM_NAMES, ModelParams
 
 _LOG = {"worker_drone_ratio"}
-DEFAULT_FROZEN = ("b_noise", "c_noise", "b_given_capped", "e_given_other", "early_emergence")
 DEFAULT_TRAINABLE = tuple(n for n in PARAM_NAMES if n not in DEFAULT_FROZEN)
 _EPS = 1e-6
 BOUNDARY_START = 0.05  # where a fit starts a probability given as exactly 0 (1 - this for 1)

@@ -38,6 +38,7 @@ from typing import ClassVar
 import jax.numpy as jnp
 
 from . import states as S
+from .choices import DEFAULT_MODEL, MODEL_NAMES  # noqa: F401 (names of MODELS, re-exported)
 from .generative import (NEST_EGG_EMERGENCE, day_weights, first_belief, first_mixture, nest_and_storage_rows,
                          storage_day_weight)
 from .params import Gates, ModelParams
@@ -131,14 +132,7 @@ class GenerativeModel(BroodModel):
 
 
 MODELS: dict[str, BroodModel] = {m.name: m for m in (PaperModel(), LongRunModel(), GenerativeModel())}
-MODEL_NAMES = tuple(MODELS)
 PAPER = MODELS["paper"]
-# What ``beefilter replay`` runs unless told otherwise: the variant that did best across the
-# simulated worlds (experiments/README.md, robustness): the smallest worst-class totals error,
-# smoothed in every world and filtered in 7 of 8, and smoothing that never loses F1 to its
-# filter.  ``replay()`` in Python keeps the paper's
-# filter as its default, the reference every other variant is measured against.
-DEFAULT_MODEL = "generative"
 
 
 def get_model(model: str | BroodModel) -> BroodModel:

@@ -32,9 +32,11 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import jax
 import numpy as np
 
 from . import states as S
+from .choices import FIRST_BELIEFS
 from .model import BroodModel, get_model
 from .observations import Observations
 from .params import ModelParams
@@ -48,25 +50,36 @@ def interval_images(obs: Observations, days: np.ndarray) -> np.ndarray:
     days = np.asarray(days, dtype=np.float64)
     image = obs.sensor != SENSOR_E
     t, cell = obs.t[image], obs.cell[image]
-    j = np.searchsorted(days, t, side="left")  # t in (days[j-1], days[j]]
-    keep = j < len(days)
-    j, cell = j[keep], cell[keep]
-    rows = np.bincount(j, minlength=len(days)).astype(np.float64)
-    stride = int(cell.max(initial=0)) + 1
-    pairs = np.unique(j * stride + cell)  # (interval, cell) once each
-    cells = np.bincount(pairs // stride, minlength=len(days)).astype(np.float64)
+    # the stream is time-sorted: interval j is the rows from edges[j - 1] to edges[j]
+    edges = np.r_[0, np.searchsorted(t, days, side="right")]
+    rows = np.diff(edges).astype(np.float64)
+    # each (interval, cell) once, as a (D, N) mask: np.unique of the pairs took 13.6 s of a
+    # 26 s replay of 20 million rows here
+    seen = np.zeros((len(days), int(cell.max(initial=-1)) + 1), bool)
+    for j in range(len(days)):
+        seen[j, cell[edges[j]:edges[j + 1]]] = True
+    cells = seen.sum(axis=1).astype(np.float64)
     return np.divide(rows, cells, out=np.zeros_like(rows), where=cells > 0)
+
+
+def _matrix_and_prior(params: ModelParams):
+    """The chain's float32 daily transition matrix ``(43, 43)`` and long-run distribution ``(43,)``."""
+    from .generative import stationary
+    from .transition import build_chain, transition_matrix
+
+    a = transition_matrix(build_chain(params))
+    return a, stationary(a)
+
+
+# one compiled program, not one per operation (op by op: 2 s of a 5 s cold replay here)
+_matrix_and_prior_jit = jax.jit(_matrix_and_prior)
 
 
 def _chain(model: BroodModel, params: ModelParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The daily transition matrix ``(L, L)``, the long-run prior ``(L,)`` and each lane's
     per-image detection rate ``(L,)``: 43 brood states, and a last storage lane for models
     with one."""
-    from .generative import stationary
-    from .transition import build_chain, transition_matrix
-
-    a = np.asarray(transition_matrix(build_chain(params)), dtype=np.float64)
-    prior = np.asarray(stationary(a.astype(np.float32)), dtype=np.float64)
+    a, prior = (np.asarray(x, dtype=np.float64) for x in _matrix_and_prior_jit(params))
     capped = S.CLASS_MATRIX[:, S.CAPPED] > 0
     detect = np.where(capped, min(2.0 * float(params.b_given_capped), 1.0), float(params.open_detection))
     if model.storage:
@@ -230,9 +243,6 @@ def first_beliefs(obs: Observations, num_cells: int, params: ModelParams | None 
     group = np.searchsorted(days, first_time, side="left")  # first row in (days[g-1], days[g]]
     group = np.where(np.isfinite(first_time), group, 0).astype(np.int32)
     return FirstBeliefs(table, group)
-
-
-FIRST_BELIEFS = ("model", "premap")
 
 
 def resolve_first(first: str, obs: Observations, num_cells: int, params: ModelParams,

@@ -359,8 +359,15 @@ def expected_totals(daily_class_prob: np.ndarray, daily_observed: np.ndarray, in
                              f"{daily_class_prob.shape}")
     if not include_unobserved:
         unseen = np.zeros(S.NUM_CLASSES)
-    p = np.where(daily_observed[..., None], daily_class_prob.astype(np.float64), unseen)
-    return p.sum(axis=1), np.sqrt((p * (1.0 - p)).sum(axis=1))
+    counts = np.zeros((daily_class_prob.shape[0], S.NUM_CLASSES))
+    var = np.zeros_like(counts)
+    per_cell = np.ndim(unseen) == 3
+    for d in range(daily_class_prob.shape[0]):  # a day at a time: (N, 4) float64, not (D, N, 4)
+        fill = unseen[d] if per_cell else unseen
+        p = np.where(daily_observed[d, :, None], daily_class_prob[d].astype(np.float64), fill)
+        counts[d] = p.sum(axis=0)
+        var[d] = (p * (1.0 - p)).sum(axis=0)
+    return counts, np.sqrt(var)
 
 
 def season_log_likelihood(params: ModelParams, chunks: Chunks, num_rows: int, max_days: int,

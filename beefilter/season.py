@@ -187,10 +187,30 @@ def _bad_row(source: str, name: str, bad: np.ndarray, what: str) -> None:
         raise ValueError(f"{source}/{name}: row {int(np.argmax(bad))}: {what}")
 
 
+# Compression of a beliefs file's class probabilities (``write_beliefs``).  Float32 beliefs
+# compress little: on a simulated 34 744-cell season, /daily/class_prob (25, 34 744, 4) took
+# 14 MB and 0.02 s uncompressed, 12 MB and 0.53 s with gzip-1, 11 MB and 0.50 s with gzip-1 and
+# the shuffle filter, 13 MB and 0.28 s with lzf; on 400 000 cells of a random stream 160 MB in
+# 0.3 s against 143 MB in 6.8 s with gzip-1 (one h5py write each, 2-core x86_64, 2026-12-17).
+# So none by default; per-day chunks when compressed, so that one day's map reads alone.
+COMPRESSIONS = {"none": {}, "gzip": {"compression": "gzip", "compression_opts": 1, "shuffle": True},
+                "lzf": {"compression": "lzf"}}
+
+
+def _write_large(f: h5py.File, name: str, data: np.ndarray, compression: str) -> None:
+    """``data`` (float32 class probabilities, ``(D, N, 4)`` or ``(M, 4)``) as ``name``."""
+    options = dict(COMPRESSIONS[compression])
+    if options and data.size:
+        options["chunks"] = (1, min(data.shape[1], 65536), data.shape[2]) if data.ndim == 3 else \
+            (min(data.shape[0], 262144), data.shape[1])
+    f.create_dataset(name, data=data, **options)
+
+
 def write_beliefs(path: str | os.PathLike, result, counts: np.ndarray, counts_std: np.ndarray,
                   params: dict, season_path: str | None = None, smoothed: dict | None = None,
                   timeline: dict | None = None, filter: str = "paper",
-                  counts_std_rates: np.ndarray | None = None, first_belief: str = "model") -> None:
+                  counts_std_rates: np.ndarray | None = None, first_belief: str = "model",
+                  compression: str = "none") -> None:
     """Write a replay's outputs (a ``ReplayResult`` and its daily totals) atomically.
 
     ``smoothed`` (optional) maps ``class_prob``, ``daily_class_prob``, ``daily_counts`` and
@@ -198,19 +218,21 @@ def write_beliefs(path: str | os.PathLike, result, counts: np.ndarray, counts_st
     the Viterbi brood table for ``/timeline``; ``filter`` which filter made the beliefs
     (``replay(filter=...)``); ``counts_std_rates`` the totals' sd with the rates' uncertainty
     (``bands.rate_bands``; ``smoothed`` may hold ``daily_counts_std_rates`` too);
-    ``first_belief`` a newly mapped cell's belief (``premap.FIRST_BELIEFS``).
+    ``first_belief`` a newly mapped cell's belief (``premap.FIRST_BELIEFS``); ``compression``
+    that of the class probabilities, a name of ``COMPRESSIONS``.
     """
+    if compression not in COMPRESSIONS:
+        raise ValueError(f"compression {compression!r}: expected one of {tuple(COMPRESSIONS)}")
     with atomic_h5(path) as f:
         f.attrs.update(format=BELIEFS_FORMAT, version=VERSION, time_unit="day",
                        parameters=json.dumps(params, sort_keys=True), filter=filter, first_belief=first_belief)
         if season_path is not None:
             f.attrs["season"] = str(season_path)
-        f["posterior/class_prob"] = result.posterior_class_prob.astype(np.float32)
+        _write_large(f, "posterior/class_prob", result.posterior_class_prob.astype(np.float32), compression)
         f["posterior/integrated"] = result.integrated.astype(bool)
         f["posterior/log_normalizer"] = result.log_normalizer.astype(np.float32)
         f["daily/t"] = result.daily_t.astype(np.float64)
-        f.create_dataset("daily/class_prob", data=result.daily_class_prob.astype(np.float32),
-                         compression="gzip", compression_opts=1)
+        _write_large(f, "daily/class_prob", result.daily_class_prob.astype(np.float32), compression)
         f["daily/observed"] = result.daily_observed.astype(bool)
         f["daily/counts"] = counts.astype(np.float64)
         f["daily/counts_std"] = counts_std.astype(np.float64)
@@ -219,7 +241,10 @@ def write_beliefs(path: str | os.PathLike, result, counts: np.ndarray, counts_st
         f["final/state"] = result.final_state.astype(np.float32)
         f["final/clock"] = result.final_clock.astype(np.float64)
         for name, value in (smoothed or {}).items():
-            f.create_dataset(f"smoothed/{name}", data=value, compression="gzip" if value.ndim == 3 else None)
+            if name.endswith("class_prob"):
+                _write_large(f, f"smoothed/{name}", np.asarray(value, np.float32), compression)
+            else:
+                f[f"smoothed/{name}"] = value
         for name, value in (timeline or {}).items():
             f[f"timeline/{name}"] = value
 

@@ -44,6 +44,32 @@ def test_beliefs_round_trip(tmp_path, small_season):
     assert b.parameters == ModelParams().to_dict() and b.season == "s.h5"
 
 
+@pytest.mark.parametrize("compression", ["none", "gzip", "lzf"])
+def test_beliefs_round_trip_with_each_compression(tmp_path, small_season, compression):
+    import h5py
+
+    season, _ = small_season
+    r = replay(season.observations, season.num_cells)
+    counts, std = daily_counts(r)
+    smoothed = {"class_prob": r.posterior_class_prob, "daily_class_prob": r.daily_class_prob,
+                "daily_counts": counts, "daily_counts_std": std}
+    write_beliefs(tmp_path / "b.h5", r, counts, std, ModelParams().to_dict(), smoothed=smoothed,
+                  compression=compression)
+    b = read_beliefs(tmp_path / "b.h5")
+    np.testing.assert_array_equal(b.posterior_class_prob, r.posterior_class_prob)
+    np.testing.assert_array_equal(b.daily_class_prob, r.daily_class_prob)
+    np.testing.assert_array_equal(b.smoothed["daily_class_prob"], r.daily_class_prob)
+    with h5py.File(tmp_path / "b.h5") as f:
+        for name in ("daily/class_prob", "smoothed/daily_class_prob"):
+            ds = f[name]
+            assert ds.compression == {"none": None}.get(compression, compression)
+            if compression != "none":  # one day's map is one chunk row
+                assert ds.chunks == (1, season.num_cells, 4)
+    with pytest.raises(ValueError, match="compression"):
+        write_beliefs(tmp_path / "c.h5", r, counts, std, {}, compression="zip")
+    assert not (tmp_path / "c.h5").exists()
+
+
 def test_interrupted_write_leaves_nothing(tmp_path):
     target = tmp_path / "out.h5"
     target.write_bytes(b"previous")

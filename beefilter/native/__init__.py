@@ -34,6 +34,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..cache import cache_dir
+
 SOURCES = tuple(Path(__file__).with_name(f) for f in ("fixed_step.cc", "replay.cc"))
 HEADERS = (Path(__file__).with_name("vec.h"),)
 FLAGS = ("-O3", "-march=native", "-std=c++17", "-shared", "-fPIC", "-pthread", "-fno-math-errno",
@@ -57,12 +59,6 @@ def _cpu_signature() -> str:
         return "\n".join(keep)
     except OSError:
         return platform.processor()
-
-
-def cache_dir() -> Path:
-    root = os.environ.get("BEEFILTER_CACHE") or os.path.join(
-        os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache"), "beefilter")
-    return Path(root)
 
 
 def _compiler() -> str:

@@ -15,6 +15,7 @@ from __future__ import annotations
 import ctypes
 from collections.abc import Callable
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -79,6 +80,27 @@ def _lib():
     return lib
 
 
+def _model_arrays(params: ModelParams, gates: Gates, model: BroodModel) -> dict:
+    """``model_tables``' arrays as JAX values, traced once (``_model_arrays_jit``)."""
+    chain = build_chain(params, jnp.float32)
+    sensor = jnp.asarray([0, 0, 1, 1, 2, 2])
+    score = jnp.asarray([1.0, 0.0, 1.0, 0.0, 1.0, 0.0], jnp.float32)  # each outcome of each sensor
+    (at0, storage), (at1, _) = (model.rows(params, sensor, score, jnp.full(6, c, jnp.float32), gates, jnp.float32)
+                                for c in (0.0, 1.0))
+    start, store = model.first(params, transition_matrix(chain))
+    weight = model.day_weight(params, jnp.float32)
+    return {"advance": chain.advance, "to_other": chain.to_other, "entry": chain.entry_weight,
+            "start": start[None], "day_weight": weight, "rows": at0,
+            "egg_slope": at1[:, S.EGG_FIRST] - at0[:, S.EGG_FIRST],
+            "storage_rows": storage if model.storage else None,
+            "storage_start": jnp.reshape(store, (1,)), "storage_keep": model.storage_keep(params, jnp.float32)}
+
+
+# One compiled program for the tables, not one per operation: evaluated op by op they took
+# 4.9 s of a 7 s cold replay here, compiling 85 small programs (python -m cProfile).
+_model_arrays_jit = jax.jit(_model_arrays, static_argnames=("gates", "model"))
+
+
 def model_tables(params: ModelParams, gates: Gates, model: BroodModel) -> dict[str, np.ndarray]:
     """The arrays the kernel reads (float32), from the model's own functions
     (``beefilter.model``, as the jitted replay reads them): the likelihood row of each
@@ -86,21 +108,10 @@ def model_tables(params: ModelParams, gates: Gates, model: BroodModel) -> dict[s
     only entry that reads it, affinely), the first belief, the day weight, and for a model
     with storage cells a storage cell's likelihood of each outcome, first and per-day weight
     (the first belief as a one-row table: ``start`` ``(1, 43)``, ``storage_start`` ``(1,)``)."""
-    chain = build_chain(params, jnp.float32)
-    sensor = jnp.asarray([0, 0, 1, 1, 2, 2])
-    score = jnp.asarray([1.0, 0.0, 1.0, 0.0, 1.0, 0.0], jnp.float32)  # each outcome of each sensor
-    (at0, storage), (at1, _) = ((np.asarray(a, np.float32) for a in model.rows(
-        params, sensor, score, jnp.full(6, c, jnp.float32), gates, jnp.float32)) for c in (0.0, 1.0))
-    start, store = model.first(params, transition_matrix(chain))
-    weight = model.day_weight(params, jnp.float32)
-    return {"advance": np.asarray(chain.advance, np.float32), "to_other": np.asarray(chain.to_other, np.float32),
-            "entry": np.asarray(chain.entry_weight, np.float32), "start": np.asarray(start, np.float32)[None],
-            "day_weight": None if weight is None else np.asarray(weight, np.float32),
-            "rows": np.ascontiguousarray(at0),
-            "egg_slope": np.ascontiguousarray(at1[:, S.EGG_FIRST] - at0[:, S.EGG_FIRST]),
-            "storage_rows": np.ascontiguousarray(storage) if model.storage else None,
-            "storage_start": np.asarray(store, np.float32).reshape(1),
-            "storage_keep": float(model.storage_keep(params, jnp.float32))}
+    arrays = dict(_model_arrays_jit(params, gates, model))
+    keep = float(arrays.pop("storage_keep"))
+    tables = {k: None if v is None else np.ascontiguousarray(v, np.float32) for k, v in arrays.items()}
+    return {**tables, "storage_keep": keep}
 
 
 def replay_native(obs: Observations, num_cells: int, days: np.ndarray, params: ModelParams | None = None,

@@ -1,0 +1,39 @@
+"""Where beefilter keeps what it builds once per machine: its compiled native kernels
+(``beefilter.native``) and JAX's compiled programs.
+
+Both live under ``$BEEFILTER_CACHE`` (default ``$XDG_CACHE_HOME/beefilter``, else
+``~/.cache/beefilter``).  The command line turns on JAX's persistent compilation cache there
+(``enable_compilation_cache``), so that a second run of any command compiles none of the
+programs the first one compiled: the scan, the smoother, Viterbi, the objectives and the
+fixed-step filter alike.  ``BEEFILTER_COMPILATION_CACHE=0`` turns it off.  The cache is
+trusted code: keep it in a folder only you can write to (JAX's own warning).
+"""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+
+def cache_dir() -> Path:
+    """The root of beefilter's caches (not created here)."""
+    root = os.environ.get("BEEFILTER_CACHE") or os.path.join(
+        os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache"), "beefilter")
+    return Path(root)
+
+
+def enable_compilation_cache() -> Path | None:
+    """Turn on JAX's persistent compilation cache in ``cache_dir() / "xla"`` for every
+    program, however quick its compile (a cold command line compiles tens of small ones);
+    its folder, or None where ``BEEFILTER_COMPILATION_CACHE`` is ``0`` or JAX already has a
+    cache folder of its own (``JAX_COMPILATION_CACHE_DIR``)."""
+    if os.environ.get("BEEFILTER_COMPILATION_CACHE", "1") == "0":
+        return None
+    import jax
+
+    if jax.config.jax_compilation_cache_dir:
+        return None
+    folder = cache_dir() / "xla"
+    jax.config.update("jax_compilation_cache_dir", str(folder))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
+    return folder

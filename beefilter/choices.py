@@ -1,0 +1,20 @@
+"""The names the command line offers, importable without JAX or SciPy, so that ``beefilter
+--help`` and a mistyped argument answer before any model is built.
+
+Each tuple names what another module defines (``tests/test_cli.py`` checks that they agree):
+the brood models of ``beefilter.model``, the worlds of ``beefilter.worlds``, a newly mapped
+cell's first beliefs of ``beefilter.premap``, and the parameters ``beefilter.constrain``
+keeps frozen in a fit unless told otherwise.
+"""
+from __future__ import annotations
+
+MODEL_NAMES = ("paper", "long_run", "generative")
+# What ``beefilter replay`` runs unless told otherwise: the variant that did best across the
+# simulated worlds (experiments/README.md, robustness): the smallest worst-class totals error,
+# smoothed in every world and filtered in 7 of 8, and smoothing that never loses F1 to its
+# filter.  ``replay()`` in Python keeps the paper's filter as its default, the reference every
+# other variant is measured against.
+DEFAULT_MODEL = "generative"
+WORLD_NAMES = ("paper", "literature", "overlap", "capped_honey", "backfill", "crowded", "downtime", "field")
+FIRST_BELIEFS = ("model", "premap")
+DEFAULT_FROZEN = ("b_noise", "c_noise", "b_given_capped", "e_given_other", "early_emergence")

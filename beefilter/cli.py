@@ -74,10 +74,16 @@ def _cmd_replay(args) -> int:
         timelines = [Path(p) for p in args.timeline]
     t0 = time.perf_counter()
     from .cli_replay import replay_files
+    from .params import load_params, params_filter
 
+    filter = args.filter
+    if filter is None and args.params:  # the filter the parameter file is for, where it says
+        load_params(args.params)
+        filter = params_filter(args.params)
     replay_files(seasons, outputs, args.params, not args.exclude_unobserved, args.quiet,
-                 smooth=args.smooth or timelines is not None, timelines=timelines, filter=args.filter,
-                 fill=args.unobserved_fill, rate_sets=args.rate_bands, first=args.first_belief)
+                 smooth=args.smooth or timelines is not None, timelines=timelines, filter=filter,
+                 fill=args.unobserved_fill, rate_sets=args.rate_bands, first=args.first_belief,
+                 compression=args.compression)
     for o in outputs:
         print(f"wrote {o}")
     print(f"replayed {len(seasons)} season(s) in {time.perf_counter() - t0:.1f} s")
@@ -132,7 +138,10 @@ def _cmd_fit(args) -> int:
         summary["block_standard_errors"] = {k: (v if math.isfinite(v) else None) for k, v in blocked.items()}
     if cfg.objective == "unsupervised":  # the paper's filter has no storage cells
         summary["pooled_egg_emergence"] = pooled_emergence(res.params)
-    save_params(res.params, args.output, extra={"fit": summary})
+    # which filter the parameters are for: the supervised loss scores the paper's gated filter,
+    # the unsupervised one the generative model (beefilter.objectives); replay --params reads it
+    fitted_for = "generative" if cfg.objective == "unsupervised" else "paper"
+    save_params(res.params, args.output, extra={"filter": fitted_for, "fit": summary})
     print(f"validation ({cfg.val_fraction:.0%} of cells), before -> after, best step {res.best_step}"
           + (f" and {len(res.polish.losses) - 1} Newton step(s)" if res.polish is not None else "") + ":")
     print(f"  log-likelihood per observation: {res.before['loglik_per_obs']:.4f} -> {res.after['loglik_per_obs']:.4f}")
@@ -224,9 +233,8 @@ def _cmd_demo(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from .constrain import DEFAULT_FROZEN
-    from .model import DEFAULT_MODEL, MODEL_NAMES
-    from .worlds import WORLD_NAMES
+    # names only (beefilter.choices): --help and argument errors import no JAX
+    from .choices import DEFAULT_FROZEN, DEFAULT_MODEL, FIRST_BELIEFS, MODEL_NAMES, WORLD_NAMES
 
     p = argparse.ArgumentParser(prog="beefilter", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True)
@@ -250,9 +258,10 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("-o", "--output", action="append", help="beliefs file, once per season")
     r.add_argument("--out-dir", help="write DIR/<season>.beliefs.h5 for each season instead")
     r.add_argument("--params", type=Path, help="parameter JSON (see 'beefilter params')")
-    r.add_argument("--filter", choices=MODEL_NAMES, default=DEFAULT_MODEL,
-                   help=f"the brood model (beefilter.model; default {DEFAULT_MODEL}, the best across the simulated "
-                        "worlds): generative, the generative model's (every outcome, detection modelled, storage cells "
+    r.add_argument("--filter", choices=MODEL_NAMES, default=None,
+                   help=f"the brood model (beefilter.model; default: the one --params names as its filter, as "
+                        f"'beefilter fit' and 'beefilter params' write it, else {DEFAULT_MODEL}, the best across the "
+                        "simulated worlds): generative, the generative model's (every outcome, detection modelled, storage cells "
                         "beside the brood nest; what the unsupervised fit scores); paper, the paper's gated filter; or "
                         "long_run, the same with the chain's long-run first belief for a newly mapped cell")
     r.add_argument("--exclude-unobserved", action="store_true",
@@ -261,7 +270,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="how the daily totals count a cell not yet observed: 'model' (default), the model's belief "
                         "of a cell imaged on every scan but not yet detected open (beefilter.premap: mostly capped "
                         "brood); 'states', uniform over the 43 states (§4.4.1); 'classes', 0.25 per class (§5.7.2)")
-    r.add_argument("--first-belief", choices=("model", "premap"), default="model",
+    r.add_argument("--first-belief", choices=FIRST_BELIEFS, default="model",
                    help="a newly mapped cell's belief at its first row: 'model' (default), the model's own "
                         "(BroodModel.first); 'premap', the model's belief of a cell imaged on every earlier scan "
                         "without a detection (beefilter.premap.first_beliefs: mapped late, it has most often just "
@@ -270,6 +279,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also write the daily totals' sd with the model's uncertainty about its rates: the season "
                         "replayed under K parameter sets over beefilter.bands.RATE_RANGES (e.g. 16; K times the "
                         "replay's time), as /daily/counts_std_rates (and /smoothed/daily_counts_std_rates)")
+    r.add_argument("--compression", choices=("none", "gzip", "lzf"), default="none",
+                   help="of the class probabilities in the beliefs file: none (default; float32 beliefs "
+                        "compress by 10-15 %% and gzip writes 25 times slower, beefilter.season.COMPRESSIONS), "
+                        "gzip (with the shuffle filter) or lzf; per-day chunks when compressed")
     r.add_argument("--smooth", action="store_true",
                    help="also smooth (beliefs given the whole season) and write Viterbi brood timelines")
     r.add_argument("--timeline", action="append", help="write the Viterbi timeline CSV (implies --smooth), once per season")
@@ -334,6 +347,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    from .cache import enable_compilation_cache
+
+    enable_compilation_cache()  # a second run compiles nothing the first one compiled
     try:
         return args.func(args)
     except ValueError as e:

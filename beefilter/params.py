@@ -242,6 +242,23 @@ def save_params(params: ModelParams, path: str | os.PathLike, extra: dict[str, A
     atomic_write_text(Path(path), text)
 
 
+def params_filter(path: str | os.PathLike) -> str | None:
+    """The brood model a parameter file's parameters are for (its ``"filter"``, written by
+    ``beefilter params`` and ``beefilter fit``), or None where it names none (a flat file, or one
+    written before files recorded it).  Read after ``load_params`` has checked the file.
+
+    Raises:
+        ValueError: where ``"filter"`` is not a model name of ``beefilter.choices``.
+    """
+    from .choices import MODEL_NAMES
+
+    doc = json.loads(Path(path).read_text())
+    name = doc.get("filter") if isinstance(doc, dict) and "parameters" in doc else None
+    if name is not None and name not in MODEL_NAMES:
+        raise ValueError(f"{path}: filter {name!r} is not one of {MODEL_NAMES}")
+    return name
+
+
 def load_params(path: str | os.PathLike) -> ModelParams:
     """Read a parameter file written by ``save_params`` (or by hand).
 

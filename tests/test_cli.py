@@ -117,7 +117,21 @@ def test_fit_writes_params_replay_reads(tmp_path, capsys):
     assert doc["parameters"]["worker_drone_ratio"] == 20.0 and doc["fit"]["objective"] == "supervised"
     assert 0.01 < doc["parameters"]["early_emergence"] < 1.0  # trained from inside its range, not from 0
     assert main(["fit", str(s), "-o", str(p), "--train", "uncertainty", "--freeze", "uncertainty"]) == 2
+    assert doc["filter"] == "paper"  # the supervised loss scores the paper's gated filter
     assert main(["replay", str(s), "-o", str(tmp_path / "b.h5"), "--params", str(p), "-q"]) == 0
+    import h5py
+
+    with h5py.File(tmp_path / "b.h5") as f:  # replay --params runs the filter the file is for ...
+        assert f.attrs["filter"] == "paper"
+    assert main(["replay", str(s), "-o", str(tmp_path / "b2.h5"), "--params", str(p), "--filter", "generative",
+                 "-q"]) == 0
+    with h5py.File(tmp_path / "b2.h5") as f:  # ... unless told otherwise
+        assert f.attrs["filter"] == "generative"
+    doc["filter"] = "no_such_filter"
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps(doc))
+    assert main(["replay", str(s), "-o", str(tmp_path / "b3.h5"), "--params", str(bad), "-q"]) == 2
+    assert "no_such_filter" in capsys.readouterr().err and not (tmp_path / "b3.h5").exists()
     assert main(["fit", str(s), "-o", str(p), "--freeze", "no_such_param"]) == 2
     q = tmp_path / "unsupervised.json"
     assert main(["fit", str(s), "-o", str(q), "--block-mm", "40"]) == 2  # needs --standard-errors
@@ -126,6 +140,7 @@ def test_fit_writes_params_replay_reads(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "robust standard error" in out and "on 40 mm blocks" in out and "--filter generative" in out
     fitted = json.loads(q.read_text())
+    assert fitted["filter"] == "generative"
     nest_rate = fitted["parameters"]["egg_emergence"]
     assert 0 < fitted["fit"]["pooled_egg_emergence"] < nest_rate  # spread over storage cells too
     newton = fitted["fit"]["newton_train_losses"]  # one Newton step by default, never uphill

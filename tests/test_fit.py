@@ -59,7 +59,8 @@ FD_SCRIPT = textwrap.dedent("""
     names = sorted(free)
     x0 = jnp.asarray([free[k] for k in names], jnp.float64)
     for loss in (supervised_loss, unsupervised_loss):
-        f = lambda x: loss(from_unconstrained(dict(zip(names, x)), base), seq, bits)
+        # jitted: op by op, the 2 x 20 evaluations of the differences took most of a minute
+        f = jax.jit(lambda x: loss(from_unconstrained(dict(zip(names, x)), base), seq, bits))
         g = np.asarray(jax.grad(f)(x0))
         h = 1e-6
         fd = np.array([(f(x0.at[i].add(h)) - f(x0.at[i].add(-h))) / (2 * h) for i in range(len(names))])

@@ -123,9 +123,10 @@ CURVATURE_SCRIPT = textwrap.dedent("""
     hess, scores = curvature(terms, x0)
     h = 1e-5
     eye = np.eye(len(names))
-    fd_scores = np.stack([(terms(x0 + h * e) - terms(x0 - h * e)) / (2 * h) for e in eye], axis=1)
+    terms_jit = jax.jit(terms)  # the differences evaluated compiled, not op by op
+    fd_scores = np.stack([(terms_jit(x0 + h * e) - terms_jit(x0 - h * e)) / (2 * h) for e in eye], axis=1)
     np.testing.assert_allclose(scores, fd_scores, rtol=1e-6, atol=1e-9)
-    g = jax.grad(lambda x: jnp.sum(terms(x)))
+    g = jax.jit(jax.grad(lambda x: jnp.sum(terms(x))))
     fd_hess = np.stack([(g(x0 + h * e) - g(x0 - h * e)) / (2 * h) for e in eye])
     np.testing.assert_allclose(hess, fd_hess, rtol=1e-5, atol=1e-8)
     assert np.abs(hess).max() > 1e-3

@@ -39,6 +39,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from common import best_of, machine  # noqa: E402
 from reference import reference_replay  # noqa: E402
+from replay import stream  # noqa: E402
 
 from beefilter import ModelParams, Observations, native, replay  # noqa: E402
 from beefilter.season import Season, write_season  # noqa: E402
@@ -52,13 +53,9 @@ PHASES = {"read_validate": ("beefilter/season.py", "read_season"),
           "write": ("beefilter/season.py", "write_beliefs")}
 
 
-def synthetic_season(n: int, per_cell: int, days: float = 25.0, seed: int = 0) -> Season:
-    rng = np.random.default_rng(seed)
-    m = n * per_cell
-    t = np.sort(rng.uniform(0, days, m))
-    sensor = rng.choice(3, m, p=[0.5, 0.47, 0.03])
-    obs = Observations.from_arrays(t, rng.integers(0, n, m), sensor, rng.random(m).astype(np.float32),
-                                   rng.random(m).astype(np.float32))
+def synthetic_season(n: int, per_cell: int) -> Season:
+    """``benchmarks/replay.py``'s stream of ``n`` cells on a square grid of cells."""
+    obs = stream(n, per_cell)
     side = int(np.ceil(np.sqrt(n)))
     xy = np.stack([np.arange(n) % side, np.arange(n) // side], axis=1) * 5.4
     return Season(xy.astype(np.float64), np.full(n, 2.6), obs)
@@ -135,8 +132,8 @@ def main() -> None:
             root.mkdir()
             for so in native.cache_dir().glob("kernels-*.so"):
                 shutil.copy2(so, root / so.name)
-            env_jax = {"BEEFILTER_CACHE": str(root), "BEEFILTER_COMPILATION_CACHE": "1"}
-            env_jax.update({k: "" for k in ("JAX_COMPILATION_CACHE_DIR",) if k in os.environ})
+            # JAX's own cache folder, if the caller set one, would take the place of beefilter's
+            env_jax = {"BEEFILTER_CACHE": str(root), "BEEFILTER_COMPILATION_CACHE": "1", "JAX_COMPILATION_CACHE_DIR": ""}
             cold = run_cli(path, out, env_jax)
             warm = min(run_cli(path, out, env_jax) for _ in range(2))
             prof = tmp / f"p{n}.prof"

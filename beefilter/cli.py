@@ -1,4 +1,4 @@
-"""The ``beefilter`` command line: simulate, replay, report, demo, params, fit, check, detect, map.
+"""The ``beefilter`` command line: simulate, replay, report, view, demo, params, fit, check, detect, map.
 
 Exit codes: 0 success, 1 a misfit found by ``check --strict``, 2 bad input (the message names the file, dataset and row),
 130 interrupted (no output file is left half-written: every write is atomic).
@@ -202,6 +202,16 @@ def _cmd_report(args) -> int:
     return EXIT_OK
 
 
+def _cmd_view(args) -> int:
+    from .view import write_view
+
+    stats = write_view(Path(args.out), Path(args.beliefs), args.season, args.truth,
+                       tuple(args.region) if args.region else None)
+    print(f"{args.out}: {stats['cells']} cells, {stats['days']} day boundaries, {stats['bytes'] / 1e6:.1f} MB; "
+          f"open it in a browser (no network needed)")
+    return EXIT_OK
+
+
 DEMO_RATE_SETS = 8  # parameter sets of the demo's rate bands (beefilter.bands)
 
 
@@ -223,12 +233,15 @@ def _cmd_demo(args) -> int:
     replay_files([out / "season.h5"], [out / "beliefs.h5"], None, quiet=True, rate_sets=DEMO_RATE_SETS)
     steps.update(1)
     text = report_files(out / "beliefs.h5", out / "season.h5", out / "season.truth.h5", out)
+    from .view import write_view
+
+    write_view(out / "view.html", out / "beliefs.h5", out / "season.h5", out / "season.truth.h5")
     steps.update(1)
     steps.close()
     print(text, end="")
     print(f"true egg-cannibalism rate of the simulated season: {truth.egg_cannibalism_rate:.3f}")
     print(f"done in {time.perf_counter() - t0:.1f} s: {out}/season.h5, beliefs.h5, totals.png, "
-          f"comb_map.png, summary.txt")
+          f"comb_map.png, summary.txt, view.html")
     return EXIT_OK
 
 
@@ -295,6 +308,15 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--truth", type=Path, help="simulator truth file to overlay")
     q.add_argument("-o", "--out-dir", default="report")
     q.set_defaults(func=_cmd_report)
+
+    v = sub.add_parser("view", help="one self-contained HTML page to scrub through the comb day by day")
+    v.add_argument("beliefs")
+    v.add_argument("--season", type=Path, help="season file (default: the one recorded in the beliefs file)")
+    v.add_argument("--truth", type=Path, help="simulator truth file to show")
+    v.add_argument("--region", type=float, nargs=4, metavar=("X0", "Y0", "X1", "Y1"),
+                   help="only the cells whose centres lie in this rectangle (mm): smaller pages of large combs")
+    v.add_argument("-o", "--out", default="view.html")
+    v.set_defaults(func=_cmd_view)
 
     d = sub.add_parser("demo", help="simulate, replay and report into one folder")
     d.add_argument("-o", "--out-dir", default="demo")

@@ -266,6 +266,8 @@ class Beliefs:
     smoothed: dict | None = None  # the /smoothed group, where the replay smoothed
     timeline: dict | None = None  # the /timeline group (Viterbi brood episodes)
     counts_std_rates: np.ndarray | None = None  # (D, 4) with the rates' uncertainty (--rate-bands)
+    integrated: np.ndarray | None = None  # (M,) whether each observation passed its gate
+    filter: str = "paper"  # the brood model's name (files without the attribute: the paper's)
 
 
 def read_beliefs(path: str | os.PathLike) -> Beliefs:
@@ -296,4 +298,8 @@ def read_beliefs(path: str | os.PathLike) -> Beliefs:
         rates = _read(f, "daily/counts_std_rates", np.float64, (4,), d) if "daily/counts_std_rates" in f else None
         if "timeline" in f:
             timeline = {k: f[f"timeline/{k}"][()] for k in f["timeline"]}
-    return Beliefs(post, dt, daily, seen, counts, std, state, clock, params, season, smoothed, timeline, rates)
+        integrated = _read(f, "posterior/integrated", np.bool_, (), post.shape[0])
+        model = f.attrs.get("filter", "paper")
+        model = model.decode() if isinstance(model, bytes) else str(model)
+    return Beliefs(post, dt, daily, seen, counts, std, state, clock, params, season, smoothed, timeline, rates,
+                   integrated, model)

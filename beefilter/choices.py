@@ -17,4 +17,4 @@ MODEL_NAMES = ("paper", "long_run", "generative")
 DEFAULT_MODEL = "generative"
 WORLD_NAMES = ("paper", "literature", "overlap", "capped_honey", "backfill", "crowded", "downtime", "field")
 FIRST_BELIEFS = ("model", "premap")
-DEFAULT_FROZEN = ("b_noise", "c_noise", "b_given_capped", "e_given_other", "early_emergence")
+DEFAULT_FROZEN = ("b_noise", "c_noise", "b_given_capped", "e_given_other", "early_emergence", "backfill_share")

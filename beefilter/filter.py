@@ -56,6 +56,48 @@ def predict_days(beliefs: jnp.ndarray, days: jnp.ndarray, chain: Chain,
     return jax.lax.fori_loop(0, max_days, body, beliefs)
 
 
+def predict_days_storage(beliefs: jnp.ndarray, storage: jnp.ndarray, days: jnp.ndarray, chain: Chain,
+                         max_days: int | None = None, day_weight: jnp.ndarray | None = None,
+                         keep=1.0, backfill=0.0) -> tuple[jnp.ndarray, jnp.ndarray]:
+    """``predict_days`` for beliefs with a storage lane beside them (``beefilter.generative``).
+
+    Each day the brood states take their step (times ``day_weight``), and ``backfill`` of the
+    mass the step moved from brood states into *other* (cells emptied that day) goes to the
+    storage lane instead, weighted like *other*; the lane's weight is multiplied by ``keep``
+    per day.  Its own decay is applied as ``keep ** days`` at the end, so that ``backfill = 0``
+    gives exactly ``predict_days`` and ``storage * keep ** days``.
+
+    Args:
+        beliefs: ``(K, 43)``; storage: ``(K,)``; days: ``(K,)``; keep, backfill: scalars.
+
+    Returns:
+        ``(K, 43)`` predicted beliefs and ``(K,)`` storage weights.
+    """
+    emptying = emptied_rates(chain)
+    w_other = 1.0 if day_weight is None else day_weight[S.OTHER]
+
+    def body(d, carry):
+        b, gained = carry
+        flow = backfill * w_other * jnp.sum(b * emptying, axis=-1)
+        nb = predict_one_day(b, chain)
+        nb = nb if day_weight is None else nb * day_weight
+        nb = nb.at[:, S.OTHER].add(-flow)
+        live = d < days
+        # gained: what the lane took in so far, decayed to today at ``keep`` per day
+        return jnp.where(live[:, None], nb, b), jnp.where(live, gained * keep + flow, gained)
+
+    carry = (beliefs, jnp.zeros_like(storage))
+    steps = jnp.max(days, initial=0) if max_days is None else max_days
+    b, gained = jax.lax.fori_loop(0, steps, body, carry)
+    return b, storage * keep ** days + gained
+
+
+def emptied_rates(chain: Chain) -> jnp.ndarray:
+    """``(43,)`` each state's one-day probability of being emptied: moving to *other* from a
+    brood state (emergence or removal); 0 for *other* itself."""
+    return chain.to_other.at[S.OTHER].set(0.0)
+
+
 class Update(NamedTuple):
     """Result of ``update``.
 

@@ -49,6 +49,11 @@ paper's chain and sensor tables and adds what they leave out, each needed on tho
   sensor.  The filter carries the storage hypothesis as one more weight per cell beside the
   ``(43,)`` belief, in effect a 44th, absorbing state (``first_mixture``, ``storage_rows``);
   a reported belief folds it into *other* (``fold_storage``).
+- **... which emptied nest cells can join.**  Bees back-fill cells emptied of brood with nectar
+  at the rim of a shrinking nest and cap the honey later.  Of the cells a day's step empties
+  (a brood state to *other*), ``backfill_share`` go to the storage lane instead
+  (``backfilled_lanes``; ``filter.predict_days_storage`` in the kernels).  Without it, a cell
+  seen just emerged and never detected again can only be explained by a new laying.
 
 ``open_detection``, ``storage_detection``, ``laying_seen``, ``false_candidate_rate`` and
 ``nest_share`` describe how rows arise, not the brood; the paper's filter never reads them.
@@ -148,6 +153,19 @@ def storage_day_weight(params: ModelParams, dtype=jnp.float32) -> jnp.ndarray:
     """Weight of one whole day without an E row for a storage cell: no false candidate came
     (*other*'s entry of ``day_weights``)."""
     return day_weights(params, dtype)[S.OTHER]
+
+
+def backfilled_lanes(matrix: np.ndarray, backfill: float, keep: float) -> np.ndarray:
+    """``(44, 44)`` one day of a model with storage cells from the brood states' ``(43, 43)``
+    ``matrix`` (day weights included where the caller has them): of the cells a step empties
+    (brood state to *other*), ``backfill`` go to the storage lane instead, whose weight is kept
+    at ``keep`` per day."""
+    out = np.pad(np.asarray(matrix, np.float64), ((0, 1), (0, 1)))
+    emptied = np.arange(S.NUM_STATES) != S.OTHER
+    out[:-1, -1] = np.where(emptied, backfill * out[:-1, S.OTHER], 0.0)
+    out[:-1, S.OTHER] -= out[:-1, -1]
+    out[-1, -1] = keep
+    return out
 
 
 def fold_storage(nest, storage):

@@ -10,9 +10,10 @@ is one new class here, never an ``if`` in each kernel.  The replays, the smoothe
 also take a first belief per cell in place of ``first`` (``premap.first_beliefs``, from the
 scans that imaged a cell before without a detection); the objectives keep ``first``.
 
-A model may also carry a *storage* hypothesis: a cell that is honey or pollen all season,
-*other* to every sensor and never laid in, as one absorbing weight beside the ``(43,)``
-belief (``beefilter.generative``).  ``storage`` says whether it does.  ``gated`` picks the
+A model may also carry a *storage* hypothesis: a cell that is honey or pollen, *other* to every
+sensor and never laid in, as one absorbing weight beside the ``(43,)`` belief
+(``beefilter.generative``), which each day gains ``backfill`` of the day's *other* mass (a nest
+cell back-filled with nectar).  ``storage`` says whether it does.  ``gated`` picks the
 integration rule: the paper's gates and uniform mixture (§5.5) or every row counted.  The
 compiled replay runs these two rules only, which is why ``integrate`` is not overridden.
 A new variant subclasses ``BroodModel`` and overrides what differs.
@@ -65,6 +66,11 @@ class BroodModel:
     def storage_keep(self, params: ModelParams, dtype) -> jnp.ndarray:
         """The storage weight's factor per whole day."""
         return jnp.ones((), dtype)
+
+    def backfill(self, params: ModelParams, dtype) -> jnp.ndarray:
+        """Share of each day's cells emptied of brood (emerged or removed) that move to the
+        storage lane, back-filled with nectar; 0 for a model without storage cells."""
+        return jnp.zeros((), dtype)
 
     def rows(self, params: ModelParams, sensor: jnp.ndarray, score: jnp.ndarray, confidence: jnp.ndarray,
              gates: Gates, dtype) -> tuple[jnp.ndarray, jnp.ndarray]:
@@ -121,6 +127,9 @@ class GenerativeModel(BroodModel):
 
     def storage_keep(self, params, dtype):
         return storage_day_weight(params, dtype)
+
+    def backfill(self, params, dtype):
+        return jnp.asarray(params.backfill_share, dtype)
 
     def rows(self, params, sensor, score, confidence, gates, dtype):
         return nest_and_storage_rows(params, sensor, score, confidence, gates, dtype)

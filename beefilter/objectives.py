@@ -68,7 +68,12 @@ def filter_sequences(params: ModelParams, seq: Sequences, num_bits: int, gates: 
     weight = model.day_weight(params, dtype)
     if weight is not None:  # each day's prediction weighted per state entered
         matrix = matrix * weight
-    log_keep = jnp.log(model.storage_keep(params, dtype))
+    if model.storage:  # one day of the 44 lanes: back-filled cells go from emptied brood to storage
+        emptied = jnp.arange(S.NUM_STATES) != S.OTHER
+        to_storage = jnp.where(emptied, model.backfill(params, dtype) * matrix[:, S.OTHER], 0.0)
+        matrix = jnp.pad(matrix.at[:, S.OTHER].add(-to_storage), ((0, 1), (0, 1)))
+        matrix = matrix.at[:S.NUM_STATES, S.NUM_STATES].set(to_storage)
+        matrix = matrix.at[S.NUM_STATES, S.NUM_STATES].set(model.storage_keep(params, dtype))
     powers = _powers(matrix, num_bits)
 
     def step(carry, x):
@@ -76,10 +81,13 @@ def filter_sequences(params: ModelParams, seq: Sequences, num_bits: int, gates: 
         days, first, valid, sensor, score, conf = x
         b = jnp.where(first[:, None], initial, b)
         store = jnp.where(first, store0, store)
+        if model.storage:
+            b = jnp.concatenate([b, store[:, None]], axis=-1)
         for j, p in enumerate(powers):
             b = jnp.where(((days >> j) & 1)[:, None] == 1, b @ p, b)
+        if model.storage:
+            b, store = b[:, :S.NUM_STATES], b[:, S.NUM_STATES]
         if weight is not None:  # the day weights made the prediction sub-stochastic
-            store = store * jnp.exp(days * log_keep)
             mass = jnp.sum(b, axis=-1) + store
             b, store = b / mass[:, None], store / mass
         cls = jnp.argmax(S.class_probs(b), axis=-1)

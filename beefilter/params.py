@@ -109,6 +109,13 @@ class ModelParams:
             a long run of misses made such a cell capped brood (capped F1 72 in the ``field``
             world against 95 at 0.6), and below ``open_detection`` storage explains the
             nest's misses instead.
+        backfill_share: share of the cells emptied each day (brood emerged or removed) that
+            bees back-fill with nectar, storage cells from then on (generative model only,
+            ``generative``: the storage lane takes in that share of the day's inflow to *other*
+            from brood states).  At the rim of a shrinking nest bees store nectar in emptied
+            cells and later cap it: without this path the model can explain a cell that has just
+            emerged and is then never detected again only by a new laying.  Default 0: the
+            paper's chain, where no nest cell turns into storage.
     """
 
     egg_cannibalism: Any = 0.05
@@ -134,6 +141,7 @@ class ModelParams:
     new_cell_empty: Any = 0.5
     nest_share: Any = 0.5
     storage_detection: Any = 0.6
+    backfill_share: Any = 0.0
 
     def replace(self, **changes: Any) -> "ModelParams":
         return dataclasses.replace(self, **changes)
@@ -195,6 +203,7 @@ _RANGES: dict[str, tuple[float, float, bool, bool]] = {
     "new_cell_empty": (0.0, 1.0, True, True),
     "nest_share": (0.0, 1.0, True, True),
     "storage_detection": (0.0, 1.0, True, True),
+    "backfill_share": (0.0, 1.0, True, False),
 }
 PARAM_NAMES = tuple(f.name for f in dataclasses.fields(ModelParams))
 assert set(_RANGES) == set(PARAM_NAMES)

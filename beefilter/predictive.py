@@ -32,7 +32,7 @@ import dataclasses
 import numpy as np
 
 from . import states as S
-from .generative import day_weights, first_mixture, nest_and_storage_rows, storage_day_weight
+from .generative import backfilled_lanes, day_weights, first_mixture, nest_and_storage_rows, storage_day_weight
 from .observations import Observations
 from .params import Gates, ModelParams
 from .schedule import day_steps
@@ -98,10 +98,10 @@ class Paths:
 
 
 def lane_transition(params: ModelParams) -> np.ndarray:
-    """``(44, 44)`` float64 one-day transition: the chain's ``(43, 43)`` and storage absorbing."""
-    t = np.zeros((NUM_LANES, NUM_LANES))
-    t[:S.NUM_STATES, :S.NUM_STATES] = np.asarray(transition_matrix(build_chain(params)), np.float64)
-    t[STORAGE, STORAGE] = 1.0
+    """``(44, 44)`` float64 one-day transition: the chain's ``(43, 43)``, storage absorbing and
+    fed by back-filling (``backfill_share`` of the cells emptied that day)."""
+    t = backfilled_lanes(np.asarray(transition_matrix(build_chain(params)), np.float64),
+                         float(params.backfill_share), 1.0)
     return t / t.sum(axis=1, keepdims=True)
 
 

@@ -37,6 +37,7 @@ import numpy as np
 
 from . import states as S
 from .choices import FIRST_BELIEFS
+from .generative import backfilled_lanes
 from .model import BroodModel, get_model
 from .observations import Observations
 from .params import ModelParams
@@ -84,8 +85,7 @@ def _chain(model: BroodModel, params: ModelParams) -> tuple[np.ndarray, np.ndarr
     detect = np.where(capped, min(2.0 * float(params.b_given_capped), 1.0), float(params.open_detection))
     if model.storage:
         share = float(params.nest_share)
-        a = np.pad(a, ((0, 1), (0, 1)))
-        a[-1, -1] = 1.0
+        a = backfilled_lanes(a, float(params.backfill_share), 1.0)
         prior = np.r_[share * prior, 1.0 - share]
         detect = np.r_[detect, float(params.storage_detection)]
     return a, prior / prior.sum(), detect

@@ -22,7 +22,7 @@ import numpy as np
 
 from . import native
 from . import states as S
-from .filter import predict_days, update
+from .filter import predict_days, predict_days_storage, update
 from .generative import fold_storage
 from .model import PAPER, BroodModel, get_model
 from .observations import Observations
@@ -89,6 +89,7 @@ def _scan_chunks(params: ModelParams, gates: Gates, beliefs: jnp.ndarray, chunks
     start, store0 = model.first(params, transition_matrix(chain))
     start, store0 = start.astype(dtype), store0.astype(dtype)
     weight, keep = model.day_weight(params, dtype), model.storage_keep(params, dtype)
+    backfill = model.backfill(params, dtype)
     storage = jnp.zeros(beliefs.shape[0], dtype) if storage is None else storage
     start_of = first_rows(start, store0, first, dtype)
 
@@ -96,12 +97,15 @@ def _scan_chunks(params: ModelParams, gates: Gates, beliefs: jnp.ndarray, chunks
         beliefs, storage = carry
         start, store0 = start_of(ch.cell)
         b = jnp.where(ch.first[:, None], start, beliefs[ch.cell])
-        prior = predict_days(b, ch.days, chain, max_days, weight)
+        if model.storage:  # the storage hypothesis: one more lane, fed by back-filling
+            prior, store = predict_days_storage(b, jnp.where(ch.first, store0, storage[ch.cell]), ch.days, chain,
+                                                max_days, weight, keep, backfill)
+        else:
+            prior = predict_days(b, ch.days, chain, max_days, weight)
         prior_class = jnp.argmax(S.class_probs(prior), axis=-1)
         integrate = model.integrate(ch.sensor, ch.score, prior_class, gates) & ch.is_obs
         nest_lik, store_lik = model.rows(params, ch.sensor, ch.score, ch.confidence, gates, dtype)
-        if model.storage:  # the storage hypothesis is one more, absorbing state
-            store = jnp.where(ch.first, store0, storage[ch.cell]) * keep ** ch.days
+        if model.storage:
             lik = jnp.concatenate([nest_lik, store_lik[:, None]], axis=-1)
             post, log_z, used = update(jnp.concatenate([prior, store[:, None]], axis=-1), lik, integrate,
                                        model.uncertainty(params))

@@ -41,6 +41,7 @@ from . import states as S
 from .observations import Observations
 from .params import Gates, ModelParams
 from .generative import fold_storage
+from .filter import emptied_rates
 from .model import PAPER, BroodModel, get_model
 from .replay import ReplayResult, _scan_chunks_jit, final_beliefs, first_by_row, result_from_slots, scatter_slots, snapshot_days
 from .schedule import Chunks, Plan, belief_rows, plan_replay
@@ -81,6 +82,27 @@ def retrodict_days(values: jnp.ndarray, days: jnp.ndarray, chain: Chain,
     return jax.lax.fori_loop(0, jnp.max(days, initial=0), body, values)
 
 
+def retrodict_days_storage(values: jnp.ndarray, storage_values: jnp.ndarray, days: jnp.ndarray, chain: Chain,
+                           day_weight: jnp.ndarray | None, keep, backfill) -> jnp.ndarray:
+    """The brood states' backward message ``(K, 43)`` ``days`` earlier, for a model whose
+    storage lane (message ``storage_values`` ``(K,)`` at the end) takes in ``backfill`` of the
+    cells emptied each day: the transpose of ``filter.predict_days_storage``.  A day back, a
+    brood state's emptying leads to *other* with ``1 - backfill`` and to storage with
+    ``backfill``; the storage lane's own message is ``storage_values * keep ** days`` (the
+    caller's)."""
+    emptying = emptied_rates(chain)
+    w_other = 1.0 if day_weight is None else day_weight[S.OTHER]
+
+    def body(d, carry):
+        v, vs = carry
+        a = v if day_weight is None else v * day_weight
+        back = retrodict_one_day(a, chain) + (backfill * w_other * (vs - v[:, S.OTHER]))[:, None] * emptying
+        live = d < days
+        return jnp.where(live[:, None], back, v), jnp.where(live, vs * keep, vs)
+
+    return jax.lax.fori_loop(0, jnp.max(days, initial=0), body, (values, storage_values))[0]
+
+
 def _backward(params: ModelParams, gates: Gates, messages: jnp.ndarray, chunks: Chunks,
               filtered: jnp.ndarray, integrated: jnp.ndarray, used: jnp.ndarray, model: BroodModel = PAPER):
     """Backward pass over chunks given in reverse order; per slot the smoothed class probs.
@@ -92,6 +114,7 @@ def _backward(params: ModelParams, gates: Gates, messages: jnp.ndarray, chunks: 
     chain = build_chain(params, dtype)
     u = model.uncertainty(params)
     weight, keep = model.day_weight(params, dtype), model.storage_keep(params, dtype)
+    backfill = model.backfill(params, dtype)
 
     def step(messages, x):
         ch, f, integ, use = x
@@ -105,8 +128,13 @@ def _backward(params: ModelParams, gates: Gates, messages: jnp.ndarray, chunks: 
         lanes = slice(None) if model.storage else slice(0, S.NUM_STATES)  # the mixture's support
         mixed = (1.0 - u) * v[:, lanes] + u * jnp.mean(v[:, lanes], axis=-1, keepdims=True)
         v = v.at[:, lanes].set(jnp.where(integ[:, None], mixed, v[:, lanes]))
-        nest = retrodict_days(v[:, :S.NUM_STATES], ch.days, chain, weight)
-        store = v[:, S.NUM_STATES] * keep ** ch.days if model.storage else jnp.zeros(ch.days.shape, dtype)
+        if model.storage:
+            nest = retrodict_days_storage(v[:, :S.NUM_STATES], v[:, S.NUM_STATES], ch.days, chain, weight, keep,
+                                          backfill)
+            store = v[:, S.NUM_STATES] * keep ** ch.days
+        else:
+            nest = retrodict_days(v[:, :S.NUM_STATES], ch.days, chain, weight)
+            store = jnp.zeros(ch.days.shape, dtype)
         v = jnp.concatenate([nest, store[:, None]], axis=-1)
         scale = jnp.max(v, axis=-1, keepdims=True)  # messages are defined up to a constant
         v = jnp.where(scale > _TINY, v / jnp.where(scale > _TINY, scale, 1.0), jnp.ones_like(v))

@@ -4,11 +4,14 @@ The chain is the smoother's (see ``smoother``): whole-day steps of ``T``, the un
 mixture before each integrated observation, the observation's likelihood; gate decisions
 from the forward filter.  The forward max-product pass runs in the batched chunks on
 log-scores.  A one-day step needs a back-pointer only for *other* (every other state has
-a single predecessor), and the mixture needs one argmax and a "jumped" flag per state, so
-the pass keeps ``max_days + 44`` bytes per event.  Backtracking walks the waves in reverse
+a single predecessor; storage's, where it is back-filled, is packed beside it), and the
+mixture needs one argmax and a "jumped" flag per state, so the pass keeps ``2 max_days + 44``
+bytes per event.  Backtracking walks the waves in reverse
 on the host, vectorised over the cells of each chunk.  The model (``beefilter.model``)
 gives the first belief, the day weights and, for a model with storage cells, a 44th lane
-that no transition enters or leaves.
+that only back-filling enters (a cell emptied of brood, ``BroodModel.backfill``) and nothing
+leaves; a day's back-pointer then also says whether, and from which state, the lane's best path
+was back-filled that day.
 
 ``timeline`` turns the daily path into brood episodes: laying, capping and end times, sex
 and fate, the per-cell table a finished season is summarised by.
@@ -30,6 +33,9 @@ from .transition import PREDECESSOR, build_chain, transition_matrix
 
 _NEG = -1e30
 STORAGE = S.NUM_STATES  # lane of the storage hypothesis in the max-product scores
+# A day's back-pointer (int16): *other*'s predecessor, plus BACKFILLED where the storage lane's best
+# path was back-filled that day, plus FILL_FROM times the brood state it was emptied from.
+BACKFILLED, FILL_FROM = 64, 128
 
 
 def _viterbi_forward(params: ModelParams, gates: Gates, scores: jnp.ndarray, chunks: Chunks,
@@ -58,16 +64,27 @@ def _viterbi_forward(params: ModelParams, gates: Gates, scores: jnp.ndarray, chu
     log_stay = jnp.log(1.0 - u + u / S.NUM_STATES)
     log_jump = jnp.maximum(jnp.log(u / S.NUM_STATES), _NEG)
 
+    q = model.backfill(params, dtype)
+    log_fill, log_unfilled = jnp.maximum(jnp.log(q), _NEG), jnp.log1p(-q)
+    emptied = jnp.arange(S.NUM_STATES) != S.OTHER  # a step from these into *other* empties a cell
+    log_w_other = log_w[S.OTHER]
+
     def day(carry, d):
         delta, days = carry
         nest = delta[:, :S.NUM_STATES]
         cand = nest + log_to_other
-        bp = jnp.argmax(cand, axis=-1)
+        # into *other*: staying empty, or emptied and not back-filled
+        to_other = cand + jnp.where(emptied, log_unfilled, 0.0)
+        bp = jnp.argmax(to_other, axis=-1)
         new = jnp.take(nest, pred, axis=-1) + log_step
-        new = new.at[:, S.OTHER].set(jnp.max(cand, axis=-1)) + log_w
-        new = jnp.concatenate([new, delta[:, S.NUM_STATES:] + log_keep], axis=-1)
+        new = new.at[:, S.OTHER].set(jnp.max(to_other, axis=-1)) + log_w
+        # the storage lane stays, or takes in a cell emptied and back-filled this day
+        fill = jnp.where(emptied, cand, _NEG)
+        stay, filled = delta[:, S.NUM_STATES] + log_keep, jnp.max(fill, axis=-1) + log_fill + log_w_other
+        new = jnp.concatenate([new, jnp.maximum(stay, filled)[:, None]], axis=-1)
         delta = jnp.where((d < days)[:, None], new, delta)
-        return (delta, days), bp.astype(jnp.int8)
+        packed = bp + jnp.where(filled > stay, BACKFILLED, 0) + FILL_FROM * jnp.argmax(fill, axis=-1)
+        return (delta, days), packed.astype(jnp.int16)
 
     def step(scores, x):
         ch, integ, use = x
@@ -167,7 +184,9 @@ def viterbi(plan: Plan, params: ModelParams | None = None, gates: Gates = Gates(
                 out_cell.append(cell_of_row[cc[active]])
                 out_t.append(grid[c][live][active] + d + 1)
                 out_state.append(s[active])
-            back = np.where(s == S.OTHER, bp_days[c][live][:, d], pred[s])
+            bp = bp_days[c][live][:, d].astype(np.int64)
+            filled = (s == STORAGE) & ((bp & BACKFILLED) > 0)  # back-filled this day: from a brood state
+            back = np.where(s == S.OTHER, bp % BACKFILLED, np.where(filled, bp // FILL_FROM, pred[s]))
             s = np.where(active, back, s)
         current[cc] = s
     cell_a = np.concatenate(out_cell) if out_cell else np.zeros(0, np.int64)

@@ -175,7 +175,8 @@ class GenerativeCell(ReferenceCell):
     """A cell under beefilter.generative: a nest cell with probability nest_share, whose first
     belief is the long-run distribution mixed with *other* (new_cell_empty), each whole day
     weighted by "no E row" (1 - laying_seen entering egg day 1, 1 - false_candidate_rate
-    elsewhere); or else a storage cell, *other* for ever, detected with storage_detection.
+    elsewhere); or else a storage cell, *other* for ever, detected with storage_detection,
+    which each day takes in backfill_share of the nest cells emptied that day.
     Every row integrated, no uniform mixture; a positive E resets the clock.  ``belief`` and
     ``store`` are the joint weights of the nest states and of the storage hypothesis."""
 
@@ -185,6 +186,16 @@ class GenerativeCell(ReferenceCell):
         self.w = np.full(N_STATES, 1 - p["false_candidate_rate"])
         self.w[START["egg"]] = 1 - p["laying_seen"]
         self.keep = 1 - p["false_candidate_rate"]
+        self.fill = p.get("backfill_share", 0.0)
+
+    def day(self, b: np.ndarray, store: float, T: np.ndarray) -> tuple[np.ndarray, float]:
+        """One whole day: the nest's step and weight; of the cells it empties (a brood state
+        to *other*), the back-filled share goes to storage instead, weighted like *other*."""
+        o = START["other"]
+        flow = self.fill * self.w[o] * (b @ T[:, o] - b[o] * T[o, o])
+        b = (b @ T) * self.w
+        b[o] -= flow
+        return b, store * self.keep + flow
 
     def folded(self, nest: np.ndarray, store: float) -> np.ndarray:
         b = nest.copy()
@@ -194,7 +205,7 @@ class GenerativeCell(ReferenceCell):
     def predicted(self, t: float, T: np.ndarray) -> np.ndarray:
         b, store = self.belief.copy(), self.store
         for _ in range(self.days_to(t)):
-            b, store = (b @ T) * self.w, store * self.keep
+            b, store = self.day(b, store, T)
         return self.folded(b, store)
 
     def state(self) -> np.ndarray:
@@ -210,8 +221,7 @@ class GenerativeCell(ReferenceCell):
             self.anchor, self.days_done, self.first_t = t, 0, t
         k = self.days_to(t)
         for _ in range(k):
-            self.belief = (self.belief @ T) * self.w
-            self.store *= self.keep
+            self.belief, self.store = self.day(self.belief, self.store, T)
         self.days_done += k
         post = self.belief * generative_likelihood(p, sensor, score, conf)
         post_store = self.store * storage_likelihood(p, sensor, score, conf)

@@ -44,7 +44,7 @@ def test_season_labels_match_annotations_to_rows():
 FD_SCRIPT = textwrap.dedent("""
     import jax, jax.numpy as jnp, numpy as np
     from beefilter import ModelParams, Observations
-    from beefilter.constrain import from_unconstrained, to_unconstrained
+    from beefilter.constrain import DEFAULT_TRAINABLE, from_unconstrained, to_unconstrained
     from beefilter.objectives import supervised_loss, unsupervised_loss
     from beefilter.sequences import build_sequences
     rng = np.random.default_rng(3)
@@ -54,8 +54,8 @@ FD_SCRIPT = textwrap.dedent("""
     labels = rng.integers(-1, 5, m).astype(np.int8)
     seq = build_sequences(obs, n, np.arange(n), labels)
     bits = int(seq.days.max()).bit_length()
-    base = ModelParams(egg_cannibalism=0.2, egg_emergence=0.1, early_emergence=0.1)
-    free = to_unconstrained(base)
+    base = ModelParams(egg_cannibalism=0.2, egg_emergence=0.1, early_emergence=0.1, backfill_share=0.1)
+    free = to_unconstrained(base, DEFAULT_TRAINABLE + ("backfill_share",))  # frozen by default
     names = sorted(free)
     x0 = jnp.asarray([free[k] for k in names], jnp.float64)
     for loss in (supervised_loss, unsupervised_loss):

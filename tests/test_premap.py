@@ -152,3 +152,16 @@ def test_a_cell_first_seen_after_a_week_of_misses_starts_mostly_capped_or_just_e
     # ... or emerged with day 8's step: many more empty cells than on snapshot 7, where open cells were missed
     assert brood[S.OTHER] > 5 * before[7, S.OTHER]
     np.testing.assert_allclose(table[0, :S.NUM_STATES].sum(), ModelParams().nest_share, atol=1e-6)
+
+
+def test_backfilling_moves_a_share_of_the_emptied_cells_into_the_storage_lane():
+    from beefilter.model import get_model
+
+    base, _, _ = _chain(get_model("generative"), PARAMS)
+    a, prior, _ = _chain(get_model("generative"), PARAMS.replace(backfill_share=0.25))
+    np.testing.assert_allclose(a.sum(axis=1), 1.0, atol=1e-6)
+    brood = np.arange(S.NUM_STATES) != S.OTHER
+    np.testing.assert_allclose(a[:-1, -1][brood], 0.25 * base[:-1, S.OTHER][brood], atol=1e-7)
+    np.testing.assert_allclose(a[:-1, S.OTHER][brood], 0.75 * base[:-1, S.OTHER][brood], atol=1e-7)
+    assert a[S.OTHER, -1] == 0 and a[S.OTHER, S.OTHER] == base[S.OTHER, S.OTHER]  # an empty cell is not emptied
+    np.testing.assert_allclose(a[:, 1:-1], base[:, 1:-1], atol=1e-7)

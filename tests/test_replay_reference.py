@@ -51,13 +51,13 @@ def test_replay_matches_reference(backend, stream, chunk, segments, gates, model
 
 @pytest.mark.parametrize("backend", BACKENDS)
 @settings(max_examples=40, deadline=None)
-@given(streams(), st.sampled_from([None, 3]))
-def test_generative_replay_matches_reference(backend, stream, chunk):
+@given(streams(), st.sampled_from([None, 3]), st.sampled_from([0.0, 0.4]))
+def test_generative_replay_matches_reference(backend, stream, chunk, backfill):
     """The generative model's filter (beefilter.generative) against its own per-cell reference,
-    log normalisers included."""
+    log normalisers included, with and without back-filling."""
     num_cells, obs = stream
     params = ModelParams(egg_cannibalism=0.3, egg_emergence=0.1, early_emergence=0.2, open_detection=0.6, laying_seen=0.5,
-                         false_candidate_rate=0.02, nest_share=0.7, storage_detection=0.85)
+                         false_candidate_rate=0.02, nest_share=0.7, storage_detection=0.85, backfill_share=backfill)
     result = replay(obs, num_cells, params, chunk_size=chunk, filter="generative", backend=backend)
     posts, daily, final, log_z = reference_replay(params.to_dict(), num_cells, obs.t, obs.cell, obs.sensor,
                                                   obs.score, obs.position_confidence, result.daily_t,
@@ -100,7 +100,8 @@ def test_generative_replay_and_objective_agree_on_a_season():
 
     season, _ = simulate_season(SeasonConfig(days=6.0, full_scans=12), seed=3)
     obs, n = season.observations, season.num_cells
-    params = ModelParams(egg_cannibalism=0.3, open_detection=0.7, nest_share=0.6, storage_detection=0.8)
+    params = ModelParams(egg_cannibalism=0.3, open_detection=0.7, nest_share=0.6, storage_detection=0.8,
+                         backfill_share=0.1)
     total = replay(obs, n, params, filter="generative").log_normalizer.astype(np.float64).sum()
     seq = build_sequences(obs, n, np.arange(n), np.full(len(obs), -1, np.int8))
     cls, log_z = filter_sequences(params, seq, max(1, int(seq.days.max()).bit_length()), model="generative")

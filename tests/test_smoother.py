@@ -89,7 +89,8 @@ def test_smoothed_marginals_equal_enumeration(data):
 
 def generative_brute_force(p: dict, t, sensor, score, conf, days, start=None):
     """The same for the generative model (beefilter.generative): 44 states, the nest's 43 and
-    a storage cell; each whole day weighs by "no E row" (nest) or keep (storage); every row
+    a storage cell, which back-filling feeds from *other*; each whole day weighs by "no E row"
+    (nest) or keep (storage); every row
     integrated with its generative likelihood; the joint of every path built outright."""
     T = transition_matrix(p)
     w = np.full(N_STATES, 1 - p["false_candidate_rate"])
@@ -105,9 +106,14 @@ def generative_brute_force(p: dict, t, sensor, score, conf, days, start=None):
             anchor, done = time, 0
         k = math.floor(time - anchor) - done
         done += k
-        A = np.zeros((N_STATES + 1, N_STATES + 1))
-        A[:N_STATES, :N_STATES] = np.linalg.matrix_power(T * w, k)
-        A[N_STATES, N_STATES] = keep ** k
+        day = np.zeros((N_STATES + 1, N_STATES + 1))
+        day[:N_STATES, :N_STATES] = T * w
+        fill = p.get("backfill_share", 0.0)  # back-filled: that share of the cells emptied goes to storage
+        emptied = np.arange(N_STATES) != START["other"]
+        day[:N_STATES, N_STATES] = np.where(emptied, fill * day[:N_STATES, START["other"]], 0.0)
+        day[:N_STATES, START["other"]] -= day[:N_STATES, N_STATES]
+        day[N_STATES, N_STATES] = keep
+        A = np.linalg.matrix_power(day, k)
         lik = np.ones(N_STATES + 1)
         if is_obs:
             s = np.float32(score[i])
@@ -136,7 +142,8 @@ def generative_brute_force(p: dict, t, sensor, score, conf, days, start=None):
 def test_generative_smoothed_marginals_equal_enumeration(data):
     m, t, sensor, score, conf, days = one_cell(data)
     p = ModelParams(egg_emergence=0.2, egg_cannibalism=0.3, laying_seen=0.5, false_candidate_rate=0.05,
-                    nest_share=0.6, storage_detection=0.7, open_detection=0.8)
+                    nest_share=0.6, storage_detection=0.7, open_detection=0.8,
+                    backfill_share=data.draw(st.sampled_from([0.0, 0.5])))
     obs = Observations.from_arrays(t, np.zeros(m, int), sensor, score, conf)
     first = None
     if data.draw(st.booleans()):  # the cell's own first belief (premap.FirstBeliefs)

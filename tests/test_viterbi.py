@@ -91,14 +91,19 @@ def test_viterbi_path_is_optimal(data):
 
 
 def generative_node_model(p, t, sensor, score, conf, start=None):
-    """The same for the generative model: 44 states (lane 43 a storage cell, which no step
-    enters or leaves), days weighted by "no E row", every row integrated, a log prior
+    """The same for the generative model: 44 states (lane 43 a storage cell, which only
+    back-filling from *other* enters and nothing leaves), days weighted by "no E row", every row integrated, a log prior
     (``start`` ``(44,)``, else the model's first belief)."""
     w = np.full(N_STATES, 1 - p["false_candidate_rate"])
     w[START["egg"]] = 1 - p["laying_seen"]
-    logT = np.full((N_STATES + 1, N_STATES + 1), -np.inf)
-    logT[:N_STATES, :N_STATES] = np.log(np.maximum(transition_matrix(p) * w, 1e-300))
-    logT[N_STATES, N_STATES] = np.log(1 - p["false_candidate_rate"])
+    day = np.zeros((N_STATES + 1, N_STATES + 1))
+    day[:N_STATES, :N_STATES] = transition_matrix(p) * w
+    fill = p.get("backfill_share", 0.0)  # back-filled: that share of the cells emptied goes to storage
+    emptied = np.arange(N_STATES) != START["other"]
+    day[:N_STATES, N_STATES] = np.where(emptied, fill * day[:N_STATES, START["other"]], 0.0)
+    day[:N_STATES, START["other"]] -= day[:N_STATES, N_STATES]
+    day[N_STATES, N_STATES] = 1 - p["false_candidate_rate"]
+    logT = np.where(day > 0, np.log(np.maximum(day, 1e-300)), -np.inf)
     anchor, done = t[0], 0
     mats, liks = [], []
     for i in range(len(t)):
@@ -133,7 +138,7 @@ def test_generative_viterbi_path_is_optimal(data):
     # sharp day weights (an unseen laying costs 0.1, a day without a false candidate 0.6),
     # so that they decide the path
     p = ModelParams(egg_emergence=0.4, laying_seen=0.9, false_candidate_rate=0.4, nest_share=0.6,
-                    storage_detection=0.7, open_detection=0.8)
+                    storage_detection=0.7, open_detection=0.8, backfill_share=data.draw(st.sampled_from([0.0, 0.5])))
     obs = Observations.from_arrays(t, np.zeros(m, int), sensor, score, conf)
     plan = plan_replay(obs, 1, None)
     path = viterbi(plan, p, filter="generative", first=first)
@@ -142,8 +147,9 @@ def test_generative_viterbi_path_is_optimal(data):
     mats, liks = generative_node_model(p.to_dict(), t, sensor, score, conf,
                                        None if first is None else first.table[0].astype(np.float64))
     best = max(path_score(mats, liks, s) for s in itertools.product(range(N_STATES + 1), repeat=m))
-    # a storage path is reported as *other* at every event
-    candidates = [got] + ([np.full(m, N_STATES)] if (got == START["other"]).all() else [])
+    # storage is reported as *other*; once storage, always: it can be any all-*other* suffix
+    candidates = [np.r_[got[:k], np.full(m - k, N_STATES)] for k in range(m + 1)
+                  if (got[k:] == START["other"]).all()]
     assert np.isclose(max(path_score(mats, liks, c) for c in candidates), best, atol=1e-3)
 
 

@@ -34,6 +34,7 @@ struct Model {
   const float* storage_rows; // (6,) likelihood of each outcome for a storage cell, or null
   float uncertainty;
   float storage_keep;   // its per-day weight (no false E candidate came)
+  float backfill;       // share of each day's emptied cells moved to storage (generative)
   float b_positive, c_positive, c_if_larva, c_otherwise, c_if_capped, e_positive;
   int32_t gated;        // 1: the paper's gates and mixture; 0: every row integrated (generative)
   int32_t egg_first;    // index of egg day 1
@@ -103,10 +104,30 @@ struct CellState {
   int64_t done;
   float storage;
 
-  inline void AdvanceTo(double t, const ChainV& chain, const Vec* weight, float keep) {
+  inline void AdvanceTo(double t, const ChainV& chain, const Vec* weight, float keep, float backfill,
+                        const float* to_other) {
     const int64_t k = static_cast<int64_t>(std::floor(t - anchor)) - done;
-    PredictDays(b, k, chain, weight);
-    if (storage != 0.f) storage *= std::pow(keep, static_cast<float>(k));
+    if (backfill > 0.f) {
+      // as beefilter.filter.predict_days_storage: of the cells emptied each day (brood state to
+      // *other*, lane 0), the back-filled share goes to storage
+      Vec m;
+      float gained = 0.f;
+      const float w_other = weight ? weight->v[0][0] : 1.f;
+      for (int64_t d = 0; d < k; ++d) {
+        float emptied = 0.f;
+        for (int i = 1; i < K; ++i) emptied += b.v[i / W][i % W] * to_other[i];
+        const float flow = backfill * w_other * emptied;
+        b = Predict(b, chain, m);
+        if (weight)
+          for (int j = 0; j < NV; ++j) b.v[j] *= weight->v[j];
+        b.v[0][0] -= flow;
+        gained = gained * keep + flow;
+      }
+      storage = storage * std::pow(keep, static_cast<float>(k)) + gained;
+    } else {
+      PredictDays(b, k, chain, weight);
+      if (storage != 0.f) storage *= std::pow(keep, static_cast<float>(k));
+    }
     done += k;
   }
 };
@@ -140,7 +161,7 @@ void Observe(int64_t m, const Model& md, const ChainV& chain, const Vec* weight,
     const int64_t g = md.start_group ? md.start_group[cell] : 0;
     c = {LoadRow(md.start + g * K), t, 0, md.storage_start[g]};
   }
-  c.AdvanceTo(t, chain, weight, md.storage_keep);
+  c.AdvanceTo(t, chain, weight, md.storage_keep, md.backfill, md.to_other);
   const int sensor = s.sensor[m];
   const float score = s.score[m];
   int outcome;
@@ -204,7 +225,7 @@ void Snapshot(int64_t d, int64_t lo, int64_t hi, const Model& md, const ChainV& 
       o.daily_observed[d * n + cell] = 0;
       continue;
     }
-    c.AdvanceTo(s.days[d], chain, weight, md.storage_keep);
+    c.AdvanceTo(s.days[d], chain, weight, md.storage_keep, md.backfill, md.to_other);
     ClassProbs(c.b, c.storage, md.normalise_class, o.daily + (d * n + cell) * 4);
     o.daily_observed[d * n + cell] = 1;
     Store(c, o.state, cell);

@@ -38,7 +38,7 @@ class _Model(ctypes.Structure):
     _fields_ = [("advance", _F), ("to_other", _F), ("entry", _F), ("start", _F), ("storage_start", _F),
                 ("start_group", _I32), ("day_weight", _F),
                 ("rows", _F), ("egg_slope", _F), ("storage_rows", _F), ("uncertainty", ctypes.c_float),
-                ("storage_keep", ctypes.c_float),
+                ("storage_keep", ctypes.c_float), ("backfill", ctypes.c_float),
                 ("b_positive", ctypes.c_float), ("c_positive", ctypes.c_float), ("c_if_larva", ctypes.c_float),
                 ("c_otherwise", ctypes.c_float), ("c_if_capped", ctypes.c_float), ("e_positive", ctypes.c_float),
                 ("gated", ctypes.c_int32), ("egg_first", ctypes.c_int32), ("normalise_class", ctypes.c_int32)]
@@ -93,7 +93,8 @@ def _model_arrays(params: ModelParams, gates: Gates, model: BroodModel) -> dict:
             "start": start[None], "day_weight": weight, "rows": at0,
             "egg_slope": at1[:, S.EGG_FIRST] - at0[:, S.EGG_FIRST],
             "storage_rows": storage if model.storage else None,
-            "storage_start": jnp.reshape(store, (1,)), "storage_keep": model.storage_keep(params, jnp.float32)}
+            "storage_start": jnp.reshape(store, (1,)), "storage_keep": model.storage_keep(params, jnp.float32),
+            "backfill": model.backfill(params, jnp.float32)}
 
 
 # One compiled program for the tables, not one per operation: evaluated op by op they took
@@ -109,9 +110,9 @@ def model_tables(params: ModelParams, gates: Gates, model: BroodModel) -> dict[s
     with storage cells a storage cell's likelihood of each outcome, first and per-day weight
     (the first belief as a one-row table: ``start`` ``(1, 43)``, ``storage_start`` ``(1,)``)."""
     arrays = dict(_model_arrays_jit(params, gates, model))
-    keep = float(arrays.pop("storage_keep"))
+    scalars = {k: float(arrays.pop(k)) for k in ("storage_keep", "backfill")}
     tables = {k: None if v is None else np.ascontiguousarray(v, np.float32) for k, v in arrays.items()}
-    return {**tables, "storage_keep": keep}
+    return {**tables, **scalars}
 
 
 def replay_native(obs: Observations, num_cells: int, days: np.ndarray, params: ModelParams | None = None,
@@ -139,7 +140,7 @@ def replay_native(obs: Observations, num_cells: int, days: np.ndarray, params: M
         _ptr(tables["day_weight"], _F) if tables["day_weight"] is not None else None,
         _ptr(tables["rows"], _F), _ptr(tables["egg_slope"], _F),
         _ptr(tables["storage_rows"], _F) if tables["storage_rows"] is not None else None,
-        float(np.float32(model.uncertainty(params))), tables["storage_keep"],
+        float(np.float32(model.uncertainty(params))), tables["storage_keep"], tables["backfill"],
         *(float(np.float32(g)) for g in (gates.b_positive, 0.5, gates.c_if_larva, gates.c_otherwise,
                                          gates.c_if_capped, gates.e_positive)),
         int(model.gated), S.EGG_FIRST, int(tables["day_weight"] is not None))

@@ -173,16 +173,9 @@ def report_files(beliefs_path: Path, season_path: Path | None, truth_path: Path 
 
     from .params import atomic_write_text
     from .report import plot_comb_map, plot_totals, summary_text
-    from .season import read_beliefs, read_season
+    from .season import read_beliefs_with_season
 
-    beliefs = read_beliefs(beliefs_path)
-    season_path = season_path or (Path(beliefs.season) if beliefs.season else None)
-    if season_path is None:
-        raise ValueError(f"{beliefs_path}: no season recorded; pass --season")
-    season = read_season(season_path)
-    if season.num_cells != beliefs.final_state.shape[0]:
-        raise ValueError(f"{beliefs_path}: /final/state has {beliefs.final_state.shape[0]} cells but "
-                         f"{season_path} has {season.num_cells}")
+    beliefs, season, _ = read_beliefs_with_season(beliefs_path, season_path)
     truth_t = truth_counts = None
     if truth_path is not None and Path(truth_path).exists():
         with h5py.File(truth_path, "r") as f:

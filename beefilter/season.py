@@ -303,3 +303,28 @@ def read_beliefs(path: str | os.PathLike) -> Beliefs:
         model = model.decode() if isinstance(model, bytes) else str(model)
     return Beliefs(post, dt, daily, seen, counts, std, state, clock, params, season, smoothed, timeline, rates,
                    integrated, model)
+
+
+def read_beliefs_with_season(beliefs_path: str | os.PathLike, season_path: str | os.PathLike | None = None
+                             ) -> tuple[Beliefs, Season, Path]:
+    """A beliefs file and the season it was replayed from (``season_path``, else the one the
+    beliefs file records), checked to match in cells and observations.
+
+    Returns:
+        ``(beliefs, season, season_path)``.
+
+    Raises:
+        ValueError: naming the files, when none is recorded or they do not match.
+    """
+    beliefs = read_beliefs(beliefs_path)
+    season_path = Path(season_path) if season_path else (Path(beliefs.season) if beliefs.season else None)
+    if season_path is None:
+        raise ValueError(f"{beliefs_path}: no season recorded; pass --season")
+    season = read_season(season_path)
+    if season.num_cells != beliefs.final_state.shape[0]:
+        raise ValueError(f"{beliefs_path}: /final/state has {beliefs.final_state.shape[0]} cells but "
+                         f"{season_path} has {season.num_cells}")
+    if len(season.observations) != beliefs.posterior_class_prob.shape[0]:
+        raise ValueError(f"{beliefs_path}: /posterior/class_prob has {beliefs.posterior_class_prob.shape[0]} rows but "
+                         f"{season_path} has {len(season.observations)} observations")
+    return beliefs, season, season_path

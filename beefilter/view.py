@@ -211,19 +211,9 @@ def write_view(out: Path, beliefs_path: Path, season_path: Path | None = None, t
     file when the season and the beliefs disagree in cells or observations.
     """
     from .params import atomic_write_text
-    from .season import read_beliefs, read_season
+    from .season import read_beliefs_with_season
 
-    beliefs = read_beliefs(beliefs_path)
-    season_path = season_path or (Path(beliefs.season) if beliefs.season else None)
-    if season_path is None:
-        raise ValueError(f"{beliefs_path}: no season recorded; pass --season")
-    season = read_season(season_path)
-    if season.num_cells != beliefs.final_state.shape[0]:
-        raise ValueError(f"{beliefs_path}: /final/state has {beliefs.final_state.shape[0]} cells but "
-                         f"{season_path} has {season.num_cells}")
-    if len(season.observations) != beliefs.posterior_class_prob.shape[0]:
-        raise ValueError(f"{beliefs_path}: /posterior/class_prob has {beliefs.posterior_class_prob.shape[0]} rows but "
-                         f"{season_path} has {len(season.observations)} observations")
+    beliefs, season, season_path = read_beliefs_with_season(beliefs_path, season_path)
     truth = read_truth(truth_path) if truth_path is not None else None
     meta, arrays = view_arrays(season, beliefs, truth, region)
     meta["source"] = {"beliefs": Path(beliefs_path).name, "season": Path(season_path).name,

@@ -155,17 +155,17 @@ def storage_day_weight(params: ModelParams, dtype=jnp.float32) -> jnp.ndarray:
     return day_weights(params, dtype)[S.OTHER]
 
 
-def backfilled_lanes(matrix: np.ndarray, backfill: float, keep: float) -> np.ndarray:
+def backfilled_lanes(matrix, backfill, keep, xp=np):
     """``(44, 44)`` one day of a model with storage cells from the brood states' ``(43, 43)``
     ``matrix`` (day weights included where the caller has them): of the cells a step empties
     (brood state to *other*), ``backfill`` go to the storage lane instead, whose weight is kept
-    at ``keep`` per day."""
-    out = np.pad(np.asarray(matrix, np.float64), ((0, 1), (0, 1)))
-    emptied = np.arange(S.NUM_STATES) != S.OTHER
-    out[:-1, -1] = np.where(emptied, backfill * out[:-1, S.OTHER], 0.0)
-    out[:-1, S.OTHER] -= out[:-1, -1]
-    out[-1, -1] = keep
-    return out
+    at ``keep`` per day.  ``xp``: ``numpy`` (float64 callers) or ``jax.numpy`` (differentiable)."""
+    lanes = xp.arange(S.NUM_STATES)
+    to_storage = xp.where(lanes != S.OTHER, backfill * matrix[:, S.OTHER], 0.0)
+    nest = matrix - to_storage[:, None] * (lanes == S.OTHER)[None, :]
+    corner = xp.reshape(xp.asarray(keep, nest.dtype), (1, 1))
+    return xp.concatenate([xp.concatenate([nest, to_storage[:, None]], axis=1),
+                           xp.concatenate([xp.zeros((1, S.NUM_STATES), nest.dtype), corner], axis=1)], axis=0)
 
 
 def fold_storage(nest, storage):

@@ -3,8 +3,8 @@
 The unsupervised objective has flat valleys: the worker:drone ratio and the small
 cannibalism rates move the loss by a few 1e-6 nats per observation over wide ranges.  L-BFGS
 crawls along them, and early stopping on a validation loss that moves by as little ends the
-fit wherever the crawl happens to be (``experiments/README.md``: on the same season, one
-session's fit stopped at step 40 and the next one's at step 90).  A few exact Newton steps, with
+fit wherever the crawl happens to be (``experiments/README.md``, fitting: on the simulated
+seasons the best step fell anywhere from 40 to 93 of 100).  A few exact Newton steps, with
 the Hessian that the standard errors compute anyway (one Hessian-vector product per
 parameter), go to the bottom of the valley from anywhere near it.
 

@@ -27,7 +27,7 @@ import jax.numpy as jnp
 
 from . import states as S
 from .filter import update
-from .generative import fold_storage
+from .generative import backfilled_lanes, fold_storage
 from .model import BroodModel, get_model
 from .params import Gates, ModelParams
 from .sequences import Sequences
@@ -69,11 +69,7 @@ def filter_sequences(params: ModelParams, seq: Sequences, num_bits: int, gates: 
     if weight is not None:  # each day's prediction weighted per state entered
         matrix = matrix * weight
     if model.storage:  # one day of the 44 lanes: back-filled cells go from emptied brood to storage
-        emptied = jnp.arange(S.NUM_STATES) != S.OTHER
-        to_storage = jnp.where(emptied, model.backfill(params, dtype) * matrix[:, S.OTHER], 0.0)
-        matrix = jnp.pad(matrix.at[:, S.OTHER].add(-to_storage), ((0, 1), (0, 1)))
-        matrix = matrix.at[:S.NUM_STATES, S.NUM_STATES].set(to_storage)
-        matrix = matrix.at[S.NUM_STATES, S.NUM_STATES].set(model.storage_keep(params, dtype))
+        matrix = backfilled_lanes(matrix, model.backfill(params, dtype), model.storage_keep(params, dtype), jnp)
     powers = _powers(matrix, num_bits)
 
     def step(carry, x):

@@ -179,11 +179,14 @@ def fit(seasons: list[tuple[Observations, int, np.ndarray]], config: FitConfig =
     train_j = jax.tree_util.tree_map(jnp.asarray, train)
     val_j = jax.tree_util.tree_map(jnp.asarray, val)
 
-    def train_loss(free):
-        return loss_fn(free, train_j)
-
+    # The season's arrays are arguments of every compiled program, never closed over: a closure
+    # makes them constants, which XLA folds into the program (minutes at 650 000 rows) and
+    # compiles again for every season.
     @jax.jit
-    def step(free, state):
+    def step(free, state, seq):
+        def train_loss(f):
+            return loss_fn(f, seq)
+
         if lbfgs:
             loss, grads = optax.value_and_grad_from_state(train_loss)(free, state=state)
             updates, state = opt.update(grads, state, free, value=loss, grad=grads, value_fn=train_loss)
@@ -197,7 +200,7 @@ def fit(seasons: list[tuple[Observations, int, np.ndarray]], config: FitConfig =
     best, best_loss, best_step, history = free, float(val_loss(free, val_j)), 0, []
     bar = tqdm(range(1, config.steps + 1), desc=f"fit ({config.objective})", disable=not progress)
     for i in bar:
-        free, state, loss = step(free, state)
+        free, state, loss = step(free, state, train_j)
         v = float(val_loss(free, val_j))
         history.append({"step": i, "train_loss": float(loss), "val_loss": v})
         if callback:
@@ -212,8 +215,8 @@ def fit(seasons: list[tuple[Observations, int, np.ndarray]], config: FitConfig =
     if config.newton_steps > 0:
         names = tuple(config.trainable)  # the Hessian's order; optax hands dicts back key-sorted
 
-        def flat_loss(x):
-            return train_loss({n: x[i] for i, n in enumerate(names)})
+        def flat_loss(x, seq):
+            return loss_fn({n: x[i] for i, n in enumerate(names)}, seq)
 
         newton_bar = tqdm(total=config.newton_steps, desc="Newton", disable=not progress)
 
@@ -222,7 +225,7 @@ def fit(seasons: list[tuple[Observations, int, np.ndarray]], config: FitConfig =
             newton_bar.set_postfix(train=f"{loss:.6f}")
 
         polish = newton_polish(flat_loss, jnp.stack([best[n] for n in names]), config.newton_steps,
-                               final_hessian=config.standard_errors, on_step=on_step)
+                               final_hessian=config.standard_errors, on_step=on_step, data=(train_j,))
         newton_bar.close()
         best = {n: polish.x[i] for i, n in enumerate(names)}
         if polish.hessian is not None:

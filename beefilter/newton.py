@@ -22,30 +22,33 @@ import jax.numpy as jnp
 import numpy as np
 
 
-def hessian_fn(fn: Callable[[jnp.ndarray], jnp.ndarray], chunk: int = 7) -> Callable[[jnp.ndarray], np.ndarray]:
-    """``x (P,) -> (P, P)`` Hessian of the scalar ``fn`` in float64, symmetrised: one
-    Hessian-vector product (forward over reverse) per parameter, at most ``chunk`` at a time
-    under ``vmap`` (fewer, wider passes over the data; a chunk holds that many copies of the
-    tangents in memory).  The passes are made equally wide, so padding costs at most one
-    product per pass (19 parameters: 3 passes of 7).  Compiled once, on first use."""
+def hessian_fn(fn: Callable[..., jnp.ndarray], chunk: int = 7) -> Callable[..., np.ndarray]:
+    """``(x (P,), data=()) -> (P, P)`` Hessian in ``x`` of the scalar ``fn(x, *data)`` in
+    float64, symmetrised: one Hessian-vector product (forward over reverse) per parameter, at
+    most ``chunk`` at a time under ``vmap`` (fewer, wider passes over the data; a chunk holds
+    that many copies of the tangents in memory).  The passes are made equally wide, so padding
+    costs at most one product per pass (19 parameters: 3 passes of 7).  Compiled once, on first
+    use; ``data`` (a season's arrays) is an argument of the compiled program, never a constant
+    folded into it, so one compilation serves every season of the same shapes."""
     grad = jax.grad(fn)
-    hvps = jax.jit(jax.vmap(lambda y, v: jax.jvp(grad, (y,), (v,))[1], in_axes=(None, 0)))
+    hvps = jax.jit(jax.vmap(lambda y, v, data: jax.jvp(lambda z: grad(z, *data), (y,), (v,))[1],
+                            in_axes=(None, 0, None)))
 
-    def at(x: jnp.ndarray) -> np.ndarray:
+    def at(x: jnp.ndarray, data: tuple = ()) -> np.ndarray:
         p = x.size
         passes = -(-p // chunk)
         width = -(-p // passes)
         basis = np.eye(passes * width, p, dtype=x.dtype)  # zero rows pad the last pass
-        h = np.concatenate([np.asarray(hvps(x, jnp.asarray(basis[i:i + width])), np.float64)
+        h = np.concatenate([np.asarray(hvps(x, jnp.asarray(basis[i:i + width]), tuple(data)), np.float64)
                             for i in range(0, len(basis), width)])[:p]
         return 0.5 * (h + h.T)
 
     return at
 
 
-def hessian(fn: Callable[[jnp.ndarray], jnp.ndarray], x: jnp.ndarray) -> np.ndarray:
-    """``(P, P)`` Hessian of the scalar ``fn`` at ``x`` ``(P,)`` (``hessian_fn``)."""
-    return hessian_fn(fn)(x)
+def hessian(fn: Callable[..., jnp.ndarray], x: jnp.ndarray, data: tuple = ()) -> np.ndarray:
+    """``(P, P)`` Hessian in ``x`` ``(P,)`` of the scalar ``fn(x, *data)`` (``hessian_fn``)."""
+    return hessian_fn(fn)(x, data)
 
 
 def newton_direction(grad: np.ndarray, hess: np.ndarray, rel_floor: float = 1e-8) -> np.ndarray:
@@ -76,11 +79,12 @@ class Polish:
     decrements: tuple[float, ...]
 
 
-def newton_polish(fn: Callable[[jnp.ndarray], jnp.ndarray], x: jnp.ndarray, max_steps: int = 2,
+def newton_polish(fn: Callable[..., jnp.ndarray], x: jnp.ndarray, max_steps: int = 2,
                   tol: float = 1e-8, max_halvings: int = 12, max_move: float = 1.0,
                   final_hessian: bool = False,
-                  on_step: Callable[[int, float], None] | None = None) -> Polish:
-    """Damped Newton steps on the scalar ``fn`` from ``x`` ``(P,)``.
+                  on_step: Callable[[int, float], None] | None = None, data: tuple = ()) -> Polish:
+    """Damped Newton steps on the scalar ``fn(x, *data)`` from ``x`` ``(P,)`` (``data``: the
+    arrays it reads, passed to the compiled programs as arguments).
 
     A step moves no coordinate by more than ``max_move`` (a trust region: in the logit of a
     rate, 1.0 is a factor of e in its odds; a weakly curved direction would otherwise send
@@ -92,8 +96,15 @@ def newton_polish(fn: Callable[[jnp.ndarray], jnp.ndarray], x: jnp.ndarray, max_
     standard errors at that point).  ``on_step(k, loss)`` is called after the ``k``-th
     accepted step (progress: a Hessian costs as much as several optimiser steps).
     """
-    value_and_grad = jax.jit(jax.value_and_grad(fn))
-    hess = hessian_fn(fn)
+    compiled = jax.jit(jax.value_and_grad(fn))
+    hessian_at = hessian_fn(fn)
+
+    def value_and_grad(y):
+        return compiled(y, *data)
+
+    def hess(y):
+        return hessian_at(y, data)
+
     f, g = value_and_grad(x)
     losses, decrements = [float(f)], []
 

@@ -149,11 +149,11 @@ def _bread_meat_bread(h_inv: np.ndarray, scores: np.ndarray) -> np.ndarray:
     return np.where(undetermined, np.nan, b @ (scores.T @ scores) @ b)
 
 
-def curvature(terms, x: jnp.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The Hessian ``(P, P)`` of ``sum(terms(x))`` and the per-term gradients ``(S, P)`` at
-    ``x`` ``(P,)``, in float64: one Hessian-vector product per parameter (forward over
+def curvature(terms, x: jnp.ndarray, data: tuple = ()) -> tuple[np.ndarray, np.ndarray]:
+    """The Hessian ``(P, P)`` of ``sum(terms(x, *data))`` and the per-term gradients ``(S, P)``
+    at ``x`` ``(P,)``, in float64: one Hessian-vector product per parameter (forward over
     reverse) and one ``jacfwd`` of the ``(S,)`` terms."""
-    return newton.hessian(lambda y: jnp.sum(terms(y)), x), term_gradients(terms, x)
+    return newton.hessian(lambda y, *d: jnp.sum(terms(y, *d)), x, data), term_gradients(terms, x, data)
 
 
 def _sd(cov: np.ndarray, names: tuple[str, ...]) -> dict[str, float]:
@@ -161,10 +161,11 @@ def _sd(cov: np.ndarray, names: tuple[str, ...]) -> dict[str, float]:
     return {n: float(np.sqrt(cov[i, i])) if cov[i, i] >= 0 else float("nan") for i, n in enumerate(names)}
 
 
-def term_gradients(terms, x: jnp.ndarray) -> np.ndarray:
-    """``(S, P)`` gradient of each of the ``(S,)`` ``terms(x)`` at ``x`` ``(P,)``, in float64:
-    one forward pass with ``P`` tangents (``jax.jacfwd``)."""
-    return np.asarray(jax.jit(jax.jacfwd(terms))(x), np.float64)
+def term_gradients(terms, x: jnp.ndarray, data: tuple = ()) -> np.ndarray:
+    """``(S, P)`` gradient in ``x`` ``(P,)`` of each of the ``(S,)`` ``terms(x, *data)``, in
+    float64: one forward pass with ``P`` tangents (``jax.jacfwd``); ``data`` is an argument of
+    the compiled program, not a constant in it."""
+    return np.asarray(jax.jit(jax.jacfwd(terms))(x, *data), np.float64)
 
 
 def _delta(jac: np.ndarray, cov: np.ndarray) -> np.ndarray:
@@ -201,16 +202,16 @@ def standard_errors(params: ModelParams, seq: Sequences, num_bits: int, trainabl
 
     seq_j = jax.tree_util.tree_map(jnp.asarray, seq)
 
-    def terms(x):
+    def terms(x, seq):
         p = from_unconstrained(unravel(x), params)
         if objective == "supervised":
-            return supervised_terms(p, seq_j, num_bits, class_weights, gates)
-        return unsupervised_terms(p, seq_j, num_bits, gates)
+            return supervised_terms(p, seq, num_bits, class_weights, gates)
+        return unsupervised_terms(p, seq, num_bits, gates)
 
     if hessian is None:
-        hessian, scores = curvature(terms, flat)
+        hessian, scores = curvature(terms, flat, (seq_j,))
     else:
-        scores = term_gradients(terms, flat)
+        scores = term_gradients(terms, flat, (seq_j,))
     live = np.asarray(seq.valid).any(axis=1)
     cov_free, h_inv = _sandwich(hessian, scores[live])
 

@@ -29,6 +29,29 @@ def test_hessian_matches_the_closed_form_whatever_the_chunk():
         np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-4)
 
 
+def test_the_data_is_an_argument_of_the_hessian_and_of_the_steps():
+    """``fn(x, *data)``: one compiled program serves any data of the same shapes (a season's
+    arrays are arguments, not constants folded into the program)."""
+    rng = np.random.default_rng(2)
+    x = rng.normal(size=3)
+
+    def f(y, c):
+        return jnp.sum(jnp.exp(c[:, None] * y[None, :]))
+
+    hess = hessian_fn(f, 2)
+    for c in (rng.normal(size=50), rng.normal(size=50)):
+        want = np.diag(np.sum(c[:, None] ** 2 * np.exp(c[:, None] * x[None, :]), axis=0))
+        np.testing.assert_allclose(hess(jnp.asarray(x, jnp.float32), (jnp.asarray(c, jnp.float32),)), want,
+                                   rtol=1e-4, atol=1e-4)
+
+    def quadratic(y, b):
+        return 0.5 * jnp.sum((y - b) ** 2)
+
+    for b in (rng.uniform(-0.9, 0.9, 3), rng.uniform(-0.9, 0.9, 3)):  # within one step's trust region
+        out = newton_polish(quadratic, jnp.zeros(3), max_steps=2, data=(jnp.asarray(b, jnp.float32),))
+        np.testing.assert_allclose(out.x, b, atol=1e-5)
+
+
 def test_one_step_solves_a_quadratic_and_returns_the_hessian_there():
     rng = np.random.default_rng(1)
     m = rng.normal(size=(5, 5))

@@ -1,8 +1,7 @@
 """The comb lattice's pitch (centre-to-centre cell spacing, pixels) estimated from an image.
 
 A hexagonal lattice of cells makes the image's autocorrelation peak at distance ``pitch`` in
-six directions.  Illumination is removed with a wide Gaussian high-pass, the autocorrelation
-is computed by FFT (Wiener-Khinchin), and the pitch is the strongest peak, over all
+six directions.  Illumination is removed with a wide Gaussian high-pass, the autocorrelation is computed by FFT (Wiener-Khinchin), and the pitch is the strongest peak, over all
 directions, beyond the central lobe.
 """
 from __future__ import annotations
@@ -24,19 +23,32 @@ def estimate_pitch(gray: np.ndarray, min_px: int = 8, max_px: int = 200) -> floa
         raise ValueError(f"image of shape {gray.shape} is too small to estimate a cell pitch")
     max_px = int(min(max_px, min(gray.shape) // 2 - 1))
     g = gray.astype(np.float32)
-    g = g - cv2.GaussianBlur(g, (0, 0), max_px / 2.0)
-    spectrum = np.abs(np.fft.fft2(g)) ** 2
-    ac = np.fft.fftshift(np.real(np.fft.ifft2(spectrum)))
+    h, w = g.shape
+    g = g - _gaussian_blur(g, max_px / 2.0)
+    spectrum = np.abs(np.fft.rfft2(g)) ** 2
+    ac = np.fft.fftshift(np.fft.irfft2(spectrum, s=g.shape))
     if ac.max() <= 0:
         raise ValueError("image has no contrast")
-    h, w = ac.shape
-    yy, xx = np.indices(ac.shape)
-    radius = np.hypot(yy - h // 2, xx - w // 2).astype(int)
+    r = max_px + 1  # the lags searched: a window around zero lag
+    window = ac[h // 2 - r:h // 2 + r + 1, w // 2 - r:w // 2 + r + 1]
+    yy, xx = np.indices(window.shape)
+    radius = np.hypot(yy - r, xx - r).astype(int)
     profile = np.full(max_px + 2, -np.inf)
-    np.maximum.at(profile, np.minimum(radius.ravel(), max_px + 1), ac.ravel())
+    np.maximum.at(profile, np.minimum(radius.ravel(), max_px + 1), window.ravel())
     profile = profile[: max_px + 1]
     rising = np.flatnonzero(np.diff(profile[min_px:]) > 0)
     if rising.size == 0:
         raise ValueError("no periodic structure found in the image")
     start = min_px + int(rising[0])
     return float(start + np.argmax(profile[start:]))
+
+
+def _gaussian_blur(g: np.ndarray, sigma: float) -> np.ndarray:
+    """``cv2.GaussianBlur(g, (0, 0), sigma)`` (mirrored border, ``BORDER_REFLECT_101``) by FFT:
+    for the wide blur of the high-pass, a second per 1700 x 1300 image in the image domain."""
+    pad = int(np.ceil(4 * sigma))  # OpenCV's kernel reaches 4 sd for float images
+    py, px = min(pad, g.shape[0] - 1), min(pad, g.shape[1] - 1)
+    padded = cv2.copyMakeBorder(g, py, py, px, px, cv2.BORDER_REFLECT_101)
+    f2 = np.fft.fftfreq(padded.shape[0])[:, None] ** 2 + np.fft.rfftfreq(padded.shape[1])[None, :] ** 2
+    blurred = np.fft.irfft2(np.fft.rfft2(padded) * np.exp(-2.0 * (np.pi * sigma) ** 2 * f2), s=padded.shape)
+    return blurred[py:py + g.shape[0], px:px + g.shape[1]].astype(np.float32)

@@ -24,7 +24,7 @@ def _detector(args):
 
         det = OnnxDetector(args.model, fmt=args.detector_format, score_threshold=args.score_threshold)
         return lambda image, mapping_only=True: det.detect(image, mapping_only=mapping_only)
-    config = HoughConfig(pitch_px=args.pitch)
+    config = HoughConfig(pitch_px=args.pitch, border=args.border)
     return lambda image, mapping_only=True: detect_cells_hough(image, config)
 
 
@@ -36,6 +36,8 @@ def _add_detector_options(p: argparse.ArgumentParser) -> None:
                    help="the ONNX output layout; auto reads the model's metadata and refuses to guess")
     p.add_argument("--score-threshold", type=float, default=0.5)
     p.add_argument("--pitch", type=float, help="CHT: cell pitch in pixels (default: estimated from each image)")
+    p.add_argument("--border", choices=("keep", "drop"), default="keep",
+                   help="CHT: cells cut by the image border: keep them, labelled partially_occluded, or drop them")
 
 
 def _cmd_detect(args) -> int:

@@ -6,6 +6,10 @@ unless given, so the same parameters serve any zoom level.  Defaults (fractions 
 pitch) were chosen on the two real-comb images of ``shared/data/real-comb`` (there is no
 separate tuning set): minimum centre distance 0.75 pitch, radii 0.25-0.6 pitch, Canny high
 threshold 40, an accumulator threshold of 8% of the expected circumference.
+
+A circle that crosses the image border is a partly visible cell: by default it is kept and
+labelled ``partially_occluded`` (the real-comb annotations mark such cells: dropping them cost
+4-9 points of recall there, ``experiments/README.md``); ``HoughConfig(border="drop")`` drops it.
 """
 from __future__ import annotations
 
@@ -17,6 +21,7 @@ import numpy as np
 from .pitch import estimate_pitch
 
 FULLY_VISIBLE, PARTIALLY_OCCLUDED = "fully_visible", "partially_occluded"
+BORDER_MODES = ("keep", "drop")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -57,6 +62,7 @@ class HoughConfig:
     min_distance: float = 0.75
     min_radius: float = 0.25
     max_radius: float = 0.6
+    border: str = "keep"  # circles crossing the image border: "keep" (partially_occluded) or "drop"
 
 
 def to_gray(image: np.ndarray) -> np.ndarray:
@@ -72,6 +78,8 @@ def detect_cells_hough(image: np.ndarray, config: HoughConfig = HoughConfig()) -
 
     The score is the accumulator support of the circle relative to the strongest one.
     """
+    if config.border not in BORDER_MODES:
+        raise ValueError(f"border {config.border!r}: expected one of {BORDER_MODES}")
     gray = to_gray(image)
     pitch = config.pitch_px or estimate_pitch(gray)
     f = cv2.bilateralFilter(gray, config.bilateral_diameter, config.bilateral_sigma, config.bilateral_sigma)
@@ -83,8 +91,12 @@ def detect_cells_hough(image: np.ndarray, config: HoughConfig = HoughConfig()) -
     if circles is None:
         z = np.zeros(0)
         return Detections(z, z, z, z, np.zeros(0, dtype=object))
-    c = circles[0]
+    c = circles[0].astype(float)
     # OpenCV returns circles sorted by accumulator votes: a rank-based score in (0, 1].
     score = 1.0 - np.arange(len(c)) / max(len(c), 1)
-    return Detections(c[:, 0].astype(float), c[:, 1].astype(float), c[:, 2].astype(float), score,
-                      np.full(len(c), FULLY_VISIBLE, dtype=object))
+    x, y, r = c[:, 0], c[:, 1], c[:, 2]
+    height, width = gray.shape
+    crossing = (x - r < 0) | (y - r < 0) | (x + r > width) | (y + r > height)
+    keep = ~crossing if config.border == "drop" else np.ones(len(c), bool)
+    label = np.where(crossing, PARTIALLY_OCCLUDED, FULLY_VISIBLE).astype(object)
+    return Detections(x[keep], y[keep], r[keep], score[keep], label[keep])

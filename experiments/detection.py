@@ -53,7 +53,7 @@ def cross_validate(images: list[tuple[str, np.ndarray, np.ndarray]]) -> list[dic
 
 
 def main() -> None:
-    rows, images = [], []
+    rows, images, dropped = [], [], []
     for image_path in sorted(REAL.glob("*.png")):
         image = cv2.imread(str(image_path), cv2.IMREAD_GRAYSCALE)
         marked = np.array([[c["center_x"], c["center_y"]] for c in json.loads(image_path.with_suffix(".json").read_text())])
@@ -62,6 +62,7 @@ def main() -> None:
         m = match_centres(centres, marked, tolerance=15)
         rows.append((image_path.name, estimate_pitch(image), m))
         images.append((image_path.name, image, marked))
+        dropped.append((image_path.name, _score(image, marked, HoughConfig(border="drop"))))
     lines = ["# CHT detector on the real-comb images", "", "Command: `python -m experiments.detection`; match within 15 px.", "",
              "| image | pitch estimate (px) | marked | detected | recall | precision | F1 | mean error (px) |",
              "|---|---|---|---|---|---|---|---|"]
@@ -69,7 +70,11 @@ def main() -> None:
         lines.append(f"| {name} | {pitch:.0f} | {m['marked']} | {m['detected']} | {m['recall']:.3f} | {m['precision']:.3f} | "
                      f"{m['f1']:.3f} | {m['mean_error_px']:.1f} |")
     lines += ["", "Reference: a published untuned CHT recipe reaches about 0.80 recall / 0.85 precision on these images.", "",
-              "## Cross-validated: tuned on one image, scored on the other", "",
+              "## Cells cut by the image border dropped (`HoughConfig(border=\"drop\")`)", "",
+              "| image | detected | recall | precision | F1 |", "|---|---|---|---|---|"]
+    for name, m in dropped:
+        lines.append(f"| {name} | {m['detected']} | {m['recall']:.3f} | {m['precision']:.3f} | {m['f1']:.3f} |")
+    lines += ["", "## Cross-validated: tuned on one image, scored on the other", "",
               "Grid: " + ", ".join(f"{k} {v}" for k, v in GRID.items()) + " (27 configurations; the best by F1 on the "
               "tuning image).", "",
               "| tuned on | scored on | canny_high | accumulator_fraction | min_distance | recall | precision | F1 |",

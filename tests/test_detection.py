@@ -45,6 +45,25 @@ def test_pitch_and_detection_on_rendered_combs(pitch):
     assert match_centres(det, all_cells, tolerance=0.25 * pitch)["precision"] > 0.9
 
 
+def test_cells_cut_by_the_image_border_are_labelled_or_dropped():
+    from detection.hough import FULLY_VISIBLE, PARTIALLY_OCCLUDED, HoughConfig
+
+    img, _, _ = render_comb(45.0)
+    img = np.ascontiguousarray(img[20:-20, 20:-20])  # the crop cuts the outer cells
+    h, w = img.shape[:2]
+    keep = detect_cells_hough(img, HoughConfig(pitch_px=45.0))
+    cut = (keep.center_x - keep.radius < 0) | (keep.center_y - keep.radius < 0) | \
+        (keep.center_x + keep.radius > w) | (keep.center_y + keep.radius > h)
+    assert cut.any() and (~cut).any()
+    assert list(np.unique(keep.label[cut])) == [PARTIALLY_OCCLUDED]
+    assert list(np.unique(keep.label[~cut])) == [FULLY_VISIBLE]
+    drop = detect_cells_hough(img, HoughConfig(pitch_px=45.0, border="drop"))
+    np.testing.assert_array_equal(drop.center_x, keep.center_x[~cut])
+    assert (drop.label == FULLY_VISIBLE).all()
+    with pytest.raises(ValueError, match="border"):
+        detect_cells_hough(img, HoughConfig(border="crop"))
+
+
 def test_match_centres_is_one_to_one():
     marked = np.array([[0, 0], [100, 0]])
     m = match_centres(np.array([[1, 0], [2, 0], [100, 5]]), marked, tolerance=15)

@@ -212,6 +212,7 @@ def _cmd_demo(args) -> int:
     from .cli_replay import replay_files
     from .season import write_season
     from .simulate import SeasonConfig, simulate_season, write_truth
+    from .view import write_view
 
     out = Path(args.out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -226,8 +227,6 @@ def _cmd_demo(args) -> int:
     replay_files([out / "season.h5"], [out / "beliefs.h5"], None, quiet=True, rate_sets=DEMO_RATE_SETS)
     steps.update(1)
     text = report_files(out / "beliefs.h5", out / "season.h5", out / "season.truth.h5", out)
-    from .view import write_view
-
     write_view(out / "view.html", out / "beliefs.h5", out / "season.h5", out / "season.truth.h5")
     steps.update(1)
     steps.close()
@@ -311,7 +310,7 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("-o", "--out", default="view.html")
     v.set_defaults(func=_cmd_view)
 
-    d = sub.add_parser("demo", help="simulate, replay and report into one folder")
+    d = sub.add_parser("demo", help="simulate, replay, report and view into one folder")
     d.add_argument("-o", "--out-dir", default="demo")
     d.add_argument("--seed", type=int, default=0)
     d.set_defaults(func=_cmd_demo)

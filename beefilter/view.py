@@ -221,3 +221,29 @@ def write_view(out: Path, beliefs_path: Path, season_path: Path | None = None, t
     page = render_page(meta, arrays, f"beefilter · {Path(beliefs_path).name}")
     atomic_write_text(Path(out), page)
     return {"bytes": len(page.encode()), "cells": meta["cells"], "days": meta["days"]}
+
+
+# Chromium's flags for a headless run on a closed network (no sandbox as root; without the
+# background-networking flags it keeps trying to reach Google's hosts)
+CHROMIUM_FLAGS = ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                  "--disable-background-networking", "--disable-component-update", "--disable-sync",
+                  "--disable-dev-shm-usage")
+
+
+def headless_chromium(window: str = "1300,1000", chromium: str = "/usr/bin/chromium",
+                      driver: str = "/usr/bin/chromedriver", browser_log: bool = False):
+    """A Selenium WebDriver on Debian's headless Chromium (the tests, ``benchmarks/view.py`` and
+    ``docs/screenshot_view.py`` open pages with it).  Needs the test extra's ``selenium`` and
+    Debian's ``chromium`` and ``chromium-driver``; ``browser_log`` keeps the console's messages
+    for ``driver.get_log("browser")``."""
+    from selenium import webdriver
+    from selenium.webdriver.chrome.service import Service
+
+    opts = webdriver.ChromeOptions()
+    opts.binary_location = chromium
+    for flag in CHROMIUM_FLAGS + (f"--window-size={window}",):
+        opts.add_argument(flag)
+    if browser_log:
+        opts.set_capability("goog:loggingPrefs", {"browser": "ALL"})
+    return webdriver.Chrome(options=opts, service=Service(driver))
+

@@ -29,9 +29,10 @@ from common import machine  # noqa: E402
 from beefilter.observations import Observations  # noqa: E402
 from beefilter.season import Season, write_season  # noqa: E402
 from beefilter.simulate import SeasonConfig, simulate_season  # noqa: E402
+from beefilter.view import headless_chromium  # noqa: E402
 
 
-def many_combs(k: int) -> tuple[Season, dict]:
+def many_combs(k: int) -> Season:
     """``k`` simulated seasons as one: combs on a grid 450 x 250 mm apart, rows merged by time."""
     seasons = [simulate_season(SeasonConfig(), seed=s) for s in range(k)]
     cols = int(np.ceil(np.sqrt(k)))
@@ -48,20 +49,11 @@ def many_combs(k: int) -> tuple[Season, dict]:
     order = np.argsort(t, kind="stable")
     obs = Observations.from_arrays(t[order], np.concatenate(cell)[order], np.concatenate(sensor)[order],
                                    np.concatenate(score)[order], np.concatenate(conf)[order])
-    return Season(np.concatenate(xy), np.concatenate(radius), obs, np.zeros(offset, np.int8)), {}
+    return Season(np.concatenate(xy), np.concatenate(radius), obs, np.zeros(offset, np.int8))
 
 
 def browser_timings(page: Path, steps: int = 24) -> dict:
-    from selenium import webdriver
-    from selenium.webdriver.chrome.service import Service
-
-    opts = webdriver.ChromeOptions()
-    opts.binary_location = "/usr/bin/chromium"
-    for a in ("--headless=new --no-sandbox --disable-gpu --disable-quic --no-first-run --disable-background-networking "
-              "--disable-component-update --disable-sync --disable-dev-shm-usage --window-size=1300,1000").split():
-        opts.add_argument(a)
-    opts.set_capability("goog:loggingPrefs", {"browser": "ALL"})
-    driver = webdriver.Chrome(options=opts, service=Service("/usr/bin/chromedriver"))
+    driver = headless_chromium(browser_log=True)
     try:
         driver.set_page_load_timeout(600)
         t0 = time.perf_counter()
@@ -97,7 +89,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         for k in args.combs:
-            season, _ = many_combs(k)
+            season = many_combs(k)
             s, b, v = tmp / f"s{k}.h5", tmp / f"b{k}.h5", tmp / f"v{k}.html"
             write_season(s, season)
             smooth = season.num_cells <= args.no_smooth_above

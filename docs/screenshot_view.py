@@ -12,11 +12,10 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
-from selenium import webdriver
-from selenium.webdriver.chrome.service import Service
 
 from beefilter.cli import main
 from beefilter.season import read_season
+from beefilter.view import headless_chromium
 
 OUT = Path(__file__).with_name("view.png")
 
@@ -32,12 +31,7 @@ def run() -> None:
         season = read_season(s)
         counts = np.bincount(season.observations.cell[season.observations.sensor == 2], minlength=season.num_cells)
         cell = int(np.argmax(counts))  # most E rows: in the brood nest
-        opts = webdriver.ChromeOptions()
-        opts.binary_location = "/usr/bin/chromium"
-        for a in ("--headless=new --no-sandbox --disable-gpu --disable-quic --no-first-run --disable-background-networking "
-                  "--disable-component-update --disable-sync --disable-dev-shm-usage --window-size=1240,1300").split():
-            opts.add_argument(a)
-        driver = webdriver.Chrome(options=opts, service=Service("/usr/bin/chromedriver"))
+        driver = headless_chromium("1240,1300")
         try:
             driver.get(v.as_uri())
             driver.execute_async_script("""

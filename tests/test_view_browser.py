@@ -11,26 +11,22 @@ import numpy as np
 import pytest
 from view_pages import make_view_files
 
-from beefilter.view import write_view
+from beefilter.view import headless_chromium, write_view
 
 CHROMIUM, DRIVER = shutil.which("chromium"), shutil.which("chromedriver")
 try:
-    from selenium import webdriver
-    from selenium.webdriver.chrome.service import Service
+    import selenium
     from selenium.webdriver.common.action_chains import ActionChains
     from selenium.webdriver.common.by import By
     from selenium.webdriver.common.keys import Keys
 except ImportError:  # pragma: no cover - the test extra installs it
-    webdriver = None
+    selenium = None
 
-MISSING = ", ".join(n for n, ok in (("chromium", CHROMIUM), ("chromedriver", DRIVER), ("selenium", webdriver)) if not ok)
+MISSING = ", ".join(n for n, ok in (("chromium", CHROMIUM), ("chromedriver", DRIVER), ("selenium", selenium)) if not ok)
 if MISSING:
     if os.environ.get("BEEFILTER_REQUIRE_BROWSER") == "1":
         raise RuntimeError(f"BEEFILTER_REQUIRE_BROWSER=1 but {MISSING} is missing")
     pytest.skip(f"{MISSING} not installed (apt-get install chromium chromium-driver)", allow_module_level=True)
-
-FLAGS = ("--headless=new --no-sandbox --disable-gpu --disable-quic --no-first-run --disable-background-networking "
-         "--disable-component-update --disable-sync --disable-dev-shm-usage --window-size=1300,1400").split()
 
 
 @pytest.fixture(scope="module")
@@ -44,12 +40,7 @@ def files(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def browser():
-    opts = webdriver.ChromeOptions()
-    opts.binary_location = CHROMIUM
-    for flag in FLAGS:
-        opts.add_argument(flag)
-    opts.set_capability("goog:loggingPrefs", {"browser": "ALL"})
-    driver = webdriver.Chrome(options=opts, service=Service(DRIVER))
+    driver = headless_chromium("1300,1400", CHROMIUM, DRIVER, browser_log=True)
     yield driver
     driver.quit()
 

@@ -1,1 +1,1 @@
-"""Front end: open-cell detection in comb images (and, later, registration into the map)."""
+"""Front end: cell detection in comb images, registration into the spatial map, the sensors, ``beefilter map``."""

@@ -14,8 +14,11 @@ EXIT_OK = 0
 
 
 def _detector(args):
-    """The image -> fully visible cells callable the options ask for."""
+    """The image -> cells callable the options ask for; ``mapping_only`` (the map pipeline)
+    keeps the cells that were seen (the ONNX detector's mapping class, the lattice detector's
+    circles without its inferred cells)."""
     from .hough import HoughConfig, detect_cells_hough
+    from .lattice import LatticeConfig, detect_cells_lattice, seen_only
 
     if args.detector == "onnx":
         if not args.model:
@@ -24,20 +27,31 @@ def _detector(args):
 
         det = OnnxDetector(args.model, fmt=args.detector_format, score_threshold=args.score_threshold)
         return lambda image, mapping_only=True: det.detect(image, mapping_only=mapping_only)
-    config = HoughConfig(pitch_px=args.pitch, border=args.border)
-    return lambda image, mapping_only=True: detect_cells_hough(image, config)
+    hough = HoughConfig(pitch_px=args.pitch, border=args.border)
+    if args.detector == "hough":
+        return lambda image, mapping_only=True: detect_cells_hough(image, hough)
+    config = LatticeConfig(hough=hough, border=args.border)
+
+    def lattice(image, mapping_only=True):
+        cells = detect_cells_lattice(image, config)
+        return seen_only(cells) if mapping_only else cells
+
+    return lattice
 
 
 def _add_detector_options(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--detector", choices=("hough", "onnx"), default="hough",
-                   help="hough: Circle Hough Transform, no model; onnx: a YOLOv5/YOLOv8 export (--model)")
+    p.add_argument("--detector", choices=("lattice", "hough", "onnx"), default="lattice",
+                   help="lattice (default): Circle Hough Transform circles kept, completed and rejected against the "
+                        "comb's hexagonal lattice, no model (detect also writes the cells it infers between seen ones, "
+                        "labelled inferred; map reads seen cells only); hough: the circles alone; onnx: a YOLOv5/YOLOv8 "
+                        "export (--model)")
     p.add_argument("--model", type=Path, help="ONNX detector for --detector onnx")
     p.add_argument("--detector-format", choices=("auto", "yolov5", "yolov8"), default="auto",
                    help="the ONNX output layout; auto reads the model's metadata and refuses to guess")
     p.add_argument("--score-threshold", type=float, default=0.5)
-    p.add_argument("--pitch", type=float, help="CHT: cell pitch in pixels (default: estimated from each image)")
+    p.add_argument("--pitch", type=float, help="lattice, hough: cell pitch in pixels (default: estimated from each image)")
     p.add_argument("--border", choices=("keep", "drop"), default="keep",
-                   help="CHT: cells cut by the image border: keep them, labelled partially_occluded, or drop them")
+                   help="lattice, hough: cells cut by the image border: keep them, labelled partially_occluded, or drop them")
 
 
 def _cmd_detect(args) -> int:

@@ -48,36 +48,39 @@ class TileMap:
     member: list[np.ndarray]
 
 
-def solve_corrections(n: int, pairs: np.ndarray, translations: np.ndarray, anchor: str = "first") -> np.ndarray:
+def solve_corrections(n: int, pairs: np.ndarray, translations: np.ndarray, anchor: str = "first",
+                      reference: int = 0) -> np.ndarray:
     """Eq. 1: ``(n, 2)`` image corrections from pairwise translations.
 
     Args:
         pairs: ``(P, 2)`` image pairs ``(i, j)`` that registered; translations: ``(P, 2)`` ``T_ij``.
-        anchor: ``"first"``: image 0 has correction 0; ``"mean"``: the connected images'
-            corrections average to 0.
+        anchor: ``"first"``: the reference image has correction 0; ``"mean"``: the connected
+            images' corrections average to 0.
+        reference: the image the others are tied to (a tile's first image with detections).
 
     Returns:
-        corrections, NaN for images not connected to image 0 through ``pairs``.
+        corrections, NaN for images not connected to the reference through ``pairs``.
     """
     out = np.full((n, 2), np.nan)
-    out[0] = 0.0
+    out[reference] = 0.0
     if not len(pairs):
         return out
     graph = sp.coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
     _, label = connected_components(graph, directed=False)
-    reached = np.flatnonzero(label == label[0])
+    reached = np.flatnonzero(label == label[reference])
     if reached.size == 1:
         return out
-    col = {int(s): c for c, s in enumerate(reached[1:])}
+    others = reached[reached != reference]
+    col = {int(s): c for c, s in enumerate(others)}
     use = np.isin(pairs[:, 0], reached) & np.isin(pairs[:, 1], reached)
-    rows = np.zeros((int(use.sum()), reached.size - 1))
+    rows = np.zeros((int(use.sum()), others.size))
     for r, (i, j) in enumerate(pairs[use]):
         if i in col:
             rows[r, col[i]] += 1.0
         if j in col:
             rows[r, col[j]] -= 1.0
     solution = np.linalg.lstsq(rows, translations[use], rcond=None)[0]
-    out[reached[1:]] = solution
+    out[others] = solution
     if anchor == "mean":
         out[reached] -= out[reached].mean(0)
     return out
@@ -98,8 +101,10 @@ def per_tile_map(images: Sequence[tuple[np.ndarray, np.ndarray]], config: MapCon
             if len(reg.pairs) >= MIN_PAIRS:
                 pairs.append((i, j))
                 shifts.append(reg.translation)
+    # the first image with detections is the reference (a skipped or empty image cannot be one)
+    reference = next((s for s, (xy, _) in enumerate(images) if len(xy)), 0)
     corrections = solve_corrections(n, np.asarray(pairs, np.int64).reshape(-1, 2),
-                                    np.asarray(shifts, float).reshape(-1, 2), config.anchor)
+                                    np.asarray(shifts, float).reshape(-1, 2), config.anchor, reference)
     sum_xy, sum_r, count, support = np.zeros((0, 2)), np.zeros(0), np.zeros(0, np.int64), np.zeros(0, np.int64)
     member = []
     for s, (xy, radius) in enumerate(images):
@@ -127,7 +132,9 @@ def per_tile_map(images: Sequence[tuple[np.ndarray, np.ndarray]], config: MapCon
     index[kept] = np.arange(kept.size)
     cells, after = suppress(cells.take(kept), config.nms_iou)
     index[kept] = after
-    return TileMap(cells, corrections, [np.where(m >= 0, index[np.maximum(m, 0)], -1) for m in member])
+    # a tile whose images could not be tied to its anchor keeps none of their cells
+    return TileMap(cells, corrections, [np.where(m >= 0, index[np.maximum(m, 0)], -1) if len(index)
+                                        else np.full(len(m), -1, np.int64) for m in member])
 
 
 def combine_tile_maps(tiles: Sequence[TileMap], grid: TileGrid, config: MapConfig = MapConfig()
@@ -176,6 +183,7 @@ def build_initial_map(scans: Sequence[ScanDetections], grid: TileGrid, config: M
     cells, cell_of_tile_cell = combine_tile_maps(tiles, grid, config)
     for k, (tile, idx) in enumerate(zip(tiles, rows)):
         for s, (i, m) in enumerate(zip(idx, tile.member)):
-            assignment[s][i] = np.where(m >= 0, cell_of_tile_cell[k][np.maximum(m, 0)], -1)
+            if len(cell_of_tile_cell[k]):
+                assignment[s][i] = np.where(m >= 0, cell_of_tile_cell[k][np.maximum(m, 0)], -1)
     cells = dataclasses.replace(cells, born=np.full(len(cells), len(scans) - 1, np.int64))
     return cells, assignment

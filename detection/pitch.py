@@ -10,8 +10,15 @@ import cv2
 import numpy as np
 
 
+# Images whose smaller side is at least this are searched at half resolution first: the FFTs
+# of a 1700 x 1300 image took 0.4 s of a detection; a pitch of at least 4 * min_px pixels is
+# still 2 * min_px at half resolution, well clear of the central lobe.
+_COARSE_SIDE = 1024
+
+
 def estimate_pitch(gray: np.ndarray, min_px: int = 8, max_px: int = 200) -> float:
-    """Cell pitch in pixels of a grey comb image ``(H, W)``.
+    """Cell pitch in pixels of a grey comb image ``(H, W)``, to a fraction of a pixel (the
+    autocorrelation's radial profile interpolated at its peak).
 
     Args:
         min_px, max_px: the range searched (the central lobe ends before ``min_px``).
@@ -21,6 +28,15 @@ def estimate_pitch(gray: np.ndarray, min_px: int = 8, max_px: int = 200) -> floa
     """
     if gray.ndim != 2 or min(gray.shape) < 2 * min_px:
         raise ValueError(f"image of shape {gray.shape} is too small to estimate a cell pitch")
+    if min(gray.shape) >= _COARSE_SIDE:
+        half = cv2.resize(gray, (gray.shape[1] // 2, gray.shape[0] // 2), interpolation=cv2.INTER_AREA)
+        coarse = 2.0 * _pitch_at(half, min_px, max_px // 2)
+        if coarse >= 4 * min_px:
+            return coarse
+    return _pitch_at(gray, min_px, max_px)
+
+
+def _pitch_at(gray: np.ndarray, min_px: int, max_px: int) -> float:
     max_px = int(min(max_px, min(gray.shape) // 2 - 1))
     g = gray.astype(np.float32)
     h, w = g.shape
@@ -40,7 +56,18 @@ def estimate_pitch(gray: np.ndarray, min_px: int = 8, max_px: int = 200) -> floa
     if rising.size == 0:
         raise ValueError("no periodic structure found in the image")
     start = min_px + int(rising[0])
-    return float(start + np.argmax(profile[start:]))
+    # the lattice's autocorrelation peaks at the pitch, then at sqrt(3) and 2 pitches with
+    # much the same height: the pitch is the first peak of at least half the highest one
+    # (the highest alone picked a harmonic on small or half-capped cells)
+    tail = profile[start:]
+    local = np.flatnonzero((tail[1:-1] >= tail[:-2]) & (tail[1:-1] >= tail[2:])) + 1
+    strong = local[tail[local] >= 0.5 * tail.max()] if local.size else local
+    peak = start + (int(strong[0]) if strong.size else int(np.argmax(tail)))
+    if start < peak < max_px:  # a parabola through the peak and its two neighbours
+        a, b, c = profile[peak - 1], profile[peak], profile[peak + 1]
+        if a - 2 * b + c < 0:
+            return float(peak + 0.5 * (a - c) / (a - 2 * b + c))
+    return float(peak)
 
 
 def _gaussian_blur(g: np.ndarray, sigma: float) -> np.ndarray:

@@ -1,89 +1,178 @@
-"""The CHT detector on the real observation-hive images of shared/data/real-comb (MIT, see its
-LICENSE; read in place, never copied).  Centres matched one-to-one (Hungarian) within 15 px.
+"""Cell detection on the real observation-hive images of shared/data/real-comb (MIT, see its
+LICENSE; read in place, never copied) and on rendered combs.  Centres matched one-to-one
+(Hungarian) within 15 px on the real images, within a quarter pitch on rendered ones.
 
     python -m experiments.detection
 
-Also cross-validates the detector's parameters honestly: a grid of HoughConfig values is
-scored on one image, the best (by F1) is applied to the other, both ways (``cross_validate``).
-Writes experiments/results/detection.md (no image is written: the images stay in shared/).
+Both detectors: the CHT alone (``detection.hough``) and the lattice detector
+(``detection.lattice``, the default of ``beefilter detect`` and ``beefilter map``).  Each is
+cross-validated honestly: a grid of its parameters is scored on one image, the best (by F1)
+is applied to the other, both ways (``cross_validate``).  On rendered combs
+(``detection.render``) both are scored at 0.5x-2x zoom, rotated, under- and over-exposed,
+with more bees and more capped cells, 3 seeds each.  Writes experiments/results/detection.md
+(no image is written: the images stay in shared/).
 """
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import json
+import time
 from pathlib import Path
 
 import cv2
 import numpy as np
+from scipy.spatial import cKDTree
 
 from detection.evaluate import match_centres
 from detection.hough import HoughConfig, detect_cells_hough
+from detection.lattice import FAINT, INFERRED, LatticeConfig, detect_cells_lattice
 from detection.pitch import estimate_pitch
+from detection.render import Condition, render_comb
 
 REAL = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real-comb"
 RESULTS = Path(__file__).resolve().parent / "results"
 
+# The grids of the cross-validation: each detector's defaults and their neighbours in the
+# three parameters that decide which circles are kept.
+HOUGH_GRID = {"canny_high": (30.0, 40.0, 50.0), "accumulator_fraction": (0.06, 0.08, 0.10),
+              "min_distance": (0.7, 0.75, 0.8)}
+LATTICE_GRID = {"accumulator_fraction": (0.04, 0.05, 0.06), "seed_neighbours": (3, 4, 5), "weak_snap": (0.2, 0.25, 0.3)}
 
-# The grid of the cross-validation: the defaults' neighbours in each of the three thresholds
-# that decide which circles are kept.
-GRID = {"canny_high": (30.0, 40.0, 50.0), "accumulator_fraction": (0.06, 0.08, 0.10), "min_distance": (0.7, 0.75, 0.8)}
+CONDITIONS = {
+    "base (45 px, 6 bees)": Condition(),
+    "0.5x zoom": Condition(pitch=22.5),
+    "2x zoom": Condition(pitch=90.0, size=(1200, 1600)),
+    "rotated 10 deg": Condition(angle=10.0),
+    "rotated 25 deg": Condition(angle=25.0),
+    "under-exposed (x0.5)": Condition(gain=0.5),
+    "over-exposed (x1.3 + 20)": Condition(gain=1.3, offset=20.0),
+    "no bees": Condition(bees=0),
+    "15 bees": Condition(bees=15),
+    "half the cells capped": Condition(capped_share=0.5),
+}
 
 
-def _score(image, marked, config: HoughConfig) -> dict:
-    det = detect_cells_hough(image, config)
-    return match_centres(np.stack([det.center_x, det.center_y], 1), marked, tolerance=15)
+def _hough(config: dict, pitch: float):
+    return lambda image: detect_cells_hough(image, HoughConfig(pitch_px=pitch, **config))
 
 
-def cross_validate(images: list[tuple[str, np.ndarray, np.ndarray]]) -> list[dict]:
+def _lattice(config: dict, pitch: float):
+    return lambda image: detect_cells_lattice(image, LatticeConfig(hough=HoughConfig(pitch_px=pitch), **config))
+
+
+DETECTORS = {"hough": (_hough, HOUGH_GRID), "lattice": (_lattice, LATTICE_GRID)}
+
+
+def _centres(det) -> np.ndarray:
+    return np.stack([det.center_x, det.center_y], 1)
+
+
+def cross_validate(images: list[tuple[str, np.ndarray, np.ndarray]], detector: str) -> list[dict]:
     """For each image: the grid's best configuration on every other image (by F1), scored on
-    this one. ``images``: ``(name, grey image, marked centres (K, 2))``."""
+    this one.  ``images``: ``(name, grey image, marked centres (K, 2))``."""
+    make, grid = DETECTORS[detector]
     pitches = {name: estimate_pitch(img) for name, img, _ in images}
-    configs = [dict(zip(GRID, values)) for values in itertools.product(*GRID.values())]
-    f1 = {(name, i): _score(img, marked, HoughConfig(pitch_px=pitches[name], **c))["f1"]
-          for name, img, marked in images for i, c in enumerate(configs)}
+    configs = [dict(zip(grid, values)) for values in itertools.product(*grid.values())]
+    scores = {(name, i): match_centres(_centres(make(c, pitches[name])(img)), marked, tolerance=15)
+              for name, img, marked in images for i, c in enumerate(configs)}
     out = []
-    for name, img, marked in images:
+    for name, _, _ in images:
         for train, _, _ in images:
-            if train == name:
-                continue
-            best = max(range(len(configs)), key=lambda i: f1[(train, i)])
-            m = _score(img, marked, HoughConfig(pitch_px=pitches[name], **configs[best]))
-            out.append({"tuned_on": train, "scored_on": name, "config": configs[best], **m})
+            if train != name:
+                best = max(range(len(configs)), key=lambda i: scores[(train, i)]["f1"])
+                out.append({"tuned_on": train, "scored_on": name, "config": configs[best], **scores[(name, best)]})
     return out
 
 
+def real_image_rows(images, border: str = "keep") -> list[dict]:
+    """Each detector at its defaults on each image: scores, seconds, and where its false
+    detections lie (more than 0.75 pitch from every marked cell: where the annotation marks none)."""
+    rows = []
+    for name, img, marked in images:
+        pitch = estimate_pitch(img)
+        for detector, fn in (("hough", lambda im: detect_cells_hough(im, HoughConfig(border=border))),
+                             ("lattice", lambda im: detect_cells_lattice(im, LatticeConfig(border=border)))):
+            start = time.perf_counter()
+            det = fn(img)
+            seconds = time.perf_counter() - start
+            m = match_centres(_centres(det), marked, tolerance=15)
+            far = cKDTree(marked).query(_centres(det))[0] > 0.75 * pitch
+            labels = {lab: int((det.label == lab).sum()) for lab in (FAINT, INFERRED)}
+            rows.append({"image": name, "detector": detector, "pitch": pitch, "seconds": seconds,
+                         "far_from_marked": int(far.sum()), **labels, **m})
+    return rows
+
+
+def synthetic_rows(seeds: int = 3) -> list[dict]:
+    """Both detectors at their defaults on every rendered condition: recall of the cells no bee
+    covers, precision against every cell (a detection at a covered cell's centre is a cell)."""
+    rows = []
+    for name, condition in CONDITIONS.items():
+        for detector, fn in (("hough", detect_cells_hough), ("lattice", detect_cells_lattice)):
+            recall, precision = [], []
+            for seed in range(seeds):
+                comb = render_comb(condition, seed)
+                found = _centres(fn(comb.image))
+                tolerance = 0.25 * condition.pitch
+                recall.append(match_centres(found, comb.centres[comb.visible], tolerance)["recall"])
+                precision.append(match_centres(found, comb.centres, tolerance)["precision"])
+            r, p = float(np.mean(recall)), float(np.mean(precision))
+            rows.append({"condition": name, "detector": detector, "recall": r, "precision": p,
+                         "f1": 2 * r * p / (r + p) if r + p else 0.0, **dataclasses.asdict(condition)})
+    return rows
+
+
+def _read_images():
+    images = []
+    for path in sorted(REAL.glob("*.png")):
+        marked = np.array([[c["center_x"], c["center_y"]] for c in json.loads(path.with_suffix(".json").read_text())])
+        images.append((path.name, cv2.imread(str(path), cv2.IMREAD_GRAYSCALE), marked))
+    return images
+
+
+def report(images) -> list[str]:
+    """The markdown of results/detection.md."""
+    lines = ["# Cell detection on the real-comb images and on rendered combs", "",
+             "Command: `python -m experiments.detection`; real images matched within 15 px.", "",
+             "## Real images, each detector at its defaults", "",
+             "| image | detector | marked | detected | recall | precision | F1 | error (px) | false, > 0.75 pitch from "
+             "every marked cell | faint / inferred | seconds |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in real_image_rows(images):
+        extra = f"{r[FAINT]} / {r[INFERRED]}" if r["detector"] == "lattice" else ""
+        false = r["detected"] - r["true_positives"]
+        lines.append(f"| {r['image']} | {r['detector']} | {r['marked']} | {r['detected']} | {r['recall']:.3f} | "
+                     f"{r['precision']:.3f} | {r['f1']:.3f} | {r['mean_error_px']:.1f} | {r['far_from_marked']} of "
+                     f"{false} | {extra} | {r['seconds']:.2f} |")
+    lines += ["", "## Cells cut by the image border dropped (`border=\"drop\"`)", "",
+              "| image | detector | detected | recall | precision | F1 |", "|---|---|---|---|---|---|"]
+    for r in real_image_rows(images, border="drop"):
+        lines.append(f"| {r['image']} | {r['detector']} | {r['detected']} | {r['recall']:.3f} | {r['precision']:.3f} | "
+                     f"{r['f1']:.3f} |")
+    for detector, (_, grid) in DETECTORS.items():
+        lines += ["", f"## Cross-validated, {detector}: tuned on one image, scored on the other", "",
+                  "Grid: " + ", ".join(f"{k} {v}" for k, v in grid.items()) +
+                  f" ({int(np.prod([len(v) for v in grid.values()]))} configurations; the best by F1 on the tuning "
+                  "image).", "",
+                  "| tuned on | scored on | " + " | ".join(grid) + " | recall | precision | F1 |",
+                  "|---|---|" + "---|" * len(grid) + "---|---|---|"]
+        for r in cross_validate(images, detector):
+            values = " | ".join(f"{r['config'][k]:g}" for k in grid)
+            lines.append(f"| {r['tuned_on']} | {r['scored_on']} | {values} | {r['recall']:.3f} | {r['precision']:.3f} | "
+                         f"{r['f1']:.3f} |")
+    lines += ["", "## Rendered combs (`detection.render`), 3 seeds, each detector at its defaults", "",
+              "Recall of the cells no bee covers; precision against every cell.", "",
+              "| condition | CHT recall / precision / F1 | lattice recall / precision / F1 |", "|---|---|---|"]
+    rows = synthetic_rows()
+    for name in CONDITIONS:
+        h, lat = (next(r for r in rows if r["condition"] == name and r["detector"] == d) for d in ("hough", "lattice"))
+        lines.append(f"| {name} | {h['recall']:.3f} / {h['precision']:.3f} / {h['f1']:.3f} | "
+                     f"{lat['recall']:.3f} / {lat['precision']:.3f} / {lat['f1']:.3f} |")
+    return lines + [""]
+
+
 def main() -> None:
-    rows, images, dropped = [], [], []
-    for image_path in sorted(REAL.glob("*.png")):
-        image = cv2.imread(str(image_path), cv2.IMREAD_GRAYSCALE)
-        marked = np.array([[c["center_x"], c["center_y"]] for c in json.loads(image_path.with_suffix(".json").read_text())])
-        det = detect_cells_hough(image)
-        centres = np.stack([det.center_x, det.center_y], 1)
-        m = match_centres(centres, marked, tolerance=15)
-        rows.append((image_path.name, estimate_pitch(image), m))
-        images.append((image_path.name, image, marked))
-        dropped.append((image_path.name, _score(image, marked, HoughConfig(border="drop"))))
-    lines = ["# CHT detector on the real-comb images", "", "Command: `python -m experiments.detection`; match within 15 px.", "",
-             "| image | pitch estimate (px) | marked | detected | recall | precision | F1 | mean error (px) |",
-             "|---|---|---|---|---|---|---|---|"]
-    for name, pitch, m in rows:
-        lines.append(f"| {name} | {pitch:.0f} | {m['marked']} | {m['detected']} | {m['recall']:.3f} | {m['precision']:.3f} | "
-                     f"{m['f1']:.3f} | {m['mean_error_px']:.1f} |")
-    lines += ["", "Reference: a published untuned CHT recipe reaches about 0.80 recall / 0.85 precision on these images.", "",
-              "## Cells cut by the image border dropped (`HoughConfig(border=\"drop\")`)", "",
-              "| image | detected | recall | precision | F1 |", "|---|---|---|---|---|"]
-    for name, m in dropped:
-        lines.append(f"| {name} | {m['detected']} | {m['recall']:.3f} | {m['precision']:.3f} | {m['f1']:.3f} |")
-    lines += ["", "## Cross-validated: tuned on one image, scored on the other", "",
-              "Grid: " + ", ".join(f"{k} {v}" for k, v in GRID.items()) + " (27 configurations; the best by F1 on the "
-              "tuning image).", "",
-              "| tuned on | scored on | canny_high | accumulator_fraction | min_distance | recall | precision | F1 |",
-              "|---|---|---|---|---|---|---|---|"]
-    for r in cross_validate(images):
-        c = r["config"]
-        lines.append(f"| {r['tuned_on']} | {r['scored_on']} | {c['canny_high']:g} | {c['accumulator_fraction']:g} | "
-                     f"{c['min_distance']:g} | {r['recall']:.3f} | {r['precision']:.3f} | {r['f1']:.3f} |")
-    lines.append("")
+    lines = report(_read_images())
     RESULTS.mkdir(exist_ok=True)
     (RESULTS / "detection.md").write_text("\n".join(lines))
     print("\n".join(lines))

@@ -15,17 +15,24 @@ IMAGE_PX = (480, 270)
 MM_PER_PX = 0.1  # 5.3 mm pitch -> 53 px, like the real-comb images
 
 
-def render_tile(cells: np.ndarray, capped: np.ndarray, camera: np.ndarray, rng) -> np.ndarray:
+def render_tile(cells: np.ndarray, capped: np.ndarray, camera: np.ndarray, rng, bees: int = 0) -> np.ndarray:
+    """One tile: dark open cells, lighter capped ones, and ``bees`` bees (grey ellipses about
+    two cells long) over them, so that a detector misses the cells they cover."""
     img = np.full(IMAGE_PX[::-1], 200, np.uint8)
     for (u, v), cap in zip(hive_to_pixel(cells, camera, IMAGE_PX, MM_PER_PX), capped):
         if -30 < u < IMAGE_PX[0] + 30 and -30 < v < IMAGE_PX[1] + 30:
             cv2.circle(img, (int(round(u)), int(round(v))), 22, 170 if cap else 60, -1)
+    for _ in range(bees):
+        centre = (int(rng.uniform(0, IMAGE_PX[0])), int(rng.uniform(0, IMAGE_PX[1])))
+        cv2.ellipse(img, centre, (60, 30), float(rng.uniform(0, 180)), 0, 360, 120, -1)
     img = cv2.add(img, rng.normal(0, 6, img.shape).clip(0, 255).astype(np.uint8))
     return cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
 
 
-def write_hive(folder: Path, scans: int = 4, odometry_sd: float = 0.3, seed: int = 0, queen: bool = True):
-    """A 90 x 50 mm comb seen by 3 x 3 tiles per scan; returns (manifest path, true cells, laying cell)."""
+def write_hive(folder: Path, scans: int = 4, odometry_sd: float = 0.3, seed: int = 0, queen: bool = True,
+               bees: int = 0):
+    """A 90 x 50 mm comb seen by 3 x 3 tiles per scan, ``bees`` bees on each tile; returns
+    (manifest path, true cells, laying cell)."""
     rng = np.random.default_rng(seed)
     folder.mkdir(parents=True, exist_ok=True)
     cells = hex_lattice(90, 50, 5.3)
@@ -38,7 +45,7 @@ def write_hive(folder: Path, scans: int = 4, odometry_sd: float = 0.3, seed: int
             nominal = np.array([x, y])
             actual = nominal + rng.normal(0, odometry_sd, 2)
             name = f"scan{s:02d}_tile{k:02d}.png"
-            cv2.imwrite(str(folder / name), render_tile(cells, capped, actual, rng))
+            cv2.imwrite(str(folder / name), render_tile(cells, capped, actual, rng, bees))
             rows.append({"scan": s, "tile": k, "time": round(s * 0.4 + k * 5e-5, 6), "x_mm": x, "y_mm": y,
                          "image": name, "mm_per_px": MM_PER_PX})
     with open(folder / "tiles.csv", "w", newline="") as fh:

@@ -1,16 +1,21 @@
-"""The CHT detector and its pitch estimate on rendered combs, the scorer, and the real images."""
+"""The CHT and lattice detectors and the pitch estimate on rendered combs, the lattice's
+growth on point sets, the scorer, and the real images."""
 import json
 from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
+from scipy.spatial import cKDTree
 
 from beefilter.cli import main
 from beefilter.comb import hex_lattice
 from detection.evaluate import match_centres
-from detection.hough import detect_cells_hough
+from detection.hough import FULLY_VISIBLE, PARTIALLY_OCCLUDED, HoughConfig, detect_cells_hough
+from detection.lattice import FAINT, INFERRED, LatticeConfig, detect_cells_lattice, grow, seen_only
 from detection.pitch import estimate_pitch
+from detection.render import Condition, lattice_centres
+from detection.render import render_comb as render_condition
 
 REAL = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real-comb"
 
@@ -45,23 +50,102 @@ def test_pitch_and_detection_on_rendered_combs(pitch):
     assert match_centres(det, all_cells, tolerance=0.25 * pitch)["precision"] > 0.9
 
 
-def test_cells_cut_by_the_image_border_are_labelled_or_dropped():
-    from detection.hough import FULLY_VISIBLE, PARTIALLY_OCCLUDED, HoughConfig
+@pytest.mark.parametrize("condition", [Condition(pitch=22.5), Condition(capped_share=0.5), Condition(pitch=90.0, size=(1200, 1600))])
+def test_pitch_is_the_first_strong_peak_not_a_harmonic(condition):
+    # the lattice's autocorrelation peaks at sqrt(3) and 2 pitches too, as high on small or
+    # half-capped cells; the large image is searched at half resolution first
+    for seed in range(3):
+        assert abs(estimate_pitch(render_condition(condition, seed).image) - condition.pitch) < 0.03 * condition.pitch
 
+
+@pytest.mark.parametrize("condition", [Condition(pitch=30.0), Condition(), Condition(pitch=60.0, angle=17.0, bees=10),
+                                       Condition(gain=1.3, offset=20.0)])
+def test_lattice_detector_on_rendered_combs(condition):
+    comb = render_condition(condition, seed=1)
+    det = detect_cells_lattice(comb.image)
+    found = np.stack([det.center_x, det.center_y], 1)
+    tolerance = 0.25 * condition.pitch
+    assert match_centres(found, comb.centres[comb.visible], tolerance)["recall"] > 0.97
+    assert match_centres(found, comb.centres, tolerance)["precision"] > 0.97
+
+
+def _grow(points, pitch, weak=np.zeros((0, 2)), size=(600, 800)):
+    return grow(points, np.linspace(1, 0.5, len(points)), weak, pitch, size[1], size[0])
+
+
+def test_growth_infers_a_missed_cell_and_rejects_circles_off_the_lattice():
+    pitch = 40.0
+    cells = lattice_centres(pitch, 12.0, (600, 800), np.random.default_rng(0))
+    interior = np.flatnonzero(cKDTree(cells).query(cells, 7)[0][:, 6] < 1.05 * pitch)
+    missed = interior[len(interior) // 2]
+    # a circle halfway between two cells, one in a triangle's middle, one beside the comb
+    mid = 0.5 * (cells[missed] + cells[cKDTree(cells).query(cells[missed], 2)[1][1]])
+    centroid = cells[cKDTree(cells).query(cells[interior[10]], 3)[1]].mean(axis=0)
+    false = np.array([mid + [0.0, 0.5], centroid, [-500.0, -500.0]])
+    points = np.concatenate([np.delete(cells, missed, axis=0), false])
+    found, source = _grow(points, pitch)
+    assert len(found) == len(cells) and (source == -1).sum() == 1
+    d, k = cKDTree(cells).query(found)
+    assert d.max() < 0.05 * pitch and np.unique(k).size == len(cells)
+    assert np.hypot(*(found[source == -1][0] - cells[missed])) < 0.05 * pitch
+    assert not np.isin(np.arange(len(points) - 3, len(points)), source).any()
+
+
+def test_growth_takes_a_weak_circle_only_at_a_lattice_site():
+    pitch = 40.0
+    cells = lattice_centres(pitch, 0.0, (600, 800), np.random.default_rng(1))
+    interior = np.flatnonzero(cKDTree(cells).query(cells, 7)[0][:, 6] < 1.05 * pitch)
+    gone = interior[:3]
+    weak = np.array([cells[gone[0]] + [2.0, -1.0], cells[gone[1]] + [0.45 * pitch, 0.0]])  # on, off the site
+    found, source = _grow(np.delete(cells, gone, axis=0), pitch, weak)
+    k = len(cells) - len(gone)
+    assert k in source and k + 1 not in source  # the weak circle at its site, not the one off it
+    assert np.allclose(found[source == k][0], weak[0])
+
+
+def test_inferred_cells_stay_next_to_seen_ones():
+    # a hole of radius 3 pitches (a wax patch, a bee, the frame): only cells next to seen ones
+    pitch = 40.0
+    cells = lattice_centres(pitch, 5.0, (600, 800), np.random.default_rng(2))
+    hole = np.hypot(*(cells - [400.0, 300.0]).T) < 3.0 * pitch
+    found, source = _grow(cells[~hole], pitch)
+    inferred = found[source == -1]
+    seen = found[source >= 0]
+    assert len(inferred) > 0 and (cKDTree(seen).query(inferred)[0] < 1.1 * pitch).all()
+    assert len(inferred) < hole.sum() and cKDTree(cells).query(inferred)[0].max() < 0.05 * pitch
+
+
+def test_lattice_labels_and_what_the_map_reads():
+    comb = render_condition(Condition(bees=8, capped_share=0.3), seed=3)
+    det = detect_cells_lattice(comb.image)
+    labels = set(np.unique(det.label))
+    assert labels <= {FULLY_VISIBLE, PARTIALLY_OCCLUDED, FAINT, INFERRED} and FULLY_VISIBLE in labels
+    seen = seen_only(det)
+    assert set(np.unique(seen.label)) <= {FULLY_VISIBLE, PARTIALLY_OCCLUDED}
+    assert len(seen) == int(np.isin(det.label, [FULLY_VISIBLE, PARTIALLY_OCCLUDED]).sum())
+    assert (det.score[det.label == INFERRED] == 0).all() and np.all(np.diff(det.score) <= 0)
+
+
+@pytest.mark.parametrize("detect,config", [(detect_cells_hough, HoughConfig), (detect_cells_lattice, LatticeConfig)])
+def test_cells_cut_by_the_image_border_are_labelled_or_dropped(detect, config):
     img, _, _ = render_comb(45.0)
     img = np.ascontiguousarray(img[20:-20, 20:-20])  # the crop cuts the outer cells
     h, w = img.shape[:2]
-    keep = detect_cells_hough(img, HoughConfig(pitch_px=45.0))
+    fixed = HoughConfig(pitch_px=45.0)
+    make = (lambda **kw: HoughConfig(pitch_px=45.0, **kw)) if config is HoughConfig else \
+        (lambda **kw: LatticeConfig(hough=fixed, **kw))
+    keep = detect(img, make())
     cut = (keep.center_x - keep.radius < 0) | (keep.center_y - keep.radius < 0) | \
         (keep.center_x + keep.radius > w) | (keep.center_y + keep.radius > h)
-    assert cut.any() and (~cut).any()
-    assert list(np.unique(keep.label[cut])) == [PARTIALLY_OCCLUDED]
-    assert list(np.unique(keep.label[~cut])) == [FULLY_VISIBLE]
-    drop = detect_cells_hough(img, HoughConfig(pitch_px=45.0, border="drop"))
-    np.testing.assert_array_equal(drop.center_x, keep.center_x[~cut])
-    assert (drop.label == FULLY_VISIBLE).all()
+    circles = np.isin(keep.label, [FULLY_VISIBLE, PARTIALLY_OCCLUDED])
+    assert (cut & circles).any() and (~cut & circles).any()
+    assert list(np.unique(keep.label[cut & circles])) == [PARTIALLY_OCCLUDED]
+    assert list(np.unique(keep.label[~cut & circles])) == [FULLY_VISIBLE]
+    drop = detect(img, make(border="drop"))
+    np.testing.assert_array_equal(np.sort(drop.center_x), np.sort(keep.center_x[~cut]))
+    assert PARTIALLY_OCCLUDED not in set(drop.label)
     with pytest.raises(ValueError, match="border"):
-        detect_cells_hough(img, HoughConfig(border="crop"))
+        detect(img, make(border="crop"))
 
 
 def test_match_centres_is_one_to_one():
@@ -72,13 +156,15 @@ def test_match_centres_is_one_to_one():
 
 @pytest.mark.skipif(not REAL.exists(), reason="shared/data/real-comb not present")
 def test_real_comb_images_beat_the_untuned_recipe(tmp_path):
+    # the default (lattice) detector, and the CHT alone: both above the published untuned
+    # recipe's 0.80 / 0.85; the lattice's recall above 0.93 (experiments/README.md, detection)
     images = sorted(REAL.glob("*.png"))
-    out = tmp_path / "cells.json"
-    assert main(["detect", *map(str, images), "-o", str(out)]) == 0
-    found = json.loads(out.read_text())
-    for image in images:
-        marked = np.array([[c["center_x"], c["center_y"]] for c in json.loads(image.with_suffix(".json").read_text())])
-        cells = found[str(image)]
-        det = np.array([[c["center_x"], c["center_y"]] for c in cells])
-        m = match_centres(det, marked, tolerance=15)
-        assert m["recall"] > 0.80 and m["precision"] > 0.85, (image.name, m)
+    for detector, recall, precision in (("lattice", 0.93, 0.87), ("hough", 0.83, 0.86)):
+        out = tmp_path / f"{detector}.json"
+        assert main(["detect", *map(str, images), "-o", str(out), "--detector", detector]) == 0
+        found = json.loads(out.read_text())
+        for image in images:
+            marked = np.array([[c["center_x"], c["center_y"]] for c in json.loads(image.with_suffix(".json").read_text())])
+            det = np.array([[c["center_x"], c["center_y"]] for c in found[str(image)]])
+            m = match_centres(det, marked, tolerance=15)
+            assert m["recall"] > recall and m["precision"] > precision, (detector, image.name, m)

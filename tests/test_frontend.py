@@ -58,7 +58,8 @@ def test_candidate_stops_and_voting():
 
 
 def test_map_command_without_models_then_with_them(tmp_path):
-    manifest, cells, laying = write_hive(tmp_path / "hive")
+    # bees hide cells from the detector, and a cell the map expects but did not detect makes a C row
+    manifest, cells, laying = write_hive(tmp_path / "hive", bees=2)
     out = tmp_path / "season.h5"
     assert main(["map", str(manifest), "-o", str(out), "--n-init", "2", "-q"]) == 0
     season = read_season(out)

@@ -24,6 +24,11 @@ def test_eq1_least_squares_recovers_corrections_exactly():
     sub = pairs[(pairs != 3).all(1)]
     c = solve_corrections(6, sub, e[sub[:, 0]] - e[sub[:, 1]])
     assert np.isnan(c[3]).all() and np.isfinite(np.delete(c, 3, 0)).all()
+    # image 0 without detections (a skipped tile image): the others are tied to image 1
+    rest = pairs[(pairs != 0).all(1)]
+    c = solve_corrections(6, rest, e[rest[:, 0]] - e[rest[:, 1]], "first", reference=1)
+    assert np.isnan(c[0]).all()
+    np.testing.assert_allclose(c[1:], e[1:] - e[1], atol=1e-12)
 
 
 def test_pixel_hive_round_trip():

@@ -25,7 +25,7 @@ from .newton import Polish, newton_polish
 from .objectives import filter_sequences, loss_scale, supervised_loss, unsupervised_loss
 from .observations import Observations
 from .params import Gates, ModelParams
-from .sequences import Sequences, build_sequences, concatenate
+from .sequences import Sequences, build_sequences, concatenate, group_days
 from .uncertainty import ParameterErrors, standard_errors
 
 
@@ -109,7 +109,7 @@ _supervised_jit = jax.jit(supervised_loss, static_argnums=(2, 4))
 
 
 def evaluate(params: ModelParams, seq: Sequences, num_bits: int, gates: Gates = Gates(),
-             model: str = "paper") -> dict:
+             model: str = "paper", steps: Sequences | None = None) -> dict:
     """Validation metrics: per-class F1 and cross-entropy at annotated events, and the
     unsupervised objective's log-likelihood per observation.
 
@@ -119,10 +119,11 @@ def evaluate(params: ModelParams, seq: Sequences, num_bits: int, gates: Gates = 
     reported cross-entropy is always the supervised loss (the gated filter's).  F1 is over the events
     labelled with one class: an "any open brood" label (4) names no class, so its events are
     left out, as in Table 9 (``experiments.run_all``); the cross-entropy scores them as egg or
-    larva."""
+    larva.  ``steps``: ``seq`` by day step (``sequences.group_days``), where at hand, for the
+    log-likelihood (the same number, faster)."""
     cls, _ = _filter_jit(params, seq, num_bits, gates, model)
     cls = np.asarray(cls)
-    loglik = -float(_unsupervised_jit(params, seq, num_bits, gates))
+    loglik = -float(_unsupervised_jit(params, seq if steps is None else steps, num_bits, gates))
     lab = seq.label
     f1 = []
     sel = (lab >= 0) & (lab < 4)
@@ -157,6 +158,9 @@ def fit(seasons: list[tuple[Observations, int, np.ndarray]], config: FitConfig =
         val.append(build_sequences(obs, n, va, labels, gates))
     train, val = concatenate(train), concatenate(val)
     num_bits = max(1, int(max(train.days.max(), val.days.max())).bit_length())
+    # the unsupervised objective integrates every row: it runs by day step, a few dozen
+    # columns where a season with overlapping tiles has hundreds of rows per cell
+    train_steps, val_steps = (train, val) if supervised else (group_days(train, gates), group_days(val, gates))
     weights = None
     if supervised and config.class_weighted:
         counts = np.bincount(train.label[train.label >= 0], minlength=5).astype(float)
@@ -176,8 +180,8 @@ def fit(seasons: list[tuple[Observations, int, np.ndarray]], config: FitConfig =
     opt = optax.lbfgs() if lbfgs else (config.optimizer or optax.adam(config.learning_rate))
     free = to_unconstrained(start, config.trainable)
     state = opt.init(free)
-    train_j = jax.tree_util.tree_map(jnp.asarray, train)
-    val_j = jax.tree_util.tree_map(jnp.asarray, val)
+    train_j = jax.tree_util.tree_map(jnp.asarray, train_steps)
+    val_j = jax.tree_util.tree_map(jnp.asarray, val_steps)
 
     # The season's arrays are arguments of every compiled program, never closed over: a closure
     # makes them constants, which XLA folds into the program (minutes at 650 000 rows) and
@@ -196,7 +200,7 @@ def fit(seasons: list[tuple[Observations, int, np.ndarray]], config: FitConfig =
         return optax.apply_updates(free, updates), state, loss
 
     val_loss = jax.jit(loss_fn)
-    before = evaluate(init, val, num_bits, gates)
+    before = evaluate(init, val, num_bits, gates, steps=None if supervised else val_steps)
     best, best_loss, best_step, history = free, float(val_loss(free, val_j)), 0, []
     bar = tqdm(range(1, config.steps + 1), desc=f"fit ({config.objective})", disable=not progress)
     for i in bar:
@@ -236,9 +240,10 @@ def fit(seasons: list[tuple[Observations, int, np.ndarray]], config: FitConfig =
     params = ModelParams(**{k: float(v) for k, v in params.to_dict().items()})
     errors = None
     if config.standard_errors:
-        errors = standard_errors(params, train, num_bits, tuple(config.trainable), config.objective, weights, gates,
-                                 hessian=hessian)
+        errors = standard_errors(params, train_steps, num_bits, tuple(config.trainable), config.objective, weights,
+                                 gates, hessian=hessian)
         errors = dataclasses.replace(errors, sequence_cells=np.column_stack([np.concatenate(train_season),
                                                                              train.cell]))
-    return FitResult(params, history, before, evaluate(params, val, num_bits, gates), best_step, errors,
-                     polish)
+    return FitResult(params, history, before, evaluate(params, val, num_bits, gates,
+                                                       steps=None if supervised else val_steps),
+                     best_step, errors, polish)

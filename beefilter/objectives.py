@@ -30,7 +30,7 @@ from .filter import update
 from .generative import backfilled_lanes, fold_storage
 from .model import BroodModel, get_model
 from .params import Gates, ModelParams
-from .sequences import Sequences
+from .sequences import E_POSITIVE, DaySteps, Sequences
 from .transition import build_chain, transition_matrix
 
 
@@ -107,6 +107,69 @@ def filter_sequences(params: ModelParams, seq: Sequences, num_bits: int, gates: 
     return jnp.swapaxes(cls, 0, 1), log_z.T
 
 
+def day_step_likelihood(params: ModelParams, steps: DaySteps, model: BroodModel, gates: Gates, dtype):
+    """``(S, T, L)`` likelihood of each day step's rows over the model's lanes (43, and
+    storage for a model with it), scaled to a largest lane of 1, and ``(S, T)`` the log of
+    that scale.  A row's likelihood is its outcome's row (``model.rows`` at each of the six
+    outcomes), but for a positive E row's egg-day-1 entry, affine in its confidence."""
+    sensor = jnp.asarray([0, 0, 1, 1, 2, 2])
+    score = jnp.asarray([1.0, 0.0, 1.0, 0.0, 1.0, 0.0], dtype)
+
+    def table(confidence):
+        nest, store = model.rows(params, sensor, score, jnp.full(6, confidence, dtype), gates, dtype)
+        return jnp.concatenate([nest, store[:, None]], axis=-1) if model.storage else nest
+
+    at0, at1 = table(0.0), table(1.0)
+    tiny = jnp.asarray(1e-37, dtype)
+    log_lik = jnp.asarray(steps.counts, dtype) @ jnp.log(jnp.maximum(at0, tiny))  # (S, T, L)
+    egg0, slope = at0[E_POSITIVE, S.EGG_FIRST], at1[E_POSITIVE, S.EGG_FIRST] - at0[E_POSITIVE, S.EGG_FIRST]
+    conf = jnp.asarray(steps.e_confidence, dtype)
+    shift = jnp.log(jnp.maximum(egg0 + slope * conf, tiny)) - jnp.log(jnp.maximum(egg0, tiny))
+    log_lik = log_lik.at[..., S.EGG_FIRST].add(jnp.sum(jnp.where(steps.e_valid, shift, 0.0), axis=-1))
+    top = jnp.max(log_lik, axis=-1)
+    return jnp.exp(log_lik - top[..., None]), top
+
+
+def filter_day_steps(params: ModelParams, steps: DaySteps, num_bits: int, gates: Gates = Gates(),
+                     model: str | BroodModel = "generative"):
+    """``filter_sequences`` by day step (``sequences.group_days``) for a model that integrates
+    every row with no mixture: class probabilities ``(S, T, 4)`` after each step and its log
+    normaliser ``(S, T)``, the sum of its rows' (the same log-likelihood, with a scan over the
+    day steps instead of the rows)."""
+    model = get_model(model)
+    if model.gated or model.uncertainty(params) != 0.0:
+        raise ValueError(f"filter {model.name!r} gates or mixes before each row: give it events, not day steps")
+    dtype = _float()
+    matrix = transition_matrix(build_chain(params, dtype))
+    num = steps.days.shape[0]
+    nest0, store0 = model.first(params, matrix)
+    lanes0 = jnp.concatenate([nest0, jnp.reshape(store0, (1,))]) if model.storage else nest0
+    initial = jnp.broadcast_to(lanes0.astype(dtype), (num, lanes0.shape[0]))
+    weight = model.day_weight(params, dtype)
+    if weight is not None:
+        matrix = matrix * weight
+    if model.storage:
+        matrix = backfilled_lanes(matrix, model.backfill(params, dtype), model.storage_keep(params, dtype), jnp)
+    powers = _powers(matrix, num_bits)
+    lik, scale = day_step_likelihood(params, steps, model, gates, dtype)
+    live = jnp.sum(jnp.asarray(steps.counts), axis=-1) > 0
+
+    def step(b, x):
+        days, first, live, lik, scale = x
+        b = jnp.where(first[:, None], initial, b)
+        for j, p in enumerate(powers):
+            b = jnp.where(((days >> j) & 1)[:, None] == 1, b @ p, b)
+        mass = jnp.sum(b, axis=-1)  # below 1 where day weights made the prediction sub-stochastic
+        post, log_z, _ = update(b / mass[:, None], lik, live, 0.0)
+        log_z = log_z + jnp.where(live, scale + jnp.log(mass), 0.0)
+        nest, store = (post[:, :S.NUM_STATES], post[:, S.NUM_STATES]) if model.storage else (post, jnp.zeros(num, dtype))
+        return post, (S.class_probs(fold_storage(nest, store)), log_z)
+
+    xs = tuple(jnp.moveaxis(jnp.asarray(a), 1, 0) for a in (steps.days, steps.first, live, lik, scale))
+    _, (cls, log_z) = jax.lax.scan(step, initial, xs)
+    return jnp.swapaxes(cls, 0, 1), log_z.T
+
+
 def label_weights(seq: Sequences, class_weights=None) -> jnp.ndarray:
     """``(S, L)`` weight of each event in the supervised loss (0 where unannotated)."""
     label = jnp.asarray(seq.label)
@@ -132,21 +195,29 @@ def supervised_loss(params: ModelParams, seq: Sequences, num_bits: int, class_we
     return total / loss_scale(seq, "supervised", class_weights)
 
 
-def unsupervised_terms(params: ModelParams, seq: Sequences, num_bits: int, gates: Gates = Gates()) -> jnp.ndarray:
-    """``(S,)`` minus the log-likelihood of each sequence's recorded outcomes (ungated)."""
-    _, log_z = filter_sequences(params, seq, num_bits, gates, model="generative")
+def unsupervised_terms(params: ModelParams, seq: Sequences | DaySteps, num_bits: int,
+                       gates: Gates = Gates()) -> jnp.ndarray:
+    """``(S,)`` minus the log-likelihood of each sequence's recorded outcomes (ungated); ``seq``
+    by events or by day step (``sequences.group_days``: the same terms, faster)."""
+    if isinstance(seq, DaySteps):
+        _, log_z = filter_day_steps(params, seq, num_bits, gates, model="generative")
+    else:
+        _, log_z = filter_sequences(params, seq, num_bits, gates, model="generative")
     return -jnp.sum(log_z, axis=1)
 
 
-def unsupervised_loss(params: ModelParams, seq: Sequences, num_bits: int, gates: Gates = Gates()) -> jnp.ndarray:
+def unsupervised_loss(params: ModelParams, seq: Sequences | DaySteps, num_bits: int,
+                      gates: Gates = Gates()) -> jnp.ndarray:
     """Minus the log-likelihood of every recorded outcome, per observation (ungated)."""
     total = jnp.sum(unsupervised_terms(params, seq, num_bits, gates))
     return total / loss_scale(seq, "unsupervised")
 
 
-def loss_scale(seq: Sequences, objective: str, class_weights=None) -> jnp.ndarray:
+def loss_scale(seq: Sequences | DaySteps, objective: str, class_weights=None) -> jnp.ndarray:
     """What a loss divides its terms' sum by: the (weighted) annotated events for
     ``"supervised"``, the observations for ``"unsupervised"`` (at least 1)."""
     if objective == "supervised":
         return jnp.maximum(jnp.sum(label_weights(seq, class_weights)), 1.0)
+    if isinstance(seq, DaySteps):
+        return jnp.maximum(jnp.sum(jnp.asarray(seq.counts)), 1.0)
     return jnp.maximum(jnp.sum(jnp.asarray(seq.valid)), 1)

@@ -5,6 +5,12 @@ Fitting replays many short, independent cell sequences, so they are laid out seq
 A ``lax.scan`` over columns then filters all sequences at once with dense ``(S, 43)`` steps
 and no gather or scatter.  The event order, day counts and clock resets are those of the
 replay's planner (``schedule.plan_replay``), so the fitted filter is the replayed one.
+
+``group_days`` lays the same events out by *day step* for a model that integrates every row
+(the generative model of the unsupervised objective): the rows between two predictions are
+one column, counted by outcome.  A season with overlapping tiles has 150-300 rows per cell but
+only a few dozen day steps, and the scan's cost is its number of columns times the dense
+multi-day prediction of each.
 """
 from __future__ import annotations
 
@@ -15,6 +21,7 @@ import numpy as np
 from .observations import Observations
 from .params import Gates
 from .schedule import plan_replay
+from .sensors import positive_outcome
 
 
 class Sequences(NamedTuple):
@@ -79,3 +86,66 @@ def concatenate(parts: list[Sequences]) -> Sequences:
     fields = [np.concatenate([pad(getattr(p, f), fill) for p in parts]) for f, fill in
               zip(Sequences._fields[:-1], fills[:-1])]
     return Sequences(*fields, np.concatenate([p.cell for p in parts]))
+
+
+class DaySteps(NamedTuple):
+    """``(S, T)`` day steps of ``S`` cell sequences (``group_days``); ``cell`` is ``(S,)``.
+
+    Attributes:
+        days: whole days to predict before the step; first: the step starts its sequence.
+        counts: ``(S, T, 6)`` float32: the step's rows by outcome, in the order of
+            ``OUTCOMES`` (B positive, B negative, C positive, C negative, E positive, E negative).
+        e_confidence, e_valid: ``(S, T, E)`` the position confidence of each positive E row of
+            the step (the only likelihood that reads more than the outcome), and which are rows.
+    """
+
+    days: np.ndarray
+    first: np.ndarray
+    counts: np.ndarray
+    e_confidence: np.ndarray
+    e_valid: np.ndarray
+    cell: np.ndarray
+
+
+# Outcome k of a row: sensor code * 2, + 1 where the outcome is negative (the compiled
+# replay's row table, beefilter/native/replay.py, has the same order).
+OUTCOMES = ("B+", "B-", "C+", "C-", "E+", "E-")
+E_POSITIVE = 4
+
+
+def group_days(seq: Sequences, gates: Gates = Gates()) -> DaySteps:
+    """``seq`` by day step: one column per prediction (an event that starts a sequence or
+    predicts at least one day, with the events after it that predict none), its rows counted
+    by outcome (thresholded as the filters threshold them, ``sensors.positive_outcome``).
+
+    A filter that integrates every row with no mixture (the unsupervised objective's
+    generative model) gives the same log-likelihood on both layouts: a step's rows update
+    one predicted belief in turn, their normalisers multiply to that of the product of their
+    likelihoods, and a row's likelihood is its outcome's, but for a positive E row's
+    egg-day-1 entry, affine in its position confidence (``objectives.day_step_likelihood``).
+    """
+    valid = np.asarray(seq.valid, bool)  # a sequence's events come first, then its padding
+    col = np.broadcast_to(np.arange(valid.shape[1]), valid.shape)
+    starts = valid & (np.asarray(seq.first, bool) | (np.asarray(seq.days) > 0) | (col == 0))
+    step = np.cumsum(starts, axis=1) - 1
+    s_idx, e_idx = np.nonzero(valid)
+    step_of = step[s_idx, e_idx]
+    shape = (valid.shape[0], max(int(step_of.max(initial=-1)) + 1, 1))
+    sensor, score = np.asarray(seq.sensor)[s_idx, e_idx], np.asarray(seq.score)[s_idx, e_idx]
+    outcome = 2 * sensor + ~positive_outcome(sensor, score, gates)
+    counts = np.zeros((*shape, len(OUTCOMES)), np.float32)
+    np.add.at(counts, (s_idx, step_of, outcome), 1.0)
+    # each positive E row's place among its step's
+    e = outcome == E_POSITIVE
+    es, et = s_idx[e], step_of[e]
+    key = es * shape[1] + et
+    rank = np.arange(key.size) - np.searchsorted(key, key)  # events are in order: key is sorted
+    width = max(int(rank.max(initial=-1)) + 1, 1)
+    e_conf, e_valid = np.ones((*shape, width), np.float32), np.zeros((*shape, width), bool)
+    e_conf[es, et, rank] = np.asarray(seq.confidence)[s_idx[e], e_idx[e]]
+    e_valid[es, et, rank] = True
+    days, first = np.zeros(shape, np.int32), np.zeros(shape, bool)
+    head = starts[s_idx, e_idx]
+    days[s_idx[head], step_of[head]] = np.asarray(seq.days)[s_idx[head], e_idx[head]]
+    first[s_idx[head], step_of[head]] = np.asarray(seq.first)[s_idx[head], e_idx[head]]
+    return DaySteps(days, first, counts, e_conf, e_valid, seq.cell)

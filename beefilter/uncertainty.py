@@ -43,7 +43,7 @@ from . import newton
 from .constrain import from_unconstrained, to_unconstrained
 from .objectives import _float, supervised_terms, unsupervised_terms
 from .params import Gates, ModelParams
-from .sequences import Sequences
+from .sequences import DaySteps, Sequences
 
 
 @dataclasses.dataclass(frozen=True)
@@ -187,7 +187,8 @@ def standard_errors(params: ModelParams, seq: Sequences, num_bits: int, trainabl
 
     Args:
         params: the fitted parameters (the estimate).
-        seq: the sequences the estimate was fitted on (its training cells).
+        seq: the sequences the estimate was fitted on (its training cells); for the
+            unsupervised objective, by events or by day step (``sequences.group_days``).
         objective: ``"unsupervised"`` or ``"supervised"``, as in ``fit``.
         hessian: ``(P, P)`` the Hessian of the summed terms over the unconstrained
             ``trainable`` (in that order) at ``params``, where already known (``fit``'s
@@ -212,7 +213,8 @@ def standard_errors(params: ModelParams, seq: Sequences, num_bits: int, trainabl
         hessian, scores = curvature(terms, flat, (seq_j,))
     else:
         scores = term_gradients(terms, flat, (seq_j,))
-    live = np.asarray(seq.valid).any(axis=1)
+    rows = seq.counts if isinstance(seq, DaySteps) else seq.valid  # by day step or by events
+    live = np.asarray(rows).reshape(len(seq.cell), -1).any(axis=1)
     cov_free, h_inv = _sandwich(hessian, scores[live])
 
     def readable(x):

@@ -10,22 +10,39 @@ nearly every cell enters the map (~3 700 cells; the default side maps ~2 700), a
 (``beefilter.fit.fit``: sequence layout, compilation, the optimiser loop with early stopping,
 the validation metrics before and after).  The bar: under two minutes.
 
-    python benchmarks/fit.py
+A second season has tiles that overlap as the paper's scan does (the ``overlap`` world,
+``beefilter.worlds``: about 240 rows per cell, 650 000 rows): the unsupervised objective's loss
+and gradient in rows per second with its events laid out one per column and by day step
+(``sequences.group_days``, what ``fit`` runs), side by side on the same rows, and the
+unsupervised L-BFGS fit with its Newton step end to end (``beefilter fit S.h5 --objective
+unsupervised --optimizer lbfgs``).  The bar: at most 60 s.
+
+    python benchmarks/fit.py [--only nest|overlap]
 """
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import json
 import sys
 import time
 from pathlib import Path
 
+import jax
+import numpy as np
+
 ROOT = Path(__file__).resolve().parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT.parent))
-from common import machine  # noqa: E402
+from common import best_of, machine  # noqa: E402
 
+from beefilter.constrain import from_unconstrained, to_unconstrained  # noqa: E402
 from beefilter.fit import FitConfig, fit  # noqa: E402
+from beefilter.model import get_model  # noqa: E402
+from beefilter.objectives import unsupervised_loss  # noqa: E402
+from beefilter.sequences import build_sequences, group_days  # noqa: E402
+from beefilter.simulate import simulate_season  # noqa: E402
+from beefilter.worlds import world_config  # noqa: E402
 from experiments.fitting import TRUTH_CONFIG, annotated  # noqa: E402
 from experiments.fitting_diagnosis import ALL_NEST  # noqa: E402
 
@@ -36,7 +53,8 @@ RUNS = {"Adam (300 steps, patience 40)": dict(steps=300, patience=40),
         "L-BFGS + Newton + standard errors": dict(LBFGS, newton_steps=1, standard_errors=True)}
 
 
-def main() -> None:
+def nest_season() -> dict:
+    """Every optimiser on both objectives, one season of about 4 000 cells (module docstring)."""
     season, _, labels, _ = annotated(0, 0.3, dataclasses.replace(TRUTH_CONFIG, layout=ALL_NEST))
     obs = season.observations
     results = []
@@ -51,15 +69,62 @@ def main() -> None:
                             "train_loss_after_newton": res.polish.losses[-1] if res.polish else None,
                             "val_loglik_after": res.after["loglik_per_obs"],
                             "val_cross_entropy_after": res.after.get("cross_entropy")})
-    print(f"machine: {machine()}")
     print(f"season: {season.num_cells} cells, {len(obs)} observations, {int((labels >= 0).sum())} annotated")
     print(f"{'objective':<13} {'optimizer':<32} {'seconds':>8} {'steps':>6} {'best':>5} {'Newton':>6} {'val loglik':>11} {'val CE':>7}")
     for r in results:
         ce = r["val_cross_entropy_after"]
         print(f"{r['objective']:<13} {r['optimizer']:<32} {r['seconds']:>8.1f} {r['steps_run']:>6} {r['best_step']:>5} {r['newton_steps']:>6} "
               f"{r['val_loglik_after']:>11.4f} {ce if ce is None else round(ce, 4)!s:>7}")
-    print(json.dumps({"benchmark": "fit", "machine": machine(), "cells": season.num_cells,
-                      "observations": len(obs), "results": results}))
+    return {"cells": season.num_cells, "observations": len(obs), "results": results}
+
+
+def overlap_season(seed: int = 0) -> dict:
+    """The unsupervised objective on a season with overlapping tiles (module docstring)."""
+    season, _ = simulate_season(world_config("overlap"), seed=seed)
+    obs, n = season.observations, season.num_cells
+    events = build_sequences(obs, n, np.arange(n), np.full(len(obs), -1, np.int8))
+    steps = group_days(events)
+    bits = max(1, int(events.days.max()).bit_length())
+    start = get_model("generative").default_params()
+    free = to_unconstrained(start, FitConfig().trainable)
+    value_and_grad = jax.jit(jax.value_and_grad(lambda f, seq: unsupervised_loss(from_unconstrained(f, start), seq, bits)))
+    layouts = {}
+    for name, seq in (("events", events), ("day steps", steps)):
+        data = jax.tree_util.tree_map(jax.numpy.asarray, seq)
+        t = time.perf_counter()
+        loss, _ = value_and_grad(free, data)
+        first = time.perf_counter() - t
+        seconds = best_of(lambda: jax.block_until_ready(value_and_grad(free, data)), 3)
+        layouts[name] = {"columns": int(seq.days.shape[1]), "loss": float(loss), "first_call_s": first,
+                         "seconds": seconds, "rows_per_s": len(obs) / seconds}
+    t = time.perf_counter()
+    # what beefilter fit S.h5 --objective unsupervised --optimizer lbfgs runs (its Newton step included)
+    res = fit([(obs, n, None)], FitConfig(objective="unsupervised", optimizer="lbfgs", newton_steps=1), init=start,
+              progress=False)
+    fit_s = time.perf_counter() - t
+    print(f"season (overlap world, seed {seed}): {n} cells, {len(obs)} rows, {len(obs) / n:.0f} rows per cell")
+    print(f"{'layout':<10} {'columns':>8} {'first call s':>13} {'loss+grad s':>12} {'rows/s':>10}")
+    for name, r in layouts.items():
+        print(f"{name:<10} {r['columns']:>8} {r['first_call_s']:>13.2f} {r['seconds']:>12.3f} {r['rows_per_s']:>10.3g}")
+    ratio = layouts["day steps"]["rows_per_s"] / layouts["events"]["rows_per_s"]
+    print(f"day steps / events: {ratio:.1f}x; losses {layouts['events']['loss']:.6f} / {layouts['day steps']['loss']:.6f}")
+    print(f"unsupervised L-BFGS fit + {len(res.polish.losses) - 1 if res.polish else 0} Newton step(s), end to end: "
+          f"{fit_s:.1f} s ({len(res.history)} steps; bar 60 s)")
+    return {"cells": n, "observations": len(obs), "layouts": layouts, "day_steps_over_events": ratio,
+            "fit_seconds": fit_s, "fit_steps": len(res.history), "bar_seconds": 60.0, "met": fit_s <= 60.0}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--only", choices=("nest", "overlap"))
+    args = parser.parse_args()
+    print(f"machine: {machine()}")
+    figures = {"benchmark": "fit", "machine": machine()}
+    if args.only != "overlap":
+        figures["nest"] = nest_season()
+    if args.only != "nest":
+        figures["overlap"] = overlap_season()
+    print(json.dumps(figures))
 
 
 if __name__ == "__main__":

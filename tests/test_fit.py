@@ -151,3 +151,41 @@ def test_pooled_emergence_spreads_the_nest_rate_over_storage_cells():
     layings = nest_empty * 0.15  # per cell and day; storage cells never get an egg
     np.testing.assert_allclose(pooled_emergence(p), layings / (nest_empty + 0.4), rtol=1e-5)
     assert np.isclose(pooled_emergence(p.replace(nest_share=1.0)), 0.15, rtol=1e-6)  # the paper's chain
+
+
+DAY_STEPS_SCRIPT = textwrap.dedent("""
+    import dataclasses
+    import jax, numpy as np, pytest
+    from beefilter.model import get_model
+    from beefilter.objectives import filter_day_steps, loss_scale, unsupervised_terms
+    from beefilter.sequences import build_sequences, group_days
+    from beefilter.simulate import simulate_season
+    from beefilter.worlds import world_config
+    season, _ = simulate_season(dataclasses.replace(world_config("field"), days=4), seed=1)
+    obs, n = season.observations, season.num_cells
+    cells = np.arange(0, n, 9)
+    seq = build_sequences(obs, n, cells, np.full(len(obs), -1, np.int8))
+    bits = int(seq.days.max()).bit_length()
+    steps = group_days(seq)
+    # a step per prediction, every row counted once, the E rows' confidences kept
+    assert steps.days.shape[1] < seq.days.shape[1] / 5 and steps.counts.sum() == seq.valid.sum()
+    assert int(steps.days.sum()) == int(seq.days.sum()) and steps.first.sum() == seq.first.sum()
+    assert steps.counts[..., 4].sum() == steps.e_valid.sum() > 0
+    assert float(loss_scale(steps, "unsupervised")) == float(loss_scale(seq, "unsupervised"))
+    p = dataclasses.replace(get_model("generative").default_params(), backfill_share=0.2, early_emergence=0.1,
+                            e_incorrect=0.1)
+    terms = jax.jit(lambda q, s: unsupervised_terms(q, s, bits))  # op by op, float64 took half a minute
+    np.testing.assert_allclose(terms(p, steps), terms(p, seq), rtol=1e-10)
+    grad = jax.jit(jax.grad(lambda q, s: terms(q, s).sum()))
+    grads = [grad(p, s).to_dict() for s in (seq, steps)]
+    for k, v in grads[0].items():
+        np.testing.assert_allclose(grads[1][k], v, rtol=1e-9, atol=1e-9, err_msg=k)
+    with pytest.raises(ValueError, match="gates"):
+        filter_day_steps(p, steps, bits, model="paper")
+    print("ok")
+""")
+
+
+def test_day_steps_give_the_events_likelihood_and_gradient():
+    # the unsupervised objective runs by day step (sequences.group_days): exactly the events' terms
+    run_in_float64(DAY_STEPS_SCRIPT)

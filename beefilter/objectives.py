@@ -48,6 +48,20 @@ def _powers(matrix: jnp.ndarray, num_bits: int):
     return out
 
 
+def _day_powers(params: ModelParams, model: BroodModel, num_bits: int, dtype):
+    """The model's first belief ``((43,), storage weight)``, its day weight (or None), and
+    ``T^(2^j)`` for ``j < num_bits`` of its one-day step: the chain times the day weights,
+    over 44 lanes (storage fed by back-filling) for a model with storage cells."""
+    matrix = transition_matrix(build_chain(params, dtype))
+    first = model.first(params, matrix)
+    weight = model.day_weight(params, dtype)
+    if weight is not None:  # each day's prediction weighted per state entered
+        matrix = matrix * weight
+    if model.storage:  # one day of the 44 lanes: back-filled cells go from emptied brood to storage
+        matrix = backfilled_lanes(matrix, model.backfill(params, dtype), model.storage_keep(params, dtype), jnp)
+    return first, weight, _powers(matrix, num_bits)
+
+
 def filter_sequences(params: ModelParams, seq: Sequences, num_bits: int, gates: Gates = Gates(),
                      model: str | BroodModel = "paper"):
     """Filter every sequence; returns class probabilities ``(S, L, 4)`` after each event and
@@ -61,16 +75,9 @@ def filter_sequences(params: ModelParams, seq: Sequences, num_bits: int, gates: 
     """
     model = get_model(model)
     dtype = _float()
-    matrix = transition_matrix(build_chain(params, dtype))
     num = seq.days.shape[0]
-    nest0, store0 = model.first(params, matrix)
+    (nest0, store0), weight, powers = _day_powers(params, model, num_bits, dtype)
     initial = jnp.broadcast_to(nest0.astype(dtype), (num, S.NUM_STATES))
-    weight = model.day_weight(params, dtype)
-    if weight is not None:  # each day's prediction weighted per state entered
-        matrix = matrix * weight
-    if model.storage:  # one day of the 44 lanes: back-filled cells go from emptied brood to storage
-        matrix = backfilled_lanes(matrix, model.backfill(params, dtype), model.storage_keep(params, dtype), jnp)
-    powers = _powers(matrix, num_bits)
 
     def step(carry, x):
         b, store = carry
@@ -140,17 +147,10 @@ def filter_day_steps(params: ModelParams, steps: DaySteps, num_bits: int, gates:
     if model.gated or model.uncertainty(params) != 0.0:
         raise ValueError(f"filter {model.name!r} gates or mixes before each row: give it events, not day steps")
     dtype = _float()
-    matrix = transition_matrix(build_chain(params, dtype))
     num = steps.days.shape[0]
-    nest0, store0 = model.first(params, matrix)
+    (nest0, store0), _, powers = _day_powers(params, model, num_bits, dtype)
     lanes0 = jnp.concatenate([nest0, jnp.reshape(store0, (1,))]) if model.storage else nest0
     initial = jnp.broadcast_to(lanes0.astype(dtype), (num, lanes0.shape[0]))
-    weight = model.day_weight(params, dtype)
-    if weight is not None:
-        matrix = matrix * weight
-    if model.storage:
-        matrix = backfilled_lanes(matrix, model.backfill(params, dtype), model.storage_keep(params, dtype), jnp)
-    powers = _powers(matrix, num_bits)
     lik, scale = day_step_likelihood(params, steps, model, gates, dtype)
     live = jnp.sum(jnp.asarray(steps.counts), axis=-1) > 0
 
@@ -162,7 +162,8 @@ def filter_day_steps(params: ModelParams, steps: DaySteps, num_bits: int, gates:
         mass = jnp.sum(b, axis=-1)  # below 1 where day weights made the prediction sub-stochastic
         post, log_z, _ = update(b / mass[:, None], lik, live, 0.0)
         log_z = log_z + jnp.where(live, scale + jnp.log(mass), 0.0)
-        nest, store = (post[:, :S.NUM_STATES], post[:, S.NUM_STATES]) if model.storage else (post, jnp.zeros(num, dtype))
+        store = post[:, S.NUM_STATES] if model.storage else jnp.zeros(num, dtype)
+        nest = post[:, :S.NUM_STATES]
         return post, (S.class_probs(fold_storage(nest, store)), log_z)
 
     xs = tuple(jnp.moveaxis(jnp.asarray(a), 1, 0) for a in (steps.days, steps.first, live, lik, scale))

@@ -30,7 +30,7 @@ def _detector(args):
     hough = HoughConfig(pitch_px=args.pitch, border=args.border)
     if args.detector == "hough":
         return lambda image, mapping_only=True: detect_cells_hough(image, hough)
-    config = LatticeConfig(hough=hough, border=args.border)
+    config = LatticeConfig(hough=hough)
 
     def lattice(image, mapping_only=True):
         cells = detect_cells_lattice(image, config)

@@ -28,7 +28,7 @@ lattice step off.  So, from one CHT pass at thresholds low enough to find faint 
    on wax, wood or the frame) and dropped.
 
 A cell's centre lies inside the image; a cell whose circle crosses the border is labelled
-``partially_occluded`` (or dropped with ``border="drop"``, as the CHT detector does).  The
+``partially_occluded`` (or dropped with ``HoughConfig(border="drop")``, as the CHT detector does).  The
 map pipeline (``beefilter map``) reads only seen cells (``mapping_only``): an inferred cell
 was not detected, and a detection is what makes a B row.
 """
@@ -57,7 +57,7 @@ class LatticeConfig:
     both real images, the rest set by hand once (``experiments/detection.py`` cross-validates
     the grid: tuned on one image, scored on the other)."""
 
-    hough: HoughConfig = HoughConfig()  # the candidates' thresholds (min_distance) and radii
+    hough: HoughConfig = HoughConfig()  # the candidates' thinning (min_distance), radii and border
     accumulator_fraction: float = 0.06  # the one CHT pass, below the CHT detector's 0.08
     pass_min_distance: float = 0.3
     seed_neighbours: int = 5
@@ -70,7 +70,6 @@ class LatticeConfig:
     min_votes: int = 3
     field_radius: float = 4.0
     max_rounds: int = 60
-    border: str = "keep"
 
 
 def orientation(points: np.ndarray, pitch: float, neighbour_range=(0.75, 1.3)) -> float:
@@ -271,8 +270,9 @@ def detect_cells_lattice(image: np.ndarray, config: LatticeConfig = LatticeConfi
         order (1 the strongest), an inferred cell's 0; radii the circles' own, the candidates'
         median for inferred cells.
     """
-    if config.border not in BORDER_MODES:
-        raise ValueError(f"border {config.border!r}: expected one of {BORDER_MODES}")
+    border = config.hough.border
+    if border not in BORDER_MODES:
+        raise ValueError(f"border {border!r}: expected one of {BORDER_MODES}")
     gray = to_gray(image)
     pitch = config.hough.pitch_px or estimate_pitch(gray)
     circles = detect_cells_hough(gray, dataclasses.replace(config.hough, pitch_px=pitch, border="keep",
@@ -293,7 +293,7 @@ def detect_cells_lattice(image: np.ndarray, config: LatticeConfig = LatticeConfi
     score = np.where(seen, circles.score[index], 0.0)
     x, y = cells[:, 0], cells[:, 1]
     crossing = (x - radius < 0) | (y - radius < 0) | (x + radius > width) | (y + radius > height)
-    keep = ~crossing if config.border == "drop" else np.ones(len(cells), bool)
+    keep = ~crossing if border == "drop" else np.ones(len(cells), bool)
     faint = seen & (source >= int(candidate.sum()))
     label = np.where(~seen, INFERRED, np.where(faint, FAINT, np.where(crossing, PARTIALLY_OCCLUDED, FULLY_VISIBLE)))
     label = label.astype(object)

@@ -91,8 +91,9 @@ def real_image_rows(images, border: str = "keep") -> list[dict]:
     rows = []
     for name, img, marked in images:
         pitch = estimate_pitch(img)
-        for detector, fn in (("hough", lambda im: detect_cells_hough(im, HoughConfig(border=border))),
-                             ("lattice", lambda im: detect_cells_lattice(im, LatticeConfig(border=border)))):
+        hough = HoughConfig(border=border)
+        for detector, fn in (("hough", lambda im: detect_cells_hough(im, hough)),
+                             ("lattice", lambda im: detect_cells_lattice(im, LatticeConfig(hough=hough)))):
             start = time.perf_counter()
             det = fn(img)
             seconds = time.perf_counter() - start

@@ -50,7 +50,8 @@ def test_pitch_and_detection_on_rendered_combs(pitch):
     assert match_centres(det, all_cells, tolerance=0.25 * pitch)["precision"] > 0.9
 
 
-@pytest.mark.parametrize("condition", [Condition(pitch=22.5), Condition(capped_share=0.5), Condition(pitch=90.0, size=(1200, 1600))])
+@pytest.mark.parametrize("condition", [Condition(pitch=22.5), Condition(capped_share=0.5),
+                                       Condition(pitch=90.0, size=(1200, 1600))])
 def test_pitch_is_the_first_strong_peak_not_a_harmonic(condition):
     # the lattice's autocorrelation peaks at sqrt(3) and 2 pitches too, as high on small or
     # half-capped cells; the large image is searched at half resolution first
@@ -131,9 +132,8 @@ def test_cells_cut_by_the_image_border_are_labelled_or_dropped(detect, config):
     img, _, _ = render_comb(45.0)
     img = np.ascontiguousarray(img[20:-20, 20:-20])  # the crop cuts the outer cells
     h, w = img.shape[:2]
-    fixed = HoughConfig(pitch_px=45.0)
     make = (lambda **kw: HoughConfig(pitch_px=45.0, **kw)) if config is HoughConfig else \
-        (lambda **kw: LatticeConfig(hough=fixed, **kw))
+        (lambda **kw: LatticeConfig(hough=HoughConfig(pitch_px=45.0, **kw)))
     keep = detect(img, make())
     cut = (keep.center_x - keep.radius < 0) | (keep.center_y - keep.radius < 0) | \
         (keep.center_x + keep.radius > w) | (keep.center_y + keep.radius > h)

@@ -118,7 +118,8 @@ def _cmd_map(args) -> int:
 
 def add_commands(sub) -> None:
     """Add ``detect`` and ``map`` to the ``beefilter`` subcommands."""
-    t = sub.add_parser("detect", help="detect comb cells in image(s): CHT or an ONNX detector")
+    t = sub.add_parser("detect", help="detect comb cells in image(s): CHT circles checked against the comb's lattice "
+                                      "(default), the CHT alone, or an ONNX detector")
     t.add_argument("images", nargs="+", type=Path)
     t.add_argument("-o", "--output", required=True, help="JSON: {image: [{center_x, center_y, radius, score, label}]}")
     _add_detector_options(t)

@@ -200,7 +200,7 @@ def fit(seasons: list[tuple[Observations, int, np.ndarray]], config: FitConfig =
         return optax.apply_updates(free, updates), state, loss
 
     val_loss = jax.jit(loss_fn)
-    before = evaluate(init, val, num_bits, gates, steps=None if supervised else val_steps)
+    before = evaluate(init, val, num_bits, gates, steps=val_steps)
     best, best_loss, best_step, history = free, float(val_loss(free, val_j)), 0, []
     bar = tqdm(range(1, config.steps + 1), desc=f"fit ({config.objective})", disable=not progress)
     for i in bar:
@@ -245,5 +245,5 @@ def fit(seasons: list[tuple[Observations, int, np.ndarray]], config: FitConfig =
         errors = dataclasses.replace(errors, sequence_cells=np.column_stack([np.concatenate(train_season),
                                                                              train.cell]))
     return FitResult(params, history, before, evaluate(params, val, num_bits, gates,
-                                                       steps=None if supervised else val_steps),
+                                                       steps=val_steps),
                      best_step, errors, polish)

@@ -112,6 +112,16 @@ class CellMap:
         return CellMap(np.zeros((0, 2)), np.zeros(0), np.zeros(0, np.int64), np.zeros(0, np.int64))
 
 
+def remap(table: np.ndarray, index: np.ndarray) -> np.ndarray:
+    """``table[index]`` where ``index >= 0`` and -1 where it is -1 (none), for index arrays that
+    point through a chain of maps; -1 everywhere when ``table`` is empty (a tile or map with no
+    cells)."""
+    index = np.asarray(index)
+    if len(table) == 0:
+        return np.full(index.shape, -1, np.int64)
+    return np.where(index >= 0, table[np.maximum(index, 0)], -1)
+
+
 def suppress(cells: CellMap, iou: float) -> tuple[CellMap, np.ndarray]:
     """NMS at ``iou`` keeping the cell with more detections.
 

@@ -42,6 +42,16 @@ class Detections:
     def __len__(self) -> int:
         return int(self.center_x.shape[0])
 
+    @classmethod
+    def empty(cls) -> "Detections":
+        z = np.zeros(0)
+        return cls(z, z, z, z, np.zeros(0, dtype=object))
+
+    def subset(self, mask: np.ndarray) -> "Detections":
+        """The detections where ``mask`` (bool or indices) selects."""
+        return Detections(self.center_x[mask], self.center_y[mask], self.radius[mask], self.score[mask],
+                          self.label[mask])
+
     def to_records(self) -> list[dict]:
         """The layout of the real-comb annotations: one dict per cell."""
         return [{"center_x": float(x), "center_y": float(y), "radius": float(r), "score": float(s), "label": str(lab)}
@@ -63,6 +73,12 @@ class HoughConfig:
     min_radius: float = 0.25
     max_radius: float = 0.6
     border: str = "keep"  # circles crossing the image border: "keep" (partially_occluded) or "drop"
+
+
+def crosses_border(x: np.ndarray, y: np.ndarray, radius: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
+    """``(K,)`` bool: circles that cross the border of an image of ``shape`` (height, width, ...)."""
+    height, width = shape[:2]
+    return (x - radius < 0) | (y - radius < 0) | (x + radius > width) | (y + radius > height)
 
 
 def to_gray(image: np.ndarray) -> np.ndarray:
@@ -89,14 +105,12 @@ def detect_cells_hough(image: np.ndarray, config: HoughConfig = HoughConfig()) -
                                param1=config.canny_high, param2=max(1.0, config.accumulator_fraction * circumference),
                                minRadius=int(config.min_radius * pitch), maxRadius=int(np.ceil(config.max_radius * pitch)))
     if circles is None:
-        z = np.zeros(0)
-        return Detections(z, z, z, z, np.zeros(0, dtype=object))
+        return Detections.empty()
     c = circles[0].astype(float)
     # OpenCV returns circles sorted by accumulator votes: a rank-based score in (0, 1].
     score = 1.0 - np.arange(len(c)) / max(len(c), 1)
     x, y, r = c[:, 0], c[:, 1], c[:, 2]
-    height, width = gray.shape
-    crossing = (x - r < 0) | (y - r < 0) | (x + r > width) | (y + r > height)
-    keep = ~crossing if config.border == "drop" else np.ones(len(c), bool)
+    crossing = crosses_border(x, y, r, gray.shape)
     label = np.where(crossing, PARTIALLY_OCCLUDED, FULLY_VISIBLE).astype(object)
-    return Detections(x[keep], y[keep], r[keep], score[keep], label[keep])
+    detections = Detections(x, y, r, score, label)
+    return detections.subset(~crossing) if config.border == "drop" else detections

@@ -25,7 +25,7 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-from .cellmap import CellMap, MapConfig, suppress
+from .cellmap import CellMap, MapConfig, remap, suppress
 from .registration import register
 from .scans import ScanDetections, TileGrid
 
@@ -133,8 +133,7 @@ def per_tile_map(images: Sequence[tuple[np.ndarray, np.ndarray]], config: MapCon
     cells, after = suppress(cells.take(kept), config.nms_iou)
     index[kept] = after
     # a tile whose images could not be tied to its anchor keeps none of their cells
-    return TileMap(cells, corrections, [np.where(m >= 0, index[np.maximum(m, 0)], -1) if len(index)
-                                        else np.full(len(m), -1, np.int64) for m in member])
+    return TileMap(cells, corrections, [remap(index, m) for m in member])
 
 
 def combine_tile_maps(tiles: Sequence[TileMap], grid: TileGrid, config: MapConfig = MapConfig()
@@ -183,7 +182,6 @@ def build_initial_map(scans: Sequence[ScanDetections], grid: TileGrid, config: M
     cells, cell_of_tile_cell = combine_tile_maps(tiles, grid, config)
     for k, (tile, idx) in enumerate(zip(tiles, rows)):
         for s, (i, m) in enumerate(zip(idx, tile.member)):
-            if len(cell_of_tile_cell[k]):
-                assignment[s][i] = np.where(m >= 0, cell_of_tile_cell[k][np.maximum(m, 0)], -1)
+            assignment[s][i] = remap(cell_of_tile_cell[k], m)
     cells = dataclasses.replace(cells, born=np.full(len(cells), len(scans) - 1, np.int64))
     return cells, assignment

@@ -40,8 +40,8 @@ import numpy as np
 from scipy import sparse
 from scipy.spatial import cKDTree
 
-from .hough import (BORDER_MODES, FULLY_VISIBLE, PARTIALLY_OCCLUDED, Detections, HoughConfig, detect_cells_hough,
-                    to_gray)
+from .hough import (BORDER_MODES, FULLY_VISIBLE, PARTIALLY_OCCLUDED, Detections, HoughConfig, crosses_border,
+                    detect_cells_hough, to_gray)
 
 FAINT = "faint"  # a weak circle (below the candidates' thinning) at a lattice site
 INFERRED = "inferred"  # a lattice site with no circle, between seen cells
@@ -139,27 +139,21 @@ def lattice_neighbours(points: np.ndarray, pitch: float, theta: float, config: "
 
 
 def _seeds(points: np.ndarray, score: np.ndarray, pitch: float, theta: float, config: LatticeConfig) -> np.ndarray:
-    """Indices of the seed candidates (module docstring, step 1)."""
+    """Indices of the seed candidates (module docstring, step 2): those with enough lattice
+    neighbours, thinned to one per ``conflict`` pitches, the best supported first."""
     count = lattice_neighbours(points, pitch, theta, config)
     order = np.lexsort((-score, -count))
-    tree = cKDTree(points)
-    taken = np.zeros(len(points), bool)
-    blocked = np.zeros(len(points), bool)
-    for i in order:
-        if count[i] < config.seed_neighbours or blocked[i]:
-            continue
-        taken[i] = True
-        blocked[tree.query_ball_point(points[i], config.conflict * pitch)] = True
-    return np.flatnonzero(taken)
+    order = order[count[order] >= config.seed_neighbours]
+    return np.sort(order[_thin(points[order], config.conflict * pitch)])
 
 
 def grow(points: np.ndarray, score: np.ndarray, weak: np.ndarray, pitch: float, width: int, height: int,
          config: LatticeConfig = LatticeConfig()) -> tuple[np.ndarray, np.ndarray]:
-    """The cells of the lattice grown from the CHT's candidates (module docstring, steps 1-4).
+    """The cells of the lattice grown from the CHT's candidates (module docstring, steps 2-5).
 
     Args:
         points: ``(K, 2)`` the candidates, ``score`` ``(K,)`` their CHT scores.
-        weak: ``(W, 2)`` weaker circles (a second CHT pass), taken only where the lattice
+        weak: ``(W, 2)`` the pass's other, weaker circles, taken only where the lattice
             expects a cell.
         width, height: the image's size: a cell's centre lies inside it.
 
@@ -258,10 +252,6 @@ def _thin(points: np.ndarray, distance: float) -> np.ndarray:
     return keep
 
 
-def _subset(d: Detections, mask: np.ndarray) -> Detections:
-    return Detections(d.center_x[mask], d.center_y[mask], d.radius[mask], d.score[mask], d.label[mask])
-
-
 def detect_cells_lattice(image: np.ndarray, config: LatticeConfig = LatticeConfig()) -> Detections:
     """Detect cells in a comb image (grey or BGR) against the comb's lattice (module docstring).
 
@@ -285,24 +275,21 @@ def detect_cells_lattice(image: np.ndarray, config: LatticeConfig = LatticeConfi
     height, width = gray.shape
     cells, source = grow(xy[candidate], circles.score[candidate], xy[~candidate], pitch, width, height, config)
     if len(cells) == 0:
-        z = np.zeros(0)
-        return Detections(z, z, z, z, np.zeros(0, dtype=object))
+        return Detections.empty()
     seen = source >= 0
     index = order[np.maximum(source, 0)]
     radius = np.where(seen, circles.radius[index], float(np.median(circles.radius[candidate])))
     score = np.where(seen, circles.score[index], 0.0)
-    x, y = cells[:, 0], cells[:, 1]
-    crossing = (x - radius < 0) | (y - radius < 0) | (x + radius > width) | (y + radius > height)
-    keep = ~crossing if border == "drop" else np.ones(len(cells), bool)
+    crossing = crosses_border(cells[:, 0], cells[:, 1], radius, gray.shape)
     faint = seen & (source >= int(candidate.sum()))
     label = np.where(~seen, INFERRED, np.where(faint, FAINT, np.where(crossing, PARTIALLY_OCCLUDED, FULLY_VISIBLE)))
-    label = label.astype(object)
-    rank = np.argsort(-score[keep], kind="stable")
-    return Detections(x[keep][rank], y[keep][rank], radius[keep][rank], score[keep][rank], label[keep][rank])
+    keep = np.flatnonzero(~crossing if border == "drop" else np.ones(len(cells), bool))
+    keep = keep[np.argsort(-score[keep], kind="stable")]  # strongest first
+    return Detections(cells[:, 0], cells[:, 1], radius, score, label.astype(object)).subset(keep)
 
 
 def seen_only(detections: Detections) -> Detections:
     """The candidates on the lattice: ``detections`` without faint circles and inferred cells.
     What the map reads: a detection makes a B row, the evidence of an open cell, and faint
     circles and inferred sites are mostly light capped cells (``beefilter map``)."""
-    return _subset(detections, (detections.label != INFERRED) & (detections.label != FAINT))
+    return detections.subset((detections.label != INFERRED) & (detections.label != FAINT))

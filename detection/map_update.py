@@ -15,7 +15,7 @@ import dataclasses
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .cellmap import CellMap, MapConfig, suppress
+from .cellmap import CellMap, MapConfig, remap, suppress
 from .registration import correspondence_from_new_of_old, register
 from .scans import ScanDetections
 
@@ -103,8 +103,8 @@ def update_map(cells: CellMap, scan: ScanDetections, scan_index: int, footprint:
     after_prune = np.full(n, -1, np.int64)
     after_prune[keep] = np.arange(keep.size)
     merged, after_nms = suppress(grown.take(keep), config.nms_iou)
-    index = np.where(after_prune >= 0, after_nms[np.maximum(after_prune, 0)], -1)
-    return MapUpdate(merged, index[:n_old], np.where(assignment >= 0, index[np.maximum(assignment, 0)], -1),
+    index = remap(after_nms, after_prune)
+    return MapUpdate(merged, index[:n_old], remap(index, assignment),
                      distance, translation)
 
 

@@ -26,7 +26,7 @@ from beefilter.observations import Observations
 from beefilter.season import Season
 from beefilter.sensors import SENSOR_B, SENSOR_C, SENSOR_E
 
-from .cellmap import CellMap, MapConfig
+from .cellmap import CellMap, MapConfig, remap
 from .classify import OnnxClassifier, crop, upright
 from .egg_laying import EggLayingConfig, egg_laying_events
 from .hough import Detections
@@ -156,13 +156,13 @@ def build_season(manifest: Manifest, sensors: Sensors, config: MapConfig = MapCo
     to_final = [np.arange(len(cells))]
     for step in reversed(new_of_old):
         nxt = to_final[0]
-        to_final.insert(0, np.where(step >= 0, nxt[np.maximum(step, 0)], -1))
+        to_final.insert(0, remap(nxt, step))
     t, cell, sensor, score, conf = [], [], [], [], []
     dropped = 0
     for s, scan in enumerate(scans):
         if b_obs[s] is None or not len(scan):
             continue
-        f = np.where(assignment[s] >= 0, to_final[versions[s]][np.maximum(assignment[s], 0)], -1)
+        f = remap(to_final[versions[s]], assignment[s])
         ok = f >= 0
         dropped += int((~ok).sum())
         t.append(scan.tile_time[scan.tile[ok]])

@@ -3,46 +3,24 @@ growth on point sets, the scorer, and the real images."""
 import json
 from pathlib import Path
 
-import cv2
 import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
 from beefilter.cli import main
-from beefilter.comb import hex_lattice
 from detection.evaluate import match_centres
 from detection.hough import FULLY_VISIBLE, PARTIALLY_OCCLUDED, HoughConfig, detect_cells_hough
 from detection.lattice import FAINT, INFERRED, LatticeConfig, detect_cells_lattice, grow, seen_only
 from detection.pitch import estimate_pitch
-from detection.render import Condition, lattice_centres
-from detection.render import render_comb as render_condition
+from detection.render import Condition, lattice_centres, render_comb
 
 REAL = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real-comb"
 
 
-def render_comb(pitch: float, size=(600, 800), bees: int = 6, seed: int = 0):
-    """A synthetic comb image: light walls, dark open cells, some light capped cells, bees as blobs."""
-    rng = np.random.default_rng(seed)
-    img = np.full(size, 200, np.uint8)
-    centres = hex_lattice(size[1], size[0], pitch)
-    capped = rng.random(len(centres)) < 0.15
-    for (x, y), cap in zip(centres, capped):
-        cv2.circle(img, (int(x), int(y)), int(0.42 * pitch), 170 if cap else 60, -1)
-    bee_mask = np.zeros(size, np.uint8)
-    for _ in range(bees):  # occluders
-        cx, cy = rng.uniform(0, size[1]), rng.uniform(0, size[0])
-        cv2.ellipse(bee_mask, (int(cx), int(cy)), (int(2 * pitch), int(pitch)), rng.uniform(0, 180), 0, 360, 1, -1)
-    img[bee_mask > 0] = 120
-    img = cv2.add(img, rng.normal(0, 8, size).astype(np.int16).clip(0, 255).astype(np.uint8))
-    # cells a bee covers are not expected (dilate the bees by a cell radius: partly covered ones too)
-    near_bee = cv2.dilate(bee_mask, np.ones((int(pitch * 0.9),) * 2, np.uint8))
-    visible = near_bee[centres[:, 1].astype(int).clip(0, size[0] - 1), centres[:, 0].astype(int).clip(0, size[1] - 1)] == 0
-    return img, centres[~capped & visible], centres
-
-
 @pytest.mark.parametrize("pitch", [30.0, 45.0, 60.0])
 def test_pitch_and_detection_on_rendered_combs(pitch):
-    img, visible_open, all_cells = render_comb(pitch)
+    comb = render_comb(Condition(pitch=pitch))
+    img, visible_open, all_cells = comb.image, comb.centres[comb.visible & ~comb.capped], comb.centres
     assert abs(estimate_pitch(img) - pitch) < 0.06 * pitch
     det = np.stack([(d := detect_cells_hough(img)).center_x, d.center_y], 1)
     # recall on clearly visible open cells; precision against every cell (as the real images mark them)
@@ -56,13 +34,13 @@ def test_pitch_is_the_first_strong_peak_not_a_harmonic(condition):
     # the lattice's autocorrelation peaks at sqrt(3) and 2 pitches too, as high on small or
     # half-capped cells; the large image is searched at half resolution first
     for seed in range(3):
-        assert abs(estimate_pitch(render_condition(condition, seed).image) - condition.pitch) < 0.03 * condition.pitch
+        assert abs(estimate_pitch(render_comb(condition, seed).image) - condition.pitch) < 0.03 * condition.pitch
 
 
 @pytest.mark.parametrize("condition", [Condition(pitch=30.0), Condition(), Condition(pitch=60.0, angle=17.0, bees=10),
                                        Condition(gain=1.3, offset=20.0)])
 def test_lattice_detector_on_rendered_combs(condition):
-    comb = render_condition(condition, seed=1)
+    comb = render_comb(condition, seed=1)
     det = detect_cells_lattice(comb.image)
     found = np.stack([det.center_x, det.center_y], 1)
     tolerance = 0.25 * condition.pitch
@@ -117,7 +95,7 @@ def test_inferred_cells_stay_next_to_seen_ones():
 
 
 def test_lattice_labels_and_what_the_map_reads():
-    comb = render_condition(Condition(bees=8, capped_share=0.3), seed=3)
+    comb = render_comb(Condition(bees=8, capped_share=0.3), seed=3)
     det = detect_cells_lattice(comb.image)
     labels = set(np.unique(det.label))
     assert labels <= {FULLY_VISIBLE, PARTIALLY_OCCLUDED, FAINT, INFERRED} and FULLY_VISIBLE in labels
@@ -129,8 +107,7 @@ def test_lattice_labels_and_what_the_map_reads():
 
 @pytest.mark.parametrize("detect,config", [(detect_cells_hough, HoughConfig), (detect_cells_lattice, LatticeConfig)])
 def test_cells_cut_by_the_image_border_are_labelled_or_dropped(detect, config):
-    img, _, _ = render_comb(45.0)
-    img = np.ascontiguousarray(img[20:-20, 20:-20])  # the crop cuts the outer cells
+    img = np.ascontiguousarray(render_comb(Condition()).image[20:-20, 20:-20])  # the crop cuts the outer cells
     h, w = img.shape[:2]
     make = (lambda **kw: HoughConfig(pitch_px=45.0, **kw)) if config is HoughConfig else \
         (lambda **kw: LatticeConfig(hough=HoughConfig(pitch_px=45.0, **kw)))

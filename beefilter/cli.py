@@ -120,8 +120,11 @@ def _cmd_fit(args) -> int:
         s = read_season(path)
         seasons.append((s.observations, s.num_cells, season_labels(s.observations, s.annotations)))
         cell_xy.append(s.xy)
+    # L-BFGS for the unsupervised objective unless told otherwise: a dozen smooth parameters,
+    # where it reached a better likelihood in under half Adam's time (benchmarks/fit.py)
+    optimizer = args.optimizer or ("lbfgs" if args.objective == "unsupervised" else "adam")
     cfg = FitConfig(objective=args.objective, trainable=trainable, steps=args.steps, patience=args.patience,
-                    learning_rate=args.learning_rate, optimizer="lbfgs" if args.optimizer == "lbfgs" else None,
+                    learning_rate=args.learning_rate, optimizer="lbfgs" if optimizer == "lbfgs" else None,
                     val_fraction=args.val_fraction,
                     class_weighted=args.class_weighted, seed=args.seed, newton_steps=args.newton_steps,
                     standard_errors=args.standard_errors)
@@ -318,15 +321,20 @@ def build_parser() -> argparse.ArgumentParser:
     f = sub.add_parser("fit", help="fit the model's parameters by gradient on season file(s)")
     f.add_argument("seasons", nargs="+", help="season file(s); the supervised objective needs /annotations")
     f.add_argument("-o", "--output", required=True, help="parameter JSON to write (what --params reads)")
-    f.add_argument("--objective", choices=("supervised", "unsupervised"), default="supervised")
-    f.add_argument("--params", type=Path, help="starting parameters (default: the paper's; for --objective unsupervised the generative model's, beefilter params)")
+    f.add_argument("--objective", choices=("supervised", "unsupervised"), default="unsupervised",
+                   help="unsupervised (default): the generative model's likelihood of the observations, for "
+                        "replay's default filter, no labels needed; supervised: the paper's filter's "
+                        "cross-entropy at the /annotations (experiments/README.md, robustness: the "
+                        "unsupervised fit raised filtered F1 in every class of every simulated world)")
+    f.add_argument("--params", type=Path, help="starting parameters (default: the generative model's, beefilter params; the paper's for --objective supervised)")
     f.add_argument("--freeze", nargs="*", help="parameters to keep fixed, of those fitted by default")
     f.add_argument("--train", nargs="*", help="parameters to fit beside the default ones (frozen by default: "
                    f"{', '.join(DEFAULT_FROZEN)})")
     f.add_argument("--steps", type=int, default=300)
     f.add_argument("--patience", type=int, default=40, help="early stopping on the validation loss")
-    f.add_argument("--optimizer", choices=("adam", "lbfgs"), default="adam",
-                   help="adam (configurable step size) or lbfgs (optax.lbfgs: far fewer steps on one season)")
+    f.add_argument("--optimizer", choices=("adam", "lbfgs"),
+                   help="adam (configurable step size) or lbfgs (optax.lbfgs: far fewer steps on one season); "
+                        "default lbfgs for the unsupervised objective, adam for the supervised one")
     f.add_argument("--learning-rate", type=float, default=0.05, help="Adam's step size")
     f.add_argument("--val-fraction", type=float, default=0.3, help="share of cells held out")
     f.add_argument("--class-weighted", action="store_true", help="weight labels by inverse frequency")

@@ -58,38 +58,38 @@ def predict_days(beliefs: jnp.ndarray, days: jnp.ndarray, chain: Chain,
 
 def predict_days_storage(beliefs: jnp.ndarray, storage: jnp.ndarray, days: jnp.ndarray, chain: Chain,
                          max_days: int | None = None, day_weight: jnp.ndarray | None = None,
-                         keep=1.0, backfill=0.0) -> tuple[jnp.ndarray, jnp.ndarray]:
-    """``predict_days`` for beliefs with a storage lane beside them (``beefilter.generative``).
+                         storage_step=None, backfill=0.0) -> tuple[jnp.ndarray, jnp.ndarray]:
+    """``predict_days`` for beliefs with the storage lanes beside them (``beefilter.generative``).
 
     Each day the brood states take their step (times ``day_weight``), and ``backfill`` of the
-    mass the step moved from brood states into *other* (cells emptied that day) goes to the
-    storage lane instead, weighted like *other*; the lane's weight is multiplied by ``keep``
-    per day.  Its own decay is applied as ``keep ** days`` at the end, so that ``backfill = 0``
-    gives exactly ``predict_days`` and ``storage * keep ** days``.
+    mass the step moved from brood states into *other* (cells emptied that day) goes to open
+    storage instead, weighted like *other*; the storage lanes take their own step
+    ``storage_step`` (open storage capped as honey, both weighted by a storage cell's day
+    weight).  ``backfill = 0`` and an identity step give exactly ``predict_days``.
 
     Args:
-        beliefs: ``(K, 43)``; storage: ``(K,)``; days: ``(K,)``; keep, backfill: scalars.
+        beliefs: ``(K, 43)``; storage: ``(K, 2)``; days: ``(K,)``; storage_step: ``(2, 2)``
+            (None: the identity); backfill: a scalar.
 
     Returns:
-        ``(K, 43)`` predicted beliefs and ``(K,)`` storage weights.
+        ``(K, 43)`` predicted beliefs and ``(K, 2)`` storage lanes.
     """
     emptying = emptied_rates(chain)
     w_other = 1.0 if day_weight is None else day_weight[S.OTHER]
+    step = jnp.eye(storage.shape[-1], dtype=storage.dtype) if storage_step is None else storage_step
 
     def body(d, carry):
-        b, gained = carry
+        b, s = carry
         flow = backfill * w_other * jnp.sum(b * emptying, axis=-1)
         nb = predict_one_day(b, chain)
         nb = nb if day_weight is None else nb * day_weight
         nb = nb.at[:, S.OTHER].add(-flow)
+        ns = (s @ step).at[:, 0].add(flow)
         live = d < days
-        # gained: what the lane took in so far, decayed to today at ``keep`` per day
-        return jnp.where(live[:, None], nb, b), jnp.where(live, gained * keep + flow, gained)
+        return jnp.where(live[:, None], nb, b), jnp.where(live[:, None], ns, s)
 
-    carry = (beliefs, jnp.zeros_like(storage))
     steps = jnp.max(days, initial=0) if max_days is None else max_days
-    b, gained = jax.lax.fori_loop(0, steps, body, carry)
-    return b, storage * keep ** days + gained
+    return jax.lax.fori_loop(0, steps, body, (beliefs, storage))
 
 
 def emptied_rates(chain: Chain) -> jnp.ndarray:

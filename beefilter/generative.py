@@ -46,9 +46,20 @@ paper's chain and sensor tables and adds what they leave out, each needed on tho
   and within 3% from the nest cells alone, zones known (``experiments/fitting_diagnosis.py``).
   So a mapped cell is a nest cell with probability ``nest_share``, and otherwise a *storage*
   cell: *other* all season, detected with ``storage_detection``, scored as *other* by every
-  sensor.  The filter carries the storage hypothesis as one more weight per cell beside the
-  ``(43,)`` belief, in effect a 44th, absorbing state (``first_mixture``, ``storage_rows``);
-  a reported belief folds it into *other* (``fold_storage``).
+  sensor.  The filter carries the storage hypothesis as weights per cell beside the ``(43,)``
+  belief, in effect absorbing states 44 and 45 (``first_mixture``, ``storage_rows``, and the
+  next point); a reported belief folds them into *other* (``fold_storage``).
+- **... whose honey is capped.**  A storage cell holds nectar or pollen, open and detected
+  like an open cell; bees cap ripe honey, and a capped honey cell is never detected again, like
+  capped brood.  Without a capped state a long run of misses on such a cell can only be capped
+  brood (when C says so now and then) or an open storage cell missed again and again, and a fit
+  bent the brood rates to explain it (``experiments/README.md``, self-fitted parameters: capped
+  F1 94.8 -> 76.0 in the ``field`` world).  So the storage hypothesis has two lanes: open
+  storage, and *capped honey*, which open storage enters at ``honey_capping`` per day and never
+  leaves (``storage_matrix``).  Capped honey is detected as rarely as capped brood
+  (``2 * b_given_capped``), and C scores its caps as it scores any cell that is not capped brood
+  (Table 7's *other* column): its "capped" rate on honey is not published, and the run of
+  misses with C rarely positive is what tells honey from brood.
 - **... which emptied nest cells can join.**  Bees back-fill cells emptied of brood with nectar
   at the rim of a shrinking nest and cap the honey later.  Of the cells a day's step empties
   (a brood state to *other*), ``backfill_share`` go to the storage lane instead
@@ -83,6 +94,14 @@ _ONE_HOT_OTHER = np.eye(S.NUM_STATES, dtype=np.float32)[S.OTHER]
 NEST_EGG_EMERGENCE = 0.15
 
 
+# The storage hypothesis' lanes beside the 43 brood states: open storage (nectar or pollen) and
+# capped honey; every kernel carries them as a ``(..., STORAGE_LANES)`` weight per cell.
+STORAGE_LANES = 2
+OPEN_STORAGE, CAPPED_HONEY = 0, 1
+NUM_LANES = S.NUM_STATES + STORAGE_LANES
+_CAPPED_STATE = S.CAPPED_FIRST[S.WORKER]  # any capped state: B and C read only the class
+
+
 def outcome_rows(params: ModelParams, sensor: jnp.ndarray, score: jnp.ndarray, confidence: jnp.ndarray,
                  gates: Gates = Gates(), dtype=jnp.float32) -> jnp.ndarray:
     """Likelihood ``(K, 43)`` of every row's recorded outcome under the generative model.
@@ -99,15 +118,16 @@ def outcome_rows(params: ModelParams, sensor: jnp.ndarray, score: jnp.ndarray, c
 
 def storage_rows(params: ModelParams, sensor: jnp.ndarray, score: jnp.ndarray, confidence: jnp.ndarray,
                  gates: Gates = Gates(), dtype=jnp.float32) -> jnp.ndarray:
-    """``(K,)`` likelihood of every row's outcome for a storage cell: *other*'s entry of
-    ``outcome_rows``, with ``storage_detection`` for its detection factor."""
+    """``(K, 2)`` likelihood of every row's outcome for a storage cell: open storage, *other*'s
+    entry of ``outcome_rows`` with ``storage_detection`` for its detection factor; capped honey,
+    detected like capped brood and scored by C as *other*."""
     return nest_and_storage_rows(params, sensor, score, confidence, gates, dtype)[1]
 
 
 def nest_and_storage_rows(params: ModelParams, sensor: jnp.ndarray, score: jnp.ndarray,
                           confidence: jnp.ndarray, gates: Gates = Gates(),
                           dtype=jnp.float32) -> tuple[jnp.ndarray, jnp.ndarray]:
-    """``outcome_rows`` ``(K, 43)`` and ``storage_rows`` ``(K,)`` from one table of Tables 6-8."""
+    """``outcome_rows`` ``(K, 43)`` and ``storage_rows`` ``(K, 2)`` from one table of Tables 6-8."""
     rows = likelihood_rows(params, sensor, score, confidence, gates, dtype)
     no_laying = jnp.full_like(rows, 1.0 - params.e_given_other)
     no_laying = no_laying.at[:, S.EGG_FIRST].set(1.0 - params.e_correct - params.e_incorrect)
@@ -116,14 +136,17 @@ def nest_and_storage_rows(params: ModelParams, sensor: jnp.ndarray, score: jnp.n
     capped = jnp.asarray(S.CLASS_MATRIX[:, S.CAPPED], bool)
     detect = jnp.where(capped, 1.0, params.open_detection)  # B's capped entries already hold it
     # a capped cell is detected with 2 b_given_capped, at most 1 (the parameter's range is Table 6's)
-    miss = jnp.where(capped, jnp.maximum(1.0 - 2.0 * params.b_given_capped, 0.0), 1.0 - params.open_detection)
+    capped_miss = jnp.maximum(1.0 - 2.0 * params.b_given_capped, 0.0)
+    miss = jnp.where(capped, capped_miss, 1.0 - params.open_detection)
     q, r = params.laying_seen, params.false_candidate_rate
     false_odds = r / (1.0 - r)
     candidate = jnp.full((S.NUM_STATES,), false_odds).at[S.EGG_FIRST].set(q / (1.0 - q))
     is_b, is_c = sensor == SENSOR_B, sensor == SENSOR_C
     factor = jnp.where(is_b[:, None], detect, jnp.where(is_c[:, None], miss, candidate))
+    other = rows[:, S.OTHER]
     store = jnp.where(is_b, params.storage_detection, jnp.where(is_c, 1.0 - params.storage_detection, false_odds))
-    return rows * factor.astype(dtype), rows[:, S.OTHER] * store.astype(dtype)
+    honey = jnp.where(is_b, rows[:, _CAPPED_STATE], other * jnp.where(is_c, capped_miss, false_odds))
+    return rows * factor.astype(dtype), jnp.stack([other * store.astype(dtype), honey.astype(dtype)], axis=-1)
 
 
 def day_weights(params: ModelParams, dtype=jnp.float32) -> jnp.ndarray:
@@ -144,9 +167,10 @@ def first_belief(params: ModelParams, matrix: jnp.ndarray) -> jnp.ndarray:
 
 def first_mixture(params: ModelParams, matrix: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:
     """A cell's joint belief at its first row: ``(43,)`` nest states (``first_belief``
-    times ``nest_share``) and the scalar weight of the storage hypothesis (the rest)."""
+    times ``nest_share``) and ``(2,)`` the storage lanes: the rest, all open (a cell enters the
+    map at a detection, and capped honey is not detected)."""
     share = jnp.asarray(params.nest_share, matrix.dtype)
-    return share * first_belief(params, matrix), 1.0 - share
+    return share * first_belief(params, matrix), jnp.stack([1.0 - share, jnp.zeros((), matrix.dtype)])
 
 
 def storage_day_weight(params: ModelParams, dtype=jnp.float32) -> jnp.ndarray:
@@ -155,24 +179,36 @@ def storage_day_weight(params: ModelParams, dtype=jnp.float32) -> jnp.ndarray:
     return day_weights(params, dtype)[S.OTHER]
 
 
-def backfilled_lanes(matrix, backfill, keep, xp=np):
-    """``(44, 44)`` one day of a model with storage cells from the brood states' ``(43, 43)``
-    ``matrix`` (day weights included where the caller has them): of the cells a step empties
-    (brood state to *other*), ``backfill`` go to the storage lane instead, whose weight is kept
-    at ``keep`` per day.  ``xp``: ``numpy`` (float64 callers) or ``jax.numpy`` (differentiable)."""
+def storage_matrix(capping, keep, xp=np, dtype=np.float64):
+    """``(2, 2)`` one day of the storage lanes (rows from, columns to): open storage is capped
+    with probability ``capping``, capped honey stays, and both are weighted by ``keep`` (the day
+    weight of a storage cell, 1 where the caller has none).  ``xp`` as ``backfilled_lanes``'."""
+    h, k = xp.asarray(capping, dtype), xp.asarray(keep, dtype)
+    one, zero = xp.ones_like(h), xp.zeros_like(h)
+    return k * xp.stack([xp.stack([one - h, h]), xp.stack([zero, one])])
+
+
+def backfilled_lanes(matrix, backfill, storage, xp=np):
+    """``(45, 45)`` one day of a model with storage cells from the brood states' ``(43, 43)``
+    ``matrix`` (day weights included where the caller has them) and the storage lanes'
+    ``(2, 2)`` ``storage`` (``storage_matrix``): of the cells a step empties (brood state to
+    *other*), ``backfill`` go to open storage instead.  ``xp``: ``numpy`` (float64 callers) or
+    ``jax.numpy`` (differentiable)."""
     lanes = xp.arange(S.NUM_STATES)
     to_storage = xp.where(lanes != S.OTHER, backfill * matrix[:, S.OTHER], 0.0)
     nest = matrix - to_storage[:, None] * (lanes == S.OTHER)[None, :]
-    corner = xp.reshape(xp.asarray(keep, nest.dtype), (1, 1))
-    return xp.concatenate([xp.concatenate([nest, to_storage[:, None]], axis=1),
-                           xp.concatenate([xp.zeros((1, S.NUM_STATES), nest.dtype), corner], axis=1)], axis=0)
+    inflow = xp.stack([to_storage, xp.zeros_like(to_storage)], axis=1)
+    storage = xp.asarray(storage, nest.dtype)
+    return xp.concatenate([xp.concatenate([nest, inflow], axis=1),
+                           xp.concatenate([xp.zeros((STORAGE_LANES, S.NUM_STATES), nest.dtype), storage], axis=1)],
+                          axis=0)
 
 
 def fold_storage(nest, storage):
     """``(..., 43)`` state belief of cells whose nest belief is ``nest`` ``(..., 43)`` and whose
-    storage weight is ``storage`` ``(...)``: a storage cell is *other*, normalised.  Numpy
+    storage lanes are ``storage`` ``(..., 2)``: a storage cell is *other*, normalised.  Numpy
     or JAX arrays in, the same kind out."""
-    b = nest + storage[..., None] * _ONE_HOT_OTHER
+    b = nest + storage.sum(axis=-1)[..., None] * _ONE_HOT_OTHER
     return b / b.sum(axis=-1, keepdims=True).clip(min=1e-30)
 
 

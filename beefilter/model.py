@@ -11,9 +11,10 @@ also take a first belief per cell in place of ``first`` (``premap.first_beliefs`
 scans that imaged a cell before without a detection); the objectives keep ``first``.
 
 A model may also carry a *storage* hypothesis: a cell that is honey or pollen, *other* to every
-sensor and never laid in, as one absorbing weight beside the ``(43,)`` belief
-(``beefilter.generative``), which each day gains ``backfill`` of the day's *other* mass (a nest
-cell back-filled with nectar).  ``storage`` says whether it does.  ``gated`` picks the
+sensor and never laid in, as two weights beside the ``(43,)`` belief (``beefilter.generative``):
+open storage, which each day gains ``backfill`` of the day's *other* mass (a nest cell
+back-filled with nectar), and capped honey, which open storage enters by ``storage_step``.
+``storage`` says whether it does.  ``gated`` picks the
 integration rule: the paper's gates and uniform mixture (§5.5) or every row counted.  The
 compiled replay runs these two rules only, which is why ``integrate`` is not overridden.
 A new variant subclasses ``BroodModel`` and overrides what differs.
@@ -40,8 +41,8 @@ import jax.numpy as jnp
 
 from . import states as S
 from .choices import DEFAULT_MODEL, MODEL_NAMES  # noqa: F401 (names of MODELS, re-exported)
-from .generative import (NEST_EGG_EMERGENCE, day_weights, first_belief, first_mixture, nest_and_storage_rows,
-                         storage_day_weight)
+from .generative import (NEST_EGG_EMERGENCE, STORAGE_LANES, day_weights, first_belief, first_mixture,
+                         nest_and_storage_rows, storage_day_weight, storage_matrix)
 from .params import Gates, ModelParams
 from .sensors import integrate_mask, likelihood_rows
 
@@ -56,16 +57,16 @@ class BroodModel:
     gated: ClassVar[bool] = True
 
     def first(self, params: ModelParams, matrix: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:
-        """``(43,)`` belief of a cell at its first row and the storage weight beside it."""
-        return jnp.full((S.NUM_STATES,), 1.0 / S.NUM_STATES, matrix.dtype), jnp.zeros((), matrix.dtype)
+        """``(43,)`` belief of a cell at its first row and the ``(2,)`` storage lanes beside it."""
+        return jnp.full((S.NUM_STATES,), 1.0 / S.NUM_STATES, matrix.dtype), jnp.zeros(STORAGE_LANES, matrix.dtype)
 
     def day_weight(self, params: ModelParams, dtype) -> jnp.ndarray | None:
         """``(43,)`` weight multiplied into each whole-day prediction, or None for none."""
         return None
 
-    def storage_keep(self, params: ModelParams, dtype) -> jnp.ndarray:
-        """The storage weight's factor per whole day."""
-        return jnp.ones((), dtype)
+    def storage_step(self, params: ModelParams, dtype) -> jnp.ndarray:
+        """``(2, 2)`` one whole day of the storage lanes (``generative.storage_matrix``)."""
+        return jnp.eye(STORAGE_LANES, dtype=dtype)
 
     def backfill(self, params: ModelParams, dtype) -> jnp.ndarray:
         """Share of each day's cells emptied of brood (emerged or removed) that move to the
@@ -74,8 +75,9 @@ class BroodModel:
 
     def rows(self, params: ModelParams, sensor: jnp.ndarray, score: jnp.ndarray, confidence: jnp.ndarray,
              gates: Gates, dtype) -> tuple[jnp.ndarray, jnp.ndarray]:
-        """Likelihood ``(K, 43)`` of each row for the brood states and ``(K,)`` for storage."""
-        return likelihood_rows(params, sensor, score, confidence, gates, dtype), jnp.zeros(sensor.shape, dtype)
+        """Likelihood ``(K, 43)`` of each row for the brood states and ``(K, 2)`` for the storage lanes."""
+        return (likelihood_rows(params, sensor, score, confidence, gates, dtype),
+                jnp.zeros((*sensor.shape, STORAGE_LANES), dtype))
 
     def integrate(self, sensor: jnp.ndarray, score: jnp.ndarray, predicted_class: jnp.ndarray,
                   gates: Gates) -> jnp.ndarray:
@@ -107,7 +109,7 @@ class LongRunModel(BroodModel):
     name: ClassVar[str] = "long_run"
 
     def first(self, params, matrix):
-        return first_belief(params, matrix), jnp.zeros((), matrix.dtype)
+        return first_belief(params, matrix), jnp.zeros(STORAGE_LANES, matrix.dtype)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -119,14 +121,13 @@ class GenerativeModel(BroodModel):
     gated: ClassVar[bool] = False
 
     def first(self, params, matrix):
-        nest, store = first_mixture(params, matrix)
-        return nest, jnp.asarray(store, matrix.dtype)
+        return first_mixture(params, matrix)
 
     def day_weight(self, params, dtype):
         return day_weights(params, dtype)
 
-    def storage_keep(self, params, dtype):
-        return storage_day_weight(params, dtype)
+    def storage_step(self, params, dtype):
+        return storage_matrix(params.honey_capping, storage_day_weight(params, dtype), jnp, dtype)
 
     def backfill(self, params, dtype):
         return jnp.asarray(params.backfill_share, dtype)

@@ -53,12 +53,32 @@ def hessian(fn: Callable[..., jnp.ndarray], x: jnp.ndarray, data: tuple = ()) ->
 
 def newton_direction(grad: np.ndarray, hess: np.ndarray, rel_floor: float = 1e-8) -> np.ndarray:
     """``-H^+ g`` over the eigendirections of ``hess`` whose curvature exceeds ``rel_floor``
-    times the largest (``(P,)``, float64); zero along the others."""
-    vals, vecs = np.linalg.eigh(hess)
+    times the largest (``(P,)``, float64); zero along the others, and along every parameter
+    whose gradient or row of ``hess`` is not finite (a rate fitted to the edge of its range,
+    e.g. ``honey_capping`` where no honey is capped, whose float32 curvature overflows)."""
+    finite = finite_block(hess) & np.isfinite(grad)
+    out = np.zeros_like(grad, dtype=np.float64)
+    if not finite.any():
+        return out
+    vals, vecs = np.linalg.eigh(hess[np.ix_(finite, finite)])
     top = max(float(vals[-1]), 0.0)
     keep = vals > rel_floor * top if top > 0 else np.zeros_like(vals, bool)
-    coef = np.where(keep, (vecs.T @ grad) / np.where(keep, vals, 1.0), 0.0)
-    return -vecs @ coef
+    coef = np.where(keep, (vecs.T @ grad[finite]) / np.where(keep, vals, 1.0), 0.0)
+    out[finite] = -vecs @ coef
+    return out
+
+
+def finite_block(hess: np.ndarray) -> np.ndarray:
+    """``(P,)`` bool: the parameters whose block of ``hess`` ``(P, P)`` is finite, found by
+    leaving out, one at a time, the parameter with the most non-finite entries left."""
+    keep = np.isfinite(np.diag(hess))
+    bad = ~np.isfinite(hess)
+    while keep.any():
+        counts = (bad & keep[None, :]).sum(axis=1) * keep
+        if not counts.any():
+            break
+        keep[np.argmax(counts)] = False
+    return keep
 
 
 @dataclasses.dataclass(frozen=True)

@@ -27,7 +27,7 @@ import jax.numpy as jnp
 
 from . import states as S
 from .filter import update
-from .generative import backfilled_lanes, fold_storage
+from .generative import STORAGE_LANES, backfilled_lanes, fold_storage
 from .model import BroodModel, get_model
 from .params import Gates, ModelParams
 from .sequences import E_POSITIVE, DaySteps, Sequences
@@ -49,16 +49,17 @@ def _powers(matrix: jnp.ndarray, num_bits: int):
 
 
 def _day_powers(params: ModelParams, model: BroodModel, num_bits: int, dtype):
-    """The model's first belief ``((43,), storage weight)``, its day weight (or None), and
+    """The model's first belief ``((43,), (2,) storage lanes)``, its day weight (or None), and
     ``T^(2^j)`` for ``j < num_bits`` of its one-day step: the chain times the day weights,
-    over 44 lanes (storage fed by back-filling) for a model with storage cells."""
+    over 45 lanes (open storage fed by back-filling, capped honey by open storage) for a model
+    with storage cells."""
     matrix = transition_matrix(build_chain(params, dtype))
     first = model.first(params, matrix)
     weight = model.day_weight(params, dtype)
     if weight is not None:  # each day's prediction weighted per state entered
         matrix = matrix * weight
-    if model.storage:  # one day of the 44 lanes: back-filled cells go from emptied brood to storage
-        matrix = backfilled_lanes(matrix, model.backfill(params, dtype), model.storage_keep(params, dtype), jnp)
+    if model.storage:  # one day of the 45 lanes: back-filled cells go from emptied brood to storage
+        matrix = backfilled_lanes(matrix, model.backfill(params, dtype), model.storage_step(params, dtype), jnp)
     return first, weight, _powers(matrix, num_bits)
 
 
@@ -83,24 +84,24 @@ def filter_sequences(params: ModelParams, seq: Sequences, num_bits: int, gates: 
         b, store = carry
         days, first, valid, sensor, score, conf = x
         b = jnp.where(first[:, None], initial, b)
-        store = jnp.where(first, store0, store)
+        store = jnp.where(first[:, None], store0, store)
         if model.storage:
-            b = jnp.concatenate([b, store[:, None]], axis=-1)
+            b = jnp.concatenate([b, store], axis=-1)
         for j, p in enumerate(powers):
             b = jnp.where(((days >> j) & 1)[:, None] == 1, b @ p, b)
         if model.storage:
-            b, store = b[:, :S.NUM_STATES], b[:, S.NUM_STATES]
+            b, store = b[:, :S.NUM_STATES], b[:, S.NUM_STATES:]
         if weight is not None:  # the day weights made the prediction sub-stochastic
-            mass = jnp.sum(b, axis=-1) + store
-            b, store = b / mass[:, None], store / mass
+            mass = jnp.sum(b, axis=-1) + jnp.sum(store, axis=-1)
+            b, store = b / mass[:, None], store / mass[:, None]
         cls = jnp.argmax(S.class_probs(b), axis=-1)
         integrate = model.integrate(sensor, score, cls, gates) & valid
         nest_lik, store_lik = model.rows(params, sensor, score, conf, gates, dtype)
-        if model.storage:  # the storage hypothesis is one more, absorbing state
-            lik = jnp.concatenate([nest_lik, store_lik[:, None]], axis=-1)
-            post, log_z, _ = update(jnp.concatenate([b, store[:, None]], axis=-1), lik, integrate,
+        if model.storage:  # the storage hypothesis is two more states
+            lik = jnp.concatenate([nest_lik, store_lik], axis=-1)
+            post, log_z, _ = update(jnp.concatenate([b, store], axis=-1), lik, integrate,
                                     model.uncertainty(params))
-            post, store = post[:, :S.NUM_STATES], post[:, S.NUM_STATES]
+            post, store = post[:, :S.NUM_STATES], post[:, S.NUM_STATES:]
             cls_out = S.class_probs(fold_storage(post, store))
         else:
             post, log_z, _ = update(b, nest_lik, integrate, model.uncertainty(params))
@@ -110,21 +111,21 @@ def filter_sequences(params: ModelParams, seq: Sequences, num_bits: int, gates: 
         return (post, store), (cls_out, log_z)
 
     xs = tuple(jnp.asarray(a).T for a in (seq.days, seq.first, seq.valid, seq.sensor, seq.score, seq.confidence))
-    _, (cls, log_z) = jax.lax.scan(step, (initial, jnp.zeros(num, dtype)), xs)
+    _, (cls, log_z) = jax.lax.scan(step, (initial, jnp.zeros((num, STORAGE_LANES), dtype)), xs)
     return jnp.swapaxes(cls, 0, 1), log_z.T
 
 
-def day_step_likelihood(params: ModelParams, steps: DaySteps, model: BroodModel, gates: Gates, dtype):
-    """``(S, T, L)`` likelihood of each day step's rows over the model's lanes (43, and
-    storage for a model with it), scaled to a largest lane of 1, and ``(S, T)`` the log of
-    that scale.  A row's likelihood is its outcome's row (``model.rows`` at each of the six
-    outcomes), but for a positive E row's egg-day-1 entry, affine in its confidence."""
+def day_step_log_likelihood(params: ModelParams, steps: DaySteps, model: BroodModel, gates: Gates, dtype):
+    """``(S, T, L)`` log-likelihood of each day step's rows over the model's lanes (43, and the
+    two storage lanes for a model with them).  A row's likelihood is its outcome's row
+    (``model.rows`` at each of the six outcomes), but for a positive E row's egg-day-1 entry,
+    affine in its confidence."""
     sensor = jnp.asarray([0, 0, 1, 1, 2, 2])
     score = jnp.asarray([1.0, 0.0, 1.0, 0.0, 1.0, 0.0], dtype)
 
     def table(confidence):
         nest, store = model.rows(params, sensor, score, jnp.full(6, confidence, dtype), gates, dtype)
-        return jnp.concatenate([nest, store[:, None]], axis=-1) if model.storage else nest
+        return jnp.concatenate([nest, store], axis=-1) if model.storage else nest
 
     at0, at1 = table(0.0), table(1.0)
     tiny = jnp.asarray(1e-37, dtype)
@@ -132,9 +133,7 @@ def day_step_likelihood(params: ModelParams, steps: DaySteps, model: BroodModel,
     egg0, slope = at0[E_POSITIVE, S.EGG_FIRST], at1[E_POSITIVE, S.EGG_FIRST] - at0[E_POSITIVE, S.EGG_FIRST]
     conf = jnp.asarray(steps.e_confidence, dtype)
     shift = jnp.log(jnp.maximum(egg0 + slope * conf, tiny)) - jnp.log(jnp.maximum(egg0, tiny))
-    log_lik = log_lik.at[..., S.EGG_FIRST].add(jnp.sum(jnp.where(steps.e_valid, shift, 0.0), axis=-1))
-    top = jnp.max(log_lik, axis=-1)
-    return jnp.exp(log_lik - top[..., None]), top
+    return log_lik.at[..., S.EGG_FIRST].add(jnp.sum(jnp.where(steps.e_valid, shift, 0.0), axis=-1))
 
 
 def filter_day_steps(params: ModelParams, steps: DaySteps, num_bits: int, gates: Gates = Gates(),
@@ -142,31 +141,46 @@ def filter_day_steps(params: ModelParams, steps: DaySteps, num_bits: int, gates:
     """``filter_sequences`` by day step (``sequences.group_days``) for a model that integrates
     every row with no mixture: class probabilities ``(S, T, 4)`` after each step and its log
     normaliser ``(S, T)``, the sum of its rows' (the same log-likelihood, with a scan over the
-    day steps instead of the rows)."""
+    day steps instead of the rows).
+
+    A step's rows multiply to likelihoods hundreds of nats apart (a day of a hundred misses
+    is far likelier for capped honey than for an open cell), so each step's likelihood is
+    scaled by its largest lane of prior times likelihood: a lane without mass (capped honey
+    where nothing is capped) cannot set the scale and underflow the rest."""
     model = get_model(model)
     if model.gated or model.uncertainty(params) != 0.0:
         raise ValueError(f"filter {model.name!r} gates or mixes before each row: give it events, not day steps")
     dtype = _float()
     num = steps.days.shape[0]
     (nest0, store0), _, powers = _day_powers(params, model, num_bits, dtype)
-    lanes0 = jnp.concatenate([nest0, jnp.reshape(store0, (1,))]) if model.storage else nest0
+    lanes0 = jnp.concatenate([nest0, store0]) if model.storage else nest0
     initial = jnp.broadcast_to(lanes0.astype(dtype), (num, lanes0.shape[0]))
-    lik, scale = day_step_likelihood(params, steps, model, gates, dtype)
+    log_lik = day_step_log_likelihood(params, steps, model, gates, dtype)
     live = jnp.sum(jnp.asarray(steps.counts), axis=-1) > 0
 
     def step(b, x):
-        days, first, live, lik, scale = x
+        days, first, live, log_lik = x
         b = jnp.where(first[:, None], initial, b)
         for j, p in enumerate(powers):
             b = jnp.where(((days >> j) & 1)[:, None] == 1, b @ p, b)
         mass = jnp.sum(b, axis=-1)  # below 1 where day weights made the prediction sub-stochastic
-        post, log_z, _ = update(b / mass[:, None], lik, live, 0.0)
-        log_z = log_z + jnp.where(live, scale + jnp.log(mass), 0.0)
-        store = post[:, S.NUM_STATES] if model.storage else jnp.zeros(num, dtype)
+        # The scale: the largest lane of prior times likelihood, a constant to the derivatives
+        # (log b would put 1 / b**2 into the Hessian, infinite in float32 for a lane of 1e-20).
+        # A lane without mass is left out, not weighed: its likelihood may exceed the scale by
+        # more than float32 holds, and its derivative (ruled by that likelihood) would overflow
+        # the gradient; one with mass never exceeds it by more than 1 / b.
+        held = b > 0
+        top = jax.lax.stop_gradient(jnp.max(jnp.where(held, jnp.log(jnp.where(held, b, 1.0)) + log_lik, -1e30),
+                                            axis=-1, keepdims=True))
+        joint = jnp.where(held, b * jnp.exp(jnp.minimum(log_lik - top, 87.0)), 0.0)
+        z = jnp.sum(joint, axis=-1)
+        post = jnp.where(live[:, None], joint / z[:, None], b / mass[:, None])
+        log_z = jnp.where(live, top[:, 0] + jnp.log(z), 0.0)
+        store = post[:, S.NUM_STATES:] if model.storage else jnp.zeros((num, STORAGE_LANES), dtype)
         nest = post[:, :S.NUM_STATES]
         return post, (S.class_probs(fold_storage(nest, store)), log_z)
 
-    xs = tuple(jnp.moveaxis(jnp.asarray(a), 1, 0) for a in (steps.days, steps.first, live, lik, scale))
+    xs = tuple(jnp.moveaxis(jnp.asarray(a), 1, 0) for a in (steps.days, steps.first, live, log_lik))
     _, (cls, log_z) = jax.lax.scan(step, initial, xs)
     return jnp.swapaxes(cls, 0, 1), log_z.T
 

@@ -116,6 +116,9 @@ class ModelParams:
             cells and later cap it: without this path the model can explain a cell that has just
             emerged and is then never detected again only by a new laying.  Default 0: the
             paper's chain, where no nest cell turns into storage.
+        honey_capping: probability per day that the bees cap an open storage cell's honey
+            (generative model only, ``generative.storage_matrix``).  Capped honey is not
+            detected again, and C scores it as any cell that is not capped brood.
     """
 
     egg_cannibalism: Any = 0.05
@@ -142,6 +145,7 @@ class ModelParams:
     nest_share: Any = 0.5
     storage_detection: Any = 0.6
     backfill_share: Any = 0.0
+    honey_capping: Any = 0.0
 
     def replace(self, **changes: Any) -> "ModelParams":
         return dataclasses.replace(self, **changes)
@@ -204,6 +208,7 @@ _RANGES: dict[str, tuple[float, float, bool, bool]] = {
     "nest_share": (0.0, 1.0, True, True),
     "storage_detection": (0.0, 1.0, True, True),
     "backfill_share": (0.0, 1.0, True, False),
+    "honey_capping": (0.0, 1.0, True, False),
 }
 PARAM_NAMES = tuple(f.name for f in dataclasses.fields(ModelParams))
 assert set(_RANGES) == set(PARAM_NAMES)

@@ -9,12 +9,12 @@ paper's chain and Tables 6-8 plus how rows arise) with a season's parameters:
    filtering and backward sampling over the whole days of each cell's own clock, as the
    filters count them (``cell_clock``: day 0 starts at the cell's first row, an integrated E
    restarts the clock at its time), parallel over cells.  Day 0 holds the model's first
-   belief (``generative.first_mixture``); lane 43 is the storage hypothesis (a cell that is
-   honey or pollen all season).  A day's evidence is the product of its rows' likelihoods
+   belief (``generative.first_mixture``); lanes 43 and 44 are the storage hypothesis (a cell
+   that is honey or pollen all season: open, then perhaps capped honey).  A day's evidence is the product of its rows' likelihoods
    (``generative.nest_and_storage_rows``) times the day weight of no E row.
 2. **Rows** from those paths.  Every image of the season (its B and C rows, at their times and
    cells) is imaged again: the cell is detected with ``open_detection`` when open,
-   ``2 b_given_capped`` when capped, ``storage_detection`` when storage, and a detection is a
+   ``2 b_given_capped`` when capped (brood or honey), ``storage_detection`` when open storage, and a detection is a
    B row and a miss a C row, each with its outcome drawn from Table 6 or 7.  E rows come from
    the paths: a laying gives a candidate with ``laying_seen``, every other cell-day one with
    ``false_candidate_rate``, and Table 8 draws its outcome.  A laying on a day that an E row of
@@ -32,17 +32,17 @@ import dataclasses
 import numpy as np
 
 from . import states as S
-from .generative import backfilled_lanes, day_weights, first_mixture, nest_and_storage_rows, storage_day_weight
+from .generative import (NUM_LANES, backfilled_lanes, day_weights, first_mixture, nest_and_storage_rows,
+                         storage_day_weight, storage_matrix)
 from .observations import Observations
 from .params import Gates, ModelParams
 from .schedule import day_steps
 from .sensors import SENSOR_B, SENSOR_C, SENSOR_E, b_table, c_table, positive_outcome, resets_clock
 from .transition import build_chain, transition_matrix
 
-STORAGE = S.NUM_STATES  # the 44th lane: a storage cell
-NUM_LANES = S.NUM_STATES + 1
+STORAGE, HONEY = S.NUM_STATES, S.NUM_STATES + 1  # lanes 43 and 44: open storage, capped honey
 UNMAPPED = -1  # a day after the cell's last row
-_CELL_BLOCK = 8192  # cells per forward pass: bounds the (cells, days, 44) evidence array
+_CELL_BLOCK = 8192  # cells per forward pass: bounds the (cells, days, 45) evidence array
 
 
 @dataclasses.dataclass(frozen=True)
@@ -88,7 +88,7 @@ class Paths:
     """Hidden paths drawn from the posterior, per day of each cell's clock (``CellClock``).
 
     Attributes:
-        state: ``(draws, N, D)`` int8 state per day (0-42, or ``STORAGE``); days at or beyond
+        state: ``(draws, N, D)`` int8 state per day (0-42, ``STORAGE`` or ``HONEY``); days at or beyond
             a cell's ``clock.num_days`` are ``UNMAPPED``.
         clock: the season's ``CellClock``.
     """
@@ -98,37 +98,38 @@ class Paths:
 
 
 def lane_transition(params: ModelParams) -> np.ndarray:
-    """``(44, 44)`` float64 one-day transition: the chain's ``(43, 43)``, storage absorbing and
-    fed by back-filling (``backfill_share`` of the cells emptied that day)."""
+    """``(45, 45)`` float64 one-day transition: the chain's ``(43, 43)``, open storage fed by
+    back-filling (``backfill_share`` of the cells emptied that day) and capped as honey
+    (``honey_capping``), capped honey absorbing."""
     t = backfilled_lanes(np.asarray(transition_matrix(build_chain(params)), np.float64),
-                         float(params.backfill_share), 1.0)
+                         float(params.backfill_share), storage_matrix(float(params.honey_capping), 1.0))
     return t / t.sum(axis=1, keepdims=True)
 
 
 def lane_prior(params: ModelParams) -> np.ndarray:
-    """``(44,)`` a cell's belief on the day of its first row (``generative.first_mixture``)."""
+    """``(45,)`` a cell's belief on the day of its first row (``generative.first_mixture``)."""
     nest, store = first_mixture(params, transition_matrix(build_chain(params)))
-    p = np.append(np.asarray(nest, np.float64), float(store))
+    p = np.append(np.asarray(nest, np.float64), np.asarray(store, np.float64))
     return p / p.sum()
 
 
 def log_evidence(obs: Observations, cells: np.ndarray, day: np.ndarray, num_cells: int, num_days: int,
                  params: ModelParams, gates: Gates = Gates()) -> np.ndarray:
-    """``(num_cells, D, 44)`` float64 log-likelihood of each cell-day's rows per lane, the day
+    """``(num_cells, D, 45)`` float64 log-likelihood of each cell-day's rows per lane, the day
     weight of no E row included; ``obs`` and ``day`` are the rows of the cells ``cells``
     (local indices ``0..num_cells-1``)."""
     out = np.zeros((num_cells * num_days, NUM_LANES))
     key = cells * num_days + day
     order = np.argsort(key, kind="stable")
-    for lo in range(0, len(obs), 1 << 18):  # the (K, 44) rows in pieces, summed per cell-day
+    for lo in range(0, len(obs), 1 << 18):  # the (K, 45) rows in pieces, summed per cell-day
         part = order[lo:lo + (1 << 18)]
         nest, store = nest_and_storage_rows(params, obs.sensor[part], obs.score[part],
                                             obs.position_confidence[part], gates)
-        rows = np.concatenate([np.asarray(nest, np.float64), np.asarray(store, np.float64)[:, None]], axis=1)
+        rows = np.concatenate([np.asarray(nest, np.float64), np.asarray(store, np.float64)], axis=1)
         k = key[part]
         starts = np.flatnonzero(np.r_[True, k[1:] != k[:-1]])
         out[k[starts]] += np.add.reduceat(np.log(np.maximum(rows, 1e-300)), starts, axis=0)
-    weight = np.append(np.asarray(day_weights(params), np.float64), float(storage_day_weight(params)))
+    weight = np.append(np.asarray(day_weights(params), np.float64), [float(storage_day_weight(params))] * 2)
     return out.reshape(num_cells, num_days, NUM_LANES) + np.log(np.maximum(weight, 1e-300))
 
 
@@ -146,9 +147,13 @@ def _draw_block(log_e: np.ndarray, num_days: np.ndarray, trans: np.ndarray, prio
     n, total_days, _ = log_e.shape
     alpha = np.zeros((n, total_days, NUM_LANES))
     for d in range(total_days):
-        e = np.exp(log_e[:, d] - log_e[:, d].max(axis=1, keepdims=True))
-        a = (alpha[:, d - 1] @ trans if d else np.broadcast_to(prior, (n, NUM_LANES))) * e
-        alpha[:, d] = a / np.maximum(a.sum(axis=1, keepdims=True), 1e-300)
+        # in the log domain against the prediction: a day's rows can favour a lane without mass
+        # (capped honey where nothing is capped) by more than float64's range
+        predicted = alpha[:, d - 1] @ trans if d else np.broadcast_to(prior, (n, NUM_LANES))
+        with np.errstate(divide="ignore"):
+            w = np.log(predicted) + log_e[:, d]
+        a = np.exp(w - w.max(axis=1, keepdims=True))
+        alpha[:, d] = a / a.sum(axis=1, keepdims=True)
     out = np.empty((draws, n, total_days), np.int8)
     x = _categorical(np.broadcast_to(alpha[:, -1], (draws, n, NUM_LANES)), rng)
     out[:, :, -1] = x
@@ -208,10 +213,10 @@ def draw_rows(obs: Observations, paths: Paths, draw: int, params: ModelParams = 
     """One replicate season's rows from path ``draw`` of ``paths`` (module docstring), time-sorted."""
     rng = np.random.default_rng([seed, draw])
     state, clock = paths.state[draw], paths.clock
-    lane_class = np.append(S.STATE_CLASS, S.OTHER)
-    detect = np.where(lane_class == S.CAPPED, min(2.0 * float(params.b_given_capped), 1.0),
-                      float(params.open_detection))
-    detect[STORAGE] = float(params.storage_detection)
+    lane_class = np.append(S.STATE_CLASS, [S.OTHER, S.OTHER])
+    capped_detection = min(2.0 * float(params.b_given_capped), 1.0)
+    detect = np.where(lane_class == S.CAPPED, capped_detection, float(params.open_detection))
+    detect[STORAGE], detect[HONEY] = float(params.storage_detection), capped_detection
     b_pos = np.asarray(b_table(params), np.float64)
     b_pos = b_pos[0] / (b_pos[0] + b_pos[1])  # an outcome given a detection
     c_pos = np.asarray(c_table(params), np.float64)[0]

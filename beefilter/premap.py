@@ -8,13 +8,13 @@ with a fixed fill (the 43 states uniformly, 27/43 capped; or §5.7.2's four clas
 hundreds of these capped cells into the egg and larva totals of the first two weeks.
 
 This module gives each such cell the model's own belief, by a forward-backward pass over
-whole days on the model's chain (a storage lane beside it for models with one):
+whole days on the model's chain (the storage lanes beside it for models with them):
 
 - the comb before the first scan: the chain's long-run distribution (``generative.stationary``;
   for a model with storage, split by ``nest_share``);
 - each day's images without a detection: ``(1 - open_detection) ** k`` for the open states,
-  ``(1 - 2 b_given_capped) ** k`` for capped brood, ``(1 - storage_detection) ** k`` for
-  storage, where ``k`` is the day's images per mapped cell (the robot scans the whole comb);
+  ``(1 - 2 b_given_capped) ** k`` for capped brood and capped honey, ``(1 - storage_detection) ** k``
+  for open storage, where ``k`` is the day's images per mapped cell (the robot scans the whole comb);
 - *filtered* (causal): the belief on day ``d`` given no detection up to ``d``;
 - *smoothed*: also given the detection in the interval where the cell's first row falls
   (``1 - (1 - q) ** k`` for each state's detection rate ``q``).  Later rows are not used:
@@ -24,7 +24,7 @@ The same filter gives a cell's own belief at its first row (``first_beliefs``), 
 kernels take as ``first=`` in place of the model's fixed first belief (``BroodModel.first``):
 ``beefilter replay --first-belief premap``.
 
-The pass runs in float64 numpy: it is ``D`` steps of a ``(44, 44)`` matrix, whatever the
+The pass runs in float64 numpy: it is ``D`` steps of a ``(45, 45)`` matrix, whatever the
 number of cells.  Cells are grouped by the snapshot at which they are first observed, so the
 result is one table ``(D + 1, D, 4)`` for all cells.
 """
@@ -37,7 +37,7 @@ import numpy as np
 
 from . import states as S
 from .choices import FIRST_BELIEFS
-from .generative import backfilled_lanes
+from .generative import NUM_LANES, backfilled_lanes, storage_matrix
 from .model import BroodModel, get_model
 from .observations import Observations
 from .params import ModelParams
@@ -78,16 +78,16 @@ _matrix_and_prior_jit = jax.jit(_matrix_and_prior)
 
 def _chain(model: BroodModel, params: ModelParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The daily transition matrix ``(L, L)``, the long-run prior ``(L,)`` and each lane's
-    per-image detection rate ``(L,)``: 43 brood states, and a last storage lane for models
-    with one."""
+    per-image detection rate ``(L,)``: 43 brood states, and the two storage lanes (open,
+    capped honey) for models with them."""
     a, prior = (np.asarray(x, dtype=np.float64) for x in _matrix_and_prior_jit(params))
     capped = S.CLASS_MATRIX[:, S.CAPPED] > 0
     detect = np.where(capped, min(2.0 * float(params.b_given_capped), 1.0), float(params.open_detection))
     if model.storage:
         share = float(params.nest_share)
-        a = backfilled_lanes(a, float(params.backfill_share), 1.0)
-        prior = np.r_[share * prior, 1.0 - share]
-        detect = np.r_[detect, float(params.storage_detection)]
+        a = backfilled_lanes(a, float(params.backfill_share), storage_matrix(float(params.honey_capping), 1.0))
+        prior = np.r_[share * prior, 1.0 - share, 0.0]
+        detect = np.r_[detect, float(params.storage_detection), min(2.0 * float(params.b_given_capped), 1.0)]
     return a, prior / prior.sum(), detect
 
 
@@ -95,7 +95,7 @@ def _class_probs(lanes: np.ndarray, storage: bool) -> np.ndarray:
     """``(..., 4)`` class probabilities of lane beliefs ``(..., L)`` (storage is *other*)."""
     brood = lanes[..., : S.NUM_STATES] @ S.CLASS_MATRIX.astype(np.float64)
     if storage:
-        brood[..., S.OTHER] += lanes[..., -1]
+        brood[..., S.OTHER] += lanes[..., S.NUM_STATES:].sum(axis=-1)
     return brood / brood.sum(axis=-1, keepdims=True).clip(min=1e-300)
 
 
@@ -188,7 +188,7 @@ def resolve_fill(fill: str, obs: Observations, days: np.ndarray, daily_observed:
 
 def first_table(days: np.ndarray, images: np.ndarray, params: ModelParams | None = None,
                 model: str | BroodModel = "paper", start: float | None = None) -> np.ndarray:
-    """``(D + 1, 44)`` float32 belief of a cell on the day of its first row, by the interval the
+    """``(D + 1, 45)`` float32 belief of a cell on the day of its first row, by the interval the
     row falls in (``first_beliefs``; arguments as ``unmapped_tables``'): row 0 the prior, row
     ``j`` the belief on snapshot ``j - 1`` given no detection, carried one day further."""
     model = get_model(model)
@@ -199,7 +199,7 @@ def first_table(days: np.ndarray, images: np.ndarray, params: ModelParams | None
         alpha = _undetected(days, images, params, model, start)[1] @ a  # the day's step, not its images
         alpha /= alpha.sum(axis=1, keepdims=True).clip(min=1e-300)
     lanes = np.vstack([prior, alpha])
-    table = np.zeros((len(lanes), S.NUM_STATES + 1), np.float32)
+    table = np.zeros((len(lanes), NUM_LANES), np.float32)
     table[:, : lanes.shape[1]] = lanes
     return table
 
@@ -208,8 +208,8 @@ class FirstBeliefs(NamedTuple):
     """Each cell's belief at its first row, for the kernels' ``first`` argument.
 
     Attributes:
-        table: ``(G, 44)`` float32 rows: the 43 brood states, then the storage weight (0 for a
-            model without storage cells); each row sums to 1.
+        table: ``(G, 45)`` float32 rows: the 43 brood states, then the storage lanes (open,
+            capped honey; 0 for a model without storage cells); each row sums to 1.
         group: ``(N,)`` int32, the row of ``table`` each cell starts from.
     """
 

@@ -23,7 +23,7 @@ import numpy as np
 from . import native
 from . import states as S
 from .filter import predict_days, predict_days_storage, update
-from .generative import fold_storage
+from .generative import STORAGE_LANES, fold_storage
 from .model import PAPER, BroodModel, get_model
 from .observations import Observations
 from .params import Gates, ModelParams
@@ -70,13 +70,13 @@ def _scan_chunks(params: ModelParams, gates: Gates, beliefs: jnp.ndarray, chunks
                  storage: jnp.ndarray | None = None, first: tuple[jnp.ndarray, jnp.ndarray] | None = None):
     """Walk the chunks under ``model`` (``beefilter.model``); per slot: class probs,
     integrated, log normaliser, likelihood used (and, with ``keep_beliefs``, the ``(43,)``
-    belief right after the event and its storage weight, for smoothing).
+    belief right after the event and its ``(2,)`` storage lanes, for smoothing).
 
-    ``first``: each cell's belief at its first row, ``(table (G, 44), group (rows,))`` as
+    ``first``: each cell's belief at its first row, ``(table (G, 45), group (rows,))`` as
     ``premap.FirstBeliefs`` indexed by belief row; None for the model's own (``BroodModel.first``).
 
-    The carry is the pair ``(beliefs, storage)``: beside each cell's belief the weight of the
-    storage hypothesis, ``(rows,)`` (zeros where None; it stays 0 for models without one).
+    The carry is the pair ``(beliefs, storage)``: beside each cell's belief the weights of the
+    storage lanes, ``(rows, 2)`` (zeros where None; they stay 0 for models without them).
     With a day weight (the generative model's "no E row" days) predictions are
     sub-stochastic; a snapshot stores its prediction unnormalised, so that the next
     observation's normaliser keeps the whole likelihood, and reports it normalised.  The mass
@@ -88,33 +88,33 @@ def _scan_chunks(params: ModelParams, gates: Gates, beliefs: jnp.ndarray, chunks
     chain = build_chain(params, dtype)
     start, store0 = model.first(params, transition_matrix(chain))
     start, store0 = start.astype(dtype), store0.astype(dtype)
-    weight, keep = model.day_weight(params, dtype), model.storage_keep(params, dtype)
+    weight, storage_step = model.day_weight(params, dtype), model.storage_step(params, dtype)
     backfill = model.backfill(params, dtype)
-    storage = jnp.zeros(beliefs.shape[0], dtype) if storage is None else storage
+    storage = jnp.zeros((beliefs.shape[0], STORAGE_LANES), dtype) if storage is None else storage
     start_of = first_rows(start, store0, first, dtype)
 
     def step(carry, ch: Chunks):
         beliefs, storage = carry
         start, store0 = start_of(ch.cell)
         b = jnp.where(ch.first[:, None], start, beliefs[ch.cell])
-        if model.storage:  # the storage hypothesis: one more lane, fed by back-filling
-            prior, store = predict_days_storage(b, jnp.where(ch.first, store0, storage[ch.cell]), ch.days, chain,
-                                                max_days, weight, keep, backfill)
+        if model.storage:  # the storage hypothesis: two more lanes, fed by back-filling
+            prior, store = predict_days_storage(b, jnp.where(ch.first[:, None], store0, storage[ch.cell]), ch.days,
+                                                chain, max_days, weight, storage_step, backfill)
         else:
             prior = predict_days(b, ch.days, chain, max_days, weight)
         prior_class = jnp.argmax(S.class_probs(prior), axis=-1)
         integrate = model.integrate(ch.sensor, ch.score, prior_class, gates) & ch.is_obs
         nest_lik, store_lik = model.rows(params, ch.sensor, ch.score, ch.confidence, gates, dtype)
         if model.storage:
-            lik = jnp.concatenate([nest_lik, store_lik[:, None]], axis=-1)
-            post, log_z, used = update(jnp.concatenate([prior, store[:, None]], axis=-1), lik, integrate,
+            lik = jnp.concatenate([nest_lik, store_lik], axis=-1)
+            post, log_z, used = update(jnp.concatenate([prior, store], axis=-1), lik, integrate,
                                        model.uncertainty(params))
-            post, store = post[:, :S.NUM_STATES], post[:, S.NUM_STATES]
+            post, store = post[:, :S.NUM_STATES], post[:, S.NUM_STATES:]
             storage = storage.at[ch.cell].set(store)
             cls = S.class_probs(fold_storage(post, store))
         else:
             post, log_z, used = update(prior, nest_lik, integrate, model.uncertainty(params))
-            store = jnp.zeros(ch.cell.shape, dtype)
+            store = jnp.zeros((*ch.cell.shape, STORAGE_LANES), dtype)
             cls = S.class_probs(post)
         # A snapshot keeps its prediction: the next event predicts only the remaining days,
         # the same one-day steps in the same order, so the filter is not disturbed.
@@ -127,7 +127,7 @@ def _scan_chunks(params: ModelParams, gates: Gates, beliefs: jnp.ndarray, chunks
 
 def first_rows(start: jnp.ndarray, store0: jnp.ndarray, first: tuple[jnp.ndarray, jnp.ndarray] | None, dtype):
     """A function of the ``(K,)`` belief rows of a chunk giving their first beliefs ``(K, 43)``
-    (or ``(43,)``) and storage weights ``(K,)`` (or ``()``): the model's own ``start`` and
+    (or ``(43,)``) and storage lanes ``(K, 2)`` (or ``(2,)``): the model's own ``start`` and
     ``store0`` where ``first`` is None, else the rows of its table."""
     if first is None:
         return lambda cell: (start, store0)
@@ -135,7 +135,7 @@ def first_rows(start: jnp.ndarray, store0: jnp.ndarray, first: tuple[jnp.ndarray
 
     def rows(cell):
         row = table[group[cell]].astype(dtype)
-        return row[:, :S.NUM_STATES], row[:, S.NUM_STATES]
+        return row[:, :S.NUM_STATES], row[:, S.NUM_STATES:]
     return rows
 
 
@@ -192,7 +192,7 @@ def run_plan(plan: Plan, params: ModelParams | None = None, gates: Gates = Gates
     segments = max(1, min(segments, plan.chunks.cell.shape[0]))
     per = -(-plan.chunks.cell.shape[0] // segments)
     plan = pad_plan(plan, per * segments)
-    state, storage = jnp.asarray(beliefs), jnp.zeros(rows, jnp.float32)
+    state, storage = jnp.asarray(beliefs), jnp.zeros((rows, STORAGE_LANES), jnp.float32)
     first_rows_ = first_by_row(first, plan, rows)
     outs = []
     for s in range(segments):

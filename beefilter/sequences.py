@@ -122,7 +122,7 @@ def group_days(seq: Sequences, gates: Gates = Gates()) -> DaySteps:
     generative model) gives the same log-likelihood on both layouts: a step's rows update
     one predicted belief in turn, their normalisers multiply to that of the product of their
     likelihoods, and a row's likelihood is its outcome's, but for a positive E row's
-    egg-day-1 entry, affine in its position confidence (``objectives.day_step_likelihood``).
+    egg-day-1 entry, affine in its position confidence (``objectives.day_step_log_likelihood``).
     """
     valid = np.asarray(seq.valid, bool)  # a sequence's events come first, then its padding
     col = np.broadcast_to(np.arange(valid.shape[1]), valid.shape)

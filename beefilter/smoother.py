@@ -14,8 +14,9 @@ over the same waves in reverse order, and the smoothed marginal at an event is
 
 Every model of ``beefilter.model`` runs here.  A model with a day weight ``w`` (the
 generative model's days without an E row) predicts by ``T diag(w)`` per day, so its backward
-step is ``diag(w) T`` per day; its storage hypothesis is a 44th, absorbing lane beside the
-brood states, weighted by the storage rows and by ``storage_keep`` per day.  The generative
+step is ``diag(w) T`` per day; its storage hypothesis is two more lanes beside the brood
+states (open storage and capped honey), weighted by the storage rows and stepped by
+``storage_step`` per day.  The generative
 model integrates every row and mixes in no uniform jumps (``u = 0``).
 
 Gates.  Sensor C's gate reads the filtered estimate, so whether an observation enters the
@@ -25,8 +26,8 @@ observations the filter gated out carry no likelihood in either pass.  The same 
 the rare observation whose likelihood is zero under every state with mass (the filter
 ignores it, so does the smoother).
 
-Memory: the forward pass keeps the ``(43,)`` belief and the storage weight of every event,
-i.e. ``176 bytes x (observations + snapshots)``, on top of the filter's working set.
+Memory: the forward pass keeps the ``(43,)`` belief and the two storage weights of every
+event, i.e. ``180 bytes x (observations + snapshots)``, on top of the filter's working set.
 """
 from __future__ import annotations
 
@@ -40,7 +41,7 @@ import numpy as np
 from . import states as S
 from .observations import Observations
 from .params import Gates, ModelParams
-from .generative import fold_storage
+from .generative import NUM_LANES, STORAGE_LANES, fold_storage
 from .filter import emptied_rates
 from .model import PAPER, BroodModel, get_model
 from .replay import ReplayResult, _scan_chunks_jit, final_beliefs, first_by_row, result_from_slots, scatter_slots, snapshot_days
@@ -83,37 +84,37 @@ def retrodict_days(values: jnp.ndarray, days: jnp.ndarray, chain: Chain,
 
 
 def retrodict_days_storage(values: jnp.ndarray, storage_values: jnp.ndarray, days: jnp.ndarray, chain: Chain,
-                           day_weight: jnp.ndarray | None, keep, backfill) -> jnp.ndarray:
-    """The brood states' backward message ``(K, 43)`` ``days`` earlier, for a model whose
-    storage lane (message ``storage_values`` ``(K,)`` at the end) takes in ``backfill`` of the
-    cells emptied each day: the transpose of ``filter.predict_days_storage``.  A day back, a
-    brood state's emptying leads to *other* with ``1 - backfill`` and to storage with
-    ``backfill``; the storage lane's own message is ``storage_values * keep ** days`` (the
-    caller's)."""
+                           day_weight: jnp.ndarray | None, storage_step: jnp.ndarray,
+                           backfill) -> tuple[jnp.ndarray, jnp.ndarray]:
+    """The backward messages ``days`` earlier of the brood states ``(K, 43)`` and the storage
+    lanes ``(K, 2)`` (``values``, ``storage_values`` at the end), for a model whose open storage
+    takes in ``backfill`` of the cells emptied each day and whose lanes step by ``storage_step``
+    ``(2, 2)``: the transpose of ``filter.predict_days_storage``.  A day back, a brood state's
+    emptying leads to *other* with ``1 - backfill`` and to open storage with ``backfill``."""
     emptying = emptied_rates(chain)
     w_other = 1.0 if day_weight is None else day_weight[S.OTHER]
 
     def body(d, carry):
         v, vs = carry
         a = v if day_weight is None else v * day_weight
-        back = retrodict_one_day(a, chain) + (backfill * w_other * (vs - v[:, S.OTHER]))[:, None] * emptying
+        back = retrodict_one_day(a, chain) + (backfill * w_other * (vs[:, 0] - v[:, S.OTHER]))[:, None] * emptying
         live = d < days
-        return jnp.where(live[:, None], back, v), jnp.where(live, vs * keep, vs)
+        return jnp.where(live[:, None], back, v), jnp.where(live[:, None], vs @ storage_step.T, vs)
 
-    return jax.lax.fori_loop(0, jnp.max(days, initial=0), body, (values, storage_values))[0]
+    return jax.lax.fori_loop(0, jnp.max(days, initial=0), body, (values, storage_values))
 
 
 def _backward(params: ModelParams, gates: Gates, messages: jnp.ndarray, chunks: Chunks,
               filtered: jnp.ndarray, integrated: jnp.ndarray, used: jnp.ndarray, model: BroodModel = PAPER):
     """Backward pass over chunks given in reverse order; per slot the smoothed class probs.
 
-    ``messages``: ``(rows, 44)``, the brood states' backward message and, in lane 43, the
-    storage hypothesis' (0 for a model without one, whose forward weight there is 0); ``filtered``: ``(slots, 44)``
-    likewise, the forward pass's belief right after each event."""
+    ``messages``: ``(rows, 45)``, the brood states' backward message and, in lanes 43-44, the
+    storage lanes' (0 for a model without them, whose forward weight there is 0); ``filtered``:
+    ``(slots, 45)`` likewise, the forward pass's belief right after each event."""
     dtype = messages.dtype
     chain = build_chain(params, dtype)
     u = model.uncertainty(params)
-    weight, keep = model.day_weight(params, dtype), model.storage_keep(params, dtype)
+    weight, storage_step = model.day_weight(params, dtype), model.storage_step(params, dtype)
     backfill = model.backfill(params, dtype)
 
     def step(messages, x):
@@ -123,23 +124,22 @@ def _backward(params: ModelParams, gates: Gates, messages: jnp.ndarray, chunks: 
         z = jnp.sum(joint, axis=-1, keepdims=True)
         smoothed = jnp.where(z > _TINY, joint / jnp.where(z > _TINY, z, 1.0), f)
         nest_lik, store_lik = model.rows(params, ch.sensor, ch.score, ch.confidence, gates, dtype)
-        lik = jnp.concatenate([nest_lik, store_lik[:, None]], axis=-1)
+        lik = jnp.concatenate([nest_lik, store_lik], axis=-1)
         v = jnp.where(use[:, None], lik * beta, beta)
         lanes = slice(None) if model.storage else slice(0, S.NUM_STATES)  # the mixture's support
         mixed = (1.0 - u) * v[:, lanes] + u * jnp.mean(v[:, lanes], axis=-1, keepdims=True)
         v = v.at[:, lanes].set(jnp.where(integ[:, None], mixed, v[:, lanes]))
         if model.storage:
-            nest = retrodict_days_storage(v[:, :S.NUM_STATES], v[:, S.NUM_STATES], ch.days, chain, weight, keep,
-                                          backfill)
-            store = v[:, S.NUM_STATES] * keep ** ch.days
+            nest, store = retrodict_days_storage(v[:, :S.NUM_STATES], v[:, S.NUM_STATES:], ch.days, chain, weight,
+                                                 storage_step, backfill)
         else:
             nest = retrodict_days(v[:, :S.NUM_STATES], ch.days, chain, weight)
-            store = jnp.zeros(ch.days.shape, dtype)
-        v = jnp.concatenate([nest, store[:, None]], axis=-1)
+            store = jnp.zeros((*ch.days.shape, STORAGE_LANES), dtype)
+        v = jnp.concatenate([nest, store], axis=-1)
         scale = jnp.max(v, axis=-1, keepdims=True)  # messages are defined up to a constant
         v = jnp.where(scale > _TINY, v / jnp.where(scale > _TINY, scale, 1.0), jnp.ones_like(v))
         messages = messages.at[ch.cell].set(v)
-        return messages, S.class_probs(fold_storage(smoothed[:, :S.NUM_STATES], smoothed[:, S.NUM_STATES]))
+        return messages, S.class_probs(fold_storage(smoothed[:, :S.NUM_STATES], smoothed[:, S.NUM_STATES:]))
 
     return jax.lax.scan(step, messages, (chunks, filtered, integrated, used))
 
@@ -161,8 +161,8 @@ def run_smoother(plan: Plan, params: ModelParams | None = None, gates: Gates = G
     (final, storage), (cls, integ, log_z, used, post, store) = _scan_chunks_jit(
         params, gates, beliefs, chunks, keep_beliefs=True, model=model, first=first_by_row(first, plan, rows))
     reverse = partial(jax.tree_util.tree_map, lambda a: a[::-1])
-    filtered = jnp.concatenate([post, store[..., None]], axis=-1)
-    messages = jnp.ones((rows, S.NUM_STATES + 1), jnp.float32)
+    filtered = jnp.concatenate([post, store], axis=-1)
+    messages = jnp.ones((rows, NUM_LANES), jnp.float32)
     _, smoothed = _backward_jit(params, gates, messages, reverse(chunks), filtered[::-1], integ[::-1],
                                 used[::-1], model=model)
     smoothed = np.asarray(smoothed)[::-1].reshape(-1, S.NUM_CLASSES)

@@ -121,12 +121,16 @@ def _sandwich(hessian: np.ndarray, scores: np.ndarray) -> tuple[np.ndarray, np.n
     A parameter is undetermined when the Hessian has (almost) no curvature along it: first
     those with a vanishing diagonal (no gradient at all, e.g. ``uncertainty`` under the
     unsupervised objective), then, one at a time, the one that loads most on the flattest
-    direction of what is left, until that block is positive definite.
+    direction of what is left, until that block is positive definite.  So is one whose row of
+    the Hessian or whose scores are not finite (a rate fitted to the edge of its range, e.g.
+    ``honey_capping`` where no honey is capped, whose float32 curvature overflows).
     """
     h = 0.5 * (hessian + hessian.T)
     p = h.shape[0]
+    finite = newton.finite_block(h) & np.isfinite(scores).all(axis=0)
+    h = np.where(finite[:, None] & finite[None, :], h, 0.0)
     scale = max(float(np.abs(np.diag(h)).max(initial=0.0)), 1e-300)
-    keep = np.diag(h) > 1e-9 * scale
+    keep = finite & (np.diag(h) > 1e-9 * scale)
     while keep.any():
         idx = np.flatnonzero(keep)
         vals, vecs = np.linalg.eigh(h[np.ix_(idx, idx)])
@@ -146,6 +150,7 @@ def _bread_meat_bread(h_inv: np.ndarray, scores: np.ndarray) -> np.ndarray:
     independent unit (a sequence, or a block's sum)."""
     undetermined = np.isnan(h_inv)
     b = np.where(undetermined, 0.0, h_inv)
+    scores = np.where(np.isnan(np.diag(h_inv))[None, :], 0.0, scores)  # may be infinite there
     return np.where(undetermined, np.nan, b @ (scores.T @ scores) @ b)
 
 

@@ -4,14 +4,15 @@ The chain is the smoother's (see ``smoother``): whole-day steps of ``T``, the un
 mixture before each integrated observation, the observation's likelihood; gate decisions
 from the forward filter.  The forward max-product pass runs in the batched chunks on
 log-scores.  A one-day step needs a back-pointer only for *other* (every other state has
-a single predecessor; storage's, where it is back-filled, is packed beside it), and the
-mixture needs one argmax and a "jumped" flag per state, so the pass keeps ``2 max_days + 44``
-bytes per event.  Backtracking walks the waves in reverse
+a single predecessor; open storage's, where it is back-filled, and capped honey's are packed
+beside it), and the mixture needs one argmax and a "jumped" flag per state, so the pass keeps
+``2 max_days + 45`` bytes per event.  Backtracking walks the waves in reverse
 on the host, vectorised over the cells of each chunk.  The model (``beefilter.model``)
 gives the first belief, the day weights and, for a model with storage cells, a 44th lane
-that only back-filling enters (a cell emptied of brood, ``BroodModel.backfill``) and nothing
-leaves; a day's back-pointer then also says whether, and from which state, the lane's best path
-was back-filled that day.
+(open storage) that only back-filling enters (a cell emptied of brood, ``BroodModel.backfill``)
+and a 45th (capped honey) that only open storage enters and nothing leaves; a day's back-pointer
+then also says whether, and from which state, open storage's best path was back-filled that
+day, and whether capped honey's was capped that day.
 
 ``timeline`` turns the daily path into brood episodes: laying, capping and end times, sex
 and fate, the per-cell table a finished season is summarised by.
@@ -26,23 +27,25 @@ import numpy as np
 
 from . import states as S
 from .params import Gates, ModelParams
+from .generative import NUM_LANES, STORAGE_LANES
 from .model import PAPER, BroodModel, get_model
 from .replay import _scan_chunks_jit, first_by_row, first_rows
 from .schedule import Chunks, Plan, belief_rows
 from .transition import PREDECESSOR, build_chain, transition_matrix
 
 _NEG = -1e30
-STORAGE = S.NUM_STATES  # lane of the storage hypothesis in the max-product scores
-# A day's back-pointer (int16): *other*'s predecessor, plus BACKFILLED where the storage lane's best
-# path was back-filled that day, plus FILL_FROM times the brood state it was emptied from.
-BACKFILLED, FILL_FROM = 64, 128
+STORAGE, HONEY = S.NUM_STATES, S.NUM_STATES + 1  # lanes of open storage and capped honey
+# A day's back-pointer (int16): *other*'s predecessor, plus BACKFILLED where open storage's best
+# path was back-filled that day, plus FILL_FROM times the brood state it was emptied from (< 43),
+# plus CAPPED_TODAY where capped honey's best path was open storage the day before.
+BACKFILLED, FILL_FROM, CAPPED_TODAY = 64, 128, 8192
 
 
 def _viterbi_forward(params: ModelParams, gates: Gates, scores: jnp.ndarray, chunks: Chunks,
                      integrated: jnp.ndarray, used: jnp.ndarray, max_days: int, model: BroodModel = PAPER,
                      first: tuple[jnp.ndarray, jnp.ndarray] | None = None):
-    """Max-product over 44 lanes: the 43 states and, in lane 43, the storage hypothesis of a
-    model that has one (``_NEG`` for a model without); ``first`` as ``replay._scan_chunks``'."""
+    """Max-product over 45 lanes: the 43 states and, in lanes 43-44, the storage lanes of a
+    model that has them (``_NEG`` for a model without); ``first`` as ``replay._scan_chunks``'."""
     dtype = jnp.float32
     chain = build_chain(params, dtype)
     pred = jnp.asarray(PREDECESSOR)
@@ -52,14 +55,14 @@ def _viterbi_forward(params: ModelParams, gates: Gates, scores: jnp.ndarray, chu
     log_to_other = jnp.maximum(jnp.log(chain.to_other), _NEG)
     weight = model.day_weight(params, dtype)
     log_w = jnp.zeros(S.NUM_STATES, dtype) if weight is None else jnp.maximum(jnp.log(weight), _NEG)
-    log_keep = jnp.maximum(jnp.log(model.storage_keep(params, dtype)), _NEG)
+    log_store = jnp.maximum(jnp.log(model.storage_step(params, dtype)), _NEG)  # (2, 2)
     start_of = first_rows(*model.first(params, transition_matrix(chain)), first, dtype)
 
     def log_start(cell):
         start, store0 = start_of(cell)
         start = jnp.broadcast_to(start, (cell.shape[0], S.NUM_STATES))
-        store0 = jnp.broadcast_to(store0, cell.shape)
-        return jnp.maximum(jnp.log(jnp.concatenate([start, store0[:, None]], axis=-1)), _NEG)
+        store0 = jnp.broadcast_to(store0, (cell.shape[0], STORAGE_LANES))
+        return jnp.maximum(jnp.log(jnp.concatenate([start, store0], axis=-1)), _NEG)
     u = model.uncertainty(params)
     log_stay = jnp.log(1.0 - u + u / S.NUM_STATES)
     log_jump = jnp.maximum(jnp.log(u / S.NUM_STATES), _NEG)
@@ -78,12 +81,15 @@ def _viterbi_forward(params: ModelParams, gates: Gates, scores: jnp.ndarray, chu
         bp = jnp.argmax(to_other, axis=-1)
         new = jnp.take(nest, pred, axis=-1) + log_step
         new = new.at[:, S.OTHER].set(jnp.max(to_other, axis=-1)) + log_w
-        # the storage lane stays, or takes in a cell emptied and back-filled this day
+        # open storage stays, or takes in a cell emptied and back-filled this day
         fill = jnp.where(emptied, cand, _NEG)
-        stay, filled = delta[:, S.NUM_STATES] + log_keep, jnp.max(fill, axis=-1) + log_fill + log_w_other
-        new = jnp.concatenate([new, jnp.maximum(stay, filled)[:, None]], axis=-1)
+        stay, filled = delta[:, STORAGE] + log_store[0, 0], jnp.max(fill, axis=-1) + log_fill + log_w_other
+        # capped honey stays, or open storage is capped this day
+        kept, capped = delta[:, HONEY] + log_store[1, 1], delta[:, STORAGE] + log_store[0, 1]
+        new = jnp.concatenate([new, jnp.maximum(stay, filled)[:, None], jnp.maximum(kept, capped)[:, None]], axis=-1)
         delta = jnp.where((d < days)[:, None], new, delta)
-        packed = bp + jnp.where(filled > stay, BACKFILLED, 0) + FILL_FROM * jnp.argmax(fill, axis=-1)
+        packed = (bp + jnp.where(filled > stay, BACKFILLED, 0) + FILL_FROM * jnp.argmax(fill, axis=-1)
+                  + jnp.where(capped > kept, CAPPED_TODAY, 0))
         return (delta, days), packed.astype(jnp.int16)
 
     def step(scores, x):
@@ -97,7 +103,7 @@ def _viterbi_forward(params: ModelParams, gates: Gates, scores: jnp.ndarray, chu
         mixed = jnp.where(jumped, best + log_jump, nest + log_stay)
         nest = jnp.where(integ[:, None], mixed, nest)
         nest_lik, store_lik = model.rows(params, ch.sensor, ch.score, ch.confidence, gates, dtype)
-        lik = jnp.concatenate([nest_lik, store_lik[:, None]], axis=-1)
+        lik = jnp.concatenate([nest_lik, store_lik], axis=-1)
         delta = jnp.concatenate([nest, delta[:, S.NUM_STATES:]], axis=-1)
         delta = jnp.where(use[:, None], delta + jnp.maximum(jnp.log(lik), _NEG), delta)
         delta = delta - jnp.max(delta, axis=-1, keepdims=True)
@@ -153,17 +159,17 @@ def viterbi(plan: Plan, params: ModelParams | None = None, gates: Gates = Gates(
         integ, used = (jnp.asarray(a) for a in slot_gates)
     max_days = max(1, int(plan.chunks.days.max(initial=0)))
     final, (bp_days, bp_mix, jumped) = _viterbi_forward_jit(
-        params, gates, jnp.zeros((rows, S.NUM_STATES + 1), jnp.float32), chunks, integ, used, max_days, model,
+        params, gates, jnp.zeros((rows, NUM_LANES), jnp.float32), chunks, integ, used, max_days, model,
         first_by_row(first, plan, rows))
     final = np.asarray(final)
     bp_days, bp_mix, jumped = np.asarray(bp_days), np.asarray(bp_mix), np.asarray(jumped)
     cell, days = plan.chunks.cell, plan.chunks.days
     c_count, k_size = cell.shape
     grid = plan.grid_start.reshape(c_count, k_size)
-    current = np.argmax(final, axis=1)  # state at each cell's last event (STORAGE: a storage cell)
+    current = np.argmax(final, axis=1)  # state at each cell's last event (STORAGE, HONEY: a storage cell)
     node_state = np.full(cell.shape, -1, np.int64)
     out_cell, out_t, out_state = [], [], []
-    pred = np.append(PREDECESSOR, STORAGE)  # a storage cell stays one
+    pred = np.append(PREDECESSOR, [STORAGE, HONEY])  # a storage cell stays one
     cell_of_row = plan.cell_of_row()
     for c in range(c_count - 1, -1, -1):
         live = cell[c] < n
@@ -175,7 +181,7 @@ def viterbi(plan: Plan, params: ModelParams | None = None, gates: Gates = Gates(
         out_cell.append(cell_of_row[cc])
         out_t.append(grid[c][live] + days[c][live])
         out_state.append(s)
-        jm = (s != STORAGE) & jumped[c][live][np.arange(len(s)), np.minimum(s, S.NUM_STATES - 1)]
+        jm = (s < S.NUM_STATES) & jumped[c][live][np.arange(len(s)), np.minimum(s, S.NUM_STATES - 1)]
         s = np.where(jm, bp_mix[c][live], s)
         k = days[c][live]
         for d in range(int(k.max(initial=0)) - 1, -1, -1):
@@ -186,13 +192,15 @@ def viterbi(plan: Plan, params: ModelParams | None = None, gates: Gates = Gates(
                 out_state.append(s[active])
             bp = bp_days[c][live][:, d].astype(np.int64)
             filled = (s == STORAGE) & ((bp & BACKFILLED) > 0)  # back-filled this day: from a brood state
-            back = np.where(s == S.OTHER, bp % BACKFILLED, np.where(filled, bp // FILL_FROM, pred[s]))
+            capped = (s == HONEY) & ((bp & CAPPED_TODAY) > 0)  # capped this day: open storage before
+            back = np.where(s == S.OTHER, bp % BACKFILLED,
+                            np.where(filled, (bp % CAPPED_TODAY) // FILL_FROM, np.where(capped, STORAGE, pred[s])))
             s = np.where(active, back, s)
         current[cc] = s
     cell_a = np.concatenate(out_cell) if out_cell else np.zeros(0, np.int64)
     t_a = np.concatenate(out_t) if out_t else np.zeros(0)
     st_a = np.concatenate(out_state) if out_state else np.zeros(0, np.int64)
-    st_a, node_state = (np.where(a == STORAGE, S.OTHER, a) for a in (st_a, node_state))
+    st_a, node_state = (np.where(a >= S.NUM_STATES, S.OTHER, a) for a in (st_a, node_state))
     # Rows at the same (cell, time): the day step precedes the event, keep the event's state.
     order = np.lexsort((np.arange(len(t_a))[::-1], t_a, cell_a))
     return ViterbiPath(node_state.reshape(-1), cell_a[order], t_a[order], st_a[order])

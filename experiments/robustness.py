@@ -114,9 +114,10 @@ def pass_scores(truth, obs, daily_t, obs_class_prob, daily_class_prob, daily_obs
 
 
 def run_season(world: str, seed: int, changes: dict | None = None,
-               methods: tuple[str, ...] = tuple(METHODS)) -> list[dict]:
+               methods: tuple[str, ...] = tuple(METHODS), frozen: tuple[str, ...] = ()) -> list[dict]:
     """``methods`` (all by default) and their passes on one season of ``world``, each at its
-    model's default parameters (``BroodModel.default_params``) with ``changes``: one row each."""
+    model's default parameters (``BroodModel.default_params``) with ``changes``: one row each.
+    ``frozen``: parameters the self-fitted way keeps at their value (``beefilter fit --freeze``)."""
     cfg = world_config(world)
     season, truth = simulate_season(cfg, seed=seed)
     obs, n = season.observations, season.num_cells
@@ -128,8 +129,8 @@ def run_season(world: str, seed: int, changes: dict | None = None,
         params = get_model(model).default_params().replace(**(changes or {}))
         t0 = time.perf_counter()
         if name == FITTED:
-            params = self_fit(obs, n, params)
-            base_fit = {"fit_seconds": time.perf_counter() - t0}
+            params = self_fit(obs, n, params, frozen)
+            base_fit = {"fit_seconds": time.perf_counter() - t0, "fitted": params.to_dict()}
         else:
             base_fit = {}
         first = first_beliefs(obs, n, params, model) if name in PREMAP_FIRST else None
@@ -154,14 +155,16 @@ def run_season(world: str, seed: int, changes: dict | None = None,
     return rows
 
 
-def self_fit(obs, num_cells: int, init: ModelParams) -> ModelParams:
-    """What ``beefilter fit S.h5 --objective unsupervised --optimizer lbfgs`` gives on the season
-    itself (its default trainable parameters and steps), from ``init``."""
+def self_fit(obs, num_cells: int, init: ModelParams, frozen: tuple[str, ...] = ()) -> ModelParams:
+    """What ``beefilter fit S.h5 -o P.json`` gives on the season itself with no options (the
+    unsupervised objective, L-BFGS, its default trainable parameters and steps, one Newton
+    step), from ``init``; ``frozen`` as ``--freeze``."""
     from beefilter.constrain import DEFAULT_TRAINABLE
     from beefilter.fit import FitConfig, fit
 
-    cfg = FitConfig(objective="unsupervised", trainable=DEFAULT_TRAINABLE, steps=300, patience=40,
-                    optimizer="lbfgs")
+    trainable = tuple(n for n in DEFAULT_TRAINABLE if n not in frozen)
+    cfg = FitConfig(objective="unsupervised", trainable=trainable, steps=300, patience=40,
+                    optimizer="lbfgs", newton_steps=1)
     return fit([(obs, num_cells, np.full(len(obs), -1, np.int8))], cfg, init, progress=False).params
 
 
@@ -187,6 +190,23 @@ def summarise(rows: list[dict], worlds: list[str]) -> list[str]:
                 lines.append(f"| {w} | {m} | {p} | {f1} | {tot} | {cov} | {_mean(sel, 'capping_delay'):+.2f} "
                              f"({_mean(sel, 'capping_hit'):.2f}) | {_mean(sel, 'cannibalism_error'):+.3f} |")
     return lines
+
+
+# what the self-fitted table shows of each fit: the rates the worlds' departures bear on
+FITTED_SHOWN = ("honey_capping", "nest_share", "open_detection", "storage_detection", "c_capped_given_capped",
+                "c_capped_given_other", "egg_emergence")
+
+
+def fitted_table(rows: list[dict], worlds: list[str]) -> list[str]:
+    """The self-fitted way's fitted values of ``FITTED_SHOWN``, means over seeds."""
+    out = ["| world | " + " | ".join(f"`{n}`" for n in FITTED_SHOWN) + " | fit s |",
+           "|---|" + "---|" * (len(FITTED_SHOWN) + 1)]
+    for w in worlds:
+        sel = [r for r in rows if r["world"] == w and r["method"] == FITTED and "fitted" in r]
+        if sel:
+            vals = " | ".join(f"{np.mean([r['fitted'][n] for r in sel]):.3g}" for n in FITTED_SHOWN)
+            out.append(f"| {w} | {vals} | {_mean(sel, 'fit_seconds'):.0f} |")
+    return out
 
 
 def fill_table(rows: list[dict], worlds: list[str], method: str) -> list[str]:
@@ -236,8 +256,13 @@ def main(argv: list[str] | None = None) -> None:
                                            f"each season first: {', '.join(METHODS)})")
     ap.add_argument("--set", nargs="+", default=[], metavar="NAME=VALUE",
                     help="parameters other than the defaults, for every way (e.g. open_detection=0.905)")
+    ap.add_argument("--freeze", nargs="+", default=[], metavar="NAME",
+                    help=f"parameters the {FITTED!r} way keeps at their value (as beefilter fit --freeze)")
     ap.add_argument("--out", type=Path, default=RESULTS / "robustness.md")
     args = ap.parse_args(argv)
+    unknown = sorted(set(args.freeze) - set(ModelParams.__dataclass_fields__))
+    if unknown:
+        ap.error(f"--freeze: unknown parameter(s) {', '.join(unknown)}")
     changes = {}
     for item in args.set:
         name, _, value = item.partition("=")
@@ -248,7 +273,7 @@ def main(argv: list[str] | None = None) -> None:
     rows = []
     jobs = [(w, s) for w in args.worlds for s in range(args.seeds)]
     for w, s in tqdm(jobs, desc="world x seed"):
-        rows += run_season(w, s, changes, tuple(args.methods))
+        rows += run_season(w, s, changes, tuple(args.methods), tuple(args.freeze))
     wall = time.perf_counter() - t0
     machine = f"{platform.machine()}, {platform.processor() or 'cpu'}, {len(__import__('os').sched_getaffinity(0))} cores"
     lines = [f"# Robustness across simulated worlds ({args.seeds} seeds each)", "",
@@ -256,7 +281,8 @@ def main(argv: list[str] | None = None) -> None:
              + ("" if args.worlds == list(WORLD_NAMES) else " --worlds " + " ".join(args.worlds))
              + ("" if args.methods == [m for m in METHODS if m != FITTED]
                 else " --methods " + " ".join(f"'{m}'" for m in args.methods))
-             + ("" if not args.set else " --set " + " ".join(args.set)) + "`; "
+             + ("" if not args.set else " --set " + " ".join(args.set))
+             + ("" if not args.freeze else " --freeze " + " ".join(args.freeze)) + "`; "
              f"{time.strftime('%Y-%m-%d')}, {machine}, {wall / 60:.1f} min. Means over seeds; every parameter "
              "at its model's default (`BroodModel.default_params`: the paper's, the generative model's "
              "`egg_emergence` 0.15 aside)" + ("" if not changes else " but " + ", ".join(args.set)) + ". Totals and coverage over days ≥ 3, cells not yet observed counted as the "
@@ -266,6 +292,8 @@ def main(argv: list[str] | None = None) -> None:
     for w in args.worlds:
         lines.append(f"| {w} | {_mean([r for r in rows if r['world'] == w], 'rows_per_cell'):.0f} | {describe(w)} |")
     lines += ["", "## Scores", ""] + summarise(rows, args.worlds)
+    if FITTED in args.methods:
+        lines += ["", f"## Fitted parameters, {FITTED}", ""] + fitted_table(rows, args.worlds)
     for m in args.methods:
         lines += ["", f"## Totals error (egg / larva / capped, %) by the fill of cells not yet observed, {m}",
                   ""] + fill_table(rows, args.worlds, m)

@@ -165,45 +165,58 @@ def first_belief(p: dict, T: np.ndarray) -> np.ndarray:
     return (1 - w) * start / start.sum() + w * np.eye(N_STATES)[START["other"]]
 
 
-def storage_likelihood(p, sensor: int, score: np.float32, conf: float) -> float:
-    """p(row | storage cell): *other*'s entry of generative_likelihood, detected with
-    storage_detection."""
-    return float(generative_likelihood({**p, "open_detection": p["storage_detection"]}, sensor, score, conf)[START["other"]])
+def storage_likelihood(p, sensor: int, score: np.float32, conf: float) -> np.ndarray:
+    """p(row | storage cell), (open storage, capped honey): *other*'s entry of
+    generative_likelihood, detected with storage_detection when open and as rarely as capped
+    brood when capped; C scores capped honey as *other*, B as capped brood."""
+    other = START["other"]
+    open_ = generative_likelihood({**p, "open_detection": p["storage_detection"]}, sensor, score, conf)[other]
+    if sensor == 0:
+        honey = likelihood(p, 0, score, conf)[START["capped_w"]]
+    elif sensor == 1:
+        honey = likelihood(p, 1, score, conf)[other] * max(1 - 2 * p["b_given_capped"], 0.0)
+    else:
+        honey = generative_likelihood(p, 2, score, conf)[other]
+    return np.array([open_, honey])
 
 
 class GenerativeCell(ReferenceCell):
     """A cell under beefilter.generative: a nest cell with probability nest_share, whose first
     belief is the long-run distribution mixed with *other* (new_cell_empty), each whole day
     weighted by "no E row" (1 - laying_seen entering egg day 1, 1 - false_candidate_rate
-    elsewhere); or else a storage cell, *other* for ever, detected with storage_detection,
-    which each day takes in backfill_share of the nest cells emptied that day.
+    elsewhere); or else a storage cell, *other* for ever: open, detected with
+    storage_detection, which each day takes in backfill_share of the nest cells emptied that
+    day and is capped as honey with honey_capping (capped honey stays capped).
     Every row integrated, no uniform mixture; a positive E resets the clock.  ``belief`` and
-    ``store`` are the joint weights of the nest states and of the storage hypothesis."""
+    ``store`` are the joint weights of the nest states and of the storage lanes (open, honey)."""
 
     def __init__(self, p, start: np.ndarray | None = None):
         super().__init__()
-        self.first = start  # (44,) nest states and storage at the first row, or None for the model's
+        self.first = start  # (45,) nest states and storage lanes at the first row, or None for the model's
         self.w = np.full(N_STATES, 1 - p["false_candidate_rate"])
         self.w[START["egg"]] = 1 - p["laying_seen"]
         self.keep = 1 - p["false_candidate_rate"]
         self.fill = p.get("backfill_share", 0.0)
+        self.capping = p.get("honey_capping", 0.0)
 
-    def day(self, b: np.ndarray, store: float, T: np.ndarray) -> tuple[np.ndarray, float]:
+    def day(self, b: np.ndarray, store: np.ndarray, T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """One whole day: the nest's step and weight; of the cells it empties (a brood state
-        to *other*), the back-filled share goes to storage instead, weighted like *other*."""
+        to *other*), the back-filled share goes to open storage instead, weighted like *other*;
+        open storage is capped as honey with honey_capping."""
         o = START["other"]
         flow = self.fill * self.w[o] * (b @ T[:, o] - b[o] * T[o, o])
         b = (b @ T) * self.w
         b[o] -= flow
-        return b, store * self.keep + flow
+        open_, honey = store
+        return b, np.array([open_ * (1 - self.capping) * self.keep + flow, (honey + open_ * self.capping) * self.keep])
 
-    def folded(self, nest: np.ndarray, store: float) -> np.ndarray:
+    def folded(self, nest: np.ndarray, store: np.ndarray) -> np.ndarray:
         b = nest.copy()
-        b[START["other"]] += store
+        b[START["other"]] += store.sum()
         return b / b.sum()
 
     def predicted(self, t: float, T: np.ndarray) -> np.ndarray:
-        b, store = self.belief.copy(), self.store
+        b, store = self.belief.copy(), self.store.copy()
         for _ in range(self.days_to(t)):
             b, store = self.day(b, store, T)
         return self.folded(b, store)
@@ -215,9 +228,9 @@ class GenerativeCell(ReferenceCell):
         if self.belief is None:
             if self.first is None:
                 self.belief = p["nest_share"] * first_belief(p, T)
-                self.store = 1 - p["nest_share"]
+                self.store = np.array([1 - p["nest_share"], 0.0])
             else:
-                self.belief, self.store = self.first[:N_STATES].copy(), float(self.first[N_STATES])
+                self.belief, self.store = self.first[:N_STATES].copy(), self.first[N_STATES:N_STATES + 2].copy()
             self.anchor, self.days_done, self.first_t = t, 0, t
         k = self.days_to(t)
         for _ in range(k):
@@ -225,7 +238,7 @@ class GenerativeCell(ReferenceCell):
         self.days_done += k
         post = self.belief * generative_likelihood(p, sensor, score, conf)
         post_store = self.store * storage_likelihood(p, sensor, score, conf)
-        z = post.sum() + post_store
+        z = post.sum() + post_store.sum()
         self.log_z = np.log(z)
         self.belief, self.store = post / z, post_store / z
         if sensor == 2 and score > HALF:
@@ -240,7 +253,7 @@ def reference_replay(p: dict, num_cells: int, t, cell, sensor, score, conf, days
     observation's log normaliser is returned as a fourth output.  ``c_if_capped``: C's gate
     when the estimate is capped (``math.inf`` for the paper's gates).  ``long_run``: the paper's
     filter with ``first_belief`` as a new cell's belief (beefilter.model's ``long_run``).
-    ``first``: ``(table (G, 44), group (N,))``, cell i's first belief is ``table[group[i]]``
+    ``first``: ``(table (G, 45), group (N,))``, cell i's first belief is ``table[group[i]]``
     (its 43 brood states for the paper's filter)."""
     T = transition_matrix(p)
     start = first_belief(p, T) if long_run else None

@@ -109,8 +109,8 @@ def test_fit_writes_params_replay_reads(tmp_path, capsys):
     s = tmp_path / "s.h5"
     assert main(["simulate", "-o", str(s), "--days", "8", "--scans", "16", "--annotate", "0.5"]) == 0
     p = tmp_path / "fitted.json"
-    assert main(["fit", str(s), "-o", str(p), "--steps", "5", "-q", "--freeze", "worker_drone_ratio",
-                 "--newton-steps", "0", "--train", "early_emergence"]) == 0
+    assert main(["fit", str(s), "-o", str(p), "--objective", "supervised", "--steps", "5", "-q", "--freeze",
+                 "worker_drone_ratio", "--newton-steps", "0", "--train", "early_emergence"]) == 0
     out = capsys.readouterr().out
     assert "cross-entropy at annotations" in out and "F1 egg" in out
     doc = json.loads(p.read_text())
@@ -135,12 +135,11 @@ def test_fit_writes_params_replay_reads(tmp_path, capsys):
     assert main(["fit", str(s), "-o", str(p), "--freeze", "no_such_param"]) == 2
     q = tmp_path / "unsupervised.json"
     assert main(["fit", str(s), "-o", str(q), "--block-mm", "40"]) == 2  # needs --standard-errors
-    assert main(["fit", str(s), "-o", str(q), "--objective", "unsupervised", "--optimizer", "lbfgs", "--steps", "30",
-                 "-q", "--standard-errors", "--block-mm", "40"]) == 0
+    assert main(["fit", str(s), "-o", str(q), "--steps", "30", "-q", "--standard-errors", "--block-mm", "40"]) == 0
     out = capsys.readouterr().out
     assert "robust standard error" in out and "on 40 mm blocks" in out and "--filter generative" in out
     fitted = json.loads(q.read_text())
-    assert fitted["filter"] == "generative"
+    assert fitted["filter"] == "generative" and fitted["fit"]["objective"] == "unsupervised"  # the default
     nest_rate = fitted["parameters"]["egg_emergence"]
     assert 0 < fitted["fit"]["pooled_egg_emergence"] < nest_rate  # spread over storage cells too
     newton = fitted["fit"]["newton_train_losses"]  # one Newton step by default, never uphill

@@ -135,3 +135,13 @@ def test_model_check_table_marks_misfits():
     lines = table([{"world": "paper", "seed": 0, "statistics": stats}], ["paper"])
     assert len(lines) == 2 + len(STATISTICS)
     assert [line for line in lines if "**" in line] == ["| C_capped_per_day (rows/day) | **2 / 1** |"]
+
+
+def test_robustness_refuses_an_unknown_parameter_to_freeze(capsys):
+    import pytest
+
+    from experiments.robustness import main
+
+    with pytest.raises(SystemExit) as e:
+        main(["--freeze", "no_such_rate", "--worlds", "paper", "--seeds", "1"])
+    assert e.value.code == 2 and "no_such_rate" in capsys.readouterr().err

@@ -13,7 +13,8 @@ from beefilter.season import Annotations
 
 
 def test_unconstrained_round_trip_and_frozen_fields():
-    p = ModelParams(egg_cannibalism=0.3, worker_drone_ratio=7.0, early_emergence=0.1, e_correct=0.7, e_incorrect=0.2)
+    p = ModelParams(egg_cannibalism=0.3, worker_drone_ratio=7.0, early_emergence=0.1, e_correct=0.7, e_incorrect=0.2,
+                    honey_capping=0.05)
     back = from_unconstrained(to_unconstrained(p), p.replace(b_noise=0.2))
     for name in DEFAULT_TRAINABLE:
         assert np.isclose(float(getattr(back, name)), float(getattr(p, name)), rtol=1e-5), name
@@ -172,8 +173,11 @@ DAY_STEPS_SCRIPT = textwrap.dedent("""
     assert int(steps.days.sum()) == int(seq.days.sum()) and steps.first.sum() == seq.first.sum()
     assert steps.counts[..., 4].sum() == steps.e_valid.sum() > 0
     assert float(loss_scale(steps, "unsupervised")) == float(loss_scale(seq, "unsupervised"))
+    # honey_capping inside its range: at 0 the capped-honey lane holds no mass, which the day
+    # steps leave out, while its gradient there is ruled by days whose hundred misses favour
+    # capped honey by e**200
     p = dataclasses.replace(get_model("generative").default_params(), backfill_share=0.2, early_emergence=0.1,
-                            e_incorrect=0.1)
+                            e_incorrect=0.1, honey_capping=0.05)
     terms = jax.jit(lambda q, s: unsupervised_terms(q, s, bits))  # op by op, float64 took half a minute
     np.testing.assert_allclose(terms(p, steps), terms(p, seq), rtol=1e-10)
     grad = jax.jit(jax.grad(lambda q, s: terms(q, s).sum()))

@@ -79,6 +79,15 @@ def test_flat_directions_are_left_alone():
     np.testing.assert_allclose(out.x, [1.0, 3.0], atol=1e-6)
 
 
+def test_a_parameter_with_non_finite_curvature_is_left_alone():
+    # its row of the Hessian overflowed (a rate at the edge of its range): the others still step
+    h = np.array([[2.0, np.inf, 0.5], [np.inf, np.nan, np.inf], [0.5, np.inf, 1.0]])
+    d = newton_direction(np.array([-2.0, 1e30, 1.0]), h)
+    assert d[1] == 0.0
+    np.testing.assert_allclose(d[[0, 2]], -np.linalg.solve([[2.0, 0.5], [0.5, 1.0]], [-2.0, 1.0]))
+    np.testing.assert_array_equal(newton_direction(np.array([np.nan]), np.array([[np.nan]])), [0.0])
+
+
 @settings(max_examples=25, deadline=None)
 @example(seed=200, quartic=1.015625)  # a loss near 0: CI found the relative-only tolerance too tight
 @given(st.integers(0, 2**31 - 1), st.floats(0.0, 2.0))

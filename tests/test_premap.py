@@ -10,7 +10,8 @@ from beefilter.premap import _chain, interval_images, model_fill, unmapped_fill,
 from beefilter.replay import daily_counts
 
 # detection rates far from 1 so that a few days of images leave every class possible
-PARAMS = ModelParams(open_detection=0.45, storage_detection=0.6, b_given_capped=0.01, egg_emergence=0.2)
+PARAMS = ModelParams(open_detection=0.45, storage_detection=0.6, b_given_capped=0.01, egg_emergence=0.2,
+                     honey_capping=0.1)
 
 
 def _simulate(model: str, days: int, images: np.ndarray, n: int, seed: int):
@@ -111,11 +112,11 @@ def test_first_table_matches_an_event_by_event_simulation(model):
     days, n = 6, 200_000
     images = np.array([1, 2, 1, 1, 2, 1], float)
     table = first_table(np.arange(1.0, days + 1), images, PARAMS, model, start=0.0)
-    assert table.shape == (days + 1, 44)
+    assert table.shape == (days + 1, 45)
     np.testing.assert_allclose(table.sum(1), 1.0, atol=1e-6)
     lanes = table.astype(np.float64)
     cls = lanes[:, :S.NUM_STATES] @ S.CLASS_MATRIX
-    cls[:, S.OTHER] += lanes[:, S.NUM_STATES]
+    cls[:, S.OTHER] += lanes[:, S.NUM_STATES:].sum(axis=1)
     classes, first = _simulate(model, days, images, n, seed=2)
     for m in range(days):
         sel = first >= m
@@ -137,7 +138,7 @@ def test_first_beliefs_group_each_cell_by_the_interval_of_its_first_row():
                            PARAMS, "generative", start=0.2)
     np.testing.assert_allclose(fb.table, expected)
     paper = first_beliefs(obs, 5, PARAMS, "paper").table
-    np.testing.assert_array_equal(paper[:, S.NUM_STATES], 0.0)  # no storage lane
+    np.testing.assert_array_equal(paper[:, S.NUM_STATES:], 0.0)  # no storage lanes
     np.testing.assert_allclose(paper.sum(1), 1.0, atol=1e-6)
 
 
@@ -161,7 +162,13 @@ def test_backfilling_moves_a_share_of_the_emptied_cells_into_the_storage_lane():
     a, prior, _ = _chain(get_model("generative"), PARAMS.replace(backfill_share=0.25))
     np.testing.assert_allclose(a.sum(axis=1), 1.0, atol=1e-6)
     brood = np.arange(S.NUM_STATES) != S.OTHER
-    np.testing.assert_allclose(a[:-1, -1][brood], 0.25 * base[:-1, S.OTHER][brood], atol=1e-7)
-    np.testing.assert_allclose(a[:-1, S.OTHER][brood], 0.75 * base[:-1, S.OTHER][brood], atol=1e-7)
-    assert a[S.OTHER, -1] == 0 and a[S.OTHER, S.OTHER] == base[S.OTHER, S.OTHER]  # an empty cell is not emptied
-    np.testing.assert_allclose(a[:, 1:-1], base[:, 1:-1], atol=1e-7)
+    store, honey = S.NUM_STATES, S.NUM_STATES + 1
+    nest = slice(0, S.NUM_STATES)
+    np.testing.assert_allclose(a[nest, store][brood], 0.25 * base[nest, S.OTHER][brood], atol=1e-7)
+    np.testing.assert_allclose(a[nest, S.OTHER][brood], 0.75 * base[nest, S.OTHER][brood], atol=1e-7)
+    assert a[S.OTHER, store] == 0 and a[S.OTHER, S.OTHER] == base[S.OTHER, S.OTHER]  # an empty cell is not emptied
+    np.testing.assert_allclose(a[:, 1:store], base[:, 1:store], atol=1e-7)
+    # the storage lanes: open storage capped as honey at honey_capping, honey kept; neither laid in
+    np.testing.assert_allclose(a[store:, store:], [[0.9, 0.1], [0.0, 1.0]], atol=1e-7)
+    np.testing.assert_array_equal(a[store:, nest], 0.0)
+    np.testing.assert_array_equal(a[nest, honey], 0.0)

@@ -7,6 +7,8 @@ from hypothesis import given, settings, strategies as st
 from beefilter import native
 
 from beefilter import Gates, ModelParams, Observations, replay
+from beefilter import states as S
+from beefilter.model import get_model
 from beefilter.params import PAPER_GATES
 from reference import reference_replay
 
@@ -51,13 +53,14 @@ def test_replay_matches_reference(backend, stream, chunk, segments, gates, model
 
 @pytest.mark.parametrize("backend", BACKENDS)
 @settings(max_examples=40, deadline=None)
-@given(streams(), st.sampled_from([None, 3]), st.sampled_from([0.0, 0.4]))
-def test_generative_replay_matches_reference(backend, stream, chunk, backfill):
+@given(streams(), st.sampled_from([None, 3]), st.sampled_from([0.0, 0.4]), st.sampled_from([0.0, 0.3]))
+def test_generative_replay_matches_reference(backend, stream, chunk, backfill, capping):
     """The generative model's filter (beefilter.generative) against its own per-cell reference,
-    log normalisers included, with and without back-filling."""
+    log normalisers included, with and without back-filling and honey capping."""
     num_cells, obs = stream
     params = ModelParams(egg_cannibalism=0.3, egg_emergence=0.1, early_emergence=0.2, open_detection=0.6, laying_seen=0.5,
-                         false_candidate_rate=0.02, nest_share=0.7, storage_detection=0.85, backfill_share=backfill)
+                         false_candidate_rate=0.02, nest_share=0.7, storage_detection=0.85, backfill_share=backfill,
+                         honey_capping=capping)
     result = replay(obs, num_cells, params, chunk_size=chunk, filter="generative", backend=backend)
     posts, daily, final, log_z = reference_replay(params.to_dict(), num_cells, obs.t, obs.cell, obs.sensor,
                                                   obs.score, obs.position_confidence, result.daily_t,
@@ -79,10 +82,10 @@ def test_replay_with_first_beliefs_per_cell_matches_reference(backend, stream, m
     num_cells, obs = stream
     rng = np.random.default_rng(seed)
     storage = model == "generative"
-    table = rng.dirichlet(np.full(44 if storage else 43, 0.3), size=3).astype(np.float32)
-    table = np.pad(table, ((0, 0), (0, 44 - table.shape[1])))
+    table = rng.dirichlet(np.full(45 if storage else 43, 0.3), size=3).astype(np.float32)
+    table = np.pad(table, ((0, 0), (0, 45 - table.shape[1])))
     first = FirstBeliefs(table, rng.integers(0, 3, num_cells).astype(np.int32))
-    params = ModelParams(open_detection=0.7) if storage else ModelParams()
+    params = ModelParams(open_detection=0.7, honey_capping=0.2) if storage else ModelParams()
     result = replay(obs, num_cells, params, filter=model, backend=backend, first=first)
     out = reference_replay(params.to_dict(), num_cells, obs.t, obs.cell, obs.sensor, obs.score,
                            obs.position_confidence, result.daily_t, generative=storage, first=first)
@@ -101,9 +104,59 @@ def test_generative_replay_and_objective_agree_on_a_season():
     season, _ = simulate_season(SeasonConfig(days=6.0, full_scans=12), seed=3)
     obs, n = season.observations, season.num_cells
     params = ModelParams(egg_cannibalism=0.3, open_detection=0.7, nest_share=0.6, storage_detection=0.8,
-                         backfill_share=0.1)
+                         backfill_share=0.1, honey_capping=0.1)
     total = replay(obs, n, params, filter="generative").log_normalizer.astype(np.float64).sum()
     seq = build_sequences(obs, n, np.arange(n), np.full(len(obs), -1, np.int8))
     cls, log_z = filter_sequences(params, seq, max(1, int(seq.days.max()).bit_length()), model="generative")
     assert total < 0
     np.testing.assert_allclose(total, np.asarray(log_z, np.float64).sum(), rtol=1e-5)
+
+
+def test_a_storage_cell_whose_detections_stop_is_capped_honey():
+    """Seen open as *other* for a week, then three misses a day for two weeks with C now and then
+    positive: capped honey explains the misses (never detected, C as on any cell not capped
+    brood) far better than open storage missed 42 times or capped brood that never emerges."""
+    days_open, days_capped = 7, 14
+    t = np.concatenate([np.arange(days_open * 3) / 3.0, days_open + np.arange(days_capped * 3) / 3.0]) + 0.1
+    sensor = np.r_[np.zeros(days_open * 3, int), np.ones(days_capped * 3, int)]
+    score = np.full(len(t), 0.2, np.float32)
+    score[days_open * 3::7] = 0.9  # C positive on one row in seven
+    obs = Observations.from_arrays(t, np.zeros(len(t), int), sensor, score, np.ones(len(t), np.float32))
+    base = get_model("generative").default_params()
+    results = {h: replay(obs, 1, base.replace(honey_capping=h), filter="generative") for h in (0.0, 0.1)}
+    log_lik = {h: float(r.log_normalizer.astype(np.float64).sum()) for h, r in results.items()}
+    assert log_lik[0.1] > log_lik[0.0] + 10
+    assert results[0.1].final_state[0, S.OTHER] > 0.99  # capped honey is *other* to every sensor
+
+
+def test_every_model_speaks_the_kernels_shapes():
+    """Each model's first belief, storage lanes, day step and rows have the shapes every kernel
+    reads; the compiled replay refuses a model that does not (it would read past its tables)."""
+    import dataclasses
+
+    import jax.numpy as jnp
+
+    from beefilter.model import MODELS, LongRunModel
+    from beefilter.transition import build_chain, transition_matrix
+
+    for model in MODELS.values():
+        params = model.default_params()
+        start, store = model.first(params, transition_matrix(build_chain(params)))
+        assert start.shape == (S.NUM_STATES,) and store.shape == (2,), model.name
+        assert model.storage_step(params, jnp.float32).shape == (2, 2)
+        nest, storage = model.rows(params, jnp.asarray([0, 1, 2]), jnp.full(3, 0.7), jnp.ones(3), Gates(),
+                                   jnp.float32)
+        assert nest.shape == (3, S.NUM_STATES) and storage.shape == (3, 2), model.name
+    if not native.available():
+        return
+    from beefilter.native.replay import model_tables
+
+    @dataclasses.dataclass(frozen=True)
+    class OneLane(LongRunModel):
+        name = "one_lane"
+
+        def first(self, params, matrix):
+            return super().first(params, matrix)[0], jnp.zeros((), matrix.dtype)
+
+    with pytest.raises(ValueError, match="storage_start"):
+        model_tables(ModelParams(), Gates(), OneLane())

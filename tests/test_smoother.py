@@ -88,9 +88,9 @@ def test_smoothed_marginals_equal_enumeration(data):
 
 
 def generative_brute_force(p: dict, t, sensor, score, conf, days, start=None):
-    """The same for the generative model (beefilter.generative): 44 states, the nest's 43 and
-    a storage cell, which back-filling feeds from *other*; each whole day weighs by "no E row"
-    (nest) or keep (storage); every row
+    """The same for the generative model (beefilter.generative): 45 states, the nest's 43, open
+    storage, which back-filling feeds from *other*, and capped honey, which open storage enters
+    with honey_capping; each whole day weighs by "no E row" (nest) or keep (storage); every row
     integrated with its generative likelihood; the joint of every path built outright."""
     T = transition_matrix(p)
     w = np.full(N_STATES, 1 - p["false_candidate_rate"])
@@ -106,25 +106,27 @@ def generative_brute_force(p: dict, t, sensor, score, conf, days, start=None):
             anchor, done = time, 0
         k = math.floor(time - anchor) - done
         done += k
-        day = np.zeros((N_STATES + 1, N_STATES + 1))
+        day = np.zeros((N_STATES + 2, N_STATES + 2))
         day[:N_STATES, :N_STATES] = T * w
         fill = p.get("backfill_share", 0.0)  # back-filled: that share of the cells emptied goes to storage
         emptied = np.arange(N_STATES) != START["other"]
         day[:N_STATES, N_STATES] = np.where(emptied, fill * day[:N_STATES, START["other"]], 0.0)
         day[:N_STATES, START["other"]] -= day[:N_STATES, N_STATES]
-        day[N_STATES, N_STATES] = keep
+        h = p.get("honey_capping", 0.0)
+        day[N_STATES, N_STATES], day[N_STATES, N_STATES + 1] = keep * (1 - h), keep * h
+        day[N_STATES + 1, N_STATES + 1] = keep
         A = np.linalg.matrix_power(day, k)
-        lik = np.ones(N_STATES + 1)
+        lik = np.ones(N_STATES + 2)
         if is_obs:
             s = np.float32(score[i])
             lik[:N_STATES] = generative_likelihood(p, int(sensor[i]), s, float(conf[i]))
-            lik[N_STATES] = storage_likelihood(p, int(sensor[i]), s, float(conf[i]))
+            lik[N_STATES:] = storage_likelihood(p, int(sensor[i]), s, float(conf[i]))
             if sensor[i] == 2 and s > HALF:
                 anchor, done = time, 0
         mats.append(A)
         liks.append(lik)
         kinds.append((is_obs, i))
-    prior = np.append(p["nest_share"] * first_belief(p, T), 1 - p["nest_share"]) if start is None else start
+    prior = np.append(p["nest_share"] * first_belief(p, T), [1 - p["nest_share"], 0.0]) if start is None else start
     joint = (prior @ mats[0]) * liks[0]  # axis e: the state at event e
     for A, lik in zip(mats[1:], liks[1:]):
         joint = joint[..., None] * A[(None,) * (joint.ndim - 1)] * lik
@@ -132,7 +134,7 @@ def generative_brute_force(p: dict, t, sensor, score, conf, days, start=None):
     for e, kind in enumerate(kinds):
         marg = joint.sum(axis=tuple(a for a in range(joint.ndim) if a != e))
         nest = marg[:N_STATES].copy()
-        nest[START["other"]] += marg[N_STATES]
+        nest[START["other"]] += marg[N_STATES:].sum()
         out.append((kind, class_probs(nest / nest.sum())))
     return out
 
@@ -143,13 +145,14 @@ def test_generative_smoothed_marginals_equal_enumeration(data):
     m, t, sensor, score, conf, days = one_cell(data)
     p = ModelParams(egg_emergence=0.2, egg_cannibalism=0.3, laying_seen=0.5, false_candidate_rate=0.05,
                     nest_share=0.6, storage_detection=0.7, open_detection=0.8,
-                    backfill_share=data.draw(st.sampled_from([0.0, 0.5])))
+                    backfill_share=data.draw(st.sampled_from([0.0, 0.5])),
+                    honey_capping=data.draw(st.sampled_from([0.0, 0.3])))
     obs = Observations.from_arrays(t, np.zeros(m, int), sensor, score, conf)
     first = None
     if data.draw(st.booleans()):  # the cell's own first belief (premap.FirstBeliefs)
         from beefilter.premap import FirstBeliefs
 
-        start = np.random.default_rng(m).dirichlet(np.full(N_STATES + 1, 0.5)).astype(np.float32)
+        start = np.random.default_rng(m).dirichlet(np.full(N_STATES + 2, 0.5)).astype(np.float32)
         first = FirstBeliefs(start[None], np.zeros(1, np.int32))
     r = smooth(obs, 1, p, days=days, filter="generative", first=first)
     own = None if first is None else first.table[0].astype(np.float64)

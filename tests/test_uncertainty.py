@@ -93,6 +93,17 @@ def test_undetermined_parameter_is_nan_and_does_not_spread():
     assert np.isnan(np.diag(cov)).sum() == 1 and np.isfinite(cov[2, 2])
 
 
+def test_parameter_with_non_finite_curvature_is_undetermined_and_does_not_spread():
+    h = np.array([[4.0, np.inf, 1.0], [np.inf, np.nan, np.inf], [1.0, np.inf, 2.0]])
+    scores = np.random.default_rng(3).normal(size=(30, 3))
+    scores[:5, 1] = np.inf
+    cov, _ = _sandwich(h, scores)
+    assert np.isnan(cov[1]).all() and np.isnan(cov[:, 1]).all()
+    keep = [0, 2]
+    inv = np.linalg.inv(h[np.ix_(keep, keep)])
+    np.testing.assert_allclose(cov[np.ix_(keep, keep)], inv @ scores[:, keep].T @ scores[:, keep] @ inv)
+
+
 def test_delta_method_keeps_nan_local():
     cov = np.array([[1.0, np.nan, 0.1], [np.nan, np.nan, np.nan], [0.1, np.nan, 2.0]])
     jac = np.diag([2.0, 1.0, 3.0])

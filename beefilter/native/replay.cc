@@ -26,14 +26,14 @@ struct Model {
   const float* to_other;     // (43,)
   const float* entry;        // (43,)
   const float* start;        // (G, 43) first beliefs: row start_group[cell] (row 0 without groups)
-  const float* storage_start;   // (G,) the storage hypothesis's weight beside each (generative)
+  const float* storage_start;   // (G, 2) the storage lanes' weights beside each (generative)
   const int32_t* start_group;   // (N,) a cell's row of start, or null for row 0 for every cell
   const float* day_weight;   // (43,) per-day weight, or null
   const float* rows;         // (6, 43) likelihood of B+, B-, C+, C-, E+, E- at position confidence 0
   const float* egg_slope;    // (6,) d(egg day 1's likelihood)/d(confidence): it is affine in it
-  const float* storage_rows; // (6,) likelihood of each outcome for a storage cell, or null
+  const float* storage_rows; // (6, 2) likelihood of each outcome for a storage cell, or null
+  const float* storage_step; // (2, 2) one day of the storage lanes (open storage, capped honey)
   float uncertainty;
-  float storage_keep;   // its per-day weight (no false E candidate came)
   float backfill;       // share of each day's emptied cells moved to storage (generative)
   float b_positive, c_positive, c_if_larva, c_otherwise, c_if_capped, e_positive;
   int32_t gated;        // 1: the paper's gates and mixture; 0: every row integrated (generative)
@@ -65,7 +65,7 @@ struct Outputs {
 
 // Class sums for the state order of states.py (checked by replay.py): other = 0, egg = 1-3,
 // larva = 4-15, capped = 16-42.
-// A storage cell (generative filter) is *other*.
+// A storage cell (generative filter), open or capped honey, is *other*.
 inline void ClassProbs(const Vec& b, float storage, bool normalise, float* out) {
   V larva = b.v[0];
   for (int l = 0; l < W; ++l)
@@ -95,25 +95,32 @@ inline void PredictDays(Vec& b, int64_t days, const ChainV& c, const Vec* weight
 }
 
 // One cell's state while its events are applied.  In memory it is one 64-byte aligned row of
-// 48 floats: the belief in lanes 0-42, the storage weight (generative filter) in lane 43 and
-// the clock in the other pad lanes (the anchor, a double, in lanes 44-45, the days done, an
-// int64, in 46-47), so an event touches three cache lines.
+// 48 floats: the belief in lanes 0-42, the storage lanes (generative filter) in lanes 43 (open
+// storage) and 47 (capped honey), and the clock in the other pad lanes (the anchor, a double,
+// in lanes 44-45, the days done, an int32, in 46), so an event touches three cache lines.
 struct CellState {
   Vec b;
   double anchor;
-  int64_t done;
-  float storage;
+  int32_t done;
+  float storage, honey;
 
-  inline void AdvanceTo(double t, const ChainV& chain, const Vec* weight, float keep, float backfill,
+  // one day of the storage lanes, open storage taking in `flow` back-filled cells (as
+  // beefilter.filter.predict_days_storage)
+  inline void StorageDay(const float* step, float flow) {
+    const float s = storage * step[0] + honey * step[2] + flow;
+    honey = storage * step[1] + honey * step[3];
+    storage = s;
+  }
+
+  inline void AdvanceTo(double t, const ChainV& chain, const Vec* weight, const float* step, float backfill,
                         const float* to_other) {
-    const int64_t k = static_cast<int64_t>(std::floor(t - anchor)) - done;
+    const int32_t k = static_cast<int32_t>(std::floor(t - anchor)) - done;
     if (backfill > 0.f) {
-      // as beefilter.filter.predict_days_storage: of the cells emptied each day (brood state to
-      // *other*, lane 0), the back-filled share goes to storage
+      // of the cells emptied each day (brood state to *other*, lane 0), the back-filled share
+      // goes to open storage
       Vec m;
-      float gained = 0.f;
       const float w_other = weight ? weight->v[0][0] : 1.f;
-      for (int64_t d = 0; d < k; ++d) {
+      for (int32_t d = 0; d < k; ++d) {
         float emptied = 0.f;
         for (int i = 1; i < K; ++i) emptied += b.v[i / W][i % W] * to_other[i];
         const float flow = backfill * w_other * emptied;
@@ -121,12 +128,12 @@ struct CellState {
         if (weight)
           for (int j = 0; j < NV; ++j) b.v[j] *= weight->v[j];
         b.v[0][0] -= flow;
-        gained = gained * keep + flow;
+        StorageDay(step, flow);
       }
-      storage = storage * std::pow(keep, static_cast<float>(k)) + gained;
     } else {
       PredictDays(b, k, chain, weight);
-      if (storage != 0.f) storage *= std::pow(keep, static_cast<float>(k));
+      if (storage != 0.f || honey != 0.f)
+        for (int32_t d = 0; d < k; ++d) StorageDay(step, 0.f);
     }
     done += k;
   }
@@ -138,8 +145,9 @@ inline CellState Load(const float* state, int64_t cell) {
   CellState c;
   std::memcpy(&c.b, state + cell * kRow, sizeof(Vec));
   std::memcpy(&c.anchor, &c.b.v[2][12], sizeof(double));
-  std::memcpy(&c.done, &c.b.v[2][14], sizeof(int64_t));
+  std::memcpy(&c.done, &c.b.v[2][14], sizeof(int32_t));
   c.storage = c.b.v[2][K - 2 * W];
+  c.honey = c.b.v[2][15];
   for (int l = K - 2 * W; l < W; ++l) c.b.v[2][l] = 0.f;
   return c;
 }
@@ -147,7 +155,8 @@ inline CellState Load(const float* state, int64_t cell) {
 inline void Store(CellState c, float* state, int64_t cell) {
   c.b.v[2][K - 2 * W] = c.storage;
   std::memcpy(&c.b.v[2][12], &c.anchor, sizeof(double));
-  std::memcpy(&c.b.v[2][14], &c.done, sizeof(int64_t));
+  std::memcpy(&c.b.v[2][14], &c.done, sizeof(int32_t));
+  c.b.v[2][15] = c.honey;
   std::memcpy(state + cell * kRow, &c.b, sizeof(Vec));
 }
 
@@ -159,9 +168,9 @@ void Observe(int64_t m, const Model& md, const ChainV& chain, const Vec* weight,
   CellState c = Load(o.state, cell);
   if (std::isnan(c.anchor)) {
     const int64_t g = md.start_group ? md.start_group[cell] : 0;
-    c = {LoadRow(md.start + g * K), t, 0, md.storage_start[g]};
+    c = {LoadRow(md.start + g * K), t, 0, md.storage_start[2 * g], md.storage_start[2 * g + 1]};
   }
-  c.AdvanceTo(t, chain, weight, md.storage_keep, md.backfill, md.to_other);
+  c.AdvanceTo(t, chain, weight, md.storage_step, md.backfill, md.to_other);
   const int sensor = s.sensor[m];
   const float score = s.score[m];
   int outcome;
@@ -193,18 +202,20 @@ void Observe(int64_t m, const Model& md, const ChainV& chain, const Vec* weight,
       joint.v[k] = mixed.v[k] * lik.v[k];
       zv += joint.v[k];
     }
-    const float joint_storage = md.storage_rows ? c.storage * md.storage_rows[outcome] : 0.f;
-    const float z = Sum(zv) + joint_storage;
+    const float joint_storage = md.storage_rows ? c.storage * md.storage_rows[2 * outcome] : 0.f;
+    const float joint_honey = md.storage_rows ? c.honey * md.storage_rows[2 * outcome + 1] : 0.f;
+    const float z = Sum(zv) + joint_storage + joint_honey;
     if (std::isfinite(z) && z > 1e-30f) {
       const float inv = 1.f / z;
       for (int k = 0; k < NV; ++k) c.b.v[k] = joint.v[k] * inv;
       c.storage = joint_storage * inv;
+      c.honey = joint_honey * inv;
       log_z = std::log(z);
     } else {
       c.b = mixed;
     }
   }
-  ClassProbs(c.b, c.storage, md.normalise_class, o.posterior + m * 4);
+  ClassProbs(c.b, c.storage + c.honey, md.normalise_class, o.posterior + m * 4);
   o.integrated[m] = integrate;
   o.log_normalizer[m] = log_z;
   if (sensor == kSensorE && score > md.e_positive) {
@@ -225,8 +236,8 @@ void Snapshot(int64_t d, int64_t lo, int64_t hi, const Model& md, const ChainV& 
       o.daily_observed[d * n + cell] = 0;
       continue;
     }
-    c.AdvanceTo(s.days[d], chain, weight, md.storage_keep, md.backfill, md.to_other);
-    ClassProbs(c.b, c.storage, md.normalise_class, o.daily + (d * n + cell) * 4);
+    c.AdvanceTo(s.days[d], chain, weight, md.storage_step, md.backfill, md.to_other);
+    ClassProbs(c.b, c.storage + c.honey, md.normalise_class, o.daily + (d * n + cell) * 4);
     o.daily_observed[d * n + cell] = 1;
     Store(c, o.state, cell);
   }
@@ -288,6 +299,7 @@ void beefilter_replay_init(float* state, int64_t n) {
   c.anchor = std::nan("");
   c.done = 0;
   c.storage = 0.f;
+  c.honey = 0.f;
   for (int64_t i = 0; i < n; ++i) Store(c, state, i);
 }
 

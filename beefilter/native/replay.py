@@ -20,7 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import states as S
-from ..generative import fold_storage
+from ..generative import STORAGE_LANES, fold_storage
 from ..model import PAPER, BroodModel
 from ..observations import Observations
 from ..params import Gates, ModelParams
@@ -37,8 +37,8 @@ _U8 = ctypes.POINTER(ctypes.c_uint8)
 class _Model(ctypes.Structure):
     _fields_ = [("advance", _F), ("to_other", _F), ("entry", _F), ("start", _F), ("storage_start", _F),
                 ("start_group", _I32), ("day_weight", _F),
-                ("rows", _F), ("egg_slope", _F), ("storage_rows", _F), ("uncertainty", ctypes.c_float),
-                ("storage_keep", ctypes.c_float), ("backfill", ctypes.c_float),
+                ("rows", _F), ("egg_slope", _F), ("storage_rows", _F), ("storage_step", _F),
+                ("uncertainty", ctypes.c_float), ("backfill", ctypes.c_float),
                 ("b_positive", ctypes.c_float), ("c_positive", ctypes.c_float), ("c_if_larva", ctypes.c_float),
                 ("c_otherwise", ctypes.c_float), ("c_if_capped", ctypes.c_float), ("e_positive", ctypes.c_float),
                 ("gated", ctypes.c_int32), ("egg_first", ctypes.c_int32), ("normalise_class", ctypes.c_int32)]
@@ -93,7 +93,7 @@ def _model_arrays(params: ModelParams, gates: Gates, model: BroodModel) -> dict:
             "start": start[None], "day_weight": weight, "rows": at0,
             "egg_slope": at1[:, S.EGG_FIRST] - at0[:, S.EGG_FIRST],
             "storage_rows": storage if model.storage else None,
-            "storage_start": jnp.reshape(store, (1,)), "storage_keep": model.storage_keep(params, jnp.float32),
+            "storage_start": store[None], "storage_step": model.storage_step(params, jnp.float32),
             "backfill": model.backfill(params, jnp.float32)}
 
 
@@ -107,12 +107,20 @@ def model_tables(params: ModelParams, gates: Gates, model: BroodModel) -> dict[s
     (``beefilter.model``, as the jitted replay reads them): the likelihood row of each
     outcome at position confidence 0, the slope in the confidence of its egg-day-1 entry (the
     only entry that reads it, affinely), the first belief, the day weight, and for a model
-    with storage cells a storage cell's likelihood of each outcome, first and per-day weight
-    (the first belief as a one-row table: ``start`` ``(1, 43)``, ``storage_start`` ``(1,)``)."""
+    with storage cells a storage cell's likelihood of each outcome ``(6, 2)``, its first
+    weights and its day step ``(2, 2)`` (the first belief as a one-row table: ``start``
+    ``(1, 43)``, ``storage_start`` ``(1, 2)``)."""
     arrays = dict(_model_arrays_jit(params, gates, model))
-    scalars = {k: float(arrays.pop(k)) for k in ("storage_keep", "backfill")}
+    scalars = {"backfill": float(arrays.pop("backfill"))}
     tables = {k: None if v is None else np.ascontiguousarray(v, np.float32) for k, v in arrays.items()}
+    for name, shape in _SHAPES.items():  # the kernel reads these many floats, whatever the model says
+        if tables[name] is not None and tables[name].shape != shape:
+            raise ValueError(f"model {model.name!r}: {name} of shape {tables[name].shape}, expected {shape}")
     return {**tables, **scalars}
+
+
+_SHAPES = {"start": (1, S.NUM_STATES), "storage_start": (1, STORAGE_LANES), "storage_step": (STORAGE_LANES,) * 2,
+           "rows": (6, S.NUM_STATES), "storage_rows": (6, STORAGE_LANES)}
 
 
 def replay_native(obs: Observations, num_cells: int, days: np.ndarray, params: ModelParams | None = None,
@@ -128,7 +136,7 @@ def replay_native(obs: Observations, num_cells: int, days: np.ndarray, params: M
     tables = model_tables(params, gates, model)
     if first is not None:
         tables["start"] = np.ascontiguousarray(first.table[:, :S.NUM_STATES], np.float32)
-        tables["storage_start"] = np.ascontiguousarray(first.table[:, S.NUM_STATES], np.float32)
+        tables["storage_start"] = np.ascontiguousarray(first.table[:, S.NUM_STATES:], np.float32)
         group = np.ascontiguousarray(first.group, np.int32)
         if group.shape != (n,) or (group < 0).any() or (group >= len(tables["start"])).any():
             raise ValueError(f"first: group of shape {group.shape} with rows outside the table of "
@@ -140,7 +148,7 @@ def replay_native(obs: Observations, num_cells: int, days: np.ndarray, params: M
         _ptr(tables["day_weight"], _F) if tables["day_weight"] is not None else None,
         _ptr(tables["rows"], _F), _ptr(tables["egg_slope"], _F),
         _ptr(tables["storage_rows"], _F) if tables["storage_rows"] is not None else None,
-        float(np.float32(model.uncertainty(params))), tables["storage_keep"], tables["backfill"],
+        _ptr(tables["storage_step"], _F), float(np.float32(model.uncertainty(params))), tables["backfill"],
         *(float(np.float32(g)) for g in (gates.b_positive, 0.5, gates.c_if_larva, gates.c_otherwise,
                                          gates.c_if_capped, gates.e_positive)),
         int(model.gated), S.EGG_FIRST, int(tables["day_weight"] is not None))
@@ -169,14 +177,14 @@ def replay_native(obs: Observations, num_cells: int, days: np.ndarray, params: M
                                    ctypes.c_int64(edges[s]), ctypes.c_int64(edges[s + 1]), ctypes.c_int32(s == segments - 1))
         if progress is not None:
             progress((s + 1) / segments)
-    # The rows hold the belief in lanes 0-42, the storage weight in 43 and the clock in 44-47
-    # (replay.cc: CellState); the final state is a view of them, not a copy (fresh memory is
-    # slow to fault in on this VM).
+    # The rows hold the belief in lanes 0-42, open storage in 43, the clock in 44-46 and capped
+    # honey in 47 (replay.cc: CellState); the final state is a view of them, not a copy (fresh
+    # memory is slow to fault in on this VM).
     final = state[:, :S.NUM_STATES]
     anchor = np.ascontiguousarray(state[:, 44:46]).view(np.float64)[:, 0]
-    done = np.ascontiguousarray(state[:, 46:48]).view(np.int64)[:, 0]
+    done = np.ascontiguousarray(state[:, 46:47]).view(np.int32)[:, 0]
     clock = anchor + done  # NaN where never observed
-    if model.storage:  # storage (lane 43) folded into *other*, the last prediction normalised
-        final = np.asarray(fold_storage(final, state[:, S.NUM_STATES]))
+    if model.storage:  # the storage lanes folded into *other*, the last prediction normalised
+        final = np.asarray(fold_storage(final, state[:, [S.NUM_STATES, 47]]))
     return ReplayResult(posterior, integrated.astype(bool), log_norm, days, daily, observed.astype(bool),
                         final, clock)

@@ -14,8 +14,8 @@ A second season has tiles that overlap as the paper's scan does (the ``overlap``
 ``beefilter.worlds``: about 240 rows per cell, 650 000 rows): the unsupervised objective's loss
 and gradient in rows per second with its events laid out one per column and by day step
 (``sequences.group_days``, what ``fit`` runs), side by side on the same rows, and the
-unsupervised L-BFGS fit with its Newton step end to end (``beefilter fit S.h5 --objective
-unsupervised --optimizer lbfgs``).  The bar: at most 60 s.
+unsupervised L-BFGS fit with its Newton step end to end (``beefilter fit S.h5 -o P.json``, its
+defaults).  The bar: at most 60 s.
 
     python benchmarks/fit.py [--only nest|overlap]
 """
@@ -98,7 +98,7 @@ def overlap_season(seed: int = 0) -> dict:
         layouts[name] = {"columns": int(seq.days.shape[1]), "loss": float(loss), "first_call_s": first,
                          "seconds": seconds, "rows_per_s": len(obs) / seconds}
     t = time.perf_counter()
-    # what beefilter fit S.h5 --objective unsupervised --optimizer lbfgs runs (its Newton step included)
+    # what beefilter fit S.h5 -o P.json runs by default (the unsupervised objective, L-BFGS, one Newton step)
     res = fit([(obs, n, None)], FitConfig(objective="unsupervised", optimizer="lbfgs", newton_steps=1), init=start,
               progress=False)
     fit_s = time.perf_counter() - t

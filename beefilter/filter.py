@@ -19,6 +19,7 @@ import jax
 import jax.numpy as jnp
 
 from . import states as S
+from .generative import OPEN_STORAGE
 from .transition import Chain, predict_one_day
 
 _TINY = 1e-30
@@ -84,7 +85,7 @@ def predict_days_storage(beliefs: jnp.ndarray, storage: jnp.ndarray, days: jnp.n
         nb = predict_one_day(b, chain)
         nb = nb if day_weight is None else nb * day_weight
         nb = nb.at[:, S.OTHER].add(-flow)
-        ns = (s @ step).at[:, 0].add(flow)
+        ns = (s @ step).at[:, OPEN_STORAGE].add(flow)
         live = d < days
         return jnp.where(live[:, None], nb, b), jnp.where(live[:, None], ns, s)
 

@@ -97,8 +97,10 @@ NEST_EGG_EMERGENCE = 0.15
 # The storage hypothesis' lanes beside the 43 brood states: open storage (nectar or pollen) and
 # capped honey; every kernel carries them as a ``(..., STORAGE_LANES)`` weight per cell.
 STORAGE_LANES = 2
-OPEN_STORAGE, CAPPED_HONEY = 0, 1
+OPEN_STORAGE, CAPPED_HONEY = 0, 1  # within the storage weights
 NUM_LANES = S.NUM_STATES + STORAGE_LANES
+# the same lanes beside the brood states, where kernels carry all 45 in one array
+STORAGE_LANE, HONEY_LANE = S.NUM_STATES + OPEN_STORAGE, S.NUM_STATES + CAPPED_HONEY
 _CAPPED_STATE = S.CAPPED_FIRST[S.WORKER]  # any capped state: B and C read only the class
 
 

@@ -32,7 +32,7 @@ import dataclasses
 import numpy as np
 
 from . import states as S
-from .generative import (NUM_LANES, backfilled_lanes, day_weights, first_mixture, nest_and_storage_rows,
+from .generative import (HONEY_LANE, NUM_LANES, STORAGE_LANE, backfilled_lanes, day_weights, first_mixture, nest_and_storage_rows,
                          storage_day_weight, storage_matrix)
 from .observations import Observations
 from .params import Gates, ModelParams
@@ -40,7 +40,7 @@ from .schedule import day_steps
 from .sensors import SENSOR_B, SENSOR_C, SENSOR_E, b_table, c_table, positive_outcome, resets_clock
 from .transition import build_chain, transition_matrix
 
-STORAGE, HONEY = S.NUM_STATES, S.NUM_STATES + 1  # lanes 43 and 44: open storage, capped honey
+STORAGE, HONEY = STORAGE_LANE, HONEY_LANE  # lanes 43 and 44: open storage, capped honey
 UNMAPPED = -1  # a day after the cell's last row
 _CELL_BLOCK = 8192  # cells per forward pass: bounds the (cells, days, 45) evidence array
 

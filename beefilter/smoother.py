@@ -41,7 +41,7 @@ import numpy as np
 from . import states as S
 from .observations import Observations
 from .params import Gates, ModelParams
-from .generative import NUM_LANES, STORAGE_LANES, fold_storage
+from .generative import NUM_LANES, OPEN_STORAGE, STORAGE_LANES, fold_storage
 from .filter import emptied_rates
 from .model import PAPER, BroodModel, get_model
 from .replay import ReplayResult, _scan_chunks_jit, final_beliefs, first_by_row, result_from_slots, scatter_slots, snapshot_days
@@ -97,7 +97,7 @@ def retrodict_days_storage(values: jnp.ndarray, storage_values: jnp.ndarray, day
     def body(d, carry):
         v, vs = carry
         a = v if day_weight is None else v * day_weight
-        back = retrodict_one_day(a, chain) + (backfill * w_other * (vs[:, 0] - v[:, S.OTHER]))[:, None] * emptying
+        back = retrodict_one_day(a, chain) + (backfill * w_other * (vs[:, OPEN_STORAGE] - v[:, S.OTHER]))[:, None] * emptying
         live = d < days
         return jnp.where(live[:, None], back, v), jnp.where(live[:, None], vs @ storage_step.T, vs)
 

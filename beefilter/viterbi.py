@@ -27,14 +27,14 @@ import numpy as np
 
 from . import states as S
 from .params import Gates, ModelParams
-from .generative import NUM_LANES, STORAGE_LANES
+from .generative import HONEY_LANE, NUM_LANES, STORAGE_LANE, STORAGE_LANES
 from .model import PAPER, BroodModel, get_model
 from .replay import _scan_chunks_jit, first_by_row, first_rows
 from .schedule import Chunks, Plan, belief_rows
 from .transition import PREDECESSOR, build_chain, transition_matrix
 
 _NEG = -1e30
-STORAGE, HONEY = S.NUM_STATES, S.NUM_STATES + 1  # lanes of open storage and capped honey
+STORAGE, HONEY = STORAGE_LANE, HONEY_LANE  # lanes of open storage and capped honey
 # A day's back-pointer (int16): *other*'s predecessor, plus BACKFILLED where open storage's best
 # path was back-filled that day, plus FILL_FROM times the brood state it was emptied from (< 43),
 # plus CAPPED_TODAY where capped honey's best path was open storage the day before.

@@ -28,6 +28,7 @@ from tqdm import tqdm
 from beefilter.constrain import DEFAULT_TRAINABLE
 from beefilter.fit import FitConfig, fit
 from beefilter.model import get_model
+from beefilter.params import atomic_write_text
 from beefilter.simulate import simulate_season
 from beefilter.worlds import WORLD_NAMES, world_config
 
@@ -105,10 +106,7 @@ def main(argv: list[str] | None = None) -> None:
              f"{args.block_mm:g}` fits it. Per world: the estimate ± 1.96 block standard errors (the truth in "
              "brackets; * where the interval misses it, ? where the error is undetermined), means over seeds.",
              "", ] + tables(runs, args.worlds, args.block_mm)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = args.out.with_suffix(".tmp")
-    tmp.write_text("\n".join(lines) + "\n")
-    tmp.replace(args.out)
+    atomic_write_text(args.out, "\n".join(lines) + "\n")
     print("\n".join(lines))
     print(json.dumps({"experiment": "recovery", "seconds": wall, "runs": runs}))
 

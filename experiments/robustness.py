@@ -44,7 +44,7 @@ from beefilter import Gates, ModelParams
 from beefilter.replay import expected_totals
 from beefilter import states as S
 from beefilter.model import get_model
-from beefilter.params import PAPER_GATES
+from beefilter.params import PAPER_GATES, atomic_write_text
 from beefilter.premap import first_beliefs, model_fill
 from beefilter.schedule import default_days, plan_replay
 from beefilter.simulate import simulate_season
@@ -301,10 +301,7 @@ def main(argv: list[str] | None = None) -> None:
     for m in args.methods:
         if reference in args.methods:
             lines += ["", f"## Acceptance of the issue, {m}", ""] + acceptance(rows, args.worlds, m, reference)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = args.out.with_suffix(".tmp")
-    tmp.write_text("\n".join(lines) + "\n")
-    tmp.replace(args.out)
+    atomic_write_text(args.out, "\n".join(lines) + "\n")
     print("\n".join(lines))
     print(json.dumps({"experiment": "robustness", "seconds": wall, "rows": rows}))
 

@@ -13,7 +13,7 @@ parameters, and combines them by the law of total variance:
 
 The ranges are a prior, not a fit: what a season of a hive the model has never seen may
 plausibly need.  Each is named with where it comes from.  Parameters fitted with standard errors
-(``beefilter fit --standard-errors``) replace them by the fit's own ±2 se (``fit_ranges``).  The
+(``beefilter fit`` records them by default) replace them by the fit's own ±2 se (``fit_ranges``).  The
 band is centred on the replay's own totals; only its width changes.
 """
 from __future__ import annotations
@@ -61,8 +61,8 @@ def parameter_sets(base: ModelParams, num_sets: int, seed: int = 0,
 
 
 def fit_ranges(estimate: ModelParams, errors: dict[str, float | None], z: float = 2.0) -> dict[str, tuple[float, float]]:
-    """Ranges ``estimate -+ z * error`` from a fit's standard errors (``beefilter fit
-    --standard-errors``), clipped inside each parameter's valid range; parameters whose
+    """Ranges ``estimate -+ z * error`` from a fit's standard errors (what ``beefilter fit``
+    records), clipped inside each parameter's valid range; parameters whose
     error is missing, undetermined (None or nan) or zero are left out."""
     from .params import _RANGES
 

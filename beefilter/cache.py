@@ -11,6 +11,7 @@ trusted code: keep it in a folder only you can write to (JAX's own warning).
 from __future__ import annotations
 
 import os
+import sys
 from pathlib import Path
 
 
@@ -25,15 +26,25 @@ def enable_compilation_cache() -> Path | None:
     """Turn on JAX's persistent compilation cache in ``cache_dir() / "xla"`` for every
     program, however quick its compile (a cold command line compiles tens of small ones);
     its folder, or None where ``BEEFILTER_COMPILATION_CACHE`` is ``0`` or JAX already has a
-    cache folder of its own (``JAX_COMPILATION_CACHE_DIR``)."""
+    cache folder of its own (``JAX_COMPILATION_CACHE_DIR``).
+
+    Before JAX is imported this sets the environment variables JAX reads its options from
+    when it is, so a command that never needs JAX (``beefilter params``) does not import it."""
     if os.environ.get("BEEFILTER_COMPILATION_CACHE", "1") == "0":
         return None
+    folder = cache_dir() / "xla"
+    options = {"jax_compilation_cache_dir": str(folder), "jax_persistent_cache_min_compile_time_secs": 0.0,
+               "jax_persistent_cache_min_entry_size_bytes": -1}
+    if "jax" not in sys.modules:
+        given = os.environ.get("JAX_COMPILATION_CACHE_DIR")
+        if given:
+            return folder if given == str(folder) else None
+        os.environ.update({k.upper(): str(v) for k, v in options.items()})
+        return folder
     import jax
 
     if jax.config.jax_compilation_cache_dir:
-        return None
-    folder = cache_dir() / "xla"
-    jax.config.update("jax_compilation_cache_dir", str(folder))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-    jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
+        return folder if jax.config.jax_compilation_cache_dir == str(folder) else None
+    for k, v in options.items():
+        jax.config.update(k, v)
     return folder

@@ -16,17 +16,18 @@ import numpy as np
 from tqdm import tqdm
 
 EXIT_OK, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 2, 130
+DEFAULT_BLOCK_MM = 50.0  # fit's block standard errors: about 9 cells of 5.4 mm across
 
 
 def _cmd_params(args) -> int:
-    from .model import get_model
+    from .choices import MODEL_DEFAULT_CHANGES
     from .params import ModelParams, load_params, save_params
 
     if args.check:
         p = load_params(args.check)
         print(f"{args.check}: valid; {sum(1 for _ in p.to_dict())} parameters")
         return EXIT_OK
-    params = get_model(args.filter).default_params()
+    params = ModelParams().replace(**MODEL_DEFAULT_CHANGES[args.filter])  # the model's, without JAX
     source = "Janota et al., §4.4.1 and Tables 6-8"
     if params != ModelParams():
         source += f"; the {args.filter} model's own defaults where they differ (beefilter.model)"
@@ -113,8 +114,11 @@ def _cmd_fit(args) -> int:
         raise ValueError(f"--train and --freeze both name {', '.join(both)}")
     trainable = tuple(n for n in DEFAULT_TRAINABLE if n not in frozen)
     trainable += tuple(n for n in dict.fromkeys(extra) if n not in trainable)
-    if args.block_mm is not None and not (args.standard_errors and args.block_mm > 0):
-        raise ValueError("--block-mm needs --standard-errors and a positive block side")
+    if args.block_mm is not None and not (args.standard_errors and args.block_mm >= 0):
+        raise ValueError("--block-mm needs the standard errors (not --no-standard-errors) and a block side >= 0")
+    # cells 50 mm apart as independent by default: the queen lays in bouts, so neighbouring cells'
+    # histories are not independent and every-cell errors are too small (experiments/README.md, recovery)
+    block_mm = (DEFAULT_BLOCK_MM if args.block_mm is None else args.block_mm) if args.standard_errors else 0.0
     seasons, cell_xy = [], []
     for path in args.seasons:
         s = read_season(path)
@@ -135,9 +139,9 @@ def _cmd_fit(args) -> int:
         summary["newton_train_losses"] = list(res.polish.losses)
     if res.errors is not None:  # JSON has no NaN: an undetermined parameter's error is null
         summary["standard_errors"] = {k: (v if math.isfinite(v) else None) for k, v in res.errors.robust.items()}
-    blocked = res.errors.blocked(cell_xy, args.block_mm) if args.block_mm is not None else None
+    blocked = res.errors.blocked(cell_xy, block_mm) if res.errors is not None and block_mm > 0 else None
     if blocked is not None:
-        summary["block_mm"] = args.block_mm
+        summary["block_mm"] = block_mm
         summary["block_standard_errors"] = {k: (v if math.isfinite(v) else None) for k, v in blocked.items()}
     if cfg.objective == "unsupervised":  # the paper's filter has no storage cells
         summary["pooled_egg_emergence"] = pooled_emergence(res.params)
@@ -154,7 +158,7 @@ def _cmd_fit(args) -> int:
             print(f"  F1 {name:<13} {res.before['f1'][k]:.3f} -> {res.after['f1'][k]:.3f}")
     if res.errors is not None:
         print(f"fitted parameters, robust standard error ({res.errors.num_sequences} training cells)"
-              + (f", and on {args.block_mm:g} mm blocks" if blocked is not None else "") + ":")
+              + (f", and on {block_mm:g} mm blocks" if blocked is not None else "") + ":")
 
         def shown(se):
             return f"{se:.2g}" if math.isfinite(se) else "undetermined"
@@ -342,11 +346,13 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--newton-steps", type=int, default=1,
                    help="Newton steps on the training loss after the optimiser (0: none); the "
                         "unsupervised objective's flat valleys leave early stopping short of the optimum")
-    f.add_argument("--standard-errors", action="store_true",
-                   help="also report each fitted parameter's robust (sandwich) standard error")
+    f.add_argument("--standard-errors", action=argparse.BooleanOptionalAction, default=True,
+                   help="report each fitted parameter's robust (sandwich) standard error, and record it in "
+                        "the parameter file for replay --rate-bands (default)")
     f.add_argument("--block-mm", type=float, metavar="MM",
-                   help="with --standard-errors, also the block sandwich's on square blocks of MM mm: "
-                        "cells in different blocks taken as independent, not every cell")
+                   help=f"also the block sandwich's standard errors on square blocks of MM mm (default "
+                        f"{DEFAULT_BLOCK_MM:g}; 0: none): cells in different blocks taken as independent, not "
+                        "every cell; what replay --rate-bands reads first")
     f.add_argument("-q", "--quiet", action="store_true")
     f.set_defaults(func=_cmd_fit)
 

@@ -29,6 +29,16 @@ from .sequences import Sequences, build_sequences, concatenate, group_days
 from .uncertainty import ParameterErrors, standard_errors
 
 
+def unmoved_starts(init: ModelParams, start: ModelParams, fitted: ModelParams,
+                   names: tuple[str, ...]) -> dict[str, float]:
+    """The given values of the parameters that ``start_inside`` moved off a boundary and the fit
+    then never moved: the objective does not read them (the paper's filter, fitted supervised,
+    has no honey lane), so the file keeps what it was given instead of ``BOUNDARY_START``."""
+    return {n: float(getattr(init, n)) for n in names
+            if float(getattr(start, n)) != float(getattr(init, n))
+            and abs(float(getattr(fitted, n)) - float(getattr(start, n))) <= 1e-6 * abs(float(getattr(start, n)))}
+
+
 @dataclasses.dataclass(frozen=True)
 class FitConfig:
     """Knobs of ``fit``.
@@ -238,6 +248,7 @@ def fit(seasons: list[tuple[Observations, int, np.ndarray]], config: FitConfig =
             hessian = polish.hessian * scale
     params = from_unconstrained(best, start)
     params = ModelParams(**{k: float(v) for k, v in params.to_dict().items()})
+    params = params.replace(**unmoved_starts(init, start, params, config.trainable))
     errors = None
     if config.standard_errors:
         errors = standard_errors(params, train_steps, num_bits, tuple(config.trainable), config.objective, weights,

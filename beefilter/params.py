@@ -2,7 +2,10 @@
 
 ``ModelParams`` holds every number of the transition model (§4.4.1) and the three sensor
 models (§5.5, Tables 6-8) in their natural, readable space.  It is a frozen dataclass
-registered as a JAX pytree, so it can be passed through ``jit``/``grad``/``vmap``.
+registered as a JAX pytree, so it can be passed through ``jit``/``grad``/``vmap``.  The
+registration waits for JAX to be imported (``_RegisterWhenJaxLoads``): reading, checking
+and writing parameter files (``beefilter params``) needs only this module, and JAX costs a
+fresh process seconds to import.
 
 Sensor tables are parameterised as *classifier confusion rates before noise* plus the
 noise weight, because that is how §5.5.1-5.5.2 build them ("a normalised confusion matrix
@@ -21,14 +24,16 @@ rules; they live in ``Gates`` and are never differentiated.
 from __future__ import annotations
 
 import dataclasses
+import importlib.abc
+import importlib.util
 import json
 import math
 import os
+import sys
 import tempfile
 from pathlib import Path
 from typing import Any
 
-import jax
 
 _NOISE_B = 0.2
 _NOISE_C = 0.2
@@ -38,7 +43,6 @@ def _denoise(p: float, noise: float) -> float:
     return (p - noise / 2.0) / (1.0 - noise)
 
 
-@jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class ModelParams:
     """All numeric parameters of the brood filter (natural space).
@@ -152,6 +156,39 @@ class ModelParams:
 
     def to_dict(self) -> dict[str, float]:
         return {f.name: float(getattr(self, f.name)) for f in dataclasses.fields(self)}
+
+
+def _register_pytree() -> None:
+    import jax
+
+    jax.tree_util.register_dataclass(ModelParams)
+
+
+class _RegisterWhenJaxLoads(importlib.abc.MetaPathFinder):
+    """Registers ``ModelParams`` right after ``jax`` itself has been imported, before anything
+    can trace it: finds jax's own spec and wraps its loader's ``exec_module``."""
+
+    def find_spec(self, name, path=None, target=None):
+        if name != "jax":
+            return None
+        sys.meta_path.remove(self)  # once; the lookup below must not come back here
+        spec = importlib.util.find_spec(name)
+        if spec is None or spec.loader is None:
+            return spec
+        exec_module = spec.loader.exec_module
+
+        def exec_then_register(module):
+            exec_module(module)
+            _register_pytree()
+
+        spec.loader.exec_module = exec_then_register
+        return spec
+
+
+if "jax" in sys.modules:
+    _register_pytree()
+else:
+    sys.meta_path.insert(0, _RegisterWhenJaxLoads())
 
 
 @dataclasses.dataclass(frozen=True)

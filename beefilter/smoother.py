@@ -41,6 +41,7 @@ import numpy as np
 from . import states as S
 from .observations import Observations
 from .params import Gates, ModelParams
+from .sensors import resets_clock
 from .generative import NUM_LANES, OPEN_STORAGE, STORAGE_LANES, fold_storage
 from .filter import emptied_rates
 from .model import PAPER, BroodModel, get_model
@@ -104,25 +105,51 @@ def retrodict_days_storage(values: jnp.ndarray, storage_values: jnp.ndarray, day
     return jax.lax.fori_loop(0, jnp.max(days, initial=0), body, (values, storage_values))
 
 
+def laid_by_e_row(params: ModelParams, confidence: jnp.ndarray) -> jnp.ndarray:
+    """``(K,)`` the share of an integrated E row's ``egg_d1`` likelihood that is this cell's own
+    laying, seen as it happened (E positioned on the right cell), not a row that fell on a cell
+    laid in earlier (``sensors.likelihood_rows``' E row)."""
+    own = confidence * params.e_correct
+    return own / jnp.maximum(own + (1.0 - confidence) * params.e_incorrect, _TINY)
+
+
 def _backward(params: ModelParams, gates: Gates, messages: jnp.ndarray, chunks: Chunks,
               filtered: jnp.ndarray, integrated: jnp.ndarray, used: jnp.ndarray, model: BroodModel = PAPER):
     """Backward pass over chunks given in reverse order; per slot the smoothed class probs.
 
     ``messages``: ``(rows, 45)``, the brood states' backward message and, in lanes 43-44, the
-    storage lanes' (0 for a model without them, whose forward weight there is 0); ``filtered``:
-    ``(slots, 45)`` likewise, the forward pass's belief right after each event."""
-    dtype = messages.dtype
+    storage lanes' (0 for a model without them, whose forward weight there is 0), with ``(rows,)``
+    the ``laid_by_e_row`` of an E row later in the same clock step (0 where none); ``filtered``:
+    ``(slots, 45)`` likewise, the forward pass's belief right after each event.
+
+    The chain's state holds over a clock step, and an integrated E row starts a new step
+    (§5.5.3): a laying the row sees at ``t`` enters ``egg_d1`` at the old step's start, up to a
+    day before ``t``.  The row is the laying itself, so at the events of that step before it
+    (a snapshot, a B row) the cell held no egg yet: there the share of ``egg_d1`` that the row
+    explains (``laid_by_e_row``) is reported as *other*.  Without this a seen laying counts
+    about half a day too many as an egg (smoothed egg totals 10 % high in the ``paper`` world at
+    fitted rates, experiments/README.md)."""
+    dtype = messages[0].dtype
     chain = build_chain(params, dtype)
     u = model.uncertainty(params)
     weight, storage_step = model.day_weight(params, dtype), model.storage_step(params, dtype)
     backfill = model.backfill(params, dtype)
 
-    def step(messages, x):
+    def step(carry, x):
+        messages, laid_ahead = carry  # laid_ahead: (rows,) laid_by_e_row of an E row later in this step
         ch, f, integ, use = x
         beta = messages[ch.cell]
         joint = f * beta
         z = jnp.sum(joint, axis=-1, keepdims=True)
         smoothed = jnp.where(z > _TINY, joint / jnp.where(z > _TINY, z, 1.0), f)
+        ahead = laid_ahead[ch.cell]
+        not_yet = smoothed[:, S.EGG_FIRST] * ahead
+        smoothed = smoothed.at[:, S.EGG_FIRST].add(-not_yet).at[:, S.OTHER].add(not_yet)
+        resets = ch.is_obs & integ & resets_clock(ch.sensor, ch.score, gates)
+        # what the cell's previous event sees ahead: this row, or what lay ahead of it in the same step
+        laid_ahead = laid_ahead.at[ch.cell].set(jnp.where(
+            ch.days == 0, jnp.where(resets, laid_by_e_row(params, ch.confidence).astype(dtype), ahead),
+            jnp.zeros_like(ahead)))
         nest_lik, store_lik = model.rows(params, ch.sensor, ch.score, ch.confidence, gates, dtype)
         lik = jnp.concatenate([nest_lik, store_lik], axis=-1)
         v = jnp.where(use[:, None], lik * beta, beta)
@@ -139,7 +166,7 @@ def _backward(params: ModelParams, gates: Gates, messages: jnp.ndarray, chunks: 
         scale = jnp.max(v, axis=-1, keepdims=True)  # messages are defined up to a constant
         v = jnp.where(scale > _TINY, v / jnp.where(scale > _TINY, scale, 1.0), jnp.ones_like(v))
         messages = messages.at[ch.cell].set(v)
-        return messages, S.class_probs(fold_storage(smoothed[:, :S.NUM_STATES], smoothed[:, S.NUM_STATES:]))
+        return (messages, laid_ahead), S.class_probs(fold_storage(smoothed[:, :S.NUM_STATES], smoothed[:, S.NUM_STATES:]))
 
     return jax.lax.scan(step, messages, (chunks, filtered, integrated, used))
 
@@ -163,7 +190,8 @@ def run_smoother(plan: Plan, params: ModelParams | None = None, gates: Gates = G
     reverse = partial(jax.tree_util.tree_map, lambda a: a[::-1])
     filtered = jnp.concatenate([post, store], axis=-1)
     messages = jnp.ones((rows, NUM_LANES), jnp.float32)
-    _, smoothed = _backward_jit(params, gates, messages, reverse(chunks), filtered[::-1], integ[::-1],
+    carry = (messages, jnp.zeros((rows,), jnp.float32))
+    _, smoothed = _backward_jit(params, gates, carry, reverse(chunks), filtered[::-1], integ[::-1],
                                 used[::-1], model=model)
     smoothed = np.asarray(smoothed)[::-1].reshape(-1, S.NUM_CLASSES)
     filtered = result_from_slots(plan, *(np.asarray(a) for a in (cls, integ, log_z)),

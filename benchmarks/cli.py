@@ -11,8 +11,8 @@ times, daily snapshots), the season file is written first (not timed), then:
   validate (``read_season``), the validation ``replay`` repeats, the model tables
   (``model_tables``), the kernel (the compiled replay's calls), the totals (the premap fill and
   Eq. 7-8), the write (``write_beliefs``) and the rest (the interpreter, the imports, parsing);
-- fresh processes: ``python -c pass``, ``import numpy, h5py``, ``beefilter --help`` and the
-  imports a replay needs;
+- fresh processes: ``python -c pass``, ``import numpy, h5py``, ``beefilter --help``,
+  ``beefilter params`` and the imports a replay needs;
 - the in-process ``replay()`` (compiled replay, best of 2) and the per-cell float64 reference
   of the tests on 100 cells, as rows per second.
 
@@ -95,7 +95,7 @@ def process_seconds(code: str, repeats: int = 3) -> float:
     best = float("inf")
     for _ in range(repeats):
         t = time.perf_counter()
-        subprocess.run([sys.executable, "-c", code], check=True)
+        subprocess.run([sys.executable, "-c", code], check=True, stdout=subprocess.DEVNULL)
         best = min(best, time.perf_counter() - t)
     return best
 
@@ -121,6 +121,7 @@ def main() -> None:
     helps = process_seconds("from beefilter.cli import main\ntry:\n    main(['--help'])\nexcept SystemExit:\n    pass")
     with tempfile.TemporaryDirectory() as tmp:  # season and beliefs files: hundreds of MB at 400 000 cells
         tmp = Path(tmp)
+        params_s = process_seconds(f"from beefilter.cli import main\nmain(['params', '-o', {str(tmp / 'p.json')!r}])")
         for n, per_cell in shapes:
             season = synthetic_season(n, per_cell)
             obs = season.observations
@@ -156,7 +157,8 @@ def main() -> None:
                             "warm_over_reference": m / warm / ref_rate})
             print(f"done {n} cells, {m} rows", flush=True)
     print(f"\nfresh processes, best of 3: python -c pass {start:.2f} s; import numpy, h5py {bare:.2f} s; "
-          f"beefilter --help {helps:.2f} s ({helps / bare:.1f}x); everything replay imports {imports:.2f} s")
+          f"beefilter --help {helps:.2f} s ({helps / bare:.1f}x); beefilter params {params_s:.2f} s "
+          f"({params_s / bare:.1f}x); everything replay imports {imports:.2f} s")
     print(f"per-cell float64 reference (the paper's filter, 100 cells): {ref_rate:.3g} rows/s")
     print(f"{'cells':>8} {'rows':>10} {'cold s':>7} {'warm s':>7} {'rows/s':>9} {'in-proc s':>9} "
           f"{'x in-proc':>9} {'x ref':>6} | a profiled warm run, s: " + " / ".join(results[0]["breakdown_s"]))
@@ -166,7 +168,8 @@ def main() -> None:
               f"{r['in_process_s']:>9.2f} {r['warm_over_in_process']:>9.1f} {r['warm_over_reference']:>6.0f} | {b}")
     print(json.dumps({"benchmark": "cli", "machine": info, "filter": "generative (the CLI default)",
                       "python_start_s": start, "numpy_h5py_import_s": bare, "help_s": helps,
-                      "help_over_numpy_h5py": helps / bare, "replay_imports_s": imports,
+                      "help_over_numpy_h5py": helps / bare, "params_s": params_s,
+                      "params_over_numpy_h5py": params_s / bare, "replay_imports_s": imports,
                       "reference_rows_per_s": ref_rate, "results": results}))
 
 

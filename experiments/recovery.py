@@ -1,7 +1,7 @@
 """Recovery of the rates across worlds: how often the fit's 95 % intervals hold the simulated truth.
 
 For every world of ``beefilter.worlds`` and seed: the season is fitted as ``beefilter fit S.h5
--o P.json --standard-errors --block-mm 50`` fits it (the unsupervised objective, L-BFGS, one
+-o P.json`` fits it by default (the unsupervised objective, L-BFGS, one
 Newton step), and each rate's estimate ± 1.96 standard errors (robust, and the block sandwich
 on 50 mm squares) is checked against the world's truth in the model's terms
 (``experiments.fitting.true_transition`` for the brood's rates, ``true_process`` for how rows
@@ -102,7 +102,7 @@ def main(argv: list[str] | None = None) -> None:
              f"Command: `python -m experiments.recovery --seeds {args.seeds}"
              + ("" if args.worlds == list(WORLD_NAMES) else " --worlds " + " ".join(args.worlds))
              + f" --block-mm {args.block_mm:g}`; {time.strftime('%Y-%m-%d')}, {machine}, {wall / 60:.1f} min. "
-             "Each season fitted as `beefilter fit S.h5 -o P.json --standard-errors --block-mm "
+             "Each season fitted as `beefilter fit S.h5 -o P.json --block-mm "
              f"{args.block_mm:g}` fits it. Per world: the estimate ± 1.96 block standard errors (the truth in "
              "brackets; * where the interval misses it, ? where the error is undetermined), means over seeds.",
              "", ] + tables(runs, args.worlds, args.block_mm)

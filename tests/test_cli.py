@@ -116,6 +116,8 @@ def test_fit_writes_params_replay_reads(tmp_path, capsys):
     doc = json.loads(p.read_text())
     assert doc["parameters"]["worker_drone_ratio"] == 20.0 and doc["fit"]["objective"] == "supervised"
     assert 0.01 < doc["parameters"]["early_emergence"] < 1.0  # trained from inside its range, not from 0
+    assert doc["parameters"]["honey_capping"] == 0.0  # the paper's filter has no honey lane: left as given
+    assert doc["fit"]["standard_errors"]["honey_capping"] is None
     assert main(["fit", str(s), "-o", str(p), "--train", "uncertainty", "--freeze", "uncertainty"]) == 2
     assert doc["filter"] == "paper"  # the supervised loss scores the paper's gated filter
     assert main(["replay", str(s), "-o", str(tmp_path / "b.h5"), "--params", str(p), "-q"]) == 0
@@ -134,9 +136,11 @@ def test_fit_writes_params_replay_reads(tmp_path, capsys):
     assert "no_such_filter" in capsys.readouterr().err and not (tmp_path / "b3.h5").exists()
     assert main(["fit", str(s), "-o", str(p), "--freeze", "no_such_param"]) == 2
     q = tmp_path / "unsupervised.json"
-    assert main(["fit", str(s), "-o", str(q), "--block-mm", "40"]) == 2  # needs --standard-errors
-    assert main(["fit", str(s), "-o", str(q), "--steps", "30", "-q", "--standard-errors", "--block-mm", "40"]) == 0
-    out = capsys.readouterr().out
+    assert main(["fit", str(s), "-o", str(q), "--no-standard-errors", "--block-mm", "40"]) == 2  # blocks need them
+    assert main(["fit", str(s), "-o", str(q), "--block-mm", "-1"]) == 2
+    assert not q.exists()
+    assert main(["fit", str(s), "-o", str(q), "--steps", "30", "-q", "--block-mm", "40"]) == 0
+    out = capsys.readouterr().out  # standard errors by default
     assert "robust standard error" in out and "on 40 mm blocks" in out and "--filter generative" in out
     fitted = json.loads(q.read_text())
     assert fitted["filter"] == "generative" and fitted["fit"]["objective"] == "unsupervised"  # the default

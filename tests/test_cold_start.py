@@ -21,13 +21,30 @@ def test_help_and_argument_errors_import_no_jax():
     assert out.stdout.strip().splitlines()[-1] == "[]"
 
 
+def test_params_and_its_check_import_no_jax(tmp_path):
+    out = _run("import sys\nfrom beefilter.cli import main\n"
+               f"assert main(['params', '-o', {str(tmp_path / 'p.json')!r}]) == 0\n"
+               f"assert main(['params', '--check', {str(tmp_path / 'p.json')!r}]) == 0\n"
+               "print(sorted(m for m in ('jax', 'scipy', 'cv2', 'onnxruntime', 'matplotlib') if m in sys.modules))")
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip().splitlines()[-1] == "[]"
+    # ModelParams is a pytree as soon as JAX is there, imported before or after it
+    for first, then in (("beefilter.params", "jax"), ("jax", "beefilter.params")):
+        out = _run(f"import {first}, {then}\nimport jax\nfrom beefilter.params import ModelParams\n"
+                   "print(len(jax.tree_util.tree_leaves(ModelParams())))")
+        assert out.returncode == 0, out.stderr
+        assert int(out.stdout.split()[-1]) > 1
+
+
 def test_choices_name_what_they_stand_for():
     from beefilter.constrain import DEFAULT_TRAINABLE
     from beefilter.model import MODELS
-    from beefilter.params import PARAM_NAMES
+    from beefilter.params import PARAM_NAMES, ModelParams
     from beefilter.worlds import WORLDS
 
     assert choices.MODEL_NAMES == tuple(MODELS) and choices.DEFAULT_MODEL in MODELS
+    for name, model in MODELS.items():
+        assert model.default_params() == ModelParams().replace(**choices.MODEL_DEFAULT_CHANGES[name])
     assert choices.WORLD_NAMES == tuple(WORLDS)
     assert set(choices.DEFAULT_FROZEN) < set(PARAM_NAMES)
     assert set(DEFAULT_TRAINABLE) == set(PARAM_NAMES) - set(choices.DEFAULT_FROZEN)

@@ -193,3 +193,16 @@ DAY_STEPS_SCRIPT = textwrap.dedent("""
 def test_day_steps_give_the_events_likelihood_and_gradient():
     # the unsupervised objective runs by day step (sequences.group_days): exactly the events' terms
     run_in_float64(DAY_STEPS_SCRIPT)
+
+
+def test_a_boundary_start_no_step_moved_gets_its_given_value_back():
+    from beefilter.fit import unmoved_starts
+
+    init = ModelParams(honey_capping=0.0, early_emergence=0.0)
+    names = ("honey_capping", "early_emergence", "egg_cannibalism")
+    start = start_inside(init, names)
+    assert start.honey_capping == BOUNDARY_START
+    # honey_capping never moved (the objective does not read it); early_emergence did; egg
+    # cannibalism never left its given value, so there is nothing to give back
+    fitted = start.replace(early_emergence=0.08, egg_cannibalism=float(init.egg_cannibalism))
+    assert unmoved_starts(init, start, fitted, names) == {"honey_capping": 0.0}

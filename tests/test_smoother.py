@@ -15,6 +15,24 @@ from beefilter import ModelParams, Observations
 from beefilter.smoother import smooth
 
 
+def not_yet_laid(p: dict, ks: list[int], laid: list[float | None]) -> list[float]:
+    """Per event, the share of ``egg_d1`` to report as *other*: the ``laid`` weight (conf e_correct
+    over E's egg likelihood; None for an event that does not reset the clock) of the first E row
+    that resets the clock later in the same clock step, i.e. with no whole day predicted in
+    between (``ks`` 0)."""
+    ahead, out = 0.0, [0.0] * len(ks)
+    for e in range(len(ks) - 1, -1, -1):
+        out[e] = ahead
+        ahead = 0.0 if ks[e] else (ahead if laid[e] is None else laid[e])
+    return out
+
+
+def laid_weight(p: dict, c: float) -> float:
+    """The share of an E row's egg_d1 likelihood that is this cell's laying (E on the right cell)."""
+    own = c * p["e_correct"]
+    return own / (own + (1 - c) * p["e_incorrect"])
+
+
 def brute_force(p: dict, t, sensor, score, conf, days):
     """Smoothed class probs of one cell's observations and snapshots by enumerating every
     assignment of states to its events (the days in between summed out by powers of T)."""
@@ -25,7 +43,7 @@ def brute_force(p: dict, t, sensor, score, conf, days):
     events = [(float(t[i]), 1, i) for i in range(len(t))]
     events += [(float(d), 0, j) for j, d in enumerate(days) if len(t) and d > t[0]]
     events.sort(key=lambda e: (e[0], e[1]))
-    mats, liks, kinds = [], [], []
+    mats, liks, kinds, ks, laid = [], [], [], [], []
     anchor, done, b = None, 0, None
     for time, is_obs, i in events:
         if anchor is None:
@@ -35,6 +53,8 @@ def brute_force(p: dict, t, sensor, score, conf, days):
         A = np.linalg.matrix_power(T, k)
         b = b @ A
         lik = np.ones(N_STATES)
+        ks.append(k)
+        laid.append(None)
         if is_obs:
             cls = int(np.argmax(class_probs(b)))
             s = np.float32(score[i])
@@ -48,6 +68,7 @@ def brute_force(p: dict, t, sensor, score, conf, days):
                 b /= b.sum()
                 if sensor[i] == 2:
                     anchor, done = time, 0
+                    laid[-1] = laid_weight(p, float(np.float32(conf[i])))
         mats.append(A)
         liks.append(lik)
         kinds.append((is_obs, i))
@@ -61,6 +82,10 @@ def brute_force(p: dict, t, sensor, score, conf, days):
         for e in range(n):
             marg[e, path[e]] += w
     marg /= marg.sum(1, keepdims=True)
+    for e, share in enumerate(not_yet_laid(p, ks, laid)):  # a seen laying: no egg before its E row
+        moved = share * marg[e, START["egg"]]
+        marg[e, START["egg"]] -= moved
+        marg[e, START["other"]] += moved
     return [(kind, class_probs(marg[e])) for e, kind in enumerate(kinds)]
 
 
@@ -99,7 +124,7 @@ def generative_brute_force(p: dict, t, sensor, score, conf, days, start=None):
     events = [(float(t[i]), 1, i) for i in range(len(t))]
     events += [(float(d), 0, j) for j, d in enumerate(days) if len(t) and d > t[0]]
     events.sort(key=lambda e: (e[0], e[1]))
-    mats, liks, kinds = [], [], []
+    mats, liks, kinds, ks, laid = [], [], [], [], []
     anchor, done = None, 0
     for time, is_obs, i in events:
         if anchor is None:
@@ -117,12 +142,15 @@ def generative_brute_force(p: dict, t, sensor, score, conf, days, start=None):
         day[N_STATES + 1, N_STATES + 1] = keep
         A = np.linalg.matrix_power(day, k)
         lik = np.ones(N_STATES + 2)
+        ks.append(k)
+        laid.append(None)
         if is_obs:
             s = np.float32(score[i])
             lik[:N_STATES] = generative_likelihood(p, int(sensor[i]), s, float(conf[i]))
             lik[N_STATES:] = storage_likelihood(p, int(sensor[i]), s, float(conf[i]))
             if sensor[i] == 2 and s > HALF:
                 anchor, done = time, 0
+                laid[-1] = laid_weight(p, float(np.float32(conf[i])))
         mats.append(A)
         liks.append(lik)
         kinds.append((is_obs, i))
@@ -131,8 +159,10 @@ def generative_brute_force(p: dict, t, sensor, score, conf, days, start=None):
     for A, lik in zip(mats[1:], liks[1:]):
         joint = joint[..., None] * A[(None,) * (joint.ndim - 1)] * lik
     out = []
-    for e, kind in enumerate(kinds):
+    for (e, kind), share in zip(enumerate(kinds), not_yet_laid(p, ks, laid)):
         marg = joint.sum(axis=tuple(a for a in range(joint.ndim) if a != e))
+        marg[START["other"]] += share * marg[START["egg"]]  # a seen laying: no egg before its E row
+        marg[START["egg"]] *= 1 - share
         nest = marg[:N_STATES].copy()
         nest[START["other"]] += marg[N_STATES:].sum()
         out.append((kind, class_probs(nest / nest.sum())))
@@ -205,3 +235,23 @@ FD_SCRIPT = textwrap.dedent("""
 
 def test_log_likelihood_gradient_matches_finite_differences():
     assert run_in_float64(FD_SCRIPT).startswith("ok")
+
+
+def test_no_egg_before_the_e_row_that_saw_its_laying():
+    # B at 0.5 starts the clock; the snapshot at day 1 and the E row at 1.3 share its first step,
+    # so the chain's egg_d1 at the E row holds at the snapshot too; the laying was at 1.3
+    t = np.array([0.5, 1.3])
+    sensor, score, conf = np.array([0, 2]), np.array([0.9, 0.9], np.float32), np.array([1.0, 1.0], np.float32)
+    days = np.array([1.0])
+    p = ModelParams(egg_emergence=0.2, egg_cannibalism=0.3)
+    obs = Observations.from_arrays(t, np.zeros(2, int), sensor, score, conf)
+    for filter, reference in (("paper", brute_force), ("generative", generative_brute_force)):
+        r = smooth(obs, 1, p, days=days, filter=filter)
+        expected = dict(reference(p.to_dict(), t, sensor, score, conf, days))
+        np.testing.assert_allclose(r.smoothed_daily_class_prob[0, 0], expected[(0, 0)], atol=2e-5)
+        np.testing.assert_allclose(r.smoothed_class_prob[0], expected[(1, 0)], atol=2e-5)
+        assert r.smoothed_daily_class_prob[0, 0, 1] < 0.05  # no egg yet ...
+        assert r.smoothed_class_prob[1, 1] > 0.95  # ... until the E row
+    assert not_yet_laid({}, [0, 0, 1, 0], [None, None, 0.9, None]) == [0.0, 0.0, 0.0, 0.0]  # a day between
+    assert not_yet_laid({}, [0, 0, 0, 0], [None, None, 0.9, None]) == [0.9, 0.9, 0.0, 0.0]
+    assert not_yet_laid({}, [0, 0, 0], [None, 0.7, 0.9]) == [0.7, 0.9, 0.0]  # the earlier E row is the laying

@@ -114,10 +114,12 @@ def pass_scores(truth, obs, daily_t, obs_class_prob, daily_class_prob, daily_obs
 
 
 def run_season(world: str, seed: int, changes: dict | None = None,
-               methods: tuple[str, ...] = tuple(METHODS), frozen: tuple[str, ...] = ()) -> list[dict]:
+               methods: tuple[str, ...] = tuple(METHODS), frozen: tuple[str, ...] = (),
+               extra: tuple[str, ...] = ()) -> list[dict]:
     """``methods`` (all by default) and their passes on one season of ``world``, each at its
     model's default parameters (``BroodModel.default_params``) with ``changes``: one row each.
-    ``frozen``: parameters the self-fitted way keeps at their value (``beefilter fit --freeze``)."""
+    ``frozen``: parameters the self-fitted way keeps at their value (``beefilter fit --freeze``);
+    ``extra``: parameters it fits beside the default ones (``beefilter fit --train``)."""
     cfg = world_config(world)
     season, truth = simulate_season(cfg, seed=seed)
     obs, n = season.observations, season.num_cells
@@ -129,7 +131,7 @@ def run_season(world: str, seed: int, changes: dict | None = None,
         params = get_model(model).default_params().replace(**(changes or {}))
         t0 = time.perf_counter()
         if name == FITTED:
-            params = self_fit(obs, n, params, frozen)
+            params = self_fit(obs, n, params, frozen, extra)
             base_fit = {"fit_seconds": time.perf_counter() - t0, "fitted": params.to_dict()}
         else:
             base_fit = {}
@@ -155,14 +157,16 @@ def run_season(world: str, seed: int, changes: dict | None = None,
     return rows
 
 
-def self_fit(obs, num_cells: int, init: ModelParams, frozen: tuple[str, ...] = ()) -> ModelParams:
+def self_fit(obs, num_cells: int, init: ModelParams, frozen: tuple[str, ...] = (),
+             extra: tuple[str, ...] = ()) -> ModelParams:
     """What ``beefilter fit S.h5 -o P.json`` gives on the season itself with no options (the
     unsupervised objective, L-BFGS, its default trainable parameters and steps, one Newton
-    step), from ``init``; ``frozen`` as ``--freeze``."""
+    step), from ``init``; ``frozen`` as ``--freeze``, ``extra`` as ``--train``."""
     from beefilter.constrain import DEFAULT_TRAINABLE
     from beefilter.fit import FitConfig, fit
 
     trainable = tuple(n for n in DEFAULT_TRAINABLE if n not in frozen)
+    trainable += tuple(n for n in dict.fromkeys(extra) if n not in trainable)
     cfg = FitConfig(objective="unsupervised", trainable=trainable, steps=300, patience=40,
                     optimizer="lbfgs", newton_steps=1)
     return fit([(obs, num_cells, np.full(len(obs), -1, np.int8))], cfg, init, progress=False).params
@@ -258,11 +262,14 @@ def main(argv: list[str] | None = None) -> None:
                     help="parameters other than the defaults, for every way (e.g. open_detection=0.905)")
     ap.add_argument("--freeze", nargs="+", default=[], metavar="NAME",
                     help=f"parameters the {FITTED!r} way keeps at their value (as beefilter fit --freeze)")
+    ap.add_argument("--train", nargs="+", default=[], metavar="NAME",
+                    help=f"parameters the {FITTED!r} way fits beside the default ones (as beefilter fit --train)")
     ap.add_argument("--out", type=Path, default=RESULTS / "robustness.md")
     args = ap.parse_args(argv)
-    unknown = sorted(set(args.freeze) - set(ModelParams.__dataclass_fields__))
-    if unknown:
-        ap.error(f"--freeze: unknown parameter(s) {', '.join(unknown)}")
+    for flag, names in (("--freeze", args.freeze), ("--train", args.train)):
+        unknown = sorted(set(names) - set(ModelParams.__dataclass_fields__))
+        if unknown:
+            ap.error(f"{flag}: unknown parameter(s) {', '.join(unknown)}")
     changes = {}
     for item in args.set:
         name, _, value = item.partition("=")
@@ -273,7 +280,7 @@ def main(argv: list[str] | None = None) -> None:
     rows = []
     jobs = [(w, s) for w in args.worlds for s in range(args.seeds)]
     for w, s in tqdm(jobs, desc="world x seed"):
-        rows += run_season(w, s, changes, tuple(args.methods), tuple(args.freeze))
+        rows += run_season(w, s, changes, tuple(args.methods), tuple(args.freeze), tuple(args.train))
     wall = time.perf_counter() - t0
     machine = f"{platform.machine()}, {platform.processor() or 'cpu'}, {len(__import__('os').sched_getaffinity(0))} cores"
     lines = [f"# Robustness across simulated worlds ({args.seeds} seeds each)", "",
@@ -282,7 +289,8 @@ def main(argv: list[str] | None = None) -> None:
              + ("" if args.methods == [m for m in METHODS if m != FITTED]
                 else " --methods " + " ".join(f"'{m}'" for m in args.methods))
              + ("" if not args.set else " --set " + " ".join(args.set))
-             + ("" if not args.freeze else " --freeze " + " ".join(args.freeze)) + "`; "
+             + ("" if not args.freeze else " --freeze " + " ".join(args.freeze))
+             + ("" if not args.train else " --train " + " ".join(args.train)) + "`; "
              f"{time.strftime('%Y-%m-%d')}, {machine}, {wall / 60:.1f} min. Means over seeds; every parameter "
              "at its model's default (`BroodModel.default_params`: the paper's, the generative model's "
              "`egg_emergence` 0.15 aside)" + ("" if not changes else " but " + ", ".join(args.set)) + ". Totals and coverage over days ≥ 3, cells not yet observed counted as the "

@@ -142,9 +142,11 @@ def test_robustness_refuses_an_unknown_parameter_to_freeze(capsys):
 
     from experiments.robustness import main
 
-    with pytest.raises(SystemExit) as e:
-        main(["--freeze", "no_such_rate", "--worlds", "paper", "--seeds", "1"])
-    assert e.value.code == 2 and "no_such_rate" in capsys.readouterr().err
+    for flag in ("--freeze", "--train"):
+        with pytest.raises(SystemExit) as e:
+            main([flag, "no_such_rate", "--worlds", "paper", "--seeds", "1"])
+        err = capsys.readouterr().err
+        assert e.value.code == 2 and "no_such_rate" in err and flag in err
 
 
 def test_recovery_counts_intervals_that_hold_the_truth():

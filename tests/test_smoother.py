@@ -255,3 +255,24 @@ def test_no_egg_before_the_e_row_that_saw_its_laying():
     assert not_yet_laid({}, [0, 0, 1, 0], [None, None, 0.9, None]) == [0.0, 0.0, 0.0, 0.0]  # a day between
     assert not_yet_laid({}, [0, 0, 0, 0], [None, None, 0.9, None]) == [0.9, 0.9, 0.0, 0.0]
     assert not_yet_laid({}, [0, 0, 0], [None, 0.7, 0.9]) == [0.7, 0.9, 0.0]  # the earlier E row is the laying
+
+
+@settings(max_examples=10, deadline=None)
+@given(st.data())
+def test_snapshots_before_a_seen_laying_match_enumeration(data):
+    # a row starts the clock, a snapshot and then an E row follow within its first step
+    t0 = data.draw(st.floats(0.05, 0.9))
+    t1 = data.draw(st.floats(1.01, t0 + 0.99))
+    t = np.array([t0, t1])
+    sensor = np.array([data.draw(st.integers(0, 2)), 2])
+    score = np.array([data.draw(st.sampled_from([0.1, 0.6, 0.9])), data.draw(st.sampled_from([0.6, 0.9]))], np.float32)
+    conf = np.array(data.draw(st.lists(st.floats(0, 1), min_size=2, max_size=2)), np.float32)
+    days = np.array([1.0])
+    p = ModelParams(egg_emergence=data.draw(st.sampled_from([0.05, 0.3])), egg_cannibalism=0.3,
+                    e_incorrect=data.draw(st.sampled_from([0.0005, 0.02])))
+    obs = Observations.from_arrays(t, np.zeros(2, int), sensor, score, conf)
+    for filter, reference in (("paper", brute_force), ("generative", generative_brute_force)):
+        r = smooth(obs, 1, p, days=days, filter=filter)
+        for (is_obs, i), expected in reference(p.to_dict(), t, sensor, score, conf, days):
+            got = r.smoothed_class_prob[i] if is_obs else r.smoothed_daily_class_prob[i, 0]
+            np.testing.assert_allclose(got, expected, atol=2e-5)

@@ -26,8 +26,7 @@ import numpy as np
 from tqdm import tqdm
 
 from beefilter.bands import fit_ranges, season_rate_bands
-from beefilter.constrain import DEFAULT_TRAINABLE
-from beefilter.fit import FitConfig, fit
+from beefilter.cli import DEFAULT_BLOCK_MM
 from beefilter.model import DEFAULT_MODEL, get_model
 from beefilter.params import atomic_write_text
 from beefilter.premap import model_fill
@@ -37,29 +36,29 @@ from beefilter.simulate import simulate_season
 from beefilter.smoother import run_smoother
 from beefilter.worlds import WORLD_NAMES, world_config
 
-from .robustness import BROOD, FIRST_DAY
+from .robustness import BROOD, FIRST_DAY, default_fit
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
 
-def coverage(days: np.ndarray, est: np.ndarray, sd: np.ndarray, true_t: np.ndarray, true: np.ndarray) -> np.ndarray:
-    """``(4,)`` % of days >= 3 whose true total lies within ±2 ``sd`` of ``est`` (both ``(D, 4)``)."""
+def _aligned(days: np.ndarray, true_t: np.ndarray, true: np.ndarray, *per_day: np.ndarray) -> list[np.ndarray]:
+    """The true totals and each ``(D, 4)`` of ``per_day`` on the days >= 3 both have."""
     _, i_est, i_true = np.intersect1d(days, true_t, return_indices=True)
     keep = days[i_est] >= FIRST_DAY
-    e, s, t = est[i_est][keep], sd[i_est][keep], true[i_true][keep]
+    return [true[i_true][keep]] + [a[i_est][keep] for a in per_day]
+
+
+def coverage(days: np.ndarray, est: np.ndarray, sd: np.ndarray, true_t: np.ndarray, true: np.ndarray) -> np.ndarray:
+    """``(4,)`` % of days >= 3 whose true total lies within ±2 ``sd`` of ``est`` (both ``(D, 4)``)."""
+    t, e, s = _aligned(days, true_t, true, est, sd)
     return (np.abs(e - t) <= 2 * s).mean(axis=0) * 100
-
-
-BLOCK_MM = 50.0  # beefilter fit's default block side
 
 
 def fitted_params(season):
     """The season's parameters and their ±2 block-SE ranges, fitted as ``beefilter fit`` does."""
-    config = FitConfig(objective="unsupervised", trainable=DEFAULT_TRAINABLE, optimizer="lbfgs", newton_steps=1,
-                       standard_errors=True)
-    res = fit([(season.observations, season.num_cells, np.full(len(season.observations), -1, np.int8))], config,
-              get_model(DEFAULT_MODEL).default_params(), progress=False)
-    return res.params, fit_ranges(res.params, res.errors.blocked([season.xy], BLOCK_MM))
+    res = default_fit(season.observations, season.num_cells, get_model(DEFAULT_MODEL).default_params(),
+                      standard_errors=True)
+    return res.params, fit_ranges(res.params, res.errors.blocked([season.xy], DEFAULT_BLOCK_MM))
 
 
 def run_season(world: str, seed: int, sets: int, smoothed: bool, fitted: bool = False) -> list[dict]:
@@ -96,10 +95,8 @@ def _halfwidth(days: np.ndarray, sd: np.ndarray, truth) -> list[float]:
 
 def _error(days: np.ndarray, est: np.ndarray, truth) -> list[float]:
     """Mean absolute error of the totals over days >= 3 as % of the mean true total, per class."""
-    _, i_est, i_true = np.intersect1d(days, truth.daily_t, return_indices=True)
-    keep = days[i_est] >= FIRST_DAY
-    t = truth.daily_counts[i_true][keep]
-    return (np.abs(est[i_est][keep] - t).mean(axis=0) / np.maximum(t.mean(axis=0), 1.0) * 100).tolist()
+    t, e = _aligned(days, truth.daily_t, truth.daily_counts, est)
+    return (np.abs(e - t).mean(axis=0) / np.maximum(t.mean(axis=0), 1.0) * 100).tolist()
 
 
 def table(rows: list[dict], worlds: list[str]) -> list[str]:
@@ -139,7 +136,7 @@ def main(argv: list[str] | None = None) -> None:
     command = (f"python -m experiments.bands --seeds {args.seeds} --sets {args.sets}"
                + ("" if args.worlds == list(WORLD_NAMES) else " --worlds " + " ".join(args.worlds))
                + (" --filtered-only" if args.filtered_only else "") + (" --fitted" if args.fitted else ""))
-    spread = (f"each season's own unsupervised fit, the rates spread over ±2 block standard errors ({BLOCK_MM:g} mm) "
+    spread = (f"each season's own unsupervised fit, the rates spread over ±2 block standard errors ({DEFAULT_BLOCK_MM:g} mm) "
               f"in {args.sets} parameter sets (`beefilter.bands.fit_ranges`)" if args.fitted else
               f"its default parameters, the rates spread over {args.sets} parameter sets of "
               "`beefilter.bands.RATE_RANGES`")

@@ -25,14 +25,14 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from beefilter.constrain import DEFAULT_TRAINABLE
-from beefilter.fit import FitConfig, fit
+from beefilter.cli import DEFAULT_BLOCK_MM
 from beefilter.model import get_model
 from beefilter.params import atomic_write_text
 from beefilter.simulate import simulate_season
 from beefilter.worlds import WORLD_NAMES, world_config
 
 from .fitting import true_process, true_transition
+from .robustness import default_fit
 
 RESULTS = Path(__file__).resolve().parent / "results"
 # the rates whose truth the simulator states in the model's terms
@@ -45,11 +45,8 @@ def run_season(world: str, seed: int, block_mm: float) -> dict:
     cfg = world_config(world)
     season, truth = simulate_season(cfg, seed=seed)
     obs, n = season.observations, season.num_cells
-    config = FitConfig(objective="unsupervised", trainable=DEFAULT_TRAINABLE, optimizer="lbfgs", newton_steps=1,
-                       standard_errors=True)
     t0 = time.perf_counter()
-    res = fit([(obs, n, np.full(len(obs), -1, np.int8))], config, get_model("generative").default_params(),
-              progress=False)
+    res = default_fit(obs, n, get_model("generative").default_params(), standard_errors=True)
     blocked = res.errors.blocked([season.xy], block_mm)
     true = {**true_transition(truth, cfg, season), **true_process(season, truth, cfg)}
     return {"world": world, "seed": seed, "seconds": time.perf_counter() - t0,
@@ -90,7 +87,7 @@ def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seeds", type=int, default=1)
     ap.add_argument("--worlds", nargs="+", default=list(WORLD_NAMES), choices=WORLD_NAMES)
-    ap.add_argument("--block-mm", type=float, default=50.0)
+    ap.add_argument("--block-mm", type=float, default=DEFAULT_BLOCK_MM)
     ap.add_argument("--out", type=Path, default=RESULTS / "recovery.md")
     args = ap.parse_args(argv)
     t0 = time.perf_counter()

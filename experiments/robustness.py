@@ -157,19 +157,27 @@ def run_season(world: str, seed: int, changes: dict | None = None,
     return rows
 
 
-def self_fit(obs, num_cells: int, init: ModelParams, frozen: tuple[str, ...] = (),
-             extra: tuple[str, ...] = ()) -> ModelParams:
-    """What ``beefilter fit S.h5 -o P.json`` gives on the season itself with no options (the
-    unsupervised objective, L-BFGS, its default trainable parameters and steps, one Newton
-    step), from ``init``; ``frozen`` as ``--freeze``, ``extra`` as ``--train``."""
+def default_fit(obs, num_cells: int, init: ModelParams, frozen: tuple[str, ...] = (),
+                extra: tuple[str, ...] = (), standard_errors: bool = False):
+    """The ``FitResult`` of what ``beefilter fit S.h5 -o P.json`` runs on the season itself with
+    no options (the unsupervised objective, L-BFGS, its default trainable parameters and steps,
+    one Newton step), from ``init``; ``frozen`` as ``--freeze``, ``extra`` as ``--train``;
+    ``standard_errors`` also its standard errors (the command's default; the block ones are
+    ``result.errors.blocked``)."""
     from beefilter.constrain import DEFAULT_TRAINABLE
     from beefilter.fit import FitConfig, fit
 
     trainable = tuple(n for n in DEFAULT_TRAINABLE if n not in frozen)
     trainable += tuple(n for n in dict.fromkeys(extra) if n not in trainable)
     cfg = FitConfig(objective="unsupervised", trainable=trainable, steps=300, patience=40,
-                    optimizer="lbfgs", newton_steps=1)
-    return fit([(obs, num_cells, np.full(len(obs), -1, np.int8))], cfg, init, progress=False).params
+                    optimizer="lbfgs", newton_steps=1, standard_errors=standard_errors)
+    return fit([(obs, num_cells, np.full(len(obs), -1, np.int8))], cfg, init, progress=False)
+
+
+def self_fit(obs, num_cells: int, init: ModelParams, frozen: tuple[str, ...] = (),
+             extra: tuple[str, ...] = ()) -> ModelParams:
+    """The parameters of ``default_fit``."""
+    return default_fit(obs, num_cells, init, frozen, extra).params
 
 
 def _mean(rows: list[dict], key: str, index: int | None = None) -> float:

@@ -26,6 +26,13 @@ lattice step off.  So, from one CHT pass at thresholds low enough to find faint 
    cells come closer than ``conflict`` pitches.  Growth repeats until nothing changes.
 5. **Rejection.**  A circle that growth never reached is off the lattice (between two cells,
    on wax, wood or the frame) and dropped.
+6. **Centres from the lattice.**  On light capped brood a circle's centre is often a third of
+   a pitch off its cell's (the cell wall is faint, the circle catches one side of it).  So the
+   centres are solved together by least squares (``refine_centres``): each stays near its own
+   circle (weight 1, ``faint_weight`` for a faint circle, ``inferred_weight`` for an inferred
+   site) while every pair of neighbours is pulled toward the local lattice vector between them
+   (weight ``centre_pull``; 0 keeps the circles' centres).  Where the circles are good the
+   lattice agrees with them and nothing moves; where one is off, its six neighbours outvote it.
 
 A cell's centre lies inside the image; a cell whose circle crosses the border is labelled
 ``partially_occluded`` (or dropped with ``HoughConfig(border="drop")``, as the CHT detector does).  The
@@ -38,6 +45,7 @@ import dataclasses
 
 import numpy as np
 from scipy import sparse
+from scipy.sparse.linalg import splu
 from scipy.spatial import cKDTree
 
 from .hough import (BORDER_MODES, FULLY_VISIBLE, PARTIALLY_OCCLUDED, Detections, HoughConfig, crosses_border,
@@ -54,7 +62,8 @@ _DIRECTIONS = np.arange(6) * (np.pi / 3.0)
 class LatticeConfig:
     """Parameters of the lattice detector; lengths in pitches (module docstring).  Defaults:
     ``accumulator_fraction``, ``seed_neighbours`` and ``weak_snap`` the best of a grid by F1 on
-    both real images, the rest set by hand once (``experiments/detection.py`` cross-validates
+    both real images; ``centre_pull`` 1, the best on cam-1 (3 on cam-0, 0.0015 F1 above 1 there);
+    the rest set by hand once (``experiments/detection.py`` cross-validates
     the grid: tuned on one image, scored on the other)."""
 
     hough: HoughConfig = HoughConfig()  # the candidates' thinning (min_distance), radii and border
@@ -70,6 +79,9 @@ class LatticeConfig:
     min_votes: int = 3
     field_radius: float = 4.0
     max_rounds: int = 60
+    centre_pull: float = 1.0  # step 6; 0: the circles' own centres
+    faint_weight: float = 0.5
+    inferred_weight: float = 0.05
 
 
 def orientation(points: np.ndarray, pitch: float, neighbour_range=(0.75, 1.3)) -> float:
@@ -219,6 +231,37 @@ def _claim_sites(xy, sites, voter, observed, pool, num_strong, used, pool_tree, 
     return added
 
 
+def refine_centres(points: np.ndarray, weight: np.ndarray, pitch: float, theta: float,
+                   config: LatticeConfig = LatticeConfig()) -> np.ndarray:
+    """``(K, 2)`` cell centres solved against the lattice (module docstring, step 6).
+
+    Minimises ``sum_i weight_i |x_i - p_i|^2 + centre_pull * sum_(i,j) |x_j - x_i - v_ij|^2``
+    over neighbour pairs ``(i, j)`` one pitch apart, ``v_ij`` the local lattice vector
+    (``local_vectors``) at ``i`` along the direction of ``j``: one sparse linear system per axis.
+
+    Args:
+        points: ``(K, 2)`` the cells' centres; weight: ``(K,)`` how much each is trusted (> 0).
+    """
+    k = len(points)
+    if k < 2 or config.centre_pull <= 0:
+        return np.asarray(points, float).copy()
+    pairs, off = _neighbour_offsets(points, pitch, config.neighbour_range)
+    if len(pairs) == 0:
+        return np.asarray(points, float).copy()
+    vectors = local_vectors(points, pitch, theta, config.field_radius, config.neighbour_range)
+    direction = np.round((np.arctan2(off[:, 1], off[:, 0]) - theta) / (np.pi / 3.0)).astype(int) % 6
+    v = vectors[pairs[:, 0], direction]
+    m = len(pairs)
+    # normal equations of the stacked residuals: sqrt(w) (x_i - p_i) and sqrt(pull) (x_j - x_i - v)
+    anchor = sparse.diags(np.asarray(weight, float))
+    incidence = sparse.csr_matrix((np.r_[np.ones(m), -np.ones(m)], (np.r_[np.arange(m), np.arange(m)],
+                                                                    np.r_[pairs[:, 1], pairs[:, 0]])), shape=(m, k))
+    normal = (anchor + config.centre_pull * (incidence.T @ incidence)).tocsc()
+    rhs = anchor @ points + config.centre_pull * (incidence.T @ v)
+    solve = splu(normal)
+    return np.stack([solve.solve(rhs[:, 0]), solve.solve(rhs[:, 1])], axis=1)
+
+
 def _group(sites: np.ndarray, radius: float) -> list[np.ndarray]:
     """Sites within ``radius`` of each other, grouped (connected components)."""
     pairs = cKDTree(sites).query_pairs(radius, output_type="ndarray")
@@ -280,8 +323,11 @@ def detect_cells_lattice(image: np.ndarray, config: LatticeConfig = LatticeConfi
     index = order[np.maximum(source, 0)]
     radius = np.where(seen, circles.radius[index], float(np.median(circles.radius[candidate])))
     score = np.where(seen, circles.score[index], 0.0)
-    crossing = crosses_border(cells[:, 0], cells[:, 1], radius, gray.shape)
     faint = seen & (source >= int(candidate.sum()))
+    weight = np.where(~seen, config.inferred_weight, np.where(faint, config.faint_weight, 1.0))
+    cells = refine_centres(cells, weight, pitch, orientation(cells, pitch, config.neighbour_range), config)
+    cells = np.clip(cells, 0.0, [width - 1.0, height - 1.0])  # a cell's centre lies inside the image
+    crossing = crosses_border(cells[:, 0], cells[:, 1], radius, gray.shape)
     label = np.where(~seen, INFERRED, np.where(faint, FAINT, np.where(crossing, PARTIALLY_OCCLUDED, FULLY_VISIBLE)))
     keep = np.flatnonzero(~crossing if border == "drop" else np.ones(len(cells), bool))
     keep = keep[np.argsort(-score[keep], kind="stable")]  # strongest first

@@ -34,10 +34,11 @@ REAL = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real-co
 RESULTS = Path(__file__).resolve().parent / "results"
 
 # The grids of the cross-validation: each detector's defaults and their neighbours in the
-# three parameters that decide which circles are kept.
+# parameters that decide which circles are kept (and, for the lattice, where its centres go).
 HOUGH_GRID = {"canny_high": (30.0, 40.0, 50.0), "accumulator_fraction": (0.06, 0.08, 0.10),
               "min_distance": (0.7, 0.75, 0.8)}
-LATTICE_GRID = {"accumulator_fraction": (0.04, 0.05, 0.06), "seed_neighbours": (3, 4, 5), "weak_snap": (0.2, 0.25, 0.3)}
+LATTICE_GRID = {"accumulator_fraction": (0.04, 0.05, 0.06), "seed_neighbours": (3, 4, 5), "weak_snap": (0.2, 0.25, 0.3),
+                "centre_pull": (0.0, 1.0, 3.0)}
 
 CONDITIONS = {
     "base (45 px, 6 bees)": Condition(),

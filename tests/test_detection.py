@@ -10,7 +10,8 @@ from scipy.spatial import cKDTree
 from beefilter.cli import main
 from detection.evaluate import match_centres
 from detection.hough import FULLY_VISIBLE, PARTIALLY_OCCLUDED, HoughConfig, detect_cells_hough
-from detection.lattice import FAINT, INFERRED, LatticeConfig, detect_cells_lattice, grow, seen_only
+from detection.lattice import (FAINT, INFERRED, LatticeConfig, detect_cells_lattice, grow, orientation,
+                               refine_centres, seen_only)
 from detection.pitch import estimate_pitch
 from detection.render import Condition, lattice_centres, render_comb
 
@@ -80,6 +81,28 @@ def test_growth_takes_a_weak_circle_only_at_a_lattice_site():
     k = len(cells) - len(gone)
     assert k in source and k + 1 not in source  # the weak circle at its site, not the one off it
     assert np.allclose(found[source == k][0], weak[0])
+
+
+def test_centres_solved_against_the_lattice_move_an_off_centre_circle_back():
+    # a perfect lattice is a fixed point; one circle a third of a pitch off its cell is pulled
+    # most of the way back by its six neighbours, which barely move
+    pitch = 40.0
+    cells = lattice_centres(pitch, 7.0, (600, 800), np.random.default_rng(3))
+    theta = orientation(cells, pitch)
+    ones = np.ones(len(cells))
+    assert np.abs(refine_centres(cells, ones, pitch, theta) - cells).max() < 1e-6
+    interior = np.flatnonzero(cKDTree(cells).query(cells, 7)[0][:, 6] < 1.05 * pitch)
+    off = interior[len(interior) // 3]
+    shift = np.array([0.33 * pitch, 0.0])
+    noisy = cells.copy()
+    noisy[off] += shift
+    solved = refine_centres(noisy, ones, pitch, theta)
+    assert np.hypot(*(solved[off] - cells[off])) < 0.3 * np.hypot(*shift)
+    others = np.delete(np.arange(len(cells)), off)
+    assert np.hypot(*(solved[others] - cells[others]).T).max() < 0.1 * np.hypot(*shift)
+    # pull 0 keeps the circles' own centres
+    kept = refine_centres(noisy, ones, pitch, theta, LatticeConfig(centre_pull=0.0))
+    assert np.array_equal(kept, noisy)
 
 
 def test_inferred_cells_stay_next_to_seen_ones():

@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import math
 import sys
 import time
 from pathlib import Path
@@ -84,7 +83,7 @@ def _cmd_replay(args) -> int:
     replay_files(seasons, outputs, args.params, not args.exclude_unobserved, args.quiet,
                  smooth=args.smooth or timelines is not None, timelines=timelines, filter=filter,
                  fill=args.unobserved_fill, rate_sets=args.rate_bands, first=args.first_belief,
-                 compression=args.compression)
+                 compression=args.compression, fit=args.fit)
     for o in outputs:
         print(f"wrote {o}")
     print(f"replayed {len(seasons)} season(s) in {time.perf_counter() - t0:.1f} s")
@@ -92,85 +91,9 @@ def _cmd_replay(args) -> int:
 
 
 def _cmd_fit(args) -> int:
-    from .constrain import DEFAULT_TRAINABLE
-    from .fit import FitConfig, fit, season_labels
-    from .generative import pooled_emergence
-    from .params import ModelParams, PARAM_NAMES, load_params, save_params
-    from .season import read_season
-    from .states import CLASS_NAMES
+    from .cli_fit import fit_files
 
-    from .model import get_model
-
-    # the unsupervised objective is the generative model's likelihood: start from its defaults
-    default = get_model("generative").default_params() if args.objective == "unsupervised" else ModelParams()
-    init = load_params(args.params) if args.params else default
-    frozen, extra = set(args.freeze or []), list(args.train or [])
-    for flag, names in (("--freeze", frozen), ("--train", extra)):
-        unknown = sorted(set(names) - set(PARAM_NAMES))
-        if unknown:
-            raise ValueError(f"{flag}: unknown parameter(s) {', '.join(unknown)}")
-    both = sorted(frozen & set(extra))
-    if both:
-        raise ValueError(f"--train and --freeze both name {', '.join(both)}")
-    trainable = tuple(n for n in DEFAULT_TRAINABLE if n not in frozen)
-    trainable += tuple(n for n in dict.fromkeys(extra) if n not in trainable)
-    if args.block_mm is not None and not (args.standard_errors and args.block_mm >= 0):
-        raise ValueError("--block-mm needs the standard errors (not --no-standard-errors) and a block side >= 0")
-    # cells 50 mm apart as independent by default: the queen lays in bouts, so neighbouring cells'
-    # histories are not independent and every-cell errors are too small (experiments/README.md, recovery)
-    block_mm = (DEFAULT_BLOCK_MM if args.block_mm is None else args.block_mm) if args.standard_errors else 0.0
-    seasons, cell_xy = [], []
-    for path in args.seasons:
-        s = read_season(path)
-        seasons.append((s.observations, s.num_cells, season_labels(s.observations, s.annotations)))
-        cell_xy.append(s.xy)
-    # L-BFGS for the unsupervised objective unless told otherwise: a dozen smooth parameters,
-    # where it reached a better likelihood in under half Adam's time (benchmarks/fit.py)
-    optimizer = args.optimizer or ("lbfgs" if args.objective == "unsupervised" else "adam")
-    cfg = FitConfig(objective=args.objective, trainable=trainable, steps=args.steps, patience=args.patience,
-                    learning_rate=args.learning_rate, optimizer="lbfgs" if optimizer == "lbfgs" else None,
-                    val_fraction=args.val_fraction,
-                    class_weighted=args.class_weighted, seed=args.seed, newton_steps=args.newton_steps,
-                    standard_errors=args.standard_errors)
-    res = fit(seasons, cfg, init, progress=not args.quiet)
-    summary = {"seasons": [str(p) for p in args.seasons], "objective": cfg.objective, "best_step": res.best_step,
-               "validation_before": res.before, "validation_after": res.after}
-    if res.polish is not None:
-        summary["newton_train_losses"] = list(res.polish.losses)
-    if res.errors is not None:  # JSON has no NaN: an undetermined parameter's error is null
-        summary["standard_errors"] = {k: (v if math.isfinite(v) else None) for k, v in res.errors.robust.items()}
-    blocked = res.errors.blocked(cell_xy, block_mm) if res.errors is not None and block_mm > 0 else None
-    if blocked is not None:
-        summary["block_mm"] = block_mm
-        summary["block_standard_errors"] = {k: (v if math.isfinite(v) else None) for k, v in blocked.items()}
-    if cfg.objective == "unsupervised":  # the paper's filter has no storage cells
-        summary["pooled_egg_emergence"] = pooled_emergence(res.params)
-    # which filter the parameters are for: the supervised loss scores the paper's gated filter,
-    # the unsupervised one the generative model (beefilter.objectives); replay --params reads it
-    fitted_for = "generative" if cfg.objective == "unsupervised" else "paper"
-    save_params(res.params, args.output, extra={"filter": fitted_for, "fit": summary})
-    print(f"validation ({cfg.val_fraction:.0%} of cells), before -> after, best step {res.best_step}"
-          + (f" and {len(res.polish.losses) - 1} Newton step(s)" if res.polish is not None else "") + ":")
-    print(f"  log-likelihood per observation: {res.before['loglik_per_obs']:.4f} -> {res.after['loglik_per_obs']:.4f}")
-    if "cross_entropy" in res.before:
-        print(f"  cross-entropy at annotations:   {res.before['cross_entropy']:.4f} -> {res.after['cross_entropy']:.4f}")
-        for k, name in enumerate(CLASS_NAMES):
-            print(f"  F1 {name:<13} {res.before['f1'][k]:.3f} -> {res.after['f1'][k]:.3f}")
-    if res.errors is not None:
-        print(f"fitted parameters, robust standard error ({res.errors.num_sequences} training cells)"
-              + (f", and on {block_mm:g} mm blocks" if blocked is not None else "") + ":")
-
-        def shown(se):
-            return f"{se:.2g}" if math.isfinite(se) else "undetermined"
-
-        for k in res.errors.names:
-            print(f"  {k:<22} {res.errors.estimate[k]:.4g} +- {shown(res.errors.robust[k])}"
-                  + (f"  (blocks: +- {shown(blocked[k])})" if blocked is not None else ""))
-    if cfg.objective == "unsupervised":
-        print(f"these are the generative model's parameters (replay's default --filter generative).  Its "
-              f"egg_emergence ({res.params.egg_emergence:.4g}) is the brood nest's; the paper's filter, which has "
-              f"no storage cells, would read the pooled {summary['pooled_egg_emergence']:.4g}")
-    print(f"wrote {args.output}")
+    fit_files(args)
     return EXIT_OK
 
 
@@ -295,6 +218,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="of the class probabilities in the beliefs file: none (default; float32 beliefs "
                         "compress by 10-15 %% and gzip writes 25 times slower, beefilter.season.COMPRESSIONS), "
                         "gzip (with the shuffle filter) or lzf; per-day chunks when compressed")
+    r.add_argument("--fit", action="store_true",
+                   help="first fit the generative model's parameters to each season itself, as 'beefilter fit S.h5 "
+                        "-o P.json' does with no options (no labels needed; from --params where given), then replay "
+                        "it at them; --rate-bands then spans the fit's own block standard errors.  About a minute "
+                        "per season of 3 500 cells on 2 cores: the route for a season of one's own, which the "
+                        "defaults (the paper's tables) may not describe (experiments/README.md, robustness)")
     r.add_argument("--smooth", action="store_true",
                    help="also smooth (beliefs given the whole season) and write Viterbi brood timelines")
     r.add_argument("--timeline", action="append", help="write the Viterbi timeline CSV (implies --smooth), once per season")

@@ -12,7 +12,7 @@ def replay_files(seasons: list[Path], outputs: list[Path], params_path: Path | N
                  include_unobserved: bool = True, quiet: bool = False, smooth: bool = False,
                  timelines: list[Path] | None = None, filter: str | None = None,
                  fill: str = "model", rate_sets: int = 0, first: str = "model",
-                 compression: str = "none") -> None:
+                 compression: str = "none", fit: bool = False) -> None:
     """Replay several season files, each to its own beliefs file, with one compiled shape.
 
     With ``smooth`` the beliefs files also get ``/smoothed`` (class probabilities given the
@@ -25,7 +25,10 @@ def replay_files(seasons: list[Path], outputs: list[Path], params_path: Path | N
     over that many parameter sets) as ``counts_std_rates``.  ``first``: a newly mapped cell's
     belief, ``"model"`` (``BroodModel.first``) or ``"premap"`` (``premap.first_beliefs``: from the
     scans that imaged it before without a detection; ``premap.resolve_first``).  ``compression``:
-    of the class probabilities in the beliefs files (``season.COMPRESSIONS``)."""
+    of the class probabilities in the beliefs files (``season.COMPRESSIONS``).  ``fit``: replay
+    each season at the generative model's parameters fitted to that season first
+    (``fitted_to_season``; from ``params_path`` where given), its rate bands over the fit's own
+    block standard errors."""
     from . import native
     from .model import DEFAULT_MODEL, get_model
     from .params import load_params
@@ -36,6 +39,8 @@ def replay_files(seasons: list[Path], outputs: list[Path], params_path: Path | N
 
     filter = filter or DEFAULT_MODEL
 
+    if fit and get_model(filter).name != "generative":
+        raise ValueError(f"--fit fits the generative model (the unsupervised objective), not --filter {filter}")
     params = load_params(params_path) if params_path else get_model(filter).default_params()
     ranges = None
     if rate_sets > 0 and params_path:  # a fit's own standard errors, where it recorded them
@@ -43,10 +48,13 @@ def replay_files(seasons: list[Path], outputs: list[Path], params_path: Path | N
 
         ranges = fit_ranges(params, ranges_in_file(params_path) or {}) or None  # none: RATE_RANGES
     loaded = [read_season(p) for p in seasons]  # validate everything before any work
+    # one (parameters, band ranges) per season: the same for all, or each season's own fit
+    settings = [fitted_to_season(s, params, rate_sets > 0, quiet) for s in loaded] if fit else \
+        [(params, ranges)] * len(loaded)
     segments = 8
     bar = tqdm(total=len(loaded) * segments, desc="replay", unit="piece", disable=quiet)
     if not smooth and native.available():  # the compiled replay: no plans, no compiled shapes
-        for season, path, out in zip(loaded, seasons, outputs):
+        for season, path, out, (params, ranges) in zip(loaded, seasons, outputs, settings):
             starts = resolve_first(first, season.observations, season.num_cells, params, filter)
             result = replay(season.observations, season.num_cells, params, filter=filter, segments=segments,
                             progress=lambda f: bar.update(1), first=starts)
@@ -66,6 +74,7 @@ def replay_files(seasons: list[Path], outputs: list[Path], params_path: Path | N
     from .replay import pad_plan
 
     for i, (season, plan, path, out) in enumerate(zip(loaded, plans, seasons, outputs)):
+        params, ranges = settings[i]
         plan = pad_plan(plan, num_chunks)
         days = default_days(season.observations.t)
         smoothed = table = None
@@ -101,6 +110,24 @@ def replay_files(seasons: list[Path], outputs: list[Path], params_path: Path | N
         if table is not None and timelines:
             write_timeline_csv(timelines[i], table)
     bar.close()
+
+
+def fitted_to_season(season, init, standard_errors: bool, quiet: bool = False):
+    """``(parameters, band ranges)``: the generative model's parameters fitted to ``season``
+    itself from ``init``, as ``beefilter fit S.h5 -o P.json`` fits them (``fit.season_fit_config``),
+    and, with ``standard_errors``, the ranges of ``--rate-bands`` from their block standard
+    errors (``cli.DEFAULT_BLOCK_MM``; None without)."""
+    from .bands import fit_ranges
+    from .cli import DEFAULT_BLOCK_MM
+    from .fit import fit, season_fit_config, season_labels
+
+    labels = season_labels(season.observations, season.annotations)
+    res = fit([(season.observations, season.num_cells, labels)], season_fit_config(standard_errors=standard_errors),
+              init, progress=not quiet)
+    ranges = None
+    if standard_errors and res.errors is not None:
+        ranges = fit_ranges(res.params, res.errors.blocked([season.xy], DEFAULT_BLOCK_MM)) or None
+    return res.params, ranges
 
 
 def _rate_sd(season, params, filter: str, own_sd, rate_sets: int, include_unobserved: bool, fill: str,

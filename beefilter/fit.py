@@ -78,6 +78,14 @@ class FitConfig:
     standard_errors: bool = False
 
 
+def season_fit_config(trainable: tuple[str, ...] = DEFAULT_TRAINABLE, standard_errors: bool = True) -> FitConfig:
+    """What ``beefilter fit S.h5 -o P.json`` runs with no options (``replay --fit`` too): the
+    unsupervised objective (the generative model's likelihood, no labels needed) by L-BFGS,
+    300 steps at most with early stopping after 40, one Newton step, and standard errors."""
+    return FitConfig(objective="unsupervised", trainable=trainable, steps=300, patience=40, optimizer="lbfgs",
+                     newton_steps=1, standard_errors=standard_errors)
+
+
 @dataclasses.dataclass(frozen=True)
 class FitResult:
     params: ModelParams

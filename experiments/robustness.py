@@ -165,12 +165,11 @@ def default_fit(obs, num_cells: int, init: ModelParams, frozen: tuple[str, ...] 
     ``standard_errors`` also its standard errors (the command's default; the block ones are
     ``result.errors.blocked``)."""
     from beefilter.constrain import DEFAULT_TRAINABLE
-    from beefilter.fit import FitConfig, fit
+    from beefilter.fit import fit, season_fit_config
 
     trainable = tuple(n for n in DEFAULT_TRAINABLE if n not in frozen)
     trainable += tuple(n for n in dict.fromkeys(extra) if n not in trainable)
-    cfg = FitConfig(objective="unsupervised", trainable=trainable, steps=300, patience=40,
-                    optimizer="lbfgs", newton_steps=1, standard_errors=standard_errors)
+    cfg = season_fit_config(trainable, standard_errors)
     return fit([(obs, num_cells, np.full(len(obs), -1, np.int8))], cfg, init, progress=False)
 
 

@@ -155,6 +155,46 @@ def test_fit_writes_params_replay_reads(tmp_path, capsys):
     assert fitted["fit"]["block_mm"] == 40 and blocks["uncertainty"] is None and blocks["egg_cannibalism"] > 0
 
 
+def test_fit_defaults_are_one_config_and_replay_fit_replays_at_the_seasons_own_fit(tmp_path, capsys, monkeypatch):
+    import argparse
+
+    import h5py
+
+    import beefilter.fit
+    from beefilter.cli import build_parser
+    from beefilter.cli_fit import fit_config
+    from beefilter.constrain import DEFAULT_TRAINABLE
+    from beefilter.fit import FitResult, season_fit_config
+    from beefilter.params import ModelParams
+
+    args = build_parser().parse_args(["fit", "s.h5", "-o", "p.json"])
+    assert isinstance(args, argparse.Namespace) and fit_config(args, DEFAULT_TRAINABLE) == season_fit_config()
+    # replay --fit hands each season to the fit 'beefilter fit' runs (no standard errors without
+    # --rate-bands) and replays it at what that fit returns; the fit itself is tested in test_fit
+    calls = []
+    own = ModelParams().replace(egg_emergence=0.21, egg_cannibalism=0.27, open_detection=0.47)
+
+    def fake_fit(seasons, config, init, progress=True):
+        calls.append((seasons, config, init))
+        return FitResult(own, [], {}, {}, 0, None, None)
+
+    monkeypatch.setattr(beefilter.fit, "fit", fake_fit)
+    s = tmp_path / "s.h5"
+    assert main(["simulate", "-o", str(s), "--days", "4", "--scans", "6"]) == 0
+    assert main(["replay", str(s), "-o", str(tmp_path / "b.h5"), "--fit", "-q"]) == 0
+    [(seasons, config, init)] = calls
+    assert config == season_fit_config(standard_errors=False) and init == ModelParams(egg_emergence=0.15)
+    [(obs, n, labels)] = seasons
+    with h5py.File(s) as f:
+        assert n == f["cells/xy"].shape[0] and len(obs) == f["observations/t"].shape[0]
+    with h5py.File(tmp_path / "b.h5") as f:
+        assert json.loads(f.attrs["parameters"]) == pytest.approx(own.to_dict())
+        assert f.attrs["filter"] == "generative"
+    capsys.readouterr()
+    assert main(["replay", str(s), "-o", str(tmp_path / "c.h5"), "--fit", "--filter", "paper", "-q"]) == 2
+    assert "--fit fits the generative model" in capsys.readouterr().err and not (tmp_path / "c.h5").exists()
+
+
 def test_simulate_a_named_world(tmp_path):
     import h5py
 

@@ -3,7 +3,8 @@
 A *season file* holds the map's cells and the observation stream (and optionally
 annotations); a *beliefs file* holds what a replay computed from it.  Reading validates
 everything (dataset present, shape, dtype, sorted times, indices in range, scores in
-[0, 1], known sensor codes) and names the file, the dataset and the first bad row.
+[0, 1], known sensor codes) and names the file, the dataset and the first bad row; a dataset
+at another width of its kind is converted (``_KINDS``).
 Writing goes to a temporary file in the target folder and is renamed into place, so an
 interrupted run never leaves a half-written file.
 """
@@ -108,14 +109,30 @@ def _read(f: h5py.File, name: str, dtype, shape_tail: tuple = (), length: int | 
     ds = f[name]
     if not isinstance(ds, h5py.Dataset):
         raise ValueError(f"{where}: is a group, expected a dataset")
-    if ds.dtype != np.dtype(dtype):
-        raise ValueError(f"{where}: dtype {ds.dtype}, expected {np.dtype(dtype)}")
+    want = np.dtype(dtype)
+    kind = _KINDS.get(want.kind)
+    if ds.dtype != want and _KINDS.get(ds.dtype.kind) != kind:
+        raise ValueError(f"{where}: dtype {ds.dtype}, expected {want} (or any {kind} type)")
     if ds.ndim != 1 + len(shape_tail) or tuple(ds.shape[1:]) != shape_tail:
-        want = ("N",) + shape_tail if length is None else (length,) + shape_tail
-        raise ValueError(f"{where}: shape {ds.shape}, expected {want}")
+        shape = ("N",) + shape_tail if length is None else (length,) + shape_tail
+        raise ValueError(f"{where}: shape {ds.shape}, expected {shape}")
     if length is not None and ds.shape[0] != length:
         raise ValueError(f"{where}: {ds.shape[0]} rows, expected {length}")
-    return ds[()]
+    data = ds[()]
+    if data.dtype == want:
+        return data
+    if kind == "integer":  # another width or signedness: every value must fit, or it would wrap
+        info = np.iinfo(want)
+        bad = (data < info.min) | (data > info.max)
+        if bad.any():
+            row = int(np.argmax(bad.reshape(len(data), -1).any(axis=1)))
+            raise ValueError(f"{where}: row {row}: value {data[row]} does not fit {want}")
+    return data.astype(want)
+
+
+# A dataset may be written at another width of its kind (a float64 score, an int32 cell index,
+# an int64 sensor code): numpy's and other tools' defaults; converted on reading.
+_KINDS = {"f": "floating-point", "i": "integer", "u": "integer", "b": "boolean"}
 
 
 def _open_checked(path: Path, fmt: str, what: str) -> h5py.File:

@@ -45,7 +45,9 @@ def _corrupt(path, name, data):
     ("observations/cell", np.array([0, 1, 2, 3, 0, 1]), "observations/cell: row 3: cell index out of range"),
     ("observations/score", np.array([0, 1, np.nan, 0, 0, 0], np.float32), "observations/score: row 2"),
     ("observations/sensor", np.array([0, 0, 0, 0, 3, 0], np.uint8), "observations/sensor: row 4: unknown"),
-    ("observations/score", np.zeros(6, np.float64), "observations/score: dtype float64, expected float32"),
+    ("observations/score", np.zeros(6, np.int64), "observations/score: dtype int64, expected float32"),
+    ("observations/sensor", np.array([0, 1, 2, 300, 0, 1]), "observations/sensor: row 3: value 300 does not fit uint8"),
+    ("observations/cell", np.zeros(6, np.float64), "observations/cell: dtype float64, expected int64"),
     ("observations/cell", np.zeros(5, np.int64), "observations/cell: 5 rows, expected 6"),
     ("cells/xy", np.zeros((3, 3)), "cells/xy: shape"),
 ])
@@ -55,6 +57,25 @@ def test_file_errors_name_file_dataset_row(tmp_path, name, data, message):
     with pytest.raises(ValueError) as e:
         read_season(path)
     assert str(path) in str(e.value) and message in str(e.value)
+
+
+def test_other_widths_of_a_datasets_kind_are_read_as_the_format_says(tmp_path):
+    # what numpy and other tools write by default: float64 scores, int64 sensor codes, int32 cells
+    path = _season(tmp_path)
+    want = read_season(path)
+    for name, dtype in (("observations/score", np.float64), ("observations/sensor", np.int64),
+                        ("observations/cell", np.int32), ("observations/t", np.float32),
+                        ("observations/position_confidence", np.float64), ("cells/xy", np.float32),
+                        ("cells/radius", np.float32)):
+        with h5py.File(path, "a") as f:
+            data = f[name][()]
+            del f[name]
+            f[name] = data.astype(dtype)
+    got = read_season(path)
+    for name in ("t", "cell", "sensor", "score", "position_confidence"):
+        a, b = getattr(got.observations, name), getattr(want.observations, name)
+        assert a.dtype == b.dtype and np.array_equal(a, b)
+    assert got.xy.dtype == np.float64 and np.array_equal(got.xy, want.xy)
 
 
 def test_missing_dataset(tmp_path):

@@ -90,16 +90,16 @@ def write_season(path: str | os.PathLike, season: Season) -> None:
         f["cells/radius"] = np.asarray(season.radius, np.float64)
         if season.side is not None:
             f["cells/side"] = np.asarray(season.side, np.int8)
-        f["observations/t"] = obs.t.astype(np.float64)
-        f["observations/cell"] = obs.cell.astype(np.int64)
-        f["observations/sensor"] = obs.sensor.astype(np.uint8)
-        f["observations/score"] = obs.score.astype(np.float32)
-        f["observations/position_confidence"] = obs.position_confidence.astype(np.float32)
+        f["observations/t"] = np.asarray(obs.t, np.float64)
+        f["observations/cell"] = np.asarray(obs.cell, np.int64)
+        f["observations/sensor"] = np.asarray(obs.sensor, np.uint8)
+        f["observations/score"] = np.asarray(obs.score, np.float32)
+        f["observations/position_confidence"] = np.asarray(obs.position_confidence, np.float32)
         if season.annotations is not None:
             a = season.annotations
-            f["annotations/t"] = a.t.astype(np.float64)
-            f["annotations/cell"] = a.cell.astype(np.int64)
-            f["annotations/label"] = a.label.astype(np.uint8)
+            f["annotations/t"] = np.asarray(a.t, np.float64)
+            f["annotations/cell"] = np.asarray(a.cell, np.int64)
+            f["annotations/label"] = np.asarray(a.label, np.uint8)
 
 
 def _read(f: h5py.File, name: str, dtype, shape_tail: tuple = (), length: int | None = None) -> np.ndarray:
@@ -238,6 +238,8 @@ def write_beliefs(path: str | os.PathLike, result, counts: np.ndarray, counts_st
     ``first_belief`` a newly mapped cell's belief (``premap.FIRST_BELIEFS``); ``compression``
     that of the class probabilities, a name of ``COMPRESSIONS``.
     """
+    # np.asarray, not astype: no copy of what is already the file's dtype (a 120 MB (M, 4) copy
+    # was 0.5 s of a 7.5 million-row replay here, mostly fresh pages)
     if compression not in COMPRESSIONS:
         raise ValueError(f"compression {compression!r}: expected one of {tuple(COMPRESSIONS)}")
     with atomic_h5(path) as f:
@@ -245,18 +247,18 @@ def write_beliefs(path: str | os.PathLike, result, counts: np.ndarray, counts_st
                        parameters=json.dumps(params, sort_keys=True), filter=filter, first_belief=first_belief)
         if season_path is not None:
             f.attrs["season"] = str(season_path)
-        _write_large(f, "posterior/class_prob", result.posterior_class_prob.astype(np.float32), compression)
-        f["posterior/integrated"] = result.integrated.astype(bool)
-        f["posterior/log_normalizer"] = result.log_normalizer.astype(np.float32)
-        f["daily/t"] = result.daily_t.astype(np.float64)
-        _write_large(f, "daily/class_prob", result.daily_class_prob.astype(np.float32), compression)
-        f["daily/observed"] = result.daily_observed.astype(bool)
-        f["daily/counts"] = counts.astype(np.float64)
-        f["daily/counts_std"] = counts_std.astype(np.float64)
+        _write_large(f, "posterior/class_prob", np.asarray(result.posterior_class_prob, np.float32), compression)
+        f["posterior/integrated"] = np.asarray(result.integrated, bool)
+        f["posterior/log_normalizer"] = np.asarray(result.log_normalizer, np.float32)
+        f["daily/t"] = np.asarray(result.daily_t, np.float64)
+        _write_large(f, "daily/class_prob", np.asarray(result.daily_class_prob, np.float32), compression)
+        f["daily/observed"] = np.asarray(result.daily_observed, bool)
+        f["daily/counts"] = np.asarray(counts, np.float64)
+        f["daily/counts_std"] = np.asarray(counts_std, np.float64)
         if counts_std_rates is not None:
             f["daily/counts_std_rates"] = np.asarray(counts_std_rates, np.float64)
-        f["final/state"] = result.final_state.astype(np.float32)
-        f["final/clock"] = result.final_clock.astype(np.float64)
+        f["final/state"] = np.asarray(result.final_state, np.float32)
+        f["final/clock"] = np.asarray(result.final_clock, np.float64)
         for name, value in (smoothed or {}).items():
             if name.endswith("class_prob"):
                 _write_large(f, f"smoothed/{name}", np.asarray(value, np.float32), compression)

@@ -111,7 +111,7 @@ def _read(f: h5py.File, name: str, dtype, shape_tail: tuple = (), length: int | 
         raise ValueError(f"{where}: is a group, expected a dataset")
     want = np.dtype(dtype)
     kind = _KINDS.get(want.kind)
-    if ds.dtype != want and _KINDS.get(ds.dtype.kind) != kind:
+    if ds.dtype != want and (kind is None or _KINDS.get(ds.dtype.kind) != kind):
         raise ValueError(f"{where}: dtype {ds.dtype}, expected {want} (or any {kind} type)")
     if ds.ndim != 1 + len(shape_tail) or tuple(ds.shape[1:]) != shape_tail:
         shape = ("N",) + shape_tail if length is None else (length,) + shape_tail
@@ -238,8 +238,8 @@ def write_beliefs(path: str | os.PathLike, result, counts: np.ndarray, counts_st
     ``first_belief`` a newly mapped cell's belief (``premap.FIRST_BELIEFS``); ``compression``
     that of the class probabilities, a name of ``COMPRESSIONS``.
     """
-    # np.asarray, not astype: no copy of what is already the file's dtype (a 120 MB (M, 4) copy
-    # was 0.5 s of a 7.5 million-row replay here, mostly fresh pages)
+    # np.asarray, not astype: what is already at the file's dtype is written without a copy (at
+    # 7.5 million rows the (M, 4) class probabilities alone are 120 MB of fresh pages to fill)
     if compression not in COMPRESSIONS:
         raise ValueError(f"compression {compression!r}: expected one of {tuple(COMPRESSIONS)}")
     with atomic_h5(path) as f:

@@ -222,7 +222,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="first fit the generative model's parameters to each season itself, as 'beefilter fit S.h5 "
                         "-o P.json' does with no options (no labels needed; from --params where given), then replay "
                         "it at them; --rate-bands then spans the fit's own block standard errors.  About a minute "
-                        "per season of 3 500 cells on 2 cores: the route for a season of one's own, which the "
+                        "per season of 2 800 cells on 2 cores: the route for a season of one's own, which the "
                         "defaults (the paper's tables) may not describe (experiments/README.md, robustness)")
     r.add_argument("--smooth", action="store_true",
                    help="also smooth (beliefs given the whole season) and write Viterbi brood timelines")

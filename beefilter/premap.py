@@ -49,16 +49,18 @@ def interval_images(obs: Observations, days: np.ndarray) -> np.ndarray:
     the season's first row to ``days[0]``, then ``(days[j - 1], days[j]]``.  A cell counts as
     mapped in an interval when it has a B or C row in it."""
     days = np.asarray(days, dtype=np.float64)
-    image = obs.sensor != SENSOR_E
-    t, cell = obs.t[image], obs.cell[image]
-    # the stream is time-sorted: interval j is the rows from edges[j - 1] to edges[j]
-    edges = np.r_[0, np.searchsorted(t, days, side="right")]
-    rows = np.diff(edges).astype(np.float64)
+    # the stream is time-sorted: interval j is the rows from edges[j] to edges[j + 1]; each is
+    # masked on its own, not the whole stream at once (two copies of every row, 0.3-0.7 s of
+    # fresh pages at 7.5 million rows here)
+    edges = np.r_[0, np.searchsorted(obs.t, days, side="right")]
+    rows = np.zeros(len(days))
     # each (interval, cell) once, as a (D, N) mask: np.unique of the pairs took 13.6 s of a
     # 26 s replay of 20 million rows here
-    seen = np.zeros((len(days), int(cell.max(initial=-1)) + 1), bool)
+    seen = np.zeros((len(days), int(obs.cell.max(initial=-1)) + 1), bool)
     for j in range(len(days)):
-        seen[j, cell[edges[j]:edges[j + 1]]] = True
+        image = obs.sensor[edges[j]:edges[j + 1]] != SENSOR_E
+        rows[j] = np.count_nonzero(image)
+        seen[j, obs.cell[edges[j]:edges[j + 1]][image]] = True
     cells = seen.sum(axis=1).astype(np.float64)
     return np.divide(rows, cells, out=np.zeros_like(rows), where=cells > 0)
 

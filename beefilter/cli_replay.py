@@ -48,20 +48,20 @@ def replay_files(seasons: list[Path], outputs: list[Path], params_path: Path | N
 
         ranges = fit_ranges(params, ranges_in_file(params_path) or {}) or None  # none: RATE_RANGES
     loaded = [read_season(p) for p in seasons]  # validate everything before any work
-    # one (parameters, band ranges) per season: the same for all, or each season's own fit
+    # one (parameters, band ranges, fit summary) per season: the same for all, or each season's own fit
     settings = [fitted_to_season(s, params, rate_sets > 0, quiet) for s in loaded] if fit else \
-        [(params, ranges)] * len(loaded)
+        [(params, ranges, None)] * len(loaded)
     segments = 8
     bar = tqdm(total=len(loaded) * segments, desc="replay", unit="piece", disable=quiet)
     if not smooth and native.available():  # the compiled replay: no plans, no compiled shapes
-        for season, path, out, (params, ranges) in zip(loaded, seasons, outputs, settings):
+        for season, path, out, (params, ranges, fitted) in zip(loaded, seasons, outputs, settings):
             starts = resolve_first(first, season.observations, season.num_cells, params, filter)
             result = replay(season.observations, season.num_cells, params, filter=filter, segments=segments,
                             progress=lambda f: bar.update(1), first=starts)
             counts, std, rates = _filtered_totals(season, result, params, filter, include_unobserved, fill,
                                                   rate_sets, ranges, quiet, first)
             write_beliefs(out, result, counts, std, params.to_dict(), season_path=str(path), filter=filter,
-                          counts_std_rates=rates, first_belief=first, compression=compression)
+                          counts_std_rates=rates, first_belief=first, compression=compression, fit=fitted)
         bar.close()
         return
     max_cells = max(s.num_cells for s in loaded)
@@ -74,7 +74,7 @@ def replay_files(seasons: list[Path], outputs: list[Path], params_path: Path | N
     from .replay import pad_plan
 
     for i, (season, plan, path, out) in enumerate(zip(loaded, plans, seasons, outputs)):
-        params, ranges = settings[i]
+        params, ranges, fitted = settings[i]
         plan = pad_plan(plan, num_chunks)
         days = default_days(season.observations.t)
         smoothed = table = None
@@ -106,17 +106,18 @@ def replay_files(seasons: list[Path], outputs: list[Path], params_path: Path | N
                                               rate_sets, ranges, quiet, first)
         write_beliefs(out, result, counts, std, params.to_dict(), season_path=str(path),
                       smoothed=smoothed, timeline=table, filter=filter, counts_std_rates=rates, first_belief=first,
-                      compression=compression)
+                      compression=compression, fit=fitted)
         if table is not None and timelines:
             write_timeline_csv(timelines[i], table)
     bar.close()
 
 
 def fitted_to_season(season, init, standard_errors: bool, quiet: bool = False):
-    """``(parameters, band ranges)``: the generative model's parameters fitted to ``season``
-    itself from ``init``, as ``beefilter fit S.h5 -o P.json`` fits them (``fit.season_fit_config``),
-    and, with ``standard_errors``, the ranges of ``--rate-bands`` from their block standard
-    errors (``cli.DEFAULT_BLOCK_MM``; None without)."""
+    """``(parameters, band ranges, summary)``: the generative model's parameters fitted to
+    ``season`` itself from ``init``, as ``beefilter fit S.h5 -o P.json`` fits them
+    (``fit.season_fit_config``); with ``standard_errors``, the ranges of ``--rate-bands`` from
+    their block standard errors (``cli.DEFAULT_BLOCK_MM``; None without); and what the beliefs
+    file records of the fit (its ``fit`` attribute, as a parameter file's ``fit``)."""
     from .bands import fit_ranges
     from .cli import DEFAULT_BLOCK_MM
     from .fit import fit, season_fit_config, season_labels
@@ -127,7 +128,12 @@ def fitted_to_season(season, init, standard_errors: bool, quiet: bool = False):
     ranges = None
     if standard_errors and res.errors is not None:
         ranges = fit_ranges(res.params, res.errors.blocked([season.xy], DEFAULT_BLOCK_MM)) or None
-    return res.params, ranges
+    summary = {"objective": "unsupervised", "best_step": res.best_step, "validation_before": res.before,
+               "validation_after": res.after}
+    if not quiet:
+        print(f"fitted to the season: best step {res.best_step}, validation log-likelihood per observation "
+              f"{res.before['loglik_per_obs']:.4f} -> {res.after['loglik_per_obs']:.4f}")
+    return res.params, ranges, summary
 
 
 def _rate_sd(season, params, filter: str, own_sd, rate_sets: int, include_unobserved: bool, fill: str,

@@ -227,7 +227,7 @@ def write_beliefs(path: str | os.PathLike, result, counts: np.ndarray, counts_st
                   params: dict, season_path: str | None = None, smoothed: dict | None = None,
                   timeline: dict | None = None, filter: str = "paper",
                   counts_std_rates: np.ndarray | None = None, first_belief: str = "model",
-                  compression: str = "none") -> None:
+                  compression: str = "none", fit: dict | None = None) -> None:
     """Write a replay's outputs (a ``ReplayResult`` and its daily totals) atomically.
 
     ``smoothed`` (optional) maps ``class_prob``, ``daily_class_prob``, ``daily_counts`` and
@@ -236,7 +236,8 @@ def write_beliefs(path: str | os.PathLike, result, counts: np.ndarray, counts_st
     (``replay(filter=...)``); ``counts_std_rates`` the totals' sd with the rates' uncertainty
     (``bands.rate_bands``; ``smoothed`` may hold ``daily_counts_std_rates`` too);
     ``first_belief`` a newly mapped cell's belief (``premap.FIRST_BELIEFS``); ``compression``
-    that of the class probabilities, a name of ``COMPRESSIONS``.
+    that of the class probabilities, a name of ``COMPRESSIONS``; ``fit`` what a fit of the
+    parameters to the season itself reported (``replay --fit``), kept as the ``fit`` attribute.
     """
     # np.asarray, not astype: what is already at the file's dtype is written without a copy (at
     # 7.5 million rows the (M, 4) class probabilities alone are 120 MB of fresh pages to fill)
@@ -247,6 +248,8 @@ def write_beliefs(path: str | os.PathLike, result, counts: np.ndarray, counts_st
                        parameters=json.dumps(params, sort_keys=True), filter=filter, first_belief=first_belief)
         if season_path is not None:
             f.attrs["season"] = str(season_path)
+        if fit is not None:
+            f.attrs["fit"] = json.dumps(fit, sort_keys=True)
         _write_large(f, "posterior/class_prob", np.asarray(result.posterior_class_prob, np.float32), compression)
         f["posterior/integrated"] = np.asarray(result.integrated, bool)
         f["posterior/log_normalizer"] = np.asarray(result.log_normalizer, np.float32)

@@ -176,7 +176,8 @@ def test_fit_defaults_are_one_config_and_replay_fit_replays_at_the_seasons_own_f
 
     def fake_fit(seasons, config, init, progress=True):
         calls.append((seasons, config, init))
-        return FitResult(own, [], {}, {}, 0, None, None)
+        score = {"loglik_per_obs": -1.0}
+        return FitResult(own, [], score, score, 7, None, None)
 
     monkeypatch.setattr(beefilter.fit, "fit", fake_fit)
     s = tmp_path / "s.h5"
@@ -190,6 +191,10 @@ def test_fit_defaults_are_one_config_and_replay_fit_replays_at_the_seasons_own_f
     with h5py.File(tmp_path / "b.h5") as f:
         assert json.loads(f.attrs["parameters"]) == pytest.approx(own.to_dict())
         assert f.attrs["filter"] == "generative"
+        assert json.loads(f.attrs["fit"])["best_step"] == 7  # the fit is recorded beside its parameters
+    assert main(["replay", str(s), "-o", str(tmp_path / "d.h5"), "-q"]) == 0
+    with h5py.File(tmp_path / "d.h5") as f:
+        assert "fit" not in f.attrs  # no fit, no record of one
     capsys.readouterr()
     assert main(["replay", str(s), "-o", str(tmp_path / "c.h5"), "--fit", "--filter", "paper", "-q"]) == 2
     assert "--fit fits the generative model" in capsys.readouterr().err and not (tmp_path / "c.h5").exists()

@@ -22,7 +22,7 @@ def fit_config(args, trainable: tuple[str, ...]):
 def fit_files(args) -> None:
     """``beefilter fit``: fit the parameters on the season files of ``args`` and write them (``args.output``)."""
     from .constrain import DEFAULT_TRAINABLE
-    from .fit import fit, season_labels
+    from .fit import fit, fit_summary, season_labels
     from .generative import pooled_emergence
     from .model import get_model
     from .params import ModelParams, PARAM_NAMES, load_params, save_params
@@ -54,8 +54,7 @@ def fit_files(args) -> None:
         cell_xy.append(s.xy)
     cfg = fit_config(args, trainable)
     res = fit(seasons, cfg, init, progress=not args.quiet)
-    summary = {"seasons": [str(p) for p in args.seasons], "objective": cfg.objective, "best_step": res.best_step,
-               "validation_before": res.before, "validation_after": res.after}
+    summary = {"seasons": [str(p) for p in args.seasons], **fit_summary(res, cfg)}
     if res.polish is not None:
         summary["newton_train_losses"] = list(res.polish.losses)
     if res.errors is not None:  # JSON has no NaN: an undetermined parameter's error is null

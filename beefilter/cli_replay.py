@@ -120,20 +120,18 @@ def fitted_to_season(season, init, standard_errors: bool, quiet: bool = False):
     file records of the fit (its ``fit`` attribute, as a parameter file's ``fit``)."""
     from .bands import fit_ranges
     from .cli import DEFAULT_BLOCK_MM
-    from .fit import fit, season_fit_config, season_labels
+    from .fit import fit, fit_summary, season_fit_config, season_labels
 
     labels = season_labels(season.observations, season.annotations)
-    res = fit([(season.observations, season.num_cells, labels)], season_fit_config(standard_errors=standard_errors),
-              init, progress=not quiet)
+    config = season_fit_config(standard_errors=standard_errors)
+    res = fit([(season.observations, season.num_cells, labels)], config, init, progress=not quiet)
     ranges = None
     if standard_errors and res.errors is not None:
         ranges = fit_ranges(res.params, res.errors.blocked([season.xy], DEFAULT_BLOCK_MM)) or None
-    summary = {"objective": "unsupervised", "best_step": res.best_step, "validation_before": res.before,
-               "validation_after": res.after}
     if not quiet:
         print(f"fitted to the season: best step {res.best_step}, validation log-likelihood per observation "
               f"{res.before['loglik_per_obs']:.4f} -> {res.after['loglik_per_obs']:.4f}")
-    return res.params, ranges, summary
+    return res.params, ranges, fit_summary(res, config)
 
 
 def _rate_sd(season, params, filter: str, own_sd, rate_sets: int, include_unobserved: bool, fill: str,

@@ -97,6 +97,13 @@ class FitResult:
     polish: Polish | None = None  # the Newton steps (``config.newton_steps``), in the mean loss's units
 
 
+def fit_summary(result: FitResult, config: FitConfig) -> dict:
+    """What a parameter file's ``fit`` (``beefilter fit``) and a beliefs file's ``fit``
+    (``replay --fit``) record of a fit: its objective, best step and validation scores."""
+    return {"objective": config.objective, "best_step": result.best_step, "validation_before": result.before,
+            "validation_after": result.after}
+
+
 def season_labels(obs: Observations, annotations) -> np.ndarray:
     """``(M,)`` label of each observation row from a season's annotations (-1 where none);
     an annotation applies to the observation of the same cell at the same time."""

@@ -106,6 +106,11 @@ def _neighbour_offsets(points, pitch, neighbour_range):
     return pairs[keep], off[keep]
 
 
+def _direction(offsets: np.ndarray, theta: float) -> np.ndarray:
+    """``(P,)`` which of the six lattice directions ``theta + k pi/3`` each offset ``(P, 2)`` is nearest."""
+    return np.round((np.arctan2(offsets[:, 1], offsets[:, 0]) - theta) / (np.pi / 3.0)).astype(int) % 6
+
+
 def local_vectors(points: np.ndarray, pitch: float, theta: float, field_radius: float,
                   neighbour_range=(0.75, 1.3)) -> np.ndarray:
     """``(K, 6, 2)`` the six lattice vectors around each point: the offsets between points one
@@ -118,7 +123,7 @@ def local_vectors(points: np.ndarray, pitch: float, theta: float, field_radius: 
     pairs, off = _neighbour_offsets(points, pitch, neighbour_range)
     if len(pairs) == 0:
         return out
-    direction = np.round((np.arctan2(off[:, 1], off[:, 0]) - theta) / (np.pi / 3.0)).astype(int) % 6
+    direction = _direction(off, theta)
     # each point's own offsets per direction, then summed over the points within the field
     # (a sparse (K, K) matrix, itself included)
     own_counts = np.zeros((k, 6))
@@ -249,7 +254,7 @@ def refine_centres(points: np.ndarray, weight: np.ndarray, pitch: float, theta: 
     if len(pairs) == 0:
         return np.asarray(points, float).copy()
     vectors = local_vectors(points, pitch, theta, config.field_radius, config.neighbour_range)
-    direction = np.round((np.arctan2(off[:, 1], off[:, 0]) - theta) / (np.pi / 3.0)).astype(int) % 6
+    direction = _direction(off, theta)
     v = vectors[pairs[:, 0], direction]
     m = len(pairs)
     # normal equations of the stacked residuals: sqrt(w) (x_i - p_i) and sqrt(pull) (x_j - x_i - v)

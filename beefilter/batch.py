@@ -60,7 +60,7 @@ def replay_seasons(plans: list[Plan], params: ModelParams | None = None, gates: 
     rows = belief_rows(max(p.num_cells for p in plans))
     padded = [pad_plan(p, chunks_n) for p in plans]
     # Seasons that only fill the last device's share: every slot is padding (the dummy row).
-    empty = Chunks(rows - 1, 0, False, False, 0, 0.0, 1.0)
+    empty = Chunks(rows - 1, 0, False, False, 0, 0.0, 1.0, False)
     filler = Chunks(*(np.full_like(a, f) for a, f in zip(padded[0].chunks, empty)))
     stacked = [p.chunks for p in padded] + [filler] * (num - len(padded))
     chunks = Chunks(*(np.stack(field) for field in zip(*stacked)))

@@ -28,6 +28,13 @@ paper's chain and sensor tables and adds what they leave out, each needed on tho
   (on egg day 1) or ``false_candidate_rate`` (elsewhere), times Table 8's outcome
   probability.  Predictions are sub-stochastic, and the lost mass is part of the next
   observation's likelihood.
+- **... once per laying.**  The swap is the step's own: a positive E row after another in
+  the same clock step (a neighbour's laying positioned on the cell, the queen back at it)
+  is a second candidate, weighed by ``false_candidate_rate`` in every state, egg day 1
+  included (``repeat``).  Swapped again, each such row multiplied the likelihood by
+  ``laying_seen / (1 - laying_seen)``, unbounded as ``laying_seen`` -> 1: on a season without
+  egg cannibalism, where no laying is ever lost from view, the unsupervised fit put it at 1
+  (truth 0.59).  A cell's first step is weighted too (``first_step_weights``).
 - **No uniform jumps.**  The "5% uncertainty" guards the filter against a wrong model; as a
   process it lets the likelihood explain brood without a laying (it did, at three
   observations a day).  It is not applied here.
@@ -128,8 +135,13 @@ def storage_rows(params: ModelParams, sensor: jnp.ndarray, score: jnp.ndarray, c
 
 def nest_and_storage_rows(params: ModelParams, sensor: jnp.ndarray, score: jnp.ndarray,
                           confidence: jnp.ndarray, gates: Gates = Gates(),
-                          dtype=jnp.float32) -> tuple[jnp.ndarray, jnp.ndarray]:
-    """``outcome_rows`` ``(K, 43)`` and ``storage_rows`` ``(K, 2)`` from one table of Tables 6-8."""
+                          dtype=jnp.float32, repeat: jnp.ndarray | None = None) -> tuple[jnp.ndarray, jnp.ndarray]:
+    """``outcome_rows`` ``(K, 43)`` and ``storage_rows`` ``(K, 2)`` from one table of Tables 6-8.
+
+    ``repeat``: ``(K,)`` bool, positive E rows after another in the same clock step
+    (``schedule.repeated_layings``; None: none).  The step's laying was seen by the first, so a
+    repeat is a second candidate that day: ``false_candidate_rate`` on egg day 1 too, never
+    ``laying_seen`` again (module docstring)."""
     rows = likelihood_rows(params, sensor, score, confidence, gates, dtype)
     no_laying = jnp.full_like(rows, 1.0 - params.e_given_other)
     no_laying = no_laying.at[:, S.EGG_FIRST].set(1.0 - params.e_correct - params.e_incorrect)
@@ -143,6 +155,9 @@ def nest_and_storage_rows(params: ModelParams, sensor: jnp.ndarray, score: jnp.n
     q, r = params.laying_seen, params.false_candidate_rate
     false_odds = r / (1.0 - r)
     candidate = jnp.full((S.NUM_STATES,), false_odds).at[S.EGG_FIRST].set(q / (1.0 - q))
+    if repeat is not None:  # egg day 1 carries no "no false candidate" weight: the repeat's is r
+        again = jnp.full((S.NUM_STATES,), false_odds).at[S.EGG_FIRST].set(r)
+        candidate = jnp.where(jnp.asarray(repeat)[:, None], again, candidate)
     is_b, is_c = sensor == SENSOR_B, sensor == SENSOR_C
     factor = jnp.where(is_b[:, None], detect, jnp.where(is_c[:, None], miss, candidate))
     other = rows[:, S.OTHER]
@@ -173,6 +188,18 @@ def first_mixture(params: ModelParams, matrix: jnp.ndarray) -> tuple[jnp.ndarray
     map at a detection, and capped honey is not detected)."""
     share = jnp.asarray(params.nest_share, matrix.dtype)
     return share * first_belief(params, matrix), jnp.stack([1.0 - share, jnp.zeros((), matrix.dtype)])
+
+
+def first_step_weights(params: ModelParams, dtype=jnp.float32) -> jnp.ndarray:
+    """``(45,)`` the day weights of a cell's first clock step, brood states then storage lanes.
+
+    A cell's first belief holds layings as of its first row (egg day 1), and no whole day is
+    predicted before the first step's rows, so without this no day weight ever reached them:
+    an E row in that step multiplied ``laying_seen / (1 - laying_seen)`` into a belief that
+    had no ``1 - laying_seen`` to swap, and a fit rewarded ``laying_seen`` without bound for
+    every such row (9-14 % of the positive E rows of simulated seasons).  The first belief is
+    weighted like any day's prediction (as ``predictive.log_evidence`` weighs a cell's day 0)."""
+    return jnp.concatenate([day_weights(params, dtype), jnp.full((STORAGE_LANES,), storage_day_weight(params, dtype))])
 
 
 def storage_day_weight(params: ModelParams, dtype=jnp.float32) -> jnp.ndarray:

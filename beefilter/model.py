@@ -8,7 +8,9 @@ observations it integrates with how much uniform mixture.  The jitted scan
 smoother, Viterbi and the fitting objectives read these and nothing else, so a new variant
 is one new class here, never an ``if`` in each kernel.  The replays, the smoother and Viterbi
 also take a first belief per cell in place of ``first`` (``premap.first_beliefs``, from the
-scans that imaged a cell before without a detection); the objectives keep ``first``.
+scans that imaged a cell before without a detection), weighted by ``first_weight`` as the
+model's own first belief is; the objectives keep ``first``.  The rows of a positive E row that
+follows another in its clock step carry a ``repeat`` flag (``schedule.repeated_layings``).
 
 A model may also carry a *storage* hypothesis: a cell that is honey or pollen, *other* to every
 sensor and never laid in, as two weights beside the ``(43,)`` belief (``beefilter.generative``):
@@ -42,7 +44,7 @@ import jax.numpy as jnp
 from . import states as S
 from .choices import DEFAULT_MODEL, MODEL_NAMES  # noqa: F401 (names of MODELS, re-exported)
 from .generative import (NEST_EGG_EMERGENCE, STORAGE_LANES, day_weights, first_belief, first_mixture,
-                         nest_and_storage_rows, storage_day_weight, storage_matrix)
+                         first_step_weights, nest_and_storage_rows, storage_day_weight, storage_matrix)
 from .params import Gates, ModelParams
 from .sensors import integrate_mask, likelihood_rows
 
@@ -64,6 +66,11 @@ class BroodModel:
         """``(43,)`` weight multiplied into each whole-day prediction, or None for none."""
         return None
 
+    def first_weight(self, params: ModelParams, dtype) -> jnp.ndarray | None:
+        """``(45,)`` weight of a cell's first clock step, already in ``first``; the kernels
+        multiply a first belief given per cell (``premap.first_beliefs``) by it too.  None for none."""
+        return None
+
     def storage_step(self, params: ModelParams, dtype) -> jnp.ndarray:
         """``(2, 2)`` one whole day of the storage lanes (``generative.storage_matrix``)."""
         return jnp.eye(STORAGE_LANES, dtype=dtype)
@@ -74,8 +81,10 @@ class BroodModel:
         return jnp.zeros((), dtype)
 
     def rows(self, params: ModelParams, sensor: jnp.ndarray, score: jnp.ndarray, confidence: jnp.ndarray,
-             gates: Gates, dtype) -> tuple[jnp.ndarray, jnp.ndarray]:
-        """Likelihood ``(K, 43)`` of each row for the brood states and ``(K, 2)`` for the storage lanes."""
+             gates: Gates, dtype, repeat: jnp.ndarray | None = None) -> tuple[jnp.ndarray, jnp.ndarray]:
+        """Likelihood ``(K, 43)`` of each row for the brood states and ``(K, 2)`` for the storage
+        lanes; ``repeat`` ``(K,)``: positive E rows after another in the same clock step
+        (``schedule.repeated_layings``), which Table 8 alone scores as any other."""
         return (likelihood_rows(params, sensor, score, confidence, gates, dtype),
                 jnp.zeros((*sensor.shape, STORAGE_LANES), dtype))
 
@@ -121,7 +130,12 @@ class GenerativeModel(BroodModel):
     gated: ClassVar[bool] = False
 
     def first(self, params, matrix):
-        return first_mixture(params, matrix)
+        nest, store = first_mixture(params, matrix)
+        w = first_step_weights(params, matrix.dtype)  # the first step's "no E row" weight
+        return nest * w[:S.NUM_STATES], store * w[S.NUM_STATES:]
+
+    def first_weight(self, params, dtype):
+        return first_step_weights(params, dtype)
 
     def day_weight(self, params, dtype):
         return day_weights(params, dtype)
@@ -132,8 +146,8 @@ class GenerativeModel(BroodModel):
     def backfill(self, params, dtype):
         return jnp.asarray(params.backfill_share, dtype)
 
-    def rows(self, params, sensor, score, confidence, gates, dtype):
-        return nest_and_storage_rows(params, sensor, score, confidence, gates, dtype)
+    def rows(self, params, sensor, score, confidence, gates, dtype, repeat=None):
+        return nest_and_storage_rows(params, sensor, score, confidence, gates, dtype, repeat)
 
     def default_params(self):
         """The paper's, but for ``egg_emergence``: the brood nest's rate

@@ -82,7 +82,7 @@ def filter_sequences(params: ModelParams, seq: Sequences, num_bits: int, gates: 
 
     def step(carry, x):
         b, store = carry
-        days, first, valid, sensor, score, conf = x
+        days, first, valid, sensor, score, conf, repeat = x
         b = jnp.where(first[:, None], initial, b)
         store = jnp.where(first[:, None], store0, store)
         if model.storage:
@@ -96,7 +96,7 @@ def filter_sequences(params: ModelParams, seq: Sequences, num_bits: int, gates: 
             b, store = b / mass[:, None], store / mass[:, None]
         cls = jnp.argmax(S.class_probs(b), axis=-1)
         integrate = model.integrate(sensor, score, cls, gates) & valid
-        nest_lik, store_lik = model.rows(params, sensor, score, conf, gates, dtype)
+        nest_lik, store_lik = model.rows(params, sensor, score, conf, gates, dtype, repeat)
         if model.storage:  # the storage hypothesis is two more states
             lik = jnp.concatenate([nest_lik, store_lik], axis=-1)
             post, log_z, _ = update(jnp.concatenate([b, store], axis=-1), lik, integrate,
@@ -110,7 +110,8 @@ def filter_sequences(params: ModelParams, seq: Sequences, num_bits: int, gates: 
             log_z = log_z + jnp.log(jnp.where(valid, mass, 1.0))
         return (post, store), (cls_out, log_z)
 
-    xs = tuple(jnp.asarray(a).T for a in (seq.days, seq.first, seq.valid, seq.sensor, seq.score, seq.confidence))
+    xs = tuple(jnp.asarray(a).T for a in (seq.days, seq.first, seq.valid, seq.sensor, seq.score, seq.confidence,
+                                          seq.repeat))
     _, (cls, log_z) = jax.lax.scan(step, (initial, jnp.zeros((num, STORAGE_LANES), dtype)), xs)
     return jnp.swapaxes(cls, 0, 1), log_z.T
 
@@ -119,20 +120,30 @@ def day_step_log_likelihood(params: ModelParams, steps: DaySteps, model: BroodMo
     """``(S, T, L)`` log-likelihood of each day step's rows over the model's lanes (43, and the
     two storage lanes for a model with them).  A row's likelihood is its outcome's row
     (``model.rows`` at each of the six outcomes), but for a positive E row's egg-day-1 entry,
-    affine in its confidence."""
+    affine in its confidence; a step's second and later positive E rows are repeats
+    (``schedule.repeated_layings``: no whole day lies between the rows of a step)."""
     sensor = jnp.asarray([0, 0, 1, 1, 2, 2])
     score = jnp.asarray([1.0, 0.0, 1.0, 0.0, 1.0, 0.0], dtype)
 
-    def table(confidence):
-        nest, store = model.rows(params, sensor, score, jnp.full(6, confidence, dtype), gates, dtype)
+    def table(confidence, repeat):
+        nest, store = model.rows(params, sensor, score, jnp.full(6, confidence, dtype), gates, dtype,
+                                 jnp.full(6, repeat))
         return jnp.concatenate([nest, store], axis=-1) if model.storage else nest
 
-    at0, at1 = table(0.0), table(1.0)
+    at0 = table(0.0, False)
     tiny = jnp.asarray(1e-37, dtype)
     log_lik = jnp.asarray(steps.counts, dtype) @ jnp.log(jnp.maximum(at0, tiny))  # (S, T, L)
-    egg0, slope = at0[E_POSITIVE, S.EGG_FIRST], at1[E_POSITIVE, S.EGG_FIRST] - at0[E_POSITIVE, S.EGG_FIRST]
+    egg0 = at0[E_POSITIVE, S.EGG_FIRST]
+
+    def egg_day_1(repeat):  # a positive E row's egg-day-1 entry: intercept and slope in the confidence
+        a0, a1 = table(0.0, repeat), table(1.0, repeat)
+        return a0[E_POSITIVE, S.EGG_FIRST], a1[E_POSITIVE, S.EGG_FIRST] - a0[E_POSITIVE, S.EGG_FIRST]
+
     conf = jnp.asarray(steps.e_confidence, dtype)
-    shift = jnp.log(jnp.maximum(egg0 + slope * conf, tiny)) - jnp.log(jnp.maximum(egg0, tiny))
+    repeat = jnp.arange(conf.shape[-1]) >= 1
+    (first0, first_slope), (again0, again_slope) = egg_day_1(False), egg_day_1(True)
+    entry = jnp.where(repeat, again0 + again_slope * conf, first0 + first_slope * conf)
+    shift = jnp.log(jnp.maximum(entry, tiny)) - jnp.log(jnp.maximum(egg0, tiny))
     return log_lik.at[..., S.EGG_FIRST].add(jnp.sum(jnp.where(steps.e_valid, shift, 0.0), axis=-1))
 
 

@@ -36,7 +36,7 @@ from .generative import (HONEY_LANE, NUM_LANES, STORAGE_LANE, backfilled_lanes, 
                          storage_day_weight, storage_matrix)
 from .observations import Observations
 from .params import Gates, ModelParams
-from .schedule import day_steps
+from .schedule import day_steps, repeated_layings
 from .sensors import SENSOR_B, SENSOR_C, SENSOR_E, b_table, c_table, positive_outcome, resets_clock
 from .transition import build_chain, transition_matrix
 
@@ -121,10 +121,15 @@ def log_evidence(obs: Observations, cells: np.ndarray, day: np.ndarray, num_cell
     out = np.zeros((num_cells * num_days, NUM_LANES))
     key = cells * num_days + day
     order = np.argsort(key, kind="stable")
+    # a positive E row after another on the same day of its cell's clock repeats its laying: a
+    # cell-day is a clock step (the rows of a key are in time order)
+    laying = (obs.sensor[order] == SENSOR_E) & positive_outcome(obs.sensor[order], obs.score[order], gates)
+    new_day = np.r_[True, key[order][1:] != key[order][:-1]] if order.size else np.zeros(0, bool)
+    repeat = repeated_layings(new_day.astype(np.int64), new_day, laying)
     for lo in range(0, len(obs), 1 << 18):  # the (K, 45) rows in pieces, summed per cell-day
         part = order[lo:lo + (1 << 18)]
         nest, store = nest_and_storage_rows(params, obs.sensor[part], obs.score[part],
-                                            obs.position_confidence[part], gates)
+                                            obs.position_confidence[part], gates, repeat=repeat[lo:lo + (1 << 18)])
         rows = np.concatenate([np.asarray(nest, np.float64), np.asarray(store, np.float64)], axis=1)
         k = key[part]
         starts = np.flatnonzero(np.r_[True, k[1:] != k[:-1]])

@@ -91,7 +91,7 @@ def _scan_chunks(params: ModelParams, gates: Gates, beliefs: jnp.ndarray, chunks
     weight, storage_step = model.day_weight(params, dtype), model.storage_step(params, dtype)
     backfill = model.backfill(params, dtype)
     storage = jnp.zeros((beliefs.shape[0], STORAGE_LANES), dtype) if storage is None else storage
-    start_of = first_rows(start, store0, first, dtype)
+    start_of = first_rows(start, store0, first, dtype, model.first_weight(params, dtype))
 
     def step(carry, ch: Chunks):
         beliefs, storage = carry
@@ -104,7 +104,7 @@ def _scan_chunks(params: ModelParams, gates: Gates, beliefs: jnp.ndarray, chunks
             prior = predict_days(b, ch.days, chain, max_days, weight)
         prior_class = jnp.argmax(S.class_probs(prior), axis=-1)
         integrate = model.integrate(ch.sensor, ch.score, prior_class, gates) & ch.is_obs
-        nest_lik, store_lik = model.rows(params, ch.sensor, ch.score, ch.confidence, gates, dtype)
+        nest_lik, store_lik = model.rows(params, ch.sensor, ch.score, ch.confidence, gates, dtype, ch.repeat)
         if model.storage:
             lik = jnp.concatenate([nest_lik, store_lik], axis=-1)
             post, log_z, used = update(jnp.concatenate([prior, store], axis=-1), lik, integrate,
@@ -125,13 +125,17 @@ def _scan_chunks(params: ModelParams, gates: Gates, beliefs: jnp.ndarray, chunks
     return jax.lax.scan(step, (beliefs, storage), chunks)
 
 
-def first_rows(start: jnp.ndarray, store0: jnp.ndarray, first: tuple[jnp.ndarray, jnp.ndarray] | None, dtype):
+def first_rows(start: jnp.ndarray, store0: jnp.ndarray, first: tuple[jnp.ndarray, jnp.ndarray] | None, dtype,
+               weight: jnp.ndarray | None = None):
     """A function of the ``(K,)`` belief rows of a chunk giving their first beliefs ``(K, 43)``
     (or ``(43,)``) and storage lanes ``(K, 2)`` (or ``(2,)``): the model's own ``start`` and
-    ``store0`` where ``first`` is None, else the rows of its table."""
+    ``store0`` where ``first`` is None, else the rows of its table times the model's first-step
+    ``weight`` ``(45,)`` (``BroodModel.first_weight``, already in ``start``; None: 1)."""
     if first is None:
         return lambda cell: (start, store0)
     table, group = first
+    if weight is not None:
+        table = table * weight.astype(table.dtype)
 
     def rows(cell):
         row = table[group[cell]].astype(dtype)
@@ -158,7 +162,7 @@ def pad_plan(plan: Plan, num_chunks: int) -> Plan:
     if extra <= 0:
         return plan
     k = plan.chunks.cell.shape[1]
-    fill = Chunks(plan.num_cells, 0, False, False, 0, 0.0, 1.0)
+    fill = Chunks(plan.num_cells, 0, False, False, 0, 0.0, 1.0, False)
     chunks = Chunks(*(np.concatenate([a, np.full((extra, k), f, a.dtype)]) for a, f in zip(plan.chunks, fill)))
     out = np.concatenate([plan.out_index, np.full(extra * k, -1, plan.out_index.dtype)])
     grid = np.concatenate([plan.grid_start, np.zeros(extra * k)])

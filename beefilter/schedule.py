@@ -37,6 +37,8 @@ class Chunks(NamedTuple):
         first: the cell's first event: initialise it uniformly.
         is_obs: an observation (False: a daily snapshot or padding).
         sensor, score, confidence: the observation's fields (zeros elsewhere).
+        repeat: a positive E row after another of its cell in the same clock step
+            (``repeated_layings``).
     """
 
     cell: np.ndarray
@@ -46,6 +48,7 @@ class Chunks(NamedTuple):
     sensor: np.ndarray
     score: np.ndarray
     confidence: np.ndarray
+    repeat: np.ndarray
 
 
 class Plan(NamedTuple):
@@ -147,6 +150,19 @@ def day_steps(time: np.ndarray, starts: np.ndarray, resets: np.ndarray
     return k, np.where(starts, time, anchor_t + done_before), last_anchor
 
 
+def repeated_layings(k: np.ndarray, starts: np.ndarray, resets: np.ndarray) -> np.ndarray:
+    """``(K,)`` bool: the resets (positive E rows) that follow another reset of their cell with
+    no whole day predicted in between, over events sorted by cell, then time (``day_steps``'
+    ``k``).  A clock step holds one laying: the generative model weighs these as candidates
+    that found none (``generative.nest_and_storage_rows``)."""
+    index = np.arange(k.size)
+    # the last event that began a step (a cell's first, or one that predicted a day) at or before each
+    step_start = np.maximum.accumulate(np.where(starts | (k > 0), index, 0)) if k.size else index
+    # the last reset strictly before each event
+    prev_reset = np.r_[-1, np.maximum.accumulate(np.where(resets, index, -1))[:-1]] if k.size else index
+    return resets & (prev_reset >= step_start)
+
+
 def plan_replay(obs: Observations, num_cells: int, days: np.ndarray | None = None,
                 gates: Gates = Gates(), chunk_size: int | None = None) -> Plan:
     """Cut a validated stream (plus daily snapshots at ``days``) into waves and chunks."""
@@ -186,6 +202,7 @@ def plan_replay(obs: Observations, num_cells: int, days: np.ndarray | None = Non
     # A snapshot predicts and writes back like any event (splitting a k-day prediction in two
     # leaves the result unchanged, bit for bit).
     k, grid_start, last_anchor = day_steps(ev_time, starts, resets)
+    repeat = repeated_layings(k, starts, resets)
     clock = np.full(n, np.nan)
     if num_ev:
         last = np.flatnonzero(np.append(starts[1:], True))  # each cell's last event
@@ -219,6 +236,7 @@ def plan_replay(obs: Observations, num_cells: int, days: np.ndarray | None = Non
         sensor=_lay_sorted(sensor, slot, total, chunk_size, 0, np.int32),
         score=_lay_sorted(score, slot, total, chunk_size, 0.0, np.float32),
         confidence=_lay_sorted(conf, slot, total, chunk_size, 1.0, np.float32),
+        repeat=_lay_sorted(repeat[by_wave], slot, total, chunk_size, False, bool),
     )
     out = np.full(total, -1, dtype=np.int64)
     out[slot] = out_index[by_wave]

@@ -30,7 +30,8 @@ class Sequences(NamedTuple):
     Attributes:
         days: whole days to predict before each event; first: the sequence's first event;
         valid: a real observation (False: padding); sensor, score, confidence: its fields;
-        label: annotation 0-4 of the event, -1 if unannotated; row: observation row (-1 padding).
+        label: annotation 0-4 of the event, -1 if unannotated; row: observation row (-1 padding);
+        repeat: a positive E row after another in the same clock step (``schedule.Chunks``).
     """
 
     days: np.ndarray
@@ -41,6 +42,7 @@ class Sequences(NamedTuple):
     confidence: np.ndarray
     label: np.ndarray
     row: np.ndarray
+    repeat: np.ndarray
     cell: np.ndarray
 
 
@@ -72,13 +74,13 @@ def build_sequences(obs: Observations, num_cells: int, cells: np.ndarray, labels
     lab = np.where(row >= 0, labels[np.maximum(row, 0)], -1).astype(np.int8)
     return Sequences(lay(c.days, 0, np.int32), lay(c.first, False, bool), lay(c.is_obs, False, bool),
                      lay(c.sensor, 0, np.int32), lay(c.score, 0.0, np.float32), lay(c.confidence, 1.0, np.float32),
-                     lab, row, cells)
+                     lab, row, lay(c.repeat, False, bool), cells)
 
 
 def concatenate(parts: list[Sequences]) -> Sequences:
     """Stack sequences of several seasons, padding to the longest."""
     length = max(p.days.shape[1] for p in parts)
-    fills = Sequences(0, False, False, 0, 0.0, 1.0, -1, -1, None)
+    fills = Sequences(0, False, False, 0, 0.0, 1.0, -1, -1, False, None)
 
     def pad(a, fill):
         return np.pad(a, ((0, 0), (0, length - a.shape[1])), constant_values=fill)

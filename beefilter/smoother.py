@@ -145,12 +145,13 @@ def _backward(params: ModelParams, gates: Gates, messages: jnp.ndarray, chunks: 
         ahead = laid_ahead[ch.cell]
         not_yet = smoothed[:, S.EGG_FIRST] * ahead
         smoothed = smoothed.at[:, S.EGG_FIRST].add(-not_yet).at[:, S.OTHER].add(not_yet)
-        resets = ch.is_obs & integ & resets_clock(ch.sensor, ch.score, gates)
+        # a repeated E row is not the step's laying (schedule.repeated_layings): the first one is
+        resets = ch.is_obs & integ & resets_clock(ch.sensor, ch.score, gates) & ~ch.repeat
         # what the cell's previous event sees ahead: this row, or what lay ahead of it in the same step
         laid_ahead = laid_ahead.at[ch.cell].set(jnp.where(
             ch.days == 0, jnp.where(resets, laid_by_e_row(params, ch.confidence).astype(dtype), ahead),
             jnp.zeros_like(ahead)))
-        nest_lik, store_lik = model.rows(params, ch.sensor, ch.score, ch.confidence, gates, dtype)
+        nest_lik, store_lik = model.rows(params, ch.sensor, ch.score, ch.confidence, gates, dtype, ch.repeat)
         lik = jnp.concatenate([nest_lik, store_lik], axis=-1)
         v = jnp.where(use[:, None], lik * beta, beta)
         lanes = slice(None) if model.storage else slice(0, S.NUM_STATES)  # the mixture's support

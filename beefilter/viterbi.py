@@ -56,7 +56,8 @@ def _viterbi_forward(params: ModelParams, gates: Gates, scores: jnp.ndarray, chu
     weight = model.day_weight(params, dtype)
     log_w = jnp.zeros(S.NUM_STATES, dtype) if weight is None else jnp.maximum(jnp.log(weight), _NEG)
     log_store = jnp.maximum(jnp.log(model.storage_step(params, dtype)), _NEG)  # (2, 2)
-    start_of = first_rows(*model.first(params, transition_matrix(chain)), first, dtype)
+    start_of = first_rows(*model.first(params, transition_matrix(chain)), first, dtype,
+                          model.first_weight(params, dtype))
 
     def log_start(cell):
         start, store0 = start_of(cell)
@@ -102,7 +103,7 @@ def _viterbi_forward(params: ModelParams, gates: Gates, scores: jnp.ndarray, chu
         jumped = (best + log_jump) > (nest + log_stay)
         mixed = jnp.where(jumped, best + log_jump, nest + log_stay)
         nest = jnp.where(integ[:, None], mixed, nest)
-        nest_lik, store_lik = model.rows(params, ch.sensor, ch.score, ch.confidence, gates, dtype)
+        nest_lik, store_lik = model.rows(params, ch.sensor, ch.score, ch.confidence, gates, dtype, ch.repeat)
         lik = jnp.concatenate([nest_lik, store_lik], axis=-1)
         delta = jnp.concatenate([nest, delta[:, S.NUM_STATES:]], axis=-1)
         delta = jnp.where(use[:, None], delta + jnp.maximum(jnp.log(lik), _NEG), delta)

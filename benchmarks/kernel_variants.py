@@ -65,7 +65,8 @@ def main() -> None:
     fields = (jnp.asarray(days), jnp.asarray(first), jnp.asarray(rng.random((num_chunks, C)) < 0.66),
               jnp.asarray(rng.integers(0, 3, (num_chunks, C)).astype(np.int32)),
               jnp.asarray(rng.random((num_chunks, C)).astype(np.float32)),
-              jnp.asarray(rng.random((num_chunks, C)).astype(np.float32)))
+              jnp.asarray(rng.random((num_chunks, C)).astype(np.float32)),
+              jnp.zeros((num_chunks, C), bool))  # no repeated E rows
     contiguous = np.tile(np.arange(rows).reshape(-1, C), (WAVES, 1)).astype(np.int32)
     perm = np.concatenate([rng.permutation(n), np.arange(n, rows)])
     shuffled = np.tile(perm.reshape(-1, C), (WAVES, 1)).astype(np.int32)

@@ -133,9 +133,11 @@ class ReferenceCell:
         return class_probs(self.belief)
 
 
-def generative_likelihood(p, sensor: int, score: np.float32, conf: float) -> np.ndarray:
+def generative_likelihood(p, sensor: int, score: np.float32, conf: float, repeat: bool = False) -> np.ndarray:
     """p(row | state) of beefilter.generative, written from its docstring: Tables 6-8 with
-    negative outcomes, times detection (B) / miss (C) and candidate (E) factors."""
+    negative outcomes, times detection (B) / miss (C) and candidate (E) factors; ``repeat``:
+    a positive E row after another in the same clock step, a candidate that found no laying
+    (r on egg day 1, whose day carried no 1 - r)."""
     capped = CLASS_OF == 3
     q, r = p["laying_seen"], p["false_candidate_rate"]
     if sensor == 0:
@@ -153,7 +155,7 @@ def generative_likelihood(p, sensor: int, score: np.float32, conf: float) -> np.
         row = np.full(N_STATES, 1 - p["e_given_other"])
         row[START["egg"]] = 1 - p["e_correct"] - p["e_incorrect"]
     row = row * r / (1 - r)
-    row[START["egg"]] *= (q / (1 - q)) / (r / (1 - r))
+    row[START["egg"]] *= r / (r / (1 - r)) if repeat else (q / (1 - q)) / (r / (1 - r))
     return row
 
 
@@ -231,18 +233,22 @@ class GenerativeCell(ReferenceCell):
                 self.store = np.array([1 - p["nest_share"], 0.0])
             else:
                 self.belief, self.store = self.first[:N_STATES].copy(), self.first[N_STATES:N_STATES + 2].copy()
-            self.anchor, self.days_done, self.first_t = t, 0, t
+            # the first clock step is weighted like any day: no E row, but for the step's own
+            self.belief, self.store = self.belief * self.w, self.store * self.keep
+            self.anchor, self.days_done, self.first_t, self.laid = t, 0, t, False
         k = self.days_to(t)
         for _ in range(k):
             self.belief, self.store = self.day(self.belief, self.store, T)
         self.days_done += k
-        post = self.belief * generative_likelihood(p, sensor, score, conf)
+        self.laid = self.laid and k == 0
+        positive_e = sensor == 2 and score > HALF
+        post = self.belief * generative_likelihood(p, sensor, score, conf, repeat=positive_e and self.laid)
         post_store = self.store * storage_likelihood(p, sensor, score, conf)
         z = post.sum() + post_store.sum()
         self.log_z = np.log(z)
         self.belief, self.store = post / z, post_store / z
-        if sensor == 2 and score > HALF:
-            self.anchor, self.days_done = t, 0
+        if positive_e:
+            self.anchor, self.days_done, self.laid = t, 0, True
         return class_probs(self.state())
 
 

@@ -17,9 +17,9 @@ from beefilter.smoother import smooth
 
 def not_yet_laid(p: dict, ks: list[int], laid: list[float | None]) -> list[float]:
     """Per event, the share of ``egg_d1`` to report as *other*: the ``laid`` weight (conf e_correct
-    over E's egg likelihood; None for an event that does not reset the clock) of the first E row
-    that resets the clock later in the same clock step, i.e. with no whole day predicted in
-    between (``ks`` 0)."""
+    over E's egg likelihood; None for an event that does not reset the clock or repeats a laying
+    of its step) of the first E row that resets the clock later in the same clock step, i.e.
+    with no whole day predicted in between (``ks`` 0)."""
     ahead, out = 0.0, [0.0] * len(ks)
     for e in range(len(ks) - 1, -1, -1):
         out[e] = ahead
@@ -44,12 +44,13 @@ def brute_force(p: dict, t, sensor, score, conf, days):
     events += [(float(d), 0, j) for j, d in enumerate(days) if len(t) and d > t[0]]
     events.sort(key=lambda e: (e[0], e[1]))
     mats, liks, kinds, ks, laid = [], [], [], [], []
-    anchor, done, b = None, 0, None
+    anchor, done, b, seen = None, 0, None, False  # seen: a positive E row came in this clock step
     for time, is_obs, i in events:
         if anchor is None:
             anchor, done, b = time, 0, np.full(N_STATES, 1 / N_STATES)
         k = math.floor(time - anchor) - done
         done += k
+        seen = seen and k == 0
         A = np.linalg.matrix_power(T, k)
         b = b @ A
         lik = np.ones(N_STATES)
@@ -67,8 +68,9 @@ def brute_force(p: dict, t, sensor, score, conf, days):
                 b = ((1 - u) * b + u / N_STATES) * lik
                 b /= b.sum()
                 if sensor[i] == 2:
-                    anchor, done = time, 0
-                    laid[-1] = laid_weight(p, float(np.float32(conf[i])))
+                    if not seen:  # a repeat is not the step's laying
+                        laid[-1] = laid_weight(p, float(np.float32(conf[i])))
+                    anchor, done, seen = time, 0, True
         mats.append(A)
         liks.append(lik)
         kinds.append((is_obs, i))
@@ -125,12 +127,13 @@ def generative_brute_force(p: dict, t, sensor, score, conf, days, start=None):
     events += [(float(d), 0, j) for j, d in enumerate(days) if len(t) and d > t[0]]
     events.sort(key=lambda e: (e[0], e[1]))
     mats, liks, kinds, ks, laid = [], [], [], [], []
-    anchor, done = None, 0
+    anchor, done, seen = None, 0, False  # seen: a positive E row came in this clock step
     for time, is_obs, i in events:
         if anchor is None:
             anchor, done = time, 0
         k = math.floor(time - anchor) - done
         done += k
+        seen = seen and k == 0
         day = np.zeros((N_STATES + 2, N_STATES + 2))
         day[:N_STATES, :N_STATES] = T * w
         fill = p.get("backfill_share", 0.0)  # back-filled: that share of the cells emptied goes to storage
@@ -146,15 +149,18 @@ def generative_brute_force(p: dict, t, sensor, score, conf, days, start=None):
         laid.append(None)
         if is_obs:
             s = np.float32(score[i])
-            lik[:N_STATES] = generative_likelihood(p, int(sensor[i]), s, float(conf[i]))
+            positive_e = sensor[i] == 2 and s > HALF
+            lik[:N_STATES] = generative_likelihood(p, int(sensor[i]), s, float(conf[i]), repeat=positive_e and seen)
             lik[N_STATES:] = storage_likelihood(p, int(sensor[i]), s, float(conf[i]))
-            if sensor[i] == 2 and s > HALF:
-                anchor, done = time, 0
-                laid[-1] = laid_weight(p, float(np.float32(conf[i])))
+            if positive_e:
+                if not seen:  # a repeat is not the step's laying
+                    laid[-1] = laid_weight(p, float(np.float32(conf[i])))
+                anchor, done, seen = time, 0, True
         mats.append(A)
         liks.append(lik)
         kinds.append((is_obs, i))
     prior = np.append(p["nest_share"] * first_belief(p, T), [1 - p["nest_share"], 0.0]) if start is None else start
+    prior = prior * np.append(w, [keep, keep])  # the first clock step's day weight
     joint = (prior @ mats[0]) * liks[0]  # axis e: the state at event e
     for A, lik in zip(mats[1:], liks[1:]):
         joint = joint[..., None] * A[(None,) * (joint.ndim - 1)] * lik
@@ -254,7 +260,8 @@ def test_no_egg_before_the_e_row_that_saw_its_laying():
         assert r.smoothed_class_prob[1, 1] > 0.95  # ... until the E row
     assert not_yet_laid({}, [0, 0, 1, 0], [None, None, 0.9, None]) == [0.0, 0.0, 0.0, 0.0]  # a day between
     assert not_yet_laid({}, [0, 0, 0, 0], [None, None, 0.9, None]) == [0.9, 0.9, 0.0, 0.0]
-    assert not_yet_laid({}, [0, 0, 0], [None, 0.7, 0.9]) == [0.7, 0.9, 0.0]  # the earlier E row is the laying
+    # a second E row in the step repeats the first (schedule.repeated_layings), which is the laying
+    assert not_yet_laid({}, [0, 0, 0], [None, 0.7, None]) == [0.7, 0.0, 0.0]
 
 
 @settings(max_examples=10, deadline=None)

@@ -106,21 +106,24 @@ def generative_node_model(p, t, sensor, score, conf, start=None):
     keep, h = 1 - p["false_candidate_rate"], p.get("honey_capping", 0.0)
     day[N_STATES, N_STATES], day[N_STATES, N_STATES + 1], day[N_STATES + 1, N_STATES + 1] = keep * (1 - h), keep * h, keep
     logT = np.where(day > 0, np.log(np.maximum(day, 1e-300)), -np.inf)
-    anchor, done = t[0], 0
+    anchor, done, seen = t[0], 0, False  # seen: a positive E row came in this clock step
     mats, liks = [], []
     for i in range(len(t)):
         k = math.floor(t[i] - anchor) - done
         done += k
+        seen = seen and k == 0
         A = maxplus_power(logT, k)
         s = np.float32(score[i])
-        lik = np.log(np.append(generative_likelihood(p, int(sensor[i]), s, float(conf[i])),
+        positive_e = sensor[i] == 2 and s > HALF
+        lik = np.log(np.append(generative_likelihood(p, int(sensor[i]), s, float(conf[i]), repeat=positive_e and seen),
                                storage_likelihood(p, int(sensor[i]), s, float(conf[i]))))
-        if sensor[i] == 2 and s > HALF:
-            anchor, done = t[i], 0
+        if positive_e:
+            anchor, done, seen = t[i], 0, True
         mats.append(A)
         liks.append(lik)
     if start is None:
         start = np.append(p["nest_share"] * first_belief(p, transition_matrix(p)), [1 - p["nest_share"], 0.0])
+    start = start * np.append(w, [keep, keep])  # the first clock step's day weight
     liks[0] = liks[0] + np.log(np.maximum(start, 1e-300))
     return mats, liks
 

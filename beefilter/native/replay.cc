@@ -29,9 +29,10 @@ struct Model {
   const float* storage_start;   // (G, 2) the storage lanes' weights beside each (generative)
   const int32_t* start_group;   // (N,) a cell's row of start, or null for row 0 for every cell
   const float* day_weight;   // (43,) per-day weight, or null
-  const float* rows;         // (6, 43) likelihood of B+, B-, C+, C-, E+, E- at position confidence 0
-  const float* egg_slope;    // (6,) d(egg day 1's likelihood)/d(confidence): it is affine in it
-  const float* storage_rows; // (6, 2) likelihood of each outcome for a storage cell, or null
+  const float* rows;         // (7, 43) likelihood of B+, B-, C+, C-, E+, E-, and E+ after an E+ in
+                             // the same clock step (a repeat), at position confidence 0
+  const float* egg_slope;    // (7,) d(egg day 1's likelihood)/d(confidence): it is affine in it
+  const float* storage_rows; // (7, 2) likelihood of each outcome for a storage cell, or null
   const float* storage_step; // (2, 2) one day of the storage lanes (open storage, capped honey)
   float uncertainty;
   float backfill;       // share of each day's emptied cells moved to storage (generative)
@@ -97,12 +98,14 @@ inline void PredictDays(Vec& b, int64_t days, const ChainV& c, const Vec* weight
 // One cell's state while its events are applied.  In memory it is one 64-byte aligned row of
 // 48 floats: the belief in lanes 0-42, the storage lanes (generative filter) in lanes 43 (open
 // storage) and 47 (capped honey), and the clock in the other pad lanes (the anchor, a double,
-// in lanes 44-45, the days done, an int32, in 46), so an event touches three cache lines.
+// in lanes 44-45, the days done, an int32, in 46, times 2 plus 1 where an E row above its gate
+// came since the clock's last whole day), so an event touches three cache lines.
 struct CellState {
   Vec b;
   double anchor;
   int32_t done;
   float storage, honey;
+  bool laid;  // a positive E row came in the current clock step: the next one is a repeat
 
   // one day of the storage lanes, open storage taking in `flow` back-filled cells (as
   // beefilter.filter.predict_days_storage)
@@ -136,6 +139,7 @@ struct CellState {
         for (int32_t d = 0; d < k; ++d) StorageDay(step, 0.f);
     }
     done += k;
+    if (k > 0) laid = false;
   }
 };
 
@@ -146,6 +150,8 @@ inline CellState Load(const float* state, int64_t cell) {
   std::memcpy(&c.b, state + cell * kRow, sizeof(Vec));
   std::memcpy(&c.anchor, &c.b.v[2][12], sizeof(double));
   std::memcpy(&c.done, &c.b.v[2][14], sizeof(int32_t));
+  c.laid = c.done & 1;
+  c.done >>= 1;
   c.storage = c.b.v[2][K - 2 * W];
   c.honey = c.b.v[2][15];
   for (int l = K - 2 * W; l < W; ++l) c.b.v[2][l] = 0.f;
@@ -155,7 +161,8 @@ inline CellState Load(const float* state, int64_t cell) {
 inline void Store(CellState c, float* state, int64_t cell) {
   c.b.v[2][K - 2 * W] = c.storage;
   std::memcpy(&c.b.v[2][12], &c.anchor, sizeof(double));
-  std::memcpy(&c.b.v[2][14], &c.done, sizeof(int32_t));
+  const int32_t clock = c.done * 2 + (c.laid ? 1 : 0);
+  std::memcpy(&c.b.v[2][14], &clock, sizeof(int32_t));
   c.b.v[2][15] = c.honey;
   std::memcpy(state + cell * kRow, &c.b, sizeof(Vec));
 }
@@ -168,7 +175,7 @@ void Observe(int64_t m, const Model& md, const ChainV& chain, const Vec* weight,
   CellState c = Load(o.state, cell);
   if (std::isnan(c.anchor)) {
     const int64_t g = md.start_group ? md.start_group[cell] : 0;
-    c = {LoadRow(md.start + g * K), t, 0, md.storage_start[2 * g], md.storage_start[2 * g + 1]};
+    c = {LoadRow(md.start + g * K), t, 0, md.storage_start[2 * g], md.storage_start[2 * g + 1], false};
   }
   c.AdvanceTo(t, chain, weight, md.storage_step, md.backfill, md.to_other);
   const int sensor = s.sensor[m];
@@ -176,7 +183,7 @@ void Observe(int64_t m, const Model& md, const ChainV& chain, const Vec* weight,
   int outcome;
   if (sensor == kSensorB) outcome = score > md.b_positive ? 0 : 1;
   else if (sensor == kSensorC) outcome = score > md.c_positive ? 2 : 3;
-  else outcome = score > md.e_positive ? 4 : 5;
+  else outcome = score > md.e_positive ? (c.laid ? 6 : 4) : 5;
   bool integrate = true;
   if (md.gated) {
     if (sensor == kSensorC) {
@@ -221,6 +228,7 @@ void Observe(int64_t m, const Model& md, const ChainV& chain, const Vec* weight,
   if (sensor == kSensorE && score > md.e_positive) {
     c.anchor = t;  // egg-laying resets the clock (§5.5.3)
     c.done = 0;
+    c.laid = true;
   }
   Store(c, o.state, cell);
 }
@@ -300,6 +308,7 @@ void beefilter_replay_init(float* state, int64_t n) {
   c.done = 0;
   c.storage = 0.f;
   c.honey = 0.f;
+  c.laid = false;
   for (int64_t i = 0; i < n; ++i) Store(c, state, i);
 }
 

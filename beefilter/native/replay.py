@@ -83,10 +83,12 @@ def _lib():
 def _model_arrays(params: ModelParams, gates: Gates, model: BroodModel) -> dict:
     """``model_tables``' arrays as JAX values, traced once (``_model_arrays_jit``)."""
     chain = build_chain(params, jnp.float32)
-    sensor = jnp.asarray([0, 0, 1, 1, 2, 2])
-    score = jnp.asarray([1.0, 0.0, 1.0, 0.0, 1.0, 0.0], jnp.float32)  # each outcome of each sensor
-    (at0, storage), (at1, _) = (model.rows(params, sensor, score, jnp.full(6, c, jnp.float32), gates, jnp.float32)
-                                for c in (0.0, 1.0))
+    # each outcome of each sensor, and a positive E row that repeats one of its clock step
+    sensor = jnp.asarray([0, 0, 1, 1, 2, 2, 2])
+    score = jnp.asarray([1.0, 0.0, 1.0, 0.0, 1.0, 0.0, 1.0], jnp.float32)
+    repeat = jnp.arange(7) == 6
+    (at0, storage), (at1, _) = (model.rows(params, sensor, score, jnp.full(7, c, jnp.float32), gates, jnp.float32,
+                                           repeat) for c in (0.0, 1.0))
     start, store = model.first(params, transition_matrix(chain))
     weight = model.day_weight(params, jnp.float32)
     return {"advance": chain.advance, "to_other": chain.to_other, "entry": chain.entry_weight,
@@ -107,7 +109,7 @@ def model_tables(params: ModelParams, gates: Gates, model: BroodModel) -> dict[s
     (``beefilter.model``, as the jitted replay reads them): the likelihood row of each
     outcome at position confidence 0, the slope in the confidence of its egg-day-1 entry (the
     only entry that reads it, affinely), the first belief, the day weight, and for a model
-    with storage cells a storage cell's likelihood of each outcome ``(6, 2)``, its first
+    with storage cells a storage cell's likelihood of each outcome ``(7, 2)``, its first
     weights and its day step ``(2, 2)`` (the first belief as a one-row table: ``start``
     ``(1, 43)``, ``storage_start`` ``(1, 2)``)."""
     arrays = dict(_model_arrays_jit(params, gates, model))
@@ -120,7 +122,7 @@ def model_tables(params: ModelParams, gates: Gates, model: BroodModel) -> dict[s
 
 
 _SHAPES = {"start": (1, S.NUM_STATES), "storage_start": (1, STORAGE_LANES), "storage_step": (STORAGE_LANES,) * 2,
-           "rows": (6, S.NUM_STATES), "storage_rows": (6, STORAGE_LANES)}
+           "rows": (7, S.NUM_STATES), "storage_rows": (7, STORAGE_LANES)}
 
 
 def replay_native(obs: Observations, num_cells: int, days: np.ndarray, params: ModelParams | None = None,
@@ -135,8 +137,10 @@ def replay_native(obs: Observations, num_cells: int, days: np.ndarray, params: M
     params = model.default_params() if params is None else params
     tables = model_tables(params, gates, model)
     if first is not None:
-        tables["start"] = np.ascontiguousarray(first.table[:, :S.NUM_STATES], np.float32)
-        tables["storage_start"] = np.ascontiguousarray(first.table[:, S.NUM_STATES:], np.float32)
+        weight = model.first_weight(params, jnp.float32)  # the first step's, as in model.first
+        table = first.table if weight is None else first.table * np.asarray(weight, np.float32)
+        tables["start"] = np.ascontiguousarray(table[:, :S.NUM_STATES], np.float32)
+        tables["storage_start"] = np.ascontiguousarray(table[:, S.NUM_STATES:], np.float32)
         group = np.ascontiguousarray(first.group, np.int32)
         if group.shape != (n,) or (group < 0).any() or (group >= len(tables["start"])).any():
             raise ValueError(f"first: group of shape {group.shape} with rows outside the table of "
@@ -178,11 +182,12 @@ def replay_native(obs: Observations, num_cells: int, days: np.ndarray, params: M
         if progress is not None:
             progress((s + 1) / segments)
     # The rows hold the belief in lanes 0-42, open storage in 43, the clock in 44-46 and capped
-    # honey in 47 (replay.cc: CellState); the final state is a view of them, not a copy (fresh
-    # memory is slow to fault in on this VM).
+    # honey in 47 (replay.cc: CellState; lane 46 the days done times 2, plus 1 after an E row in
+    # the step); the final state is a view of them, not a copy (fresh memory is slow to fault in
+    # on this VM).
     final = state[:, :S.NUM_STATES]
     anchor = np.ascontiguousarray(state[:, 44:46]).view(np.float64)[:, 0]
-    done = np.ascontiguousarray(state[:, 46:47]).view(np.int32)[:, 0]
+    done = np.ascontiguousarray(state[:, 46:47]).view(np.int32)[:, 0] >> 1
     clock = anchor + done  # NaN where never observed
     if model.storage:  # the storage lanes folded into *other*, the last prediction normalised
         final = np.asarray(fold_storage(final, state[:, [S.NUM_STATES, 47]]))

@@ -130,20 +130,17 @@ def day_step_log_likelihood(params: ModelParams, steps: DaySteps, model: BroodMo
                                  jnp.full(6, repeat))
         return jnp.concatenate([nest, store], axis=-1) if model.storage else nest
 
-    at0 = table(0.0, False)
+    tables = {(c, r): table(c, r) for c in (0.0, 1.0) for r in (False, True)}
+    at0 = tables[0.0, False]
+    # a positive E row's egg-day-1 entry at confidence 0 and 1, as the step's first and as a repeat
+    egg = {key: t[E_POSITIVE, S.EGG_FIRST] for key, t in tables.items()}
     tiny = jnp.asarray(1e-37, dtype)
     log_lik = jnp.asarray(steps.counts, dtype) @ jnp.log(jnp.maximum(at0, tiny))  # (S, T, L)
-    egg0 = at0[E_POSITIVE, S.EGG_FIRST]
-
-    def egg_day_1(repeat):  # a positive E row's egg-day-1 entry: intercept and slope in the confidence
-        a0, a1 = table(0.0, repeat), table(1.0, repeat)
-        return a0[E_POSITIVE, S.EGG_FIRST], a1[E_POSITIVE, S.EGG_FIRST] - a0[E_POSITIVE, S.EGG_FIRST]
-
     conf = jnp.asarray(steps.e_confidence, dtype)
     repeat = jnp.arange(conf.shape[-1]) >= 1
-    (first0, first_slope), (again0, again_slope) = egg_day_1(False), egg_day_1(True)
-    entry = jnp.where(repeat, again0 + again_slope * conf, first0 + first_slope * conf)
-    shift = jnp.log(jnp.maximum(entry, tiny)) - jnp.log(jnp.maximum(egg0, tiny))
+    entry = jnp.where(repeat, egg[0.0, True] + (egg[1.0, True] - egg[0.0, True]) * conf,
+                      egg[0.0, False] + (egg[1.0, False] - egg[0.0, False]) * conf)
+    shift = jnp.log(jnp.maximum(entry, tiny)) - jnp.log(jnp.maximum(egg[0.0, False], tiny))
     return log_lik.at[..., S.EGG_FIRST].add(jnp.sum(jnp.where(steps.e_valid, shift, 0.0), axis=-1))
 
 

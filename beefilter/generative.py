@@ -31,10 +31,10 @@ paper's chain and sensor tables and adds what they leave out, each needed on tho
 - **... once per laying.**  The swap is the step's own: a positive E row after another in
   the same clock step (a neighbour's laying positioned on the cell, the queen back at it)
   is a second candidate, weighed by ``false_candidate_rate`` in every state, egg day 1
-  included (``repeat``).  Swapped again, each such row multiplied the likelihood by
+  included (``repeat``).  Swapped again, each such row would multiply the likelihood by
   ``laying_seen / (1 - laying_seen)``, unbounded as ``laying_seen`` -> 1: on a season without
-  egg cannibalism, where no laying is ever lost from view, the unsupervised fit put it at 1
-  (truth 0.59).  A cell's first step is weighted too (``first_step_weights``).
+  egg cannibalism, where no laying is ever lost from view, the unsupervised fit then puts it
+  at 1 (truth 0.59).  A cell's first step is weighted too (``first_step_weights``).
 - **No uniform jumps.**  The "5% uncertainty" guards the filter against a wrong model; as a
   process it lets the likelihood explain brood without a laying (it did, at three
   observations a day).  It is not applied here.

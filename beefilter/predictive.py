@@ -125,7 +125,7 @@ def log_evidence(obs: Observations, cells: np.ndarray, day: np.ndarray, num_cell
     # cell-day is a clock step (the rows of a key are in time order)
     laying = (obs.sensor[order] == SENSOR_E) & positive_outcome(obs.sensor[order], obs.score[order], gates)
     new_day = np.r_[True, key[order][1:] != key[order][:-1]] if order.size else np.zeros(0, bool)
-    repeat = repeated_layings(new_day.astype(np.int64), new_day, laying)
+    repeat = repeated_layings(np.zeros(order.size, np.int64), new_day, laying)
     for lo in range(0, len(obs), 1 << 18):  # the (K, 45) rows in pieces, summed per cell-day
         part = order[lo:lo + (1 << 18)]
         nest, store = nest_and_storage_rows(params, obs.sensor[part], obs.score[part],

@@ -155,7 +155,7 @@ def generative_likelihood(p, sensor: int, score: np.float32, conf: float, repeat
         row = np.full(N_STATES, 1 - p["e_given_other"])
         row[START["egg"]] = 1 - p["e_correct"] - p["e_incorrect"]
     row = row * r / (1 - r)
-    row[START["egg"]] *= r / (r / (1 - r)) if repeat else (q / (1 - q)) / (r / (1 - r))
+    row[START["egg"]] *= (1 - r) if repeat else (q / (1 - q)) / (r / (1 - r))  # egg day 1: r, or q / (1 - q)
     return row
 
 

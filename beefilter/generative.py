@@ -97,7 +97,7 @@ _ONE_HOT_OTHER = np.eye(S.NUM_STATES, dtype=np.float32)[S.OTHER]
 # this model keeps storage cells apart, never laid in, so its nest rate is higher.  0.15 is
 # chosen across the simulated worlds (experiments/README.md, robustness: filtered egg totals
 # error 4-12 points lower in all 8 worlds than at 0.05, F1 at most 0.2 lower); the unsupervised fit
-# of the ``paper`` world finds 0.20 (experiments/results/paper_world_fit.json).
+# of the ``paper`` world finds 0.21 (experiments/results/paper_world_fit.json).
 NEST_EGG_EMERGENCE = 0.15
 
 

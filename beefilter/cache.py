@@ -5,8 +5,10 @@ Both live under ``$BEEFILTER_CACHE`` (default ``$XDG_CACHE_HOME/beefilter``, els
 ``~/.cache/beefilter``).  The command line turns on JAX's persistent compilation cache there
 (``enable_compilation_cache``), so that a second run of any command compiles none of the
 programs the first one compiled: the scan, the smoother, Viterbi, the objectives and the
-fixed-step filter alike.  ``BEEFILTER_COMPILATION_CACHE=0`` turns it off.  The cache is
-trusted code: keep it in a folder only you can write to (JAX's own warning).
+fixed-step filter alike; so do the experiments that fit many seasons, whose fits share their
+programs across seasons of about one size (``sequences.bucketed``).
+``BEEFILTER_COMPILATION_CACHE=0`` turns it off.  The cache is trusted code: keep it in a folder
+only you can write to (JAX's own warning).
 """
 from __future__ import annotations
 

@@ -25,7 +25,7 @@ from .newton import Polish, newton_polish
 from .objectives import filter_sequences, loss_scale, supervised_loss, unsupervised_loss
 from .observations import Observations
 from .params import Gates, ModelParams
-from .sequences import Sequences, build_sequences, concatenate, group_days
+from .sequences import Sequences, bucketed, bucketed_steps, build_sequences, concatenate, group_days
 from .uncertainty import ParameterErrors, standard_errors
 
 
@@ -182,10 +182,15 @@ def fit(seasons: list[tuple[Observations, int, np.ndarray]], config: FitConfig =
         train_season.append(np.full(len(tr), k, np.int64))
         val.append(build_sequences(obs, n, va, labels, gates))
     train, val = concatenate(train), concatenate(val)
+    train_cells = train.cell
     num_bits = max(1, int(max(train.days.max(), val.days.max())).bit_length())
+    # padded to a coarse grid of shapes: seasons of about the same size whose longest gaps take
+    # as many bits then share every compiled program of the fit (through JAX's persistent cache)
+    train, val = bucketed(train), bucketed(val)
     # the unsupervised objective integrates every row: it runs by day step, a few dozen
     # columns where a season with overlapping tiles has hundreds of rows per cell
-    train_steps, val_steps = (train, val) if supervised else (group_days(train, gates), group_days(val, gates))
+    train_steps, val_steps = (train, val) if supervised else (bucketed_steps(group_days(train, gates)),
+                                                              bucketed_steps(group_days(val, gates)))
     weights = None
     if supervised and config.class_weighted:
         counts = np.bincount(train.label[train.label >= 0], minlength=5).astype(float)
@@ -268,8 +273,8 @@ def fit(seasons: list[tuple[Observations, int, np.ndarray]], config: FitConfig =
     if config.standard_errors:
         errors = standard_errors(params, train_steps, num_bits, tuple(config.trainable), config.objective, weights,
                                  gates, hessian=hessian)
-        errors = dataclasses.replace(errors, sequence_cells=np.column_stack([np.concatenate(train_season),
-                                                                             train.cell]))
+        errors = dataclasses.replace(errors, scores=errors.scores[:len(train_cells)],  # less the padding
+                                     sequence_cells=np.column_stack([np.concatenate(train_season), train_cells]))
     return FitResult(params, history, before, evaluate(params, val, num_bits, gates,
                                                        steps=val_steps),
                      best_step, errors, polish)

@@ -105,7 +105,7 @@ def default_chunk_size(num_cells: int) -> int:
     return int(min(8192, max(256, 1 << max(0, (max(num_cells, 1) // 4 - 1).bit_length()))))
 
 
-def _bucket(n: int) -> int:
+def bucket(n: int) -> int:
     """Round ``n`` up to a coarse grid (<= 12.5% larger) so that similar seasons share a compile."""
     if n <= 8:
         return max(n, 1)
@@ -218,7 +218,7 @@ def plan_replay(obs: Observations, num_cells: int, days: np.ndarray | None = Non
         chunk_size = default_chunk_size(n)
     chunks_per_wave = -(-wave_sizes // chunk_size)
     first_chunk = np.concatenate([[0], np.cumsum(chunks_per_wave)])
-    num_chunks = _bucket(int(first_chunk[-1]))
+    num_chunks = bucket(int(first_chunk[-1]))
     wave = rank[by_wave]
     slot = first_chunk[wave] * chunk_size + (index - wave_edges[wave])
     total = num_chunks * chunk_size

@@ -20,7 +20,7 @@ import numpy as np
 
 from .observations import Observations
 from .params import Gates
-from .schedule import plan_replay
+from .schedule import bucket, plan_replay
 from .sensors import positive_outcome
 
 
@@ -80,14 +80,30 @@ def build_sequences(obs: Observations, num_cells: int, cells: np.ndarray, labels
 def concatenate(parts: list[Sequences]) -> Sequences:
     """Stack sequences of several seasons, padding to the longest."""
     length = max(p.days.shape[1] for p in parts)
-    fills = Sequences(0, False, False, 0, 0.0, 1.0, -1, -1, False, None)
+    parts = [padded(p, p.days.shape[0], length) for p in parts]
+    return Sequences(*(np.concatenate([getattr(p, f) for p in parts]) for f in Sequences._fields))
 
-    def pad(a, fill):
-        return np.pad(a, ((0, 0), (0, length - a.shape[1])), constant_values=fill)
 
-    fields = [np.concatenate([pad(getattr(p, f), fill) for p in parts]) for f, fill in
-              zip(Sequences._fields[:-1], fills[:-1])]
-    return Sequences(*fields, np.concatenate([p.cell for p in parts]))
+# what an event that is not a row holds in each field; a sequence of no rows has cell -1
+_PADDING = Sequences(0, False, False, 0, 0.0, 1.0, -1, -1, False, -1)
+
+
+def padded(seq: Sequences, num: int, length: int) -> Sequences:
+    """``seq`` ``(S, L)`` padded to ``(num, length)`` (at least as large) with events that are
+    not rows (``valid`` False) and sequences of no rows (cell -1), which add nothing to a loss,
+    its gradient or its terms."""
+    extra_s, extra_l = num - seq.days.shape[0], length - seq.days.shape[1]
+    fields = [np.pad(getattr(seq, f), ((0, extra_s), (0, extra_l)), constant_values=fill)
+              for f, fill in zip(Sequences._fields[:-1], _PADDING[:-1])]
+    return Sequences(*fields, np.pad(np.asarray(seq.cell), (0, extra_s), constant_values=_PADDING.cell))
+
+
+def bucketed(seq: Sequences) -> Sequences:
+    """``padded`` to the next size of ``schedule.bucket``'s grid in both dimensions (at most
+    12.5 % larger each), so that the fits of seasons of about the same size share one compiled
+    program (through JAX's persistent compilation cache, ``beefilter.cache``)."""
+    num, length = seq.days.shape
+    return padded(seq, bucket(num), bucket(length))
 
 
 class DaySteps(NamedTuple):
@@ -151,3 +167,23 @@ def group_days(seq: Sequences, gates: Gates = Gates()) -> DaySteps:
     days[s_idx[head], step_of[head]] = np.asarray(seq.days)[s_idx[head], e_idx[head]]
     first[s_idx[head], step_of[head]] = np.asarray(seq.first)[s_idx[head], e_idx[head]]
     return DaySteps(days, first, counts, e_conf, e_valid, seq.cell)
+
+
+def padded_steps(steps: DaySteps, num: int, length: int, width: int) -> DaySteps:
+    """``steps`` ``(S, T)`` (``(S, T, E)`` positive E rows) padded to ``(num, length, width)``
+    with steps of no rows and sequences of none (cell -1): ``padded`` for the day-step layout."""
+    s, t, e = steps.e_valid.shape
+    two = ((0, num - s), (0, length - t))
+    return DaySteps(np.pad(steps.days, two), np.pad(steps.first, two, constant_values=False),
+                    np.pad(steps.counts, (*two, (0, 0))),
+                    np.pad(steps.e_confidence, (*two, (0, width - e)), constant_values=1.0),
+                    np.pad(steps.e_valid, (*two, (0, width - e)), constant_values=False),
+                    np.pad(np.asarray(steps.cell), (0, num - s), constant_values=-1))
+
+
+def bucketed_steps(steps: DaySteps) -> DaySteps:
+    """``padded_steps`` to the next size of ``schedule.bucket``'s grid in sequences and steps
+    (``bucketed`` for the day-step layout), and to the next power of two in positive E rows per
+    step (2-3 in a season, differing between seeds; only a sum over them reads that axis)."""
+    s, t, e = steps.e_valid.shape
+    return padded_steps(steps, bucket(s), bucket(t), 1 << (e - 1).bit_length())

@@ -26,6 +26,7 @@ import numpy as np
 from tqdm import tqdm
 
 from beefilter.bands import fit_ranges, season_rate_bands
+from beefilter.cache import enable_compilation_cache
 from beefilter.cli import DEFAULT_BLOCK_MM
 from beefilter.model import DEFAULT_MODEL, get_model
 from beefilter.params import atomic_write_text
@@ -117,6 +118,7 @@ def table(rows: list[dict], worlds: list[str]) -> list[str]:
 
 
 def main(argv: list[str] | None = None) -> None:
+    enable_compilation_cache()  # the fits of seasons of about one size share their compiled programs
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seeds", type=int, default=2)
     ap.add_argument("--sets", type=int, default=16, help="parameter sets per band (beefilter.bands)")

@@ -24,6 +24,7 @@ from tqdm import tqdm
 from beefilter import ModelParams
 from beefilter import states as S
 from beefilter.annotate import annotate
+from beefilter.cache import enable_compilation_cache
 from beefilter.comb import NEST, CombLayout
 from beefilter.constrain import DEFAULT_TRAINABLE
 from beefilter.fit import FitConfig, evaluate, fit
@@ -224,6 +225,7 @@ def run_seed(seed: int, steps: int, trainable: tuple[str, ...] = DEFAULT_TRAINAB
 
 
 def main() -> None:
+    enable_compilation_cache()  # the fits of seasons of about one size share their compiled programs
     ap = argparse.ArgumentParser()
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--steps", type=int, default=100, help="L-BFGS iterations at most")

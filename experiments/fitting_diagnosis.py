@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from beefilter import ModelParams, Observations
+from beefilter.cache import enable_compilation_cache
 from beefilter.comb import NEST, CombLayout
 from beefilter.constrain import DEFAULT_TRAINABLE
 from beefilter.fit import FitConfig, fit
@@ -75,6 +76,7 @@ def nest_cells(season, truth) -> tuple[Observations, int]:
 
 
 def main() -> None:
+    enable_compilation_cache()  # the fits of seasons of about one size share their compiled programs
     lines = ["# Unsupervised fit on simplified worlds", "", "Command: `python -m experiments.fitting_diagnosis`; "
              "one season (seed 0) per row; fitted / true. L-BFGS with early stopping, then one Newton step "
              "(`beefilter.newton`).", "",

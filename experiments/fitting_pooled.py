@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from beefilter.cache import enable_compilation_cache
 from beefilter.constrain import DEFAULT_TRAINABLE
 from beefilter.fit import FitConfig, fit
 from beefilter.simulate import simulate_season
@@ -33,6 +34,7 @@ SEEDS = (0, 2, 4)
 
 
 def main() -> None:
+    enable_compilation_cache()  # the fits of seasons of about one size share their compiled programs
     ap = argparse.ArgumentParser()
     add_train_option(ap, "fit these beside the default parameters (results/fitting_pooled_<names>.md)")
     extra, rows, flags, suffix = extra_trained(ap.parse_args().train)

@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from beefilter.cache import enable_compilation_cache
 from beefilter.cli import DEFAULT_BLOCK_MM
 from beefilter.model import get_model
 from beefilter.params import atomic_write_text
@@ -84,6 +85,7 @@ def tables(runs: list[dict], worlds: list[str], block_mm: float) -> list[str]:
 
 
 def main(argv: list[str] | None = None) -> None:
+    enable_compilation_cache()  # the fits of seasons of about one size share their compiled programs
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seeds", type=int, default=1)
     ap.add_argument("--worlds", nargs="+", default=list(WORLD_NAMES), choices=WORLD_NAMES)

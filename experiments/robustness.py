@@ -41,11 +41,12 @@ import numpy as np
 from tqdm import tqdm
 
 from beefilter import Gates, ModelParams
-from beefilter.replay import expected_totals
 from beefilter import states as S
+from beefilter.cache import enable_compilation_cache
 from beefilter.model import get_model
 from beefilter.params import PAPER_GATES, atomic_write_text
 from beefilter.premap import first_beliefs, model_fill
+from beefilter.replay import expected_totals
 from beefilter.schedule import default_days, plan_replay
 from beefilter.simulate import simulate_season
 from beefilter.smoother import run_smoother
@@ -259,6 +260,7 @@ def acceptance(rows: list[dict], worlds: list[str], method: str, reference: str)
 
 
 def main(argv: list[str] | None = None) -> None:
+    enable_compilation_cache()  # the fits of seasons of about one size share their compiled programs
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--worlds", nargs="+", default=list(WORLD_NAMES), choices=WORLD_NAMES)

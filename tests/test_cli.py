@@ -105,9 +105,14 @@ def test_help(cmd, capsys):
     assert e.value.code == 0 and "usage" in capsys.readouterr().out
 
 
-def test_fit_writes_params_replay_reads(tmp_path, capsys):
+def _annotated_season(tmp_path):
     s = tmp_path / "s.h5"
     assert main(["simulate", "-o", str(s), "--days", "8", "--scans", "16", "--annotate", "0.5"]) == 0
+    return s
+
+
+def test_fit_writes_params_replay_reads(tmp_path, capsys):
+    s = _annotated_season(tmp_path)
     p = tmp_path / "fitted.json"
     assert main(["fit", str(s), "-o", str(p), "--objective", "supervised", "--steps", "5", "-q", "--freeze",
                  "worker_drone_ratio", "--newton-steps", "0", "--train", "early_emergence"]) == 0
@@ -135,6 +140,11 @@ def test_fit_writes_params_replay_reads(tmp_path, capsys):
     assert main(["replay", str(s), "-o", str(tmp_path / "b3.h5"), "--params", str(bad), "-q"]) == 2
     assert "no_such_filter" in capsys.readouterr().err and not (tmp_path / "b3.h5").exists()
     assert main(["fit", str(s), "-o", str(p), "--freeze", "no_such_param"]) == 2
+
+
+def test_fit_by_default_is_unsupervised_with_block_errors(tmp_path, capsys):
+    # apart from the supervised fit above, so that the two fits run side by side on the test workers
+    s = _annotated_season(tmp_path)
     q = tmp_path / "unsupervised.json"
     assert main(["fit", str(s), "-o", str(q), "--no-standard-errors", "--block-mm", "40"]) == 2  # blocks need them
     assert main(["fit", str(s), "-o", str(q), "--block-mm", "-1"]) == 2

@@ -186,6 +186,20 @@ DAY_STEPS_SCRIPT = textwrap.dedent("""
         np.testing.assert_allclose(grads[1][k], v, rtol=1e-9, atol=1e-9, err_msg=k)
     with pytest.raises(ValueError, match="gates"):
         filter_day_steps(p, steps, bits, model="paper")
+    # padding (the fit's shape buckets) adds sequences with no terms and leaves the others' as they are
+    from beefilter.sequences import bucketed, bucketed_steps, padded, padded_steps
+    want = np.asarray(terms(p, steps))
+    big = padded(seq, len(cells) + 3, seq.days.shape[1] + 5)
+    wide = padded_steps(steps, len(cells) + 3, steps.days.shape[1] + 2, steps.e_valid.shape[2] + 1)
+    for s in (big, wide, group_days(big)):
+        got = np.asarray(terms(p, s))
+        np.testing.assert_allclose(got[:len(cells)], want, rtol=1e-10)
+        assert got.shape == (len(cells) + 3,) and not got[len(cells):].any()
+    assert (big.cell[len(cells):] == -1).all() and not big.valid[:, seq.days.shape[1]:].any()
+    for grown, small in ((bucketed(seq).days, seq.days), (bucketed_steps(steps).e_valid[..., 0], steps.days)):
+        assert all(s <= g <= s * 1.125 + 1 for g, s in zip(grown.shape, small.shape))
+    e = steps.e_valid.shape[2]
+    assert e <= bucketed_steps(steps).e_valid.shape[2] < 2 * e
     print("ok")
 """)
 

@@ -178,7 +178,7 @@ def padded_steps(steps: DaySteps, num: int, length: int, width: int) -> DaySteps
                     np.pad(steps.counts, (*two, (0, 0))),
                     np.pad(steps.e_confidence, (*two, (0, width - e)), constant_values=1.0),
                     np.pad(steps.e_valid, (*two, (0, width - e)), constant_values=False),
-                    np.pad(np.asarray(steps.cell), (0, num - s), constant_values=-1))
+                    np.pad(np.asarray(steps.cell), (0, num - s), constant_values=_PADDING.cell))
 
 
 def bucketed_steps(steps: DaySteps) -> DaySteps:

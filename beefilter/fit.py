@@ -163,6 +163,15 @@ def evaluate(params: ModelParams, seq: Sequences, num_bits: int, gates: Gates = 
     return out
 
 
+def strong_types(tree):
+    """``tree`` with every weakly typed leaf made strongly typed, same dtype.
+
+    ``optax.lbfgs().init`` holds Python scalars (weakly typed) in its line search's state where
+    ``update`` returns strongly typed ones; a compiled step that takes the first state would
+    otherwise compile again for the second (10 s of a 60 s fit of a small season here)."""
+    return jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype=jnp.asarray(x).dtype), tree)
+
+
 def fit(seasons: list[tuple[Observations, int, np.ndarray]], config: FitConfig = FitConfig(),
         init: ModelParams = ModelParams(), gates: Gates = Gates(), progress: bool = True,
         callback: Callable[[int, dict], None] | None = None) -> FitResult:

@@ -2,6 +2,8 @@
 and recovery of transition parameters from sequences sampled from the model itself."""
 import textwrap
 
+from jax import monitoring
+from jax._src import monitoring as _monitoring  # no public way to remove a listener
 import numpy as np
 from float64 import run_in_float64
 from reference import CLASS_OF, N_STATES, START, first_belief, likelihood, transition_matrix
@@ -131,7 +133,20 @@ def test_unsupervised_fit_recovers_transition_parameters():
              "open_detection", "nest_share", "storage_detection")
     cfg = FitConfig(objective="unsupervised", trainable=names, steps=100, patience=15, optimizer="lbfgs")
     init = ModelParams(open_detection=0.9, storage_detection=0.9)  # the defaults (0.6) would be the truth
-    res = fit([(obs, 250, np.full(len(obs), -1, np.int8))], cfg, init, progress=False)
+    compiles, after_step = [], []
+
+    def on_event(name, seconds, **kw):
+        if name == "/jax/core/compile/backend_compile_duration":
+            compiles.append(seconds)
+
+    monitoring.register_event_duration_secs_listener(on_event)
+    try:
+        res = fit([(obs, 250, np.full(len(obs), -1, np.int8))], cfg, init, progress=False,
+                  callback=lambda i, h: after_step.append(len(compiles)))
+    finally:
+        _monitoring.unregister_event_duration_listener(on_event)
+    # the optimiser's step compiles once: its state keeps its types from one step to the next
+    assert len(after_step) > 2 and after_step[-1] == after_step[0]
     for name in names:
         got, want, start = (float(getattr(x, name)) for x in (res.params, truth, init))
         assert abs(got - want) < abs(start - want), (name, got)  # every estimate moves toward the truth

@@ -19,6 +19,6 @@ DEFAULT_MODEL = "generative"
 # BroodModel.default_params as changes to ModelParams(): the generative model's laying rate is
 # the brood nest's (generative.NEST_EGG_EMERGENCE), not the paper's over every *other* cell
 MODEL_DEFAULT_CHANGES = {"paper": {}, "long_run": {}, "generative": {"egg_emergence": 0.15}}
-WORLD_NAMES = ("paper", "literature", "overlap", "capped_honey", "backfill", "crowded", "downtime", "field")
+WORLD_NAMES = ("paper", "literature", "overlap", "correlated", "capped_honey", "backfill", "crowded", "downtime", "field")
 FIRST_BELIEFS = ("model", "premap")
 DEFAULT_FROZEN = ("b_noise", "c_noise", "b_given_capped", "e_given_other", "early_emergence", "backfill_share")

@@ -169,7 +169,9 @@ def strong_types(tree):
     ``optax.lbfgs().init`` holds Python scalars (weakly typed) in its line search's state where
     ``update`` returns strongly typed ones; a compiled step that takes the first state would
     otherwise compile again for the second (10 s of a 60 s fit of a small season here)."""
-    return jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype=jnp.asarray(x).dtype), tree)
+    # through numpy, whose arrays are never weakly typed: jnp.asarray(x, x.dtype) may hand a
+    # weakly typed x back as it is
+    return jax.tree_util.tree_map(lambda x: jnp.asarray(np.asarray(x)), tree)
 
 
 def fit(seasons: list[tuple[Observations, int, np.ndarray]], config: FitConfig = FitConfig(),
@@ -218,7 +220,7 @@ def fit(seasons: list[tuple[Observations, int, np.ndarray]], config: FitConfig =
         raise ValueError(f"optimizer {config.optimizer!r}: expected 'lbfgs' or an optax transformation")
     opt = optax.lbfgs() if lbfgs else (config.optimizer or optax.adam(config.learning_rate))
     free = to_unconstrained(start, config.trainable)
-    state = opt.init(free)
+    state = strong_types(opt.init(free))
     train_j = jax.tree_util.tree_map(jnp.asarray, train_steps)
     val_j = jax.tree_util.tree_map(jnp.asarray, val_steps)
 

@@ -33,8 +33,9 @@ seasons made here.  What it assumes, and where each default comes from:
 
 The defaults are the ``paper`` world.  Further knobs break its assumptions one at a time,
 each off by default (``beefilter.worlds`` names the combinations, ``docs/worlds.md`` says
-what each stands for): overlapping tiles and occlusion kept between a scan's images
-(``tile_overlap``, ``occlusion_persistence``, ``beefilter.robot``), robot down-times,
+what each stands for): overlapping tiles, and occlusion and classifier errors kept between a
+scan's images (``tile_overlap``, ``occlusion_persistence``, ``score_persistence``,
+``beefilter.robot``), robot down-times,
 capped honey that entered the map open and that C can take for brood, nest-rim cells
 back-filled with nectar, and cleaning times with a spread.
 """
@@ -88,6 +89,7 @@ class SeasonConfig:
     full_scans: int = 73  # side 0; 103 on side 1 (§3.4)
     tile_overlap: float = 0.0  # tile footprint beyond its pitch (robot.tiles_of_cells; 0: one image per scan)
     occlusion_persistence: float = 0.0  # chance that a cell's next image in a scan keeps the first's bee
+    score_persistence: float = 0.0  # chance that it keeps the first's classifier error (the same look)
     downtimes: int = 0  # robot down-times: no scan, no queen tracking
     downtime_days: float = 1.0
     occlusion_nest: float = 0.5
@@ -135,10 +137,12 @@ class Truth:
     config: dict
 
 
-def _scores(rng, positive: np.ndarray, spread: float, tpr, fpr) -> np.ndarray:
-    """Logit-normal scores with P(score > 0.5) = tpr for positives and fpr for negatives."""
+def _scores(rng, positive: np.ndarray, spread: float, tpr, fpr, noise: np.ndarray | None = None) -> np.ndarray:
+    """Logit-normal scores with P(score > 0.5) = tpr for positives and fpr for negatives;
+    ``noise``: the standard normal draws to use (drawn here if None)."""
     mu = np.where(positive, spread * ndtri(np.asarray(tpr)), spread * ndtri(np.asarray(fpr)))
-    return expit(mu + spread * rng.standard_normal(positive.shape)).astype(np.float32)
+    noise = rng.standard_normal(positive.shape) if noise is None else noise
+    return expit(mu + spread * noise).astype(np.float32)
 
 
 def _lay_eggs(cfg: SeasonConfig, rng, xy, zone, drone):
@@ -248,10 +252,12 @@ def _honey_capping_times(cfg: SeasonConfig, rng, capped_honey: np.ndarray, backf
     return t
 
 
-def _persist_occlusion(visible: np.ndarray, pair_cell: np.ndarray, scans: int, persistence: float, rng) -> np.ndarray:
-    """A cell's later images within one scan keep the first image's occlusion with
-    probability ``persistence`` (a bee sits for minutes; overlapping tiles are minutes apart)."""
-    v = visible.reshape(scans, len(pair_cell))
+def _persist_within_scans(values: np.ndarray, pair_cell: np.ndarray, scans: int, persistence: float,
+                          rng) -> np.ndarray:
+    """A cell's later images within one scan keep the first image's value (its occlusion: a
+    bee sits for minutes; its classifier noise: the same cell looks the same minutes later)
+    with probability ``persistence``.  ``values``: ``(scans * pairs,)``, scan-major."""
+    v = values.reshape(scans, len(pair_cell))
     first = np.r_[True, pair_cell[1:] != pair_cell[:-1]]
     head = np.maximum.accumulate(np.where(first, np.arange(len(pair_cell)), 0))
     keep = rng.random(v.shape) < persistence
@@ -283,17 +289,25 @@ def simulate_season(cfg: SeasonConfig = SeasonConfig(), seed: int = 0) -> tuple[
     occl = np.where(zone[c_img] == NEST, cfg.occlusion_nest, cfg.occlusion_elsewhere)
     visible = rng.random(t_img.shape) >= occl
     if cfg.occlusion_persistence > 0:
-        visible = _persist_occlusion(visible, pair_cell, cfg.full_scans, cfg.occlusion_persistence, rng)
+        visible = _persist_within_scans(visible, pair_cell, cfg.full_scans, cfg.occlusion_persistence, rng)
     detected = open_cell & visible & (rng.random(t_img.shape) < cfg.detection_recall)
     first_seen = np.full(n_all, np.inf)
     np.minimum.at(first_seen, c_img[detected], t_img[detected])
     in_map = t_img >= first_seen[c_img]  # a cell is in the map from its first detection on
     b_rows, c_rows = detected & in_map, ~detected & in_map
     b_tpr = np.where(cls == S.EGG, cfg.b_recall_egg, cfg.b_recall_larva)
-    b_score = _scores(rng, (cls == S.EGG) | (cls == S.LARVA), cfg.score_spread, b_tpr, cfg.b_false_positive)
+    # a row's classifier noise; drawn in this order, the stream of a world without
+    # score_persistence is the one it always was
+    b_noise = rng.standard_normal(t_img.shape)
+    b_score = _scores(rng, (cls == S.EGG) | (cls == S.LARVA), cfg.score_spread, b_tpr, cfg.b_false_positive,
+                      _persist_within_scans(b_noise, pair_cell, cfg.full_scans, cfg.score_persistence, rng)
+                      if cfg.score_persistence > 0 else b_noise)
     c_tpr = np.where(visible, cfg.c_recall, cfg.c_recall_occluded)
     c_fpr = np.where(honey_capped, cfg.c_capped_honey, cfg.c_false_positive)
-    c_score = _scores(rng, cls == S.CAPPED, cfg.score_spread, c_tpr, c_fpr)
+    c_noise = rng.standard_normal(t_img.shape)
+    c_score = _scores(rng, cls == S.CAPPED, cfg.score_spread, c_tpr, c_fpr,
+                      _persist_within_scans(c_noise, pair_cell, cfg.full_scans, cfg.score_persistence, rng)
+                      if cfg.score_persistence > 0 else c_noise)
 
     # Egg-laying candidates while the queen is tracked.
     lay_cell = np.concatenate([eggs["cell"], dry_cell])

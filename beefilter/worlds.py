@@ -40,6 +40,11 @@ _CAPPED_HONEY = dict(honey_capping_share=0.5, c_capped_honey=0.15)
 # after emergence or removal before the queen can lay again.
 _BACKFILL = dict(backfill_share=0.35, backfill_rim=0.6, backfill_capping_days=6.0,
                  cleaning_days=1.0, cleaning_extra_days=1.5)
+# The images of a cell in one scan are minutes apart and show it the same way, so a
+# classifier that errs on one often errs on the others: the overlap world with the noise of a
+# cell's B and C scores kept between a scan's images with probability 0.8.  No source gives
+# the share; the paper's detectors are scored per image (Tables 3, 4, A.9-A.10).
+_CORRELATED = dict(_OVERLAP, score_persistence=0.8)
 # A queen whose laying is limited by free clean cells: she could lay twice the paper's rate.
 _CROWDED = dict(eggs_per_day=150.0, cleaning_extra_days=1.0)
 # Robot down-times: three day-long gaps with neither scans nor queen tracking.
@@ -52,6 +57,8 @@ WORLDS: dict[str, World] = {
                                      "12 d; drone larva 6.5 d, capped 14.5 d; 0.5 d spread per stage"),
     "overlap": World(_OVERLAP, "overlapping tiles: each cell in about 3 images per scan (150-300 rows per "
                                "cell), occlusion kept between a scan's images with probability 0.6"),
+    "correlated": World(_CORRELATED, "overlapping tiles as in overlap, and a classifier's error on a cell kept "
+                                     "between a scan's images with probability 0.8 (rows not independent)"),
     "capped_honey": World(_CAPPED_HONEY, "half the capped honey is capped during the season, so it is in "
                                          "the map, and C calls its caps capped brood 15% of the time"),
     "backfill": World(_BACKFILL, "35% of emptied nest-rim cells back-filled with nectar and capped ~6 d "
@@ -59,7 +66,7 @@ WORLDS: dict[str, World] = {
     "crowded": World(_CROWDED, "laying limited by free clean cells: the queen could lay 150 eggs a day"),
     "downtime": World(_DOWNTIME, "three robot down-times of 1.25 d: no scans and no queen tracking"),
     "field": World({**_LITERATURE, **_OVERLAP, **_CAPPED_HONEY, **_BACKFILL, **_DOWNTIME},
-                   "every departure above at once (laying not space-limited)"),
+                   "every departure above at once but correlated and crowded"),
 }
 WORLD_NAMES = tuple(WORLDS)
 

@@ -8,7 +8,7 @@ from beefilter import states as S
 from beefilter.comb import CombLayout, hex_lattice
 from beefilter.robot import tiles_of_cells
 from beefilter.sensors import SENSOR_B, SENSOR_C, SENSOR_E
-from beefilter.simulate import FATE_EMERGED, SeasonConfig, _lay_eggs, _persist_occlusion, simulate_season
+from beefilter.simulate import FATE_EMERGED, SeasonConfig, _lay_eggs, _persist_within_scans, simulate_season
 from beefilter.worlds import WORLD_NAMES, WORLDS, world_config
 
 SHORT = dict(days=8.0, burn_in_days=24.0, full_scans=24)
@@ -60,11 +60,25 @@ def test_occlusion_persists_within_a_scan():
     rng = np.random.default_rng(0)
     pair_cell = np.array([0, 0, 0, 1, 2, 2])
     visible = rng.random(3 * len(pair_cell)) < 0.5
-    kept = _persist_occlusion(visible, pair_cell, 3, 1.0, rng).reshape(3, -1)
+    kept = _persist_within_scans(visible, pair_cell, 3, 1.0, rng).reshape(3, -1)
     np.testing.assert_array_equal(kept[:, 1], kept[:, 0])
     np.testing.assert_array_equal(kept[:, 2], kept[:, 0])
     np.testing.assert_array_equal(kept[:, 5], kept[:, 4])
     np.testing.assert_array_equal(kept[:, [0, 3, 4]], visible.reshape(3, -1)[:, [0, 3, 4]])
+
+
+def test_correlated_world_repeats_a_cells_classifier_error_within_a_scan(seasons):
+    def repeated_share(season):
+        # a B score that another B row of the same cell has exactly: the same noise on the same class
+        obs = season.observations
+        b = obs.sensor == SENSOR_B
+        keys = np.unique(np.column_stack([obs.cell[b], obs.score[b].view(np.int32)]), axis=0, return_counts=True)[1]
+        return (keys[keys > 1].sum()) / b.sum()
+
+    assert repeated_share(seasons["overlap"][0]) < 0.01 and repeated_share(seasons["paper"][0]) < 0.01
+    assert repeated_share(seasons["correlated"][0]) > 0.3
+    base = world_config("overlap")
+    assert dataclasses.replace(world_config("correlated"), score_persistence=0.0) == base  # nothing else differs
 
 
 def test_capped_honey_enters_the_map_and_fools_c(seasons):

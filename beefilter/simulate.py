@@ -296,18 +296,19 @@ def simulate_season(cfg: SeasonConfig = SeasonConfig(), seed: int = 0) -> tuple[
     in_map = t_img >= first_seen[c_img]  # a cell is in the map from its first detection on
     b_rows, c_rows = detected & in_map, ~detected & in_map
     b_tpr = np.where(cls == S.EGG, cfg.b_recall_egg, cfg.b_recall_larva)
-    # a row's classifier noise; drawn in this order, the stream of a world without
-    # score_persistence is the one it always was
-    b_noise = rng.standard_normal(t_img.shape)
+    def image_noise():
+        # each image's classifier noise, kept between a scan's images of a cell; drawn in this
+        # order, a world without score_persistence has the stream it always had
+        z = rng.standard_normal(t_img.shape)
+        if cfg.score_persistence > 0:
+            z = _persist_within_scans(z, pair_cell, cfg.full_scans, cfg.score_persistence, rng)
+        return z
+
     b_score = _scores(rng, (cls == S.EGG) | (cls == S.LARVA), cfg.score_spread, b_tpr, cfg.b_false_positive,
-                      _persist_within_scans(b_noise, pair_cell, cfg.full_scans, cfg.score_persistence, rng)
-                      if cfg.score_persistence > 0 else b_noise)
+                      image_noise())
     c_tpr = np.where(visible, cfg.c_recall, cfg.c_recall_occluded)
     c_fpr = np.where(honey_capped, cfg.c_capped_honey, cfg.c_false_positive)
-    c_noise = rng.standard_normal(t_img.shape)
-    c_score = _scores(rng, cls == S.CAPPED, cfg.score_spread, c_tpr, c_fpr,
-                      _persist_within_scans(c_noise, pair_cell, cfg.full_scans, cfg.score_persistence, rng)
-                      if cfg.score_persistence > 0 else c_noise)
+    c_score = _scores(rng, cls == S.CAPPED, cfg.score_spread, c_tpr, c_fpr, image_noise())
 
     # Egg-laying candidates while the queen is tracked.
     lay_cell = np.concatenate([eggs["cell"], dry_cell])

@@ -17,7 +17,11 @@ The statistics (rows are read as thresholded scores, as the filters read them):
   last (days): capped brood lasts 12-14 days, capped honey all season;
 - from a positive E row to the cell's next B row (days): how soon a laid egg is seen open;
 - from a positive E row to the cell's next capped C row (days): laying to capping (§5.7.1
-  measured 8.3 +- 1.0 d).
+  measured 8.3 +- 1.0 d);
+- of a cell's consecutive B rows less than ``PAIR_DAYS`` apart (the overlapping images of one
+  scan), the share whose outcomes differ: every model takes a cell's rows as independent
+  given its state, and a classifier that repeats its error on the cell's look makes them
+  agree more often than that.
 """
 from __future__ import annotations
 
@@ -47,6 +51,7 @@ class Statistic:
 
 
 _PER_DAY = ("rows/day", 1.0)  # unit and floor of a rate
+PAIR_DAYS = 0.05  # 72 minutes: a scan's overlapping tiles are minutes apart, its scans hours
 STATISTICS: tuple[Statistic, ...] = (
     Statistic("B_open_per_day", "B rows scored open brood", *_PER_DAY,
               "more open cells detected as brood than the model's brood and B table explain",
@@ -88,6 +93,11 @@ STATISTICS: tuple[Statistic, ...] = (
     Statistic("laying_to_capped_p90", "90th percentile of that delay", "days", 1.5,
               "capping comes late after some layings: development spreads more than the chain's",
               "capping never comes as late as the chain allows"),
+    Statistic("B_pair_disagreement", f"share of a cell's consecutive B rows under {PAIR_DAYS} d apart (one scan's "
+              "images) whose outcomes differ", "share", 0.02,
+              "a scan's B rows of a cell disagree more often than the B table explains",
+              "a scan's B rows of a cell agree more often than independent rows do: the classifier repeats its "
+              "error on the cell's look, and the model counts each such row as new evidence"),
 )
 
 
@@ -151,6 +161,11 @@ def season_statistics(obs: Observations, num_days: int, gates: Gates = Gates()) 
         if name == "laying_to_capped":
             delay = delay[delay < 20.0]  # beyond any development: a capped row of a later brood
         out[f"{name}_p50"], out[f"{name}_p90"] = _quantile(delay, 0.5), _quantile(delay, 0.9)
+    b = obs.sensor == SENSOR_B
+    order = np.lexsort((obs.t[b], obs.cell[b]))
+    cell, t, outcome = obs.cell[b][order], obs.t[b][order], positive[b][order]
+    pair = (cell[1:] == cell[:-1]) & (np.diff(t) < PAIR_DAYS)
+    out["B_pair_disagreement"] = float((outcome[1:] != outcome[:-1])[pair].mean()) if pair.any() else float("nan")
     return out
 
 

@@ -152,6 +152,22 @@ def test_flags_longer_development():
     assert "development longer" in flags["E_positive_per_day"].reading
 
 
+def test_flags_a_classifier_that_repeats_its_error_within_a_scan():
+    short = dict(days=10.0, burn_in_days=24.0, full_scans=30)
+    flags = _flags("correlated", **short)
+    assert "B_pair_disagreement" in flags and "agree more often" in flags["B_pair_disagreement"].reading
+    assert flags["B_pair_disagreement"].season < flags["B_pair_disagreement"].model_low
+    assert "B_pair_disagreement" not in _flags("overlap", **short)  # independent errors, same images
+
+
+def test_b_pair_disagreement_in_closed_form():
+    # cell 0: B rows at 0.00 (open), 0.01 (other), 0.03 (other), 1.0 (open); cell 1: 0.02 (open), 0.04 (open)
+    obs = Observations.from_arrays(t=[0.0, 0.01, 0.02, 0.03, 0.04, 1.0], cell=[0, 0, 1, 0, 1, 0], sensor=[B] * 6,
+                                   score=[0.9, 0.1, 0.8, 0.2, 0.7, 0.9])
+    # pairs under 0.05 d: (0.00, 0.01) differ, (0.01, 0.03) agree, (0.02, 0.04) agree; 0.03 -> 1.0 is no pair
+    assert season_statistics(obs, num_days=2)["B_pair_disagreement"] == pytest.approx(1 / 3)
+
+
 def test_flags_capped_honey():
     flags = _flags("capped_honey")
     assert {"C_otherwise_per_day", "capped_run_rows"} <= set(flags)

@@ -169,8 +169,7 @@ def strong_types(tree):
     ``optax.lbfgs().init`` holds Python scalars (weakly typed) in its line search's state where
     ``update`` returns strongly typed ones; a compiled step that takes the first state would
     otherwise compile again for the second (10 s of a 60 s fit of a small season here)."""
-    # through numpy, whose arrays are never weakly typed: jnp.asarray(x, x.dtype) may hand a
-    # weakly typed x back as it is
+    # through numpy, whose arrays are never weakly typed
     return jax.tree_util.tree_map(lambda x: jnp.asarray(np.asarray(x)), tree)
 
 

@@ -256,7 +256,10 @@ def _persist_within_scans(values: np.ndarray, pair_cell: np.ndarray, scans: int,
                           rng) -> np.ndarray:
     """A cell's later images within one scan keep the first image's value (its occlusion: a
     bee sits for minutes; its classifier noise: the same cell looks the same minutes later)
-    with probability ``persistence``.  ``values``: ``(scans * pairs,)``, scan-major."""
+    with probability ``persistence``.  ``values``: ``(scans * pairs,)``, scan-major.  At 0 it
+    returns ``values`` and draws nothing, so a world without persistence keeps its stream."""
+    if persistence <= 0:
+        return values
     v = values.reshape(scans, len(pair_cell))
     first = np.r_[True, pair_cell[1:] != pair_cell[:-1]]
     head = np.maximum.accumulate(np.where(first, np.arange(len(pair_cell)), 0))
@@ -288,8 +291,7 @@ def simulate_season(cfg: SeasonConfig = SeasonConfig(), seed: int = 0) -> tuple[
     open_cell = (cls != S.CAPPED) & ~honey_capped
     occl = np.where(zone[c_img] == NEST, cfg.occlusion_nest, cfg.occlusion_elsewhere)
     visible = rng.random(t_img.shape) >= occl
-    if cfg.occlusion_persistence > 0:
-        visible = _persist_within_scans(visible, pair_cell, cfg.full_scans, cfg.occlusion_persistence, rng)
+    visible = _persist_within_scans(visible, pair_cell, cfg.full_scans, cfg.occlusion_persistence, rng)
     detected = open_cell & visible & (rng.random(t_img.shape) < cfg.detection_recall)
     first_seen = np.full(n_all, np.inf)
     np.minimum.at(first_seen, c_img[detected], t_img[detected])
@@ -300,9 +302,7 @@ def simulate_season(cfg: SeasonConfig = SeasonConfig(), seed: int = 0) -> tuple[
         # each image's classifier noise, kept between a scan's images of a cell; drawn in this
         # order, a world without score_persistence has the stream it always had
         z = rng.standard_normal(t_img.shape)
-        if cfg.score_persistence > 0:
-            z = _persist_within_scans(z, pair_cell, cfg.full_scans, cfg.score_persistence, rng)
-        return z
+        return _persist_within_scans(z, pair_cell, cfg.full_scans, cfg.score_persistence, rng)
 
     b_score = _scores(rng, (cls == S.EGG) | (cls == S.LARVA), cfg.score_spread, b_tpr, cfg.b_false_positive,
                       image_noise())

@@ -3,7 +3,6 @@ and recovery of transition parameters from sequences sampled from the model itse
 import textwrap
 
 from jax import monitoring
-from jax._src import monitoring as _monitoring  # no public way to remove a listener
 import numpy as np
 from float64 import run_in_float64
 from reference import CLASS_OF, N_STATES, START, first_belief, likelihood, transition_matrix
@@ -144,7 +143,7 @@ def test_unsupervised_fit_recovers_transition_parameters():
         res = fit([(obs, 250, np.full(len(obs), -1, np.int8))], cfg, init, progress=False,
                   callback=lambda i, h: after_step.append(len(compiles)))
     finally:
-        _monitoring.unregister_event_duration_listener(on_event)
+        monitoring.unregister_event_duration_listener(on_event)
     # the optimiser's step compiles once: its state keeps its types from one step to the next
     assert len(after_step) > 2 and after_step[-1] == after_step[0]
     for name in names:

@@ -19,9 +19,9 @@ The statistics (rows are read as thresholded scores, as the filters read them):
 - from a positive E row to the cell's next capped C row (days): laying to capping (§5.7.1
   measured 8.3 +- 1.0 d);
 - of a cell's consecutive B rows less than ``PAIR_DAYS`` apart (the overlapping images of one
-  scan), the share whose outcomes differ: every model takes a cell's rows as independent
-  given its state, and a classifier that repeats its error on the cell's look makes them
-  agree more often than that.
+  scan), the share whose outcomes differ: at ``scan_echo`` 0 a model takes a cell's rows as
+  independent given its state, and a classifier that repeats its error on the cell's look
+  makes them agree more often than that (``beefilter.echo``).
 """
 from __future__ import annotations
 
@@ -30,6 +30,7 @@ from typing import Callable
 
 import numpy as np
 
+from .echo import SCAN_DAYS
 from .model import MODELS
 from .observations import Observations
 from .params import Gates, ModelParams
@@ -51,7 +52,7 @@ class Statistic:
 
 
 _PER_DAY = ("rows/day", 1.0)  # unit and floor of a rate
-PAIR_DAYS = 0.05  # 72 minutes: a scan's overlapping tiles are minutes apart, its scans hours
+PAIR_DAYS = SCAN_DAYS  # 72 minutes: a scan's overlapping tiles are minutes apart, its scans hours
 STATISTICS: tuple[Statistic, ...] = (
     Statistic("B_open_per_day", "B rows scored open brood", *_PER_DAY,
               "more open cells detected as brood than the model's brood and B table explain",
@@ -97,7 +98,8 @@ STATISTICS: tuple[Statistic, ...] = (
               "images) whose outcomes differ", "share", 0.02,
               "a scan's B rows of a cell disagree more often than the B table explains",
               "a scan's B rows of a cell agree more often than independent rows do: the classifier repeats its "
-              "error on the cell's look, and the model counts each such row as new evidence"),
+              "error on the cell's look, and a model with scan_echo 0 counts each such row as new evidence "
+              "(beefilter fit learns scan_echo, beefilter.echo)"),
 )
 
 

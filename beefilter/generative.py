@@ -35,6 +35,11 @@ paper's chain and sensor tables and adds what they leave out, each needed on tho
   ``laying_seen / (1 - laying_seen)``, unbounded as ``laying_seen`` -> 1: on a season without
   egg cannibalism, where no laying is ever lost from view, the unsupervised fit then puts it
   at 1 (truth 0.59).  A cell's first step is weighted too (``first_step_weights``).
+- **A scan's images of a cell may echo.**  The overlapping tiles of one scan image a cell two to
+  four times minutes apart, and a classifier that errs on the cell's look errs again: a B or C
+  row after one of its sensor in the scan repeats that row's outcome with ``scan_echo``
+  (``beefilter.echo``), so a repeated error counts about once, not once per image.  At the
+  default 0 the rows are independent given the state, as in the paper.
 - **No uniform jumps.**  The "5% uncertainty" guards the filter against a wrong model; as a
   process it lets the likelihood explain brood without a laying (it did, at three
   observations a day).  It is not applied here.
@@ -85,6 +90,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import states as S
+from .echo import FRESH, REPEATED_LAYING, echo_rows
 from .params import Gates, ModelParams
 from .sensors import SENSOR_B, SENSOR_C, SENSOR_E, likelihood_rows
 from .transition import build_chain, transition_matrix
@@ -138,10 +144,28 @@ def nest_and_storage_rows(params: ModelParams, sensor: jnp.ndarray, score: jnp.n
                           dtype=jnp.float32, repeat: jnp.ndarray | None = None) -> tuple[jnp.ndarray, jnp.ndarray]:
     """``outcome_rows`` ``(K, 43)`` and ``storage_rows`` ``(K, 2)`` from one table of Tables 6-8.
 
-    ``repeat``: ``(K,)`` bool, positive E rows after another in the same clock step
-    (``schedule.repeated_layings``; None: none).  The step's laying was seen by the first, so a
-    repeat is a second candidate that day: ``false_candidate_rate`` on egg day 1 too, never
-    ``laying_seen`` again (module docstring)."""
+    ``repeat``: ``(K,)`` int codes (None: all 0).  On a positive E row, 1 marks one after
+    another in the same clock step (``schedule.repeated_layings``): the step's laying was seen
+    by the first, so a repeat is a second candidate that day, ``false_candidate_rate`` on egg
+    day 1 too, never ``laying_seen`` again (module docstring).  On a B or C row, the echo code
+    of ``beefilter.echo``: a row that agrees with or differs from the previous row of its sensor
+    in the scan, scored with ``scan_echo``."""
+    nest, store = _independent_rows(params, sensor, score, confidence, gates, dtype, repeat)
+    if repeat is None:
+        return nest, store
+    # d(s) of B and of C, both outcomes summed: an echo's likelihood reads it (beefilter.echo)
+    both_nest, both_store = _independent_rows(params, jnp.asarray([0, 0, 1, 1]), jnp.asarray([1.0, 0.0, 1.0, 0.0]),
+                                              jnp.ones(4, dtype), gates, dtype, None)
+    is_c = (jnp.asarray(sensor) == SENSOR_C)[:, None]
+    total_nest = jnp.where(is_c, both_nest[2] + both_nest[3], both_nest[0] + both_nest[1])
+    total_store = jnp.where(is_c, both_store[2] + both_store[3], both_store[0] + both_store[1])
+    code = jnp.where(jnp.asarray(sensor) == SENSOR_E, FRESH, jnp.asarray(repeat))
+    return (echo_rows(nest, total_nest, code, params.scan_echo, jnp),
+            echo_rows(store, total_store, code, params.scan_echo, jnp))
+
+
+def _independent_rows(params, sensor, score, confidence, gates, dtype, repeat):
+    """``nest_and_storage_rows`` with every B and C row scored as independent of the others."""
     rows = likelihood_rows(params, sensor, score, confidence, gates, dtype)
     no_laying = jnp.full_like(rows, 1.0 - params.e_given_other)
     no_laying = no_laying.at[:, S.EGG_FIRST].set(1.0 - params.e_correct - params.e_incorrect)
@@ -157,7 +181,7 @@ def nest_and_storage_rows(params: ModelParams, sensor: jnp.ndarray, score: jnp.n
     candidate = jnp.full((S.NUM_STATES,), false_odds).at[S.EGG_FIRST].set(q / (1.0 - q))
     if repeat is not None:  # egg day 1 carries no "no false candidate" weight: the repeat's is r
         again = jnp.full((S.NUM_STATES,), false_odds).at[S.EGG_FIRST].set(r)
-        candidate = jnp.where(jnp.asarray(repeat)[:, None], again, candidate)
+        candidate = jnp.where((jnp.asarray(repeat) == REPEATED_LAYING)[:, None], again, candidate)
     is_b, is_c = sensor == SENSOR_B, sensor == SENSOR_C
     factor = jnp.where(is_b[:, None], detect, jnp.where(is_c[:, None], miss, candidate))
     other = rows[:, S.OTHER]

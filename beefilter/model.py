@@ -10,7 +10,9 @@ is one new class here, never an ``if`` in each kernel.  The replays, the smoothe
 also take a first belief per cell in place of ``first`` (``premap.first_beliefs``, from the
 scans that imaged a cell before without a detection), weighted by ``first_weight`` as the
 model's own first belief is; the objectives keep ``first``.  The rows of a positive E row that
-follows another in its clock step carry a ``repeat`` flag (``schedule.repeated_layings``).
+follows another in its clock step carry a ``repeat`` code (``schedule.repeated_layings``), as
+do B and C rows that follow one of their sensor in the same scan (``beefilter.echo``); ``echoes``
+says whether a model's ``rows`` reads the latter (the generative model's, with ``scan_echo``).
 
 A model may also carry a *storage* hypothesis: a cell that is honey or pollen, *other* to every
 sensor and never laid in, as two weights beside the ``(43,)`` belief (``beefilter.generative``):
@@ -57,6 +59,7 @@ class BroodModel:
     name: ClassVar[str] = "paper"
     storage: ClassVar[bool] = False
     gated: ClassVar[bool] = True
+    echoes: ClassVar[bool] = False  # whether ``rows`` scores echoes (``beefilter.echo``)
 
     def first(self, params: ModelParams, matrix: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:
         """``(43,)`` belief of a cell at its first row and the ``(2,)`` storage lanes beside it."""
@@ -83,8 +86,10 @@ class BroodModel:
     def rows(self, params: ModelParams, sensor: jnp.ndarray, score: jnp.ndarray, confidence: jnp.ndarray,
              gates: Gates, dtype, repeat: jnp.ndarray | None = None) -> tuple[jnp.ndarray, jnp.ndarray]:
         """Likelihood ``(K, 43)`` of each row for the brood states and ``(K, 2)`` for the storage
-        lanes; ``repeat`` ``(K,)``: positive E rows after another in the same clock step
-        (``schedule.repeated_layings``), which Table 8 alone scores as any other."""
+        lanes; ``repeat`` ``(K,)`` int codes: 1 on a positive E row after another in the same
+        clock step (``schedule.repeated_layings``), the echo code on a B or C row
+        (``beefilter.echo``); Table 8 alone scores a repeat as any other row, and the paper's
+        sensors take every row as independent."""
         return (likelihood_rows(params, sensor, score, confidence, gates, dtype),
                 jnp.zeros((*sensor.shape, STORAGE_LANES), dtype))
 
@@ -128,6 +133,7 @@ class GenerativeModel(BroodModel):
     name: ClassVar[str] = "generative"
     storage: ClassVar[bool] = True
     gated: ClassVar[bool] = False
+    echoes: ClassVar[bool] = True
 
     def first(self, params, matrix):
         nest, store = first_mixture(params, matrix)

@@ -26,6 +26,7 @@ import jax
 import jax.numpy as jnp
 
 from . import states as S
+from .echo import AGREES, DIFFERS, FRESH
 from .filter import update
 from .generative import STORAGE_LANES, backfilled_lanes, fold_storage
 from .model import BroodModel, get_model
@@ -119,15 +120,17 @@ def filter_sequences(params: ModelParams, seq: Sequences, num_bits: int, gates: 
 def day_step_log_likelihood(params: ModelParams, steps: DaySteps, model: BroodModel, gates: Gates, dtype):
     """``(S, T, L)`` log-likelihood of each day step's rows over the model's lanes (43, and the
     two storage lanes for a model with them).  A row's likelihood is its outcome's row
-    (``model.rows`` at each of the six outcomes), but for a positive E row's egg-day-1 entry,
-    affine in its confidence; a step's second and later positive E rows are repeats
-    (``schedule.repeated_layings``: no whole day lies between the rows of a step)."""
-    sensor = jnp.asarray([0, 0, 1, 1, 2, 2])
-    score = jnp.asarray([1.0, 0.0, 1.0, 0.0, 1.0, 0.0], dtype)
+    (``model.rows`` at each outcome of ``sequences.OUTCOMES``, the echoes of ``beefilter.echo``
+    included), but for a positive E row's egg-day-1 entry, affine in its confidence; a step's
+    second and later positive E rows are repeats (``schedule.repeated_layings``: no whole day
+    lies between the rows of a step)."""
+    sensor = jnp.asarray([0, 0, 1, 1, 2, 2] + [0, 0, 1, 1] * 2)
+    score = jnp.asarray([1.0, 0.0] * 7, dtype)
+    echo = jnp.asarray([FRESH] * 6 + [AGREES] * 4 + [DIFFERS] * 4)
 
     def table(confidence, repeat):
-        nest, store = model.rows(params, sensor, score, jnp.full(6, confidence, dtype), gates, dtype,
-                                 jnp.full(6, repeat))
+        code = jnp.where(sensor == 2, int(repeat), echo)
+        nest, store = model.rows(params, sensor, score, jnp.full(sensor.shape, confidence, dtype), gates, dtype, code)
         return jnp.concatenate([nest, store], axis=-1) if model.storage else nest
 
     tables = {(c, r): table(c, r) for c in (0.0, 1.0) for r in (False, True)}

@@ -123,6 +123,12 @@ class ModelParams:
         honey_capping: probability per day that the bees cap an open storage cell's honey
             (generative model only, ``generative.storage_matrix``).  Capped honey is not
             detected again, and C scores it as any cell that is not capped brood.
+        scan_echo: probability that a B or C row repeats the outcome of the previous row of
+            its sensor on the same cell in the same scan (less than ``echo.SCAN_DAYS`` before)
+            instead of a fresh draw from Table 6 or 7 (generative model only,
+            ``beefilter.echo``).  A scan's overlapping tiles image a cell minutes apart, and a
+            classifier that errs on a cell's look errs again.  Default 0: the paper's rows,
+            independent given the state; the unsupervised fit learns it.
     """
 
     egg_cannibalism: Any = 0.05
@@ -150,6 +156,7 @@ class ModelParams:
     storage_detection: Any = 0.6
     backfill_share: Any = 0.0
     honey_capping: Any = 0.0
+    scan_echo: Any = 0.0
 
     def replace(self, **changes: Any) -> "ModelParams":
         return dataclasses.replace(self, **changes)
@@ -246,6 +253,7 @@ _RANGES: dict[str, tuple[float, float, bool, bool]] = {
     "storage_detection": (0.0, 1.0, True, True),
     "backfill_share": (0.0, 1.0, True, False),
     "honey_capping": (0.0, 1.0, True, False),
+    "scan_echo": (0.0, 1.0, True, False),
 }
 PARAM_NAMES = tuple(f.name for f in dataclasses.fields(ModelParams))
 assert set(_RANGES) == set(PARAM_NAMES)

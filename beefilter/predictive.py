@@ -15,7 +15,9 @@ paper's chain and Tables 6-8 plus how rows arise) with a season's parameters:
 2. **Rows** from those paths.  Every image of the season (its B and C rows, at their times and
    cells) is imaged again: the cell is detected with ``open_detection`` when open,
    ``2 b_given_capped`` when capped (brood or honey), ``storage_detection`` when open storage, and a detection is a
-   B row and a miss a C row, each with its outcome drawn from Table 6 or 7.  E rows come from
+   B row and a miss a C row, each with its outcome drawn from Table 6 or 7, or, with
+   probability ``scan_echo``, the outcome of the cell's previous row of the same sensor in the
+   scan (``beefilter.echo``).  E rows come from
    the paths: a laying gives a candidate with ``laying_seen``, every other cell-day one with
    ``false_candidate_rate``, and Table 8 draws its outcome.  A laying on a day that an E row of
    the season started is placed at that row's time; any other candidate at the season's E
@@ -36,6 +38,7 @@ from .generative import (HONEY_LANE, NUM_LANES, STORAGE_LANE, backfilled_lanes, 
                          storage_day_weight, storage_matrix)
 from .observations import Observations
 from .params import Gates, ModelParams
+from .echo import REPEATED_LAYING, SCAN_DAYS, echo_codes
 from .schedule import day_steps, repeated_layings
 from .sensors import SENSOR_B, SENSOR_C, SENSOR_E, b_table, c_table, positive_outcome, resets_clock
 from .transition import build_chain, transition_matrix
@@ -123,9 +126,13 @@ def log_evidence(obs: Observations, cells: np.ndarray, day: np.ndarray, num_cell
     order = np.argsort(key, kind="stable")
     # a positive E row after another on the same day of its cell's clock repeats its laying: a
     # cell-day is a clock step (the rows of a key are in time order)
-    laying = (obs.sensor[order] == SENSOR_E) & positive_outcome(obs.sensor[order], obs.score[order], gates)
+    sensor, positive = obs.sensor[order], positive_outcome(obs.sensor[order], obs.score[order], gates)
+    laying = (sensor == SENSOR_E) & positive
     new_day = np.r_[True, key[order][1:] != key[order][:-1]] if order.size else np.zeros(0, bool)
-    repeat = repeated_layings(np.zeros(order.size, np.int64), new_day, laying)
+    new_cell = np.r_[True, cells[order][1:] != cells[order][:-1]] if order.size else np.zeros(0, bool)
+    # the rows of a cell are in time order (its days in turn): a B or C row's echo code
+    repeat = np.where(repeated_layings(np.zeros(order.size, np.int64), new_day, laying), REPEATED_LAYING,
+                      echo_codes(new_cell, obs.t[order], sensor, positive))
     for lo in range(0, len(obs), 1 << 18):  # the (K, 45) rows in pieces, summed per cell-day
         part = order[lo:lo + (1 << 18)]
         nest, store = nest_and_storage_rows(params, obs.sensor[part], obs.score[part],
@@ -213,6 +220,33 @@ def _candidate_times(clock: CellClock, cell: np.ndarray, day: np.ndarray, frac: 
     return np.where(at_anchor, clock.anchor_t[i], clock.anchor_t[i] + (day - clock.anchor_day[i]) + frac)
 
 
+def _echoed(cell: np.ndarray, t: np.ndarray, sensor: np.ndarray, positive: np.ndarray, echo: float,
+            rng: np.random.Generator) -> np.ndarray:
+    """``positive`` with each B or C row that follows a row of its sensor on its cell less than
+    ``SCAN_DAYS`` before taking that row's outcome with probability ``echo`` (``beefilter.echo``);
+    rows in time order."""
+    order = np.lexsort((t, cell))
+    c, ts, sen = cell[order], t[order], sensor[order]
+    index = np.arange(order.size)
+    group_start = np.maximum.accumulate(np.where(np.r_[True, c[1:] != c[:-1]], index, 0))
+    prev = np.full(order.size, -1)
+    for code in (SENSOR_B, SENSOR_C):
+        mine = sen == code
+        last = np.r_[-1, np.maximum.accumulate(np.where(mine, index, -1))[:-1]]
+        ok = mine & (last >= group_start) & (ts - ts[np.maximum(last, 0)] < SCAN_DAYS)
+        prev[ok] = last[ok]
+    copy = (prev >= 0) & (rng.random(order.size) < echo)
+    pos = positive[order]
+    while True:  # a copy of a copy: as many passes as the longest chain of a scan
+        new = np.where(copy, pos[np.maximum(prev, 0)], pos)
+        if np.array_equal(new, pos):
+            break
+        pos = new
+    out = np.empty_like(positive)
+    out[order] = pos
+    return out
+
+
 def draw_rows(obs: Observations, paths: Paths, draw: int, params: ModelParams = ModelParams(),
               seed: int = 0, gates: Gates = Gates()) -> Observations:
     """One replicate season's rows from path ``draw`` of ``paths`` (module docstring), time-sorted."""
@@ -232,6 +266,8 @@ def draw_rows(obs: Observations, paths: Paths, draw: int, params: ModelParams = 
     is_b = rng.random(imaged.size) < detect[lane]
     positive = rng.random(imaged.size) < np.where(is_b, b_pos[cls], c_pos[cls])
     sensor = np.where(is_b, SENSOR_B, SENSOR_C)
+    if float(params.scan_echo) > 0.0:
+        positive = _echoed(obs.cell[imaged], obs.t[imaged], sensor, positive, float(params.scan_echo), rng)
 
     mapped_cell, mapped_day = np.nonzero(state >= 0)
     s = state[mapped_cell, mapped_day]

@@ -22,9 +22,10 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .echo import REPEATED_LAYING, echo_codes
 from .observations import Observations
 from .params import Gates
-from .sensors import resets_clock
+from .sensors import positive_outcome, resets_clock
 
 
 class Chunks(NamedTuple):
@@ -37,8 +38,8 @@ class Chunks(NamedTuple):
         first: the cell's first event: initialise it uniformly.
         is_obs: an observation (False: a daily snapshot or padding).
         sensor, score, confidence: the observation's fields (zeros elsewhere).
-        repeat: a positive E row after another of its cell in the same clock step
-            (``repeated_layings``).
+        repeat: int8 code: 1 on a positive E row after another of its cell in the same clock
+            step (``repeated_layings``); on a B or C row its echo code (``echo.echo_codes``).
     """
 
     cell: np.ndarray
@@ -163,6 +164,15 @@ def repeated_layings(k: np.ndarray, starts: np.ndarray, resets: np.ndarray) -> n
     return resets & (prev_reset >= step_start)
 
 
+def row_codes(k: np.ndarray, starts: np.ndarray, resets: np.ndarray, t: np.ndarray, sensor: np.ndarray,
+              positive: np.ndarray, is_row: np.ndarray | None = None) -> np.ndarray:
+    """``(K,)`` int8 the code every model's ``rows`` reads (``Chunks.repeat``) over events sorted
+    by cell, then time: 1 for a repeated laying (``repeated_layings``), else the echo code of a
+    B or C row (``echo.echo_codes``)."""
+    echo = echo_codes(starts, t, sensor, positive, is_row)
+    return np.where(repeated_layings(k, starts, resets), REPEATED_LAYING, echo).astype(np.int8)
+
+
 def plan_replay(obs: Observations, num_cells: int, days: np.ndarray | None = None,
                 gates: Gates = Gates(), chunk_size: int | None = None) -> Plan:
     """Cut a validated stream (plus daily snapshots at ``days``) into waves and chunks."""
@@ -202,7 +212,8 @@ def plan_replay(obs: Observations, num_cells: int, days: np.ndarray | None = Non
     # A snapshot predicts and writes back like any event (splitting a k-day prediction in two
     # leaves the result unchanged, bit for bit).
     k, grid_start, last_anchor = day_steps(ev_time, starts, resets)
-    repeat = repeated_layings(k, starts, resets)
+    repeat = row_codes(k, starts, resets, ev_time, np.where(is_obs, obs.sensor[obs_row], 255),
+                       is_obs & positive_outcome(obs.sensor[obs_row], obs.score[obs_row], gates), is_obs)
     clock = np.full(n, np.nan)
     if num_ev:
         last = np.flatnonzero(np.append(starts[1:], True))  # each cell's last event
@@ -236,7 +247,7 @@ def plan_replay(obs: Observations, num_cells: int, days: np.ndarray | None = Non
         sensor=_lay_sorted(sensor, slot, total, chunk_size, 0, np.int32),
         score=_lay_sorted(score, slot, total, chunk_size, 0.0, np.float32),
         confidence=_lay_sorted(conf, slot, total, chunk_size, 1.0, np.float32),
-        repeat=_lay_sorted(repeat[by_wave], slot, total, chunk_size, False, bool),
+        repeat=_lay_sorted(repeat[by_wave], slot, total, chunk_size, 0, np.int8),
     )
     out = np.full(total, -1, dtype=np.int64)
     out[slot] = out_index[by_wave]

@@ -18,10 +18,11 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .echo import AGREES, DIFFERS
 from .observations import Observations
 from .params import Gates
 from .schedule import bucket, plan_replay
-from .sensors import positive_outcome
+from .sensors import SENSOR_E, positive_outcome
 
 
 class Sequences(NamedTuple):
@@ -31,7 +32,8 @@ class Sequences(NamedTuple):
         days: whole days to predict before each event; first: the sequence's first event;
         valid: a real observation (False: padding); sensor, score, confidence: its fields;
         label: annotation 0-4 of the event, -1 if unannotated; row: observation row (-1 padding);
-        repeat: a positive E row after another in the same clock step (``schedule.Chunks``).
+        repeat: int8, 1 on a positive E row after another in the same clock step, the echo
+            code on a B or C row (``schedule.Chunks``).
     """
 
     days: np.ndarray
@@ -74,7 +76,7 @@ def build_sequences(obs: Observations, num_cells: int, cells: np.ndarray, labels
     lab = np.where(row >= 0, labels[np.maximum(row, 0)], -1).astype(np.int8)
     return Sequences(lay(c.days, 0, np.int32), lay(c.first, False, bool), lay(c.is_obs, False, bool),
                      lay(c.sensor, 0, np.int32), lay(c.score, 0.0, np.float32), lay(c.confidence, 1.0, np.float32),
-                     lab, row, lay(c.repeat, False, bool), cells)
+                     lab, row, lay(c.repeat, 0, np.int8), cells)
 
 
 def concatenate(parts: list[Sequences]) -> Sequences:
@@ -85,7 +87,7 @@ def concatenate(parts: list[Sequences]) -> Sequences:
 
 
 # what an event that is not a row holds in each field; a sequence of no rows has cell -1
-_PADDING = Sequences(0, False, False, 0, 0.0, 1.0, -1, -1, False, -1)
+_PADDING = Sequences(0, False, False, 0, 0.0, 1.0, -1, -1, 0, -1)
 
 
 def padded(seq: Sequences, num: int, length: int) -> Sequences:
@@ -111,8 +113,10 @@ class DaySteps(NamedTuple):
 
     Attributes:
         days: whole days to predict before the step; first: the step starts its sequence.
-        counts: ``(S, T, 6)`` float32: the step's rows by outcome, in the order of
-            ``OUTCOMES`` (B positive, B negative, C positive, C negative, E positive, E negative).
+        counts: ``(S, T, 14)`` float32: the step's rows by outcome, in the order of
+            ``OUTCOMES``: B positive, B negative, C positive, C negative, E positive, E negative,
+            then the four B and C outcomes of rows that agree with the previous row of their
+            sensor in the scan and the four of rows that differ from it (``echo.echo_codes``).
         e_confidence, e_valid: ``(S, T, E)`` the position confidence of each positive E row of
             the step (the only likelihood that reads more than the outcome), and which are rows.
     """
@@ -125,10 +129,14 @@ class DaySteps(NamedTuple):
     cell: np.ndarray
 
 
-# Outcome k of a row: sensor code * 2, + 1 where the outcome is negative (the compiled
-# replay's row table, beefilter/native/replay.py, has the same order).
-OUTCOMES = ("B+", "B-", "C+", "C-", "E+", "E-")
+# Outcome k of a row: sensor code * 2, + 1 where the outcome is negative, + 6 for a B or C
+# row that agrees with the previous row of its sensor in the scan and + 10 for one that differs
+# (beefilter.echo); the compiled replay's row table, beefilter/native/replay.py, has this order
+# but for its repeated-laying row 6.
+OUTCOMES = ("B+", "B-", "C+", "C-", "E+", "E-", "B+ agrees", "B- agrees", "C+ agrees", "C- agrees",
+            "B+ differs", "B- differs", "C+ differs", "C- differs")
 E_POSITIVE = 4
+_ECHO_OFFSET = {AGREES: 6, DIFFERS: 10}
 
 
 def group_days(seq: Sequences, gates: Gates = Gates()) -> DaySteps:
@@ -151,6 +159,9 @@ def group_days(seq: Sequences, gates: Gates = Gates()) -> DaySteps:
     shape = (valid.shape[0], max(int(step_of.max(initial=-1)) + 1, 1))
     sensor, score = np.asarray(seq.sensor)[s_idx, e_idx], np.asarray(seq.score)[s_idx, e_idx]
     outcome = 2 * sensor + ~positive_outcome(sensor, score, gates)
+    code = np.asarray(seq.repeat)[s_idx, e_idx]
+    for echo, offset in _ECHO_OFFSET.items():
+        outcome = np.where((sensor != SENSOR_E) & (code == echo), outcome + offset, outcome)
     counts = np.zeros((*shape, len(OUTCOMES)), np.float32)
     np.add.at(counts, (s_idx, step_of, outcome), 1.0)
     # each positive E row's place among its step's

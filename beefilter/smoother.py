@@ -39,6 +39,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import states as S
+from .echo import REPEATED_LAYING
 from .observations import Observations
 from .params import Gates, ModelParams
 from .sensors import resets_clock
@@ -146,7 +147,7 @@ def _backward(params: ModelParams, gates: Gates, messages: jnp.ndarray, chunks: 
         not_yet = smoothed[:, S.EGG_FIRST] * ahead
         smoothed = smoothed.at[:, S.EGG_FIRST].add(-not_yet).at[:, S.OTHER].add(not_yet)
         # a repeated E row is not the step's laying (schedule.repeated_layings): the first one is
-        resets = ch.is_obs & integ & resets_clock(ch.sensor, ch.score, gates) & ~ch.repeat
+        resets = ch.is_obs & integ & resets_clock(ch.sensor, ch.score, gates) & (ch.repeat != REPEATED_LAYING)
         # what the cell's previous event sees ahead: this row, or what lay ahead of it in the same step
         laid_ahead = laid_ahead.at[ch.cell].set(jnp.where(
             ch.days == 0, jnp.where(resets, laid_by_e_row(params, ch.confidence).astype(dtype), ahead),

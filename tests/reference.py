@@ -200,6 +200,8 @@ class GenerativeCell(ReferenceCell):
         self.keep = 1 - p["false_candidate_rate"]
         self.fill = p.get("backfill_share", 0.0)
         self.capping = p.get("honey_capping", 0.0)
+        self.echo = p.get("scan_echo", 0.0)
+        self.last = {}  # sensor (B 0, C 1) -> (time, positive) of the cell's last row of it
 
     def day(self, b: np.ndarray, store: np.ndarray, T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """One whole day: the nest's step and weight; of the cells it empties (a brood state
@@ -242,8 +244,24 @@ class GenerativeCell(ReferenceCell):
         self.days_done += k
         self.laid = self.laid and k == 0
         positive_e = sensor == 2 and score > HALF
-        post = self.belief * generative_likelihood(p, sensor, score, conf, repeat=positive_e and self.laid)
-        post_store = self.store * storage_likelihood(p, sensor, score, conf)
+        nest = generative_likelihood(p, sensor, score, conf, repeat=positive_e and self.laid)
+        store = storage_likelihood(p, sensor, score, conf)
+        if sensor != 2:
+            # an echo of the last row of its sensor in the scan (beefilter.echo): with
+            # probability scan_echo the classifier repeats that row's outcome, else draws anew
+            positive = bool(score > HALF)
+            flipped = np.float32(0.0 if positive else 1.0)
+            other_nest = generative_likelihood(p, sensor, flipped, conf)
+            other_store = storage_likelihood(p, sensor, flipped, conf)
+            before = self.last.get(sensor)
+            if before is not None and t - before[0] < 0.05:
+                e = self.echo
+                same = before[1] == positive
+                nest = (1 - e) * nest + (e * (nest + other_nest) if same else 0.0)
+                store = (1 - e) * store + (e * (store + other_store) if same else 0.0)
+            self.last[sensor] = (t, positive)
+        post = self.belief * nest
+        post_store = self.store * store
         z = post.sum() + post_store.sum()
         self.log_z = np.log(z)
         self.belief, self.store = post / z, post_store / z

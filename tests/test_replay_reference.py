@@ -18,7 +18,8 @@ def streams(draw):
     num_cells = draw(st.integers(1, 6))
     m = draw(st.integers(0, 40))
     # gaps: zero (same time), fractions of a day, whole days and long jumps
-    gap = st.one_of(st.just(0.0), st.floats(0.0, 0.99), st.integers(1, 3).map(float),
+    # (under 0.05 d: one scan's images, where a B or C row can be an echo, beefilter.echo)
+    gap = st.one_of(st.just(0.0), st.floats(0.0, 0.06), st.floats(0.0, 0.99), st.integers(1, 3).map(float),
                     st.floats(3.0, 25.0))
     gaps = draw(st.lists(gap, min_size=m, max_size=m))
     t = draw(st.floats(0, 5)) + np.cumsum(gaps) if m else np.zeros(0)
@@ -53,15 +54,18 @@ def test_replay_matches_reference(backend, stream, chunk, segments, gates, model
 
 @pytest.mark.parametrize("backend", BACKENDS)
 @settings(max_examples=40, deadline=None)
-@given(streams(), st.sampled_from([None, 3]), st.sampled_from([0.0, 0.4]), st.sampled_from([0.0, 0.3]))
-def test_generative_replay_matches_reference(backend, stream, chunk, backfill, capping):
+@given(streams(), st.sampled_from([None, 3]), st.sampled_from([0.0, 0.4]), st.sampled_from([0.0, 0.3]),
+       st.sampled_from([0.0, 0.6]), st.sampled_from([1, 3]))
+def test_generative_replay_matches_reference(backend, stream, chunk, backfill, capping, echo, segments):
     """The generative model's filter (beefilter.generative) against its own per-cell reference,
-    log normalisers included, with and without back-filling and honey capping."""
+    log normalisers included, with and without back-filling, honey capping and echoes within a
+    scan (``scan_echo``), the compiled replay in one piece of the stream or three."""
     num_cells, obs = stream
     params = ModelParams(egg_cannibalism=0.3, egg_emergence=0.1, early_emergence=0.2, open_detection=0.6, laying_seen=0.5,
                          false_candidate_rate=0.02, nest_share=0.7, storage_detection=0.85, backfill_share=backfill,
-                         honey_capping=capping)
-    result = replay(obs, num_cells, params, chunk_size=chunk, filter="generative", backend=backend)
+                         honey_capping=capping, scan_echo=echo)
+    result = replay(obs, num_cells, params, chunk_size=chunk, filter="generative", backend=backend,
+                    segments=segments)
     posts, daily, final, log_z = reference_replay(params.to_dict(), num_cells, obs.t, obs.cell, obs.sensor,
                                                   obs.score, obs.position_confidence, result.daily_t,
                                                   generative=True)

@@ -29,14 +29,18 @@ struct Model {
   const float* storage_start;   // (G, 2) the storage lanes' weights beside each (generative)
   const int32_t* start_group;   // (N,) a cell's row of start, or null for row 0 for every cell
   const float* day_weight;   // (43,) per-day weight, or null
-  const float* rows;         // (7, 43) likelihood of B+, B-, C+, C-, E+, E-, and E+ after an E+ in
-                             // the same clock step (a repeat), at position confidence 0
-  const float* egg_slope;    // (7,) d(egg day 1's likelihood)/d(confidence): it is affine in it
-  const float* storage_rows; // (7, 2) likelihood of each outcome for a storage cell, or null
+  const float* rows;         // (15, 43) likelihood of B+, B-, C+, C-, E+, E-, E+ after an E+ in
+                             // the same clock step (a repeat), then B+, B-, C+, C- as echoes that
+                             // agree with the previous row of their sensor in the scan and the
+                             // same four as echoes that differ (beefilter/echo.py), at position
+                             // confidence 0
+  const float* egg_slope;    // (15,) d(egg day 1's likelihood)/d(confidence): it is affine in it
+  const float* storage_rows; // (15, 2) likelihood of each outcome for a storage cell, or null
   const float* storage_step; // (2, 2) one day of the storage lanes (open storage, capped honey)
   float uncertainty;
   float backfill;       // share of each day's emptied cells moved to storage (generative)
   float b_positive, c_positive, c_if_larva, c_otherwise, c_if_capped, e_positive;
+  double scan_days;     // a B or C row this soon after one of its sensor on the cell is an echo
   int32_t gated;        // 1: the paper's gates and mixture; 0: every row integrated (generative)
   int32_t egg_first;    // index of egg day 1
   int32_t normalise_class;  // report class probabilities normalised (sub-stochastic beliefs)
@@ -62,6 +66,8 @@ struct Outputs {
   float* state;          // (N, 48) 64-byte aligned: each cell's belief and clock (CellState);
                          // the anchor is NaN before the cell's first event
   int64_t* next_day;     // (1,) the first snapshot not yet taken
+  double* echo;          // (N, 4) each cell's last B row's time and outcome (1 positive), then
+                         // its last C row's (time -inf before any), or null: no echoes scored
 };
 
 // Class sums for the state order of states.py (checked by replay.py): other = 0, egg = 1-3,
@@ -184,6 +190,13 @@ void Observe(int64_t m, const Model& md, const ChainV& chain, const Vec* weight,
   if (sensor == kSensorB) outcome = score > md.b_positive ? 0 : 1;
   else if (sensor == kSensorC) outcome = score > md.c_positive ? 2 : 3;
   else outcome = score > md.e_positive ? (c.laid ? 6 : 4) : 5;
+  if (o.echo && sensor != kSensorE) {
+    double* last = o.echo + cell * 4 + (sensor == kSensorC ? 2 : 0);
+    const double positive = (outcome & 1) == 0 ? 1.0 : 0.0;
+    if (t - last[0] < md.scan_days) outcome += positive == last[1] ? 7 : 11;
+    last[0] = t;
+    last[1] = positive;
+  }
   bool integrate = true;
   if (md.gated) {
     if (sensor == kSensorC) {
@@ -279,6 +292,7 @@ void beefilter_replay_piece(const Model* md, const Stream* s, const Outputs* o, 
         if (c >= lo && c < hi) {
           const char* row = reinterpret_cast<const char*>(o->state + c * kRow);
           for (int line = 0; line < kRow * 4; line += 64) __builtin_prefetch(row + line, 1);
+          if (o->echo) __builtin_prefetch(o->echo + c * 4, 1);
         }
       }
       while (d < s->num_days && s->days[d] <= s->t[m]) Snapshot(d++, lo, hi, *md, chain, weight, *s, *o);

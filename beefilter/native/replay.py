@@ -20,6 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import states as S
+from ..echo import AGREES, DIFFERS, SCAN_DAYS
 from ..generative import STORAGE_LANES, fold_storage
 from ..model import PAPER, BroodModel
 from ..observations import Observations
@@ -41,7 +42,7 @@ class _Model(ctypes.Structure):
                 ("uncertainty", ctypes.c_float), ("backfill", ctypes.c_float),
                 ("b_positive", ctypes.c_float), ("c_positive", ctypes.c_float), ("c_if_larva", ctypes.c_float),
                 ("c_otherwise", ctypes.c_float), ("c_if_capped", ctypes.c_float), ("e_positive", ctypes.c_float),
-                ("gated", ctypes.c_int32), ("egg_first", ctypes.c_int32), ("normalise_class", ctypes.c_int32)]
+                ("scan_days", ctypes.c_double), ("gated", ctypes.c_int32), ("egg_first", ctypes.c_int32), ("normalise_class", ctypes.c_int32)]
 
 
 class _Stream(ctypes.Structure):
@@ -51,7 +52,7 @@ class _Stream(ctypes.Structure):
 
 class _Outputs(ctypes.Structure):
     _fields_ = [("posterior", _F), ("integrated", _U8), ("log_normalizer", _F), ("daily", _F),
-                ("daily_observed", _U8), ("state", _F), ("next_day", _I64)]
+                ("daily_observed", _U8), ("state", _F), ("next_day", _I64), ("echo", _D)]
 
 
 def _aligned_rows(n: int, width: int) -> np.ndarray:
@@ -69,6 +70,9 @@ def _ptr(a: np.ndarray, kind):
 assert np.array_equal(S.STATE_CLASS, np.repeat([S.OTHER, S.EGG, S.LARVA, S.CAPPED], [1, 3, 12, 27]))
 
 
+_OUTCOMES = 15  # rows of the kernel's likelihood tables (replay.cc: Model::rows)
+
+
 def _lib():
     if not available():
         raise RuntimeError(f"beefilter's compiled kernels are unavailable: {unavailable_reason()}")
@@ -83,12 +87,13 @@ def _lib():
 def _model_arrays(params: ModelParams, gates: Gates, model: BroodModel) -> dict:
     """``model_tables``' arrays as JAX values, traced once (``_model_arrays_jit``)."""
     chain = build_chain(params, jnp.float32)
-    # each outcome of each sensor, and a positive E row that repeats one of its clock step
-    sensor = jnp.asarray([0, 0, 1, 1, 2, 2, 2])
-    score = jnp.asarray([1.0, 0.0, 1.0, 0.0, 1.0, 0.0, 1.0], jnp.float32)
-    repeat = jnp.arange(7) == 6
-    (at0, storage), (at1, _) = (model.rows(params, sensor, score, jnp.full(7, c, jnp.float32), gates, jnp.float32,
-                                           repeat) for c in (0.0, 1.0))
+    # each outcome of each sensor, a positive E row that repeats one of its clock step, and the
+    # B and C outcomes as echoes that agree with the previous row of their sensor, then differ
+    sensor = jnp.asarray([0, 0, 1, 1, 2, 2, 2] + [0, 0, 1, 1] * 2)
+    score = jnp.asarray([1.0, 0.0, 1.0, 0.0, 1.0, 0.0, 1.0] + [1.0, 0.0] * 4, jnp.float32)
+    repeat = jnp.asarray([0] * 6 + [1] + [AGREES] * 4 + [DIFFERS] * 4)
+    (at0, storage), (at1, _) = (model.rows(params, sensor, score, jnp.full(_OUTCOMES, c, jnp.float32), gates,
+                                           jnp.float32, repeat) for c in (0.0, 1.0))
     start, store = model.first(params, transition_matrix(chain))
     weight = model.day_weight(params, jnp.float32)
     return {"advance": chain.advance, "to_other": chain.to_other, "entry": chain.entry_weight,
@@ -107,9 +112,9 @@ _model_arrays_jit = jax.jit(_model_arrays, static_argnames=("gates", "model"))
 def model_tables(params: ModelParams, gates: Gates, model: BroodModel) -> dict[str, np.ndarray]:
     """The arrays the kernel reads (float32), from the model's own functions
     (``beefilter.model``, as the jitted replay reads them): the likelihood row of each
-    outcome at position confidence 0, the slope in the confidence of its egg-day-1 entry (the
+    outcome (``replay.cc``: ``Model::rows``) at position confidence 0, the slope in the confidence of its egg-day-1 entry (the
     only entry that reads it, affinely), the first belief, the day weight, and for a model
-    with storage cells a storage cell's likelihood of each outcome ``(7, 2)``, its first
+    with storage cells a storage cell's likelihood of each outcome ``(15, 2)``, its first
     weights and its day step ``(2, 2)`` (the first belief as a one-row table: ``start``
     ``(1, 43)``, ``storage_start`` ``(1, 2)``)."""
     arrays = dict(_model_arrays_jit(params, gates, model))
@@ -122,7 +127,7 @@ def model_tables(params: ModelParams, gates: Gates, model: BroodModel) -> dict[s
 
 
 _SHAPES = {"start": (1, S.NUM_STATES), "storage_start": (1, STORAGE_LANES), "storage_step": (STORAGE_LANES,) * 2,
-           "rows": (7, S.NUM_STATES), "storage_rows": (7, STORAGE_LANES)}
+           "rows": (_OUTCOMES, S.NUM_STATES), "storage_rows": (_OUTCOMES, STORAGE_LANES)}
 
 
 def replay_native(obs: Observations, num_cells: int, days: np.ndarray, params: ModelParams | None = None,
@@ -154,7 +159,7 @@ def replay_native(obs: Observations, num_cells: int, days: np.ndarray, params: M
         _ptr(tables["storage_rows"], _F) if tables["storage_rows"] is not None else None,
         _ptr(tables["storage_step"], _F), float(np.float32(model.uncertainty(params))), tables["backfill"],
         *(float(np.float32(g)) for g in (gates.b_positive, 0.5, gates.c_if_larva, gates.c_otherwise,
-                                         gates.c_if_capped, gates.e_positive)),
+                                         gates.c_if_capped, gates.e_positive)), SCAN_DAYS,
         int(model.gated), S.EGG_FIRST, int(tables["day_weight"] is not None))
     t = np.ascontiguousarray(obs.t, np.float64)
     cell = np.ascontiguousarray(obs.cell, np.int64)
@@ -172,8 +177,11 @@ def replay_native(obs: Observations, num_cells: int, days: np.ndarray, params: M
     state = _aligned_rows(n, 48)  # each cell's belief and clock (replay.cc: CellState)
     lib.beefilter_replay_init(_ptr(state, _F), ctypes.c_int64(n))
     next_day = np.zeros(1, np.int64)
+    # each cell's last B and C row (time, outcome), kept only where the model scores echoes
+    echo = np.full((n, 4), -np.inf) if model.echoes and float(params.scan_echo) != 0.0 else None
     out = _Outputs(_ptr(posterior, _F), _ptr(integrated, _U8), _ptr(log_norm, _F), _ptr(daily, _F),
-                   _ptr(observed, _U8), _ptr(state, _F), _ptr(next_day, _I64))
+                   _ptr(observed, _U8), _ptr(state, _F), _ptr(next_day, _I64),
+                   _ptr(echo, _D) if echo is not None else None)
     segments = max(1, min(segments, m))
     edges = np.linspace(0, m, segments + 1).astype(np.int64)
     for s in range(segments):

@@ -6,7 +6,9 @@ logit, the worker:drone ratio through a log, and ``e_incorrect`` as a logit of i
 trained; the rest stays at its value, untouched by gradients (it is not a leaf of what the
 optimiser sees).  The gating thresholds (``Gates``) are decisions, not parameters: they are
 never fitted.  The noise weights of B and C are frozen by default because they cannot be
-told apart from the base rates they are mixed with (the likelihood only sees the mixture).
+told apart from the base rates they are mixed with (the likelihood only sees the mixture);
+a fit folds a frozen weight into its rates first (``fold_noise``), so the rates can reach the
+whole of [0, 1].
 ``early_emergence`` is frozen by default, at the paper's 0: on the simulated seasons,
 fitting it removed capped-brood cannibalism's bias but pushed the worker:drone ratio a
 third low (``experiments/README.md``).
@@ -59,6 +61,28 @@ def from_unconstrained(free: dict[str, jnp.ndarray], base: ModelParams) -> Model
     if "e_incorrect" in free:
         values["e_incorrect"] = (1.0 - e_correct) / (1.0 + jnp.exp(-free["e_incorrect"]))
     return base.replace(**values)
+
+
+_SENSOR_RATES = {"b_noise": ("b_open_given_brood", "b_open_given_other"),
+                 "c_noise": ("c_capped_given_capped", "c_capped_given_other")}
+
+
+def fold_noise(params: ModelParams, names=DEFAULT_TRAINABLE) -> ModelParams:
+    """``params`` with the noise weight of B (C) folded into its rates, where the weight is not
+    among ``names`` and a rate is: the weight 0 and each rate its noisy value, the same tables.
+
+    The likelihood reads only the noisy rates, ``(1 - n) rate + n / 2``; with ``n`` frozen at
+    the paper's 0.2 a fit could not take a rate below 0.1 or above 0.9, and every unsupervised fit
+    of a simulated season sat on that floor for C's false-capped rate (``c_capped_given_other``
+    at 0, a noisy 0.1, against the simulator's 0.015)."""
+    changes = {}
+    for noise, rates in _SENSOR_RATES.items():
+        if noise in names or not any(r in names for r in rates):
+            continue
+        n = float(getattr(params, noise))
+        changes[noise] = 0.0
+        changes.update({r: (1.0 - n) * float(getattr(params, r)) + n / 2.0 for r in rates})
+    return params.replace(**changes)
 
 
 def start_inside(params: ModelParams, names=DEFAULT_TRAINABLE) -> ModelParams:

@@ -20,7 +20,7 @@ import numpy as np
 import optax
 from tqdm import tqdm
 
-from .constrain import DEFAULT_TRAINABLE, from_unconstrained, start_inside, to_unconstrained
+from .constrain import DEFAULT_TRAINABLE, fold_noise, from_unconstrained, start_inside, to_unconstrained
 from .newton import Polish, newton_polish
 from .objectives import filter_sequences, loss_scale, supervised_loss, unsupervised_loss
 from .observations import Observations
@@ -206,7 +206,10 @@ def fit(seasons: list[tuple[Observations, int, np.ndarray]], config: FitConfig =
         counts = np.bincount(train.label[train.label >= 0], minlength=5).astype(float)
         weights = np.where(counts > 0, counts.sum() / np.maximum(counts, 1) / 5.0, 0.0)
 
-    start = start_inside(init, config.trainable)
+    # the same model with its sensor rates free over [0, 1]; the supervised route keeps the
+    # paper's parameterisation, measured as it is (experiments/README.md, fitting)
+    folded = init if supervised else fold_noise(init, config.trainable)
+    start = start_inside(folded, config.trainable)
 
     def loss_fn(free, seq):
         p = from_unconstrained(free, start)
@@ -278,7 +281,7 @@ def fit(seasons: list[tuple[Observations, int, np.ndarray]], config: FitConfig =
             hessian = polish.hessian * scale
     params = from_unconstrained(best, start)
     params = ModelParams(**{k: float(v) for k, v in params.to_dict().items()})
-    params = params.replace(**unmoved_starts(init, start, params, config.trainable))
+    params = params.replace(**unmoved_starts(folded, start, params, config.trainable))
     errors = None
     if config.standard_errors:
         errors = standard_errors(params, train_steps, num_bits, tuple(config.trainable), config.objective, weights,

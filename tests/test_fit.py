@@ -234,3 +234,20 @@ def test_a_boundary_start_no_step_moved_gets_its_given_value_back():
     # cannibalism never left its given value, so there is nothing to give back
     fitted = start.replace(early_emergence=0.08, egg_cannibalism=float(init.egg_cannibalism))
     assert unmoved_starts(init, start, fitted, names) == {"honey_capping": 0.0}
+
+
+def test_a_frozen_noise_weight_is_folded_into_its_rates_and_the_tables_stay():
+    from beefilter.constrain import fold_noise
+    from beefilter.sensors import b_table, c_table
+
+    p = ModelParams()
+    folded = fold_noise(p, DEFAULT_TRAINABLE)
+    assert folded.b_noise == 0.0 and folded.c_noise == 0.0
+    np.testing.assert_allclose(np.asarray(b_table(folded)), np.asarray(b_table(p)), rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(c_table(folded)), np.asarray(c_table(p)), rtol=1e-6)
+    # the noisy rates of Tables 6 and 7 are the folded ones: a fit can take them below n / 2 = 0.1
+    np.testing.assert_allclose([folded.b_open_given_other, folded.c_capped_given_other], [0.257, 0.166], rtol=1e-6)
+    # a trained weight stays (the user asked for it), and so do the rates of a sensor not fitted
+    both = fold_noise(p, DEFAULT_TRAINABLE + ("c_noise",))
+    assert both.c_noise == p.c_noise and both.b_noise == 0.0
+    assert fold_noise(p, ("egg_cannibalism",)) == p

@@ -30,7 +30,7 @@ from typing import Callable
 
 import numpy as np
 
-from .echo import SCAN_DAYS
+from .echo import DIFFERS, FRESH, SCAN_DAYS, echo_codes
 from .model import MODELS
 from .observations import Observations
 from .params import Gates, ModelParams
@@ -165,9 +165,10 @@ def season_statistics(obs: Observations, num_days: int, gates: Gates = Gates()) 
         out[f"{name}_p50"], out[f"{name}_p90"] = _quantile(delay, 0.5), _quantile(delay, 0.9)
     b = obs.sensor == SENSOR_B
     order = np.lexsort((obs.t[b], obs.cell[b]))
-    cell, t, outcome = obs.cell[b][order], obs.t[b][order], positive[b][order]
-    pair = (cell[1:] == cell[:-1]) & (np.diff(t) < PAIR_DAYS)
-    out["B_pair_disagreement"] = float((outcome[1:] != outcome[:-1])[pair].mean()) if pair.any() else float("nan")
+    cell = obs.cell[b][order]
+    code = echo_codes(np.r_[True, cell[1:] != cell[:-1]], obs.t[b][order], obs.sensor[b][order], positive[b][order])
+    pair = code != FRESH
+    out["B_pair_disagreement"] = float((code[pair] == DIFFERS).mean()) if pair.any() else float("nan")
     return out
 
 

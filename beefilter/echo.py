@@ -38,34 +38,42 @@ DIFFERS: Final = 2
 REPEATED_LAYING: Final = 1  # the code of a positive E row after another in its clock step
 
 
-def echo_codes(starts: np.ndarray, t: np.ndarray, sensor: np.ndarray, positive: np.ndarray,
-               is_row: np.ndarray | None = None) -> np.ndarray:
-    """``(K,)`` int8 echo code of every event, over events sorted by cell, then time.
+def previous_in_scan(starts: np.ndarray, t: np.ndarray, sensor: np.ndarray,
+                     is_row: np.ndarray | None = None) -> np.ndarray:
+    """``(K,)`` int64, over events sorted by cell, then time: for each B or C row, the index of
+    its cell's previous row of the same sensor if that came less than ``SCAN_DAYS`` before, else -1.
 
     Args:
         starts: ``(K,)`` bool, the event starts its cell's events.
         t: ``(K,)`` times.
         sensor: ``(K,)`` sensor codes (B 0, C 1, E 2).
-        positive: ``(K,)`` bool, each row's thresholded outcome (``sensors.positive_outcome``).
         is_row: ``(K,)`` bool, which events are rows (the replay's plan mixes in snapshots);
             None: all.
-
-    Returns:
-        ``AGREES`` or ``DIFFERS`` for a B or C row whose cell had a row of the same sensor less
-        than ``SCAN_DAYS`` before it (with the same or the other outcome), else ``FRESH``.
     """
     k = t.size
     index = np.arange(k)
     row = np.ones(k, bool) if is_row is None else np.asarray(is_row, bool)
     group_start = np.maximum.accumulate(np.where(starts, index, 0)) if k else index
-    code = np.zeros(k, np.int8)
+    prev = np.full(k, -1, np.int64)
     for s in (0, 1):
         mine = row & (sensor == s)
         # the last row of this sensor strictly before each event
-        prev = np.r_[-1, np.maximum.accumulate(np.where(mine, index, -1))[:-1]] if k else index
-        safe = np.maximum(prev, 0)
-        echo = mine & (prev >= group_start) & (t - t[safe] < SCAN_DAYS)
-        code[echo] = np.where(positive[echo] == positive[safe[echo]], AGREES, DIFFERS)
+        last = np.r_[-1, np.maximum.accumulate(np.where(mine, index, -1))[:-1]] if k else index
+        near = mine & (last >= group_start) & (t - t[np.maximum(last, 0)] < SCAN_DAYS)
+        prev[near] = last[near]
+    return prev
+
+
+def echo_codes(starts: np.ndarray, t: np.ndarray, sensor: np.ndarray, positive: np.ndarray,
+               is_row: np.ndarray | None = None) -> np.ndarray:
+    """``(K,)`` int8 echo code of every event, over events sorted by cell, then time: ``AGREES``
+    or ``DIFFERS`` for a B or C row with a ``previous_in_scan`` row of the same or the other
+    outcome (``positive``: ``(K,)`` bool, each row's thresholded outcome,
+    ``sensors.positive_outcome``), else ``FRESH``; the other arguments as ``previous_in_scan``'s."""
+    prev = previous_in_scan(starts, t, sensor, is_row)
+    echo = prev >= 0
+    code = np.zeros(t.size, np.int8)
+    code[echo] = np.where(positive[echo] == positive[prev[echo]], AGREES, DIFFERS)
     return code
 
 

@@ -38,7 +38,7 @@ from .generative import (HONEY_LANE, NUM_LANES, STORAGE_LANE, backfilled_lanes, 
                          storage_day_weight, storage_matrix)
 from .observations import Observations
 from .params import Gates, ModelParams
-from .echo import REPEATED_LAYING, SCAN_DAYS, echo_codes
+from .echo import REPEATED_LAYING, echo_codes, previous_in_scan
 from .schedule import day_steps, repeated_layings
 from .sensors import SENSOR_B, SENSOR_C, SENSOR_E, b_table, c_table, positive_outcome, resets_clock
 from .transition import build_chain, transition_matrix
@@ -222,19 +222,11 @@ def _candidate_times(clock: CellClock, cell: np.ndarray, day: np.ndarray, frac: 
 
 def _echoed(cell: np.ndarray, t: np.ndarray, sensor: np.ndarray, positive: np.ndarray, echo: float,
             rng: np.random.Generator) -> np.ndarray:
-    """``positive`` with each B or C row that follows a row of its sensor on its cell less than
-    ``SCAN_DAYS`` before taking that row's outcome with probability ``echo`` (``beefilter.echo``);
-    rows in time order."""
+    """``positive`` with each B or C row that has a ``echo.previous_in_scan`` row taking that
+    row's outcome with probability ``echo`` (``beefilter.echo``); rows in time order."""
     order = np.lexsort((t, cell))
-    c, ts, sen = cell[order], t[order], sensor[order]
-    index = np.arange(order.size)
-    group_start = np.maximum.accumulate(np.where(np.r_[True, c[1:] != c[:-1]], index, 0))
-    prev = np.full(order.size, -1)
-    for code in (SENSOR_B, SENSOR_C):
-        mine = sen == code
-        last = np.r_[-1, np.maximum.accumulate(np.where(mine, index, -1))[:-1]]
-        ok = mine & (last >= group_start) & (ts - ts[np.maximum(last, 0)] < SCAN_DAYS)
-        prev[ok] = last[ok]
+    c = cell[order]
+    prev = previous_in_scan(np.r_[True, c[1:] != c[:-1]], t[order], sensor[order])
     copy = (prev >= 0) & (rng.random(order.size) < echo)
     pos = positive[order]
     while True:  # a copy of a copy: as many passes as the longest chain of a scan

@@ -206,7 +206,7 @@ def summarise(rows: list[dict], worlds: list[str]) -> list[str]:
 
 # what the self-fitted table shows of each fit: the rates the worlds' departures bear on
 FITTED_SHOWN = ("honey_capping", "nest_share", "open_detection", "storage_detection", "c_capped_given_capped",
-                "c_capped_given_other", "egg_emergence")
+                "c_capped_given_other", "egg_emergence", "egg_cannibalism", "laying_seen", "scan_echo")
 
 
 def fitted_table(rows: list[dict], worlds: list[str]) -> list[str]:

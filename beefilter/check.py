@@ -97,9 +97,9 @@ STATISTICS: tuple[Statistic, ...] = (
     Statistic("B_pair_disagreement", f"share of a cell's consecutive B rows under {PAIR_DAYS} d apart (one scan's "
               "images) whose outcomes differ", "share", 0.02,
               "a scan's B rows of a cell disagree more often than the B table explains",
-              "a scan's B rows of a cell agree more often than independent rows do: the classifier repeats its "
-              "error on the cell's look, and a model with scan_echo 0 counts each such row as new evidence "
-              "(beefilter fit learns scan_echo, beefilter.echo)"),
+              "a scan's B rows of a cell agree more often than the model's do: the classifier repeats its "
+              "error on the cell's look more than the model's scan_echo says (at 0 each row is new evidence; "
+              "beefilter fit learns it, beefilter.echo)"),
 )
 
 

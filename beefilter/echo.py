@@ -18,12 +18,13 @@ C: missed).  So an echo that agrees with the row before scores ``(1 - e) row(z) 
 that differs ``(1 - e) row(z)``: summed over its outcomes each is an independent row's ``d(s)``,
 so the product of a season's rows stays a likelihood and the unsupervised fit learns
 ``scan_echo`` from how much more often a scan's rows agree than the states explain.  At 0 (the
-default) every row is independent: the model as before, bit for bit.  Only the outcome is
+default) every row is independent: the replays give what they gave before, bit for bit.  Only the outcome is
 echoed: whether the cell is detected in each image (B or C) stays the detection model's.
 
 Each row carries a code (``repeat`` in ``schedule.Chunks`` and ``sequences``): ``FRESH``, or for a
 B or C row ``AGREES`` / ``DIFFERS`` with the previous row of its sensor in the scan (for a
-positive E row, code 1 is a repeated laying of its clock step, ``schedule.repeated_layings``).
+positive E row, ``REPEATED_LAYING`` is a repeated laying of its clock step,
+``schedule.repeated_layings``).
 """
 from __future__ import annotations
 

@@ -20,7 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import states as S
-from ..echo import AGREES, DIFFERS, SCAN_DAYS
+from ..echo import AGREES, DIFFERS, REPEATED_LAYING, SCAN_DAYS
 from ..generative import STORAGE_LANES, fold_storage
 from ..model import PAPER, BroodModel
 from ..observations import Observations
@@ -91,7 +91,7 @@ def _model_arrays(params: ModelParams, gates: Gates, model: BroodModel) -> dict:
     # B and C outcomes as echoes that agree with the previous row of their sensor, then differ
     sensor = jnp.asarray([0, 0, 1, 1, 2, 2, 2] + [0, 0, 1, 1] * 2)
     score = jnp.asarray([1.0, 0.0, 1.0, 0.0, 1.0, 0.0, 1.0] + [1.0, 0.0] * 4, jnp.float32)
-    repeat = jnp.asarray([0] * 6 + [1] + [AGREES] * 4 + [DIFFERS] * 4)
+    repeat = jnp.asarray([0] * 6 + [REPEATED_LAYING] + [AGREES] * 4 + [DIFFERS] * 4)
     (at0, storage), (at1, _) = (model.rows(params, sensor, score, jnp.full(_OUTCOMES, c, jnp.float32), gates,
                                            jnp.float32, repeat) for c in (0.0, 1.0))
     start, store = model.first(params, transition_matrix(chain))

@@ -32,6 +32,7 @@ from .generative import STORAGE_LANES, backfilled_lanes, fold_storage
 from .model import BroodModel, get_model
 from .params import Gates, ModelParams
 from .sequences import E_POSITIVE, DaySteps, Sequences
+from .sensors import SENSOR_E
 from .transition import build_chain, transition_matrix
 
 
@@ -129,7 +130,7 @@ def day_step_log_likelihood(params: ModelParams, steps: DaySteps, model: BroodMo
     echo = jnp.asarray([FRESH] * 6 + [AGREES] * 4 + [DIFFERS] * 4)
 
     def table(confidence, repeat):
-        code = jnp.where(sensor == 2, int(repeat), echo)
+        code = jnp.where(sensor == SENSOR_E, int(repeat), echo)
         nest, store = model.rows(params, sensor, score, jnp.full(sensor.shape, confidence, dtype), gates, dtype, code)
         return jnp.concatenate([nest, store], axis=-1) if model.storage else nest
 

@@ -30,7 +30,7 @@ from . import states as S
 from .model import PAPER, BroodModel, get_model
 from .params import Gates, ModelParams
 from .replay import ReplayResult, _scan_chunks, final_beliefs, pad_plan, result_from_slots
-from .schedule import Chunks, Plan, belief_rows
+from .schedule import Chunks, Plan, belief_rows, empty_chunks, widened
 
 
 @partial(jax.jit, static_argnames=("gates", "model"))
@@ -60,9 +60,9 @@ def replay_seasons(plans: list[Plan], params: ModelParams | None = None, gates: 
     rows = belief_rows(max(p.num_cells for p in plans))
     padded = [pad_plan(p, chunks_n) for p in plans]
     # Seasons that only fill the last device's share: every slot is padding (the dummy row).
-    empty = Chunks(rows - 1, 0, False, False, 0, 0.0, 1.0, False)
-    filler = Chunks(*(np.full_like(a, f) for a, f in zip(padded[0].chunks, empty)))
-    stacked = [p.chunks for p in padded] + [filler] * (num - len(padded))
+    width = max(p.chunks.untracked.shape[-1] for p in padded)
+    filler = empty_chunks(chunks_n, padded[0].chunks.cell.shape[1], rows - 1, width)
+    stacked = [widened(p.chunks, width) for p in padded] + [filler] * (num - len(padded))
     chunks = Chunks(*(np.stack(field) for field in zip(*stacked)))
     beliefs = np.full((num, rows, S.NUM_STATES), 1.0 / S.NUM_STATES, np.float32)
     mesh = Mesh(np.asarray(devices), ("seasons",))

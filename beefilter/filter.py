@@ -25,8 +25,29 @@ from .transition import Chain, predict_one_day
 _TINY = 1e-30
 
 
+def untracked_flag(untracked: jnp.ndarray | None, d) -> jnp.ndarray | None:
+    """``(K,)`` bool: day ``d`` (a scalar, or ``(K,)`` one per row) of each row's prediction is
+    untracked (``beefilter.untracked``), from ``untracked`` ``(K, U)``; None where no day can be
+    (``U`` = 0 or no flags given)."""
+    if untracked is None or untracked.shape[-1] == 0:
+        return None
+    width = untracked.shape[-1]
+    index = jnp.broadcast_to(jnp.asarray(d), untracked.shape[:-1])
+    got = jnp.take_along_axis(untracked, jnp.clip(index, 0, width - 1)[..., None], axis=-1)[..., 0]
+    return (index >= 0) & (index < width) & got
+
+
+def weight_on(day_weight: jnp.ndarray | None, flag: jnp.ndarray | None):
+    """The day weight of each row on a day: ``day_weight`` ``(43,)``, or ``(K, 43)`` with 1 on the
+    rows whose day is untracked (``flag`` ``(K,)``); None for no weight."""
+    if day_weight is None or flag is None:
+        return day_weight
+    return jnp.where(flag[:, None], jnp.ones_like(day_weight), day_weight)
+
+
 def predict_days(beliefs: jnp.ndarray, days: jnp.ndarray, chain: Chain,
-                 max_days: int | None = None, day_weight: jnp.ndarray | None = None) -> jnp.ndarray:
+                 max_days: int | None = None, day_weight: jnp.ndarray | None = None,
+                 untracked: jnp.ndarray | None = None) -> jnp.ndarray:
     """Predict every row by its own whole number of days (Eq. 2 applied ``days[i]`` times).
 
     The loop runs ``max(days)`` one-day steps over the rows, each row frozen once its own
@@ -41,16 +62,17 @@ def predict_days(beliefs: jnp.ndarray, days: jnp.ndarray, chain: Chain,
             ``max(days)`` times.
         day_weight: ``(43,)`` multiplied into each day's prediction, per state entered
             (the generative model's days without an E row, ``generative.day_weights``).
+        untracked: ``(K, U)`` bool, the days of each row's prediction that carry no day weight
+            (the robot was down, ``beefilter.untracked``); None: none.
 
     Returns:
         ``(K, 43)`` predicted beliefs.
     """
-    def one_day(b):
-        b = predict_one_day(b, chain)
-        return b if day_weight is None else b * day_weight
-
     def body(d, b):
-        return jnp.where((d < days)[:, None], one_day(b), b)
+        w = weight_on(day_weight, untracked_flag(untracked, d))
+        nb = predict_one_day(b, chain)
+        nb = nb if w is None else nb * w
+        return jnp.where((d < days)[:, None], nb, b)
 
     if max_days is None:
         return jax.lax.fori_loop(0, jnp.max(days, initial=0), body, beliefs)
@@ -59,33 +81,40 @@ def predict_days(beliefs: jnp.ndarray, days: jnp.ndarray, chain: Chain,
 
 def predict_days_storage(beliefs: jnp.ndarray, storage: jnp.ndarray, days: jnp.ndarray, chain: Chain,
                          max_days: int | None = None, day_weight: jnp.ndarray | None = None,
-                         storage_step=None, backfill=0.0) -> tuple[jnp.ndarray, jnp.ndarray]:
+                         storage_step=None, backfill=0.0, untracked: jnp.ndarray | None = None,
+                         untracked_step=None) -> tuple[jnp.ndarray, jnp.ndarray]:
     """``predict_days`` for beliefs with the storage lanes beside them (``beefilter.generative``).
 
     Each day the brood states take their step (times ``day_weight``), and ``backfill`` of the
     mass the step moved from brood states into *other* (cells emptied that day) goes to open
     storage instead, weighted like *other*; the storage lanes take their own step
     ``storage_step`` (open storage capped as honey, both weighted by a storage cell's day
-    weight).  ``backfill = 0`` and an identity step give exactly ``predict_days``.
+    weight).  ``backfill = 0`` and an identity step give exactly ``predict_days``.  On an
+    untracked day (``untracked``) nothing is weighted and the lanes take ``untracked_step``.
 
     Args:
         beliefs: ``(K, 43)``; storage: ``(K, 2)``; days: ``(K,)``; storage_step: ``(2, 2)``
-            (None: the identity); backfill: a scalar.
+            (None: the identity); backfill: a scalar; untracked: ``(K, U)`` bool or None;
+            untracked_step: ``(2, 2)``, the storage step without its weight (None: ``storage_step``).
 
     Returns:
         ``(K, 43)`` predicted beliefs and ``(K, 2)`` storage lanes.
     """
     emptying = emptied_rates(chain)
-    w_other = 1.0 if day_weight is None else day_weight[S.OTHER]
     step = jnp.eye(storage.shape[-1], dtype=storage.dtype) if storage_step is None else storage_step
+    free_step = step if untracked_step is None else untracked_step
 
     def body(d, carry):
         b, s = carry
+        flag = untracked_flag(untracked, d)
+        w = weight_on(day_weight, flag)
+        w_other = 1.0 if w is None else w[..., S.OTHER]
         flow = backfill * w_other * jnp.sum(b * emptying, axis=-1)
         nb = predict_one_day(b, chain)
-        nb = nb if day_weight is None else nb * day_weight
+        nb = nb if w is None else nb * w
         nb = nb.at[:, S.OTHER].add(-flow)
-        ns = (s @ step).at[:, OPEN_STORAGE].add(flow)
+        ns = s @ step if flag is None else jnp.where(flag[:, None], s @ free_step, s @ step)
+        ns = ns.at[:, OPEN_STORAGE].add(flow)
         live = d < days
         return jnp.where(live[:, None], nb, b), jnp.where(live[:, None], ns, s)
 

@@ -93,6 +93,7 @@ from . import states as S
 from .echo import FRESH, REPEATED_LAYING, echo_rows
 from .params import Gates, ModelParams
 from .sensors import SENSOR_B, SENSOR_C, SENSOR_E, likelihood_rows
+from .untracked import UNTRACKED_STEP
 from .transition import build_chain, transition_matrix
 
 _ONE_HOT_OTHER = np.eye(S.NUM_STATES, dtype=np.float32)[S.OTHER]
@@ -147,9 +148,13 @@ def nest_and_storage_rows(params: ModelParams, sensor: jnp.ndarray, score: jnp.n
     ``repeat``: ``(K,)`` int codes (None: all 0).  On a positive E row, 1 marks one after
     another in the same clock step (``schedule.repeated_layings``): the step's laying was seen
     by the first, so a repeat is a second candidate that day, ``false_candidate_rate`` on egg
-    day 1 too, never ``laying_seen`` again (module docstring).  On a B or C row, the echo code
-    of ``beefilter.echo``: a row that agrees with or differs from the previous row of its sensor
-    in the scan, scored with ``scan_echo``."""
+    day 1 too, never ``laying_seen`` again (module docstring).  On any E row, the bit
+    ``untracked.UNTRACKED_STEP`` marks one in a clock step whose midpoint lies in a down-time of
+    the robot: no day weight was applied there, so the row is a sighting with nothing to swap,
+    ``laying_seen`` on egg day 1 (``false_candidate_rate`` for a repeat) and
+    ``false_candidate_rate`` elsewhere.  On a B or C row, the echo code of ``beefilter.echo``: a
+    row that agrees with or differs from the previous row of its sensor in the scan, scored with
+    ``scan_echo``."""
     nest, store = _independent_rows(params, sensor, score, confidence, gates, dtype, repeat)
     if repeat is None:
         return nest, store
@@ -180,13 +185,21 @@ def _independent_rows(params, sensor, score, confidence, gates, dtype, repeat):
     false_odds = r / (1.0 - r)
     candidate = jnp.full((S.NUM_STATES,), false_odds).at[S.EGG_FIRST].set(q / (1.0 - q))
     if repeat is not None:  # egg day 1 carries no "no false candidate" weight: the repeat's is r
+        code = jnp.asarray(repeat)
         again = jnp.full((S.NUM_STATES,), false_odds).at[S.EGG_FIRST].set(r)
-        candidate = jnp.where((jnp.asarray(repeat) == REPEATED_LAYING)[:, None], again, candidate)
+        # in an untracked step (beefilter.untracked) no weight was applied: nothing to swap
+        seen = jnp.full((S.NUM_STATES,), r).at[S.EGG_FIRST].set(q)
+        seen_again = jnp.full((S.NUM_STATES,), r)
+        untracked = ((code & UNTRACKED_STEP) > 0)[:, None]
+        repeated = ((code & REPEATED_LAYING) > 0)[:, None]
+        candidate = jnp.where(untracked, jnp.where(repeated, seen_again, seen), jnp.where(repeated, again, candidate))
     is_b, is_c = sensor == SENSOR_B, sensor == SENSOR_C
     factor = jnp.where(is_b[:, None], detect, jnp.where(is_c[:, None], miss, candidate))
     other = rows[:, S.OTHER]
-    store = jnp.where(is_b, params.storage_detection, jnp.where(is_c, 1.0 - params.storage_detection, false_odds))
-    honey = jnp.where(is_b, rows[:, _CAPPED_STATE], other * jnp.where(is_c, capped_miss, false_odds))
+    # a storage cell's E row is a false candidate: swapped for the day's weight, or not where none was applied
+    store_e = false_odds if repeat is None else jnp.where((jnp.asarray(repeat) & UNTRACKED_STEP) > 0, r, false_odds)
+    store = jnp.where(is_b, params.storage_detection, jnp.where(is_c, 1.0 - params.storage_detection, store_e))
+    honey = jnp.where(is_b, rows[:, _CAPPED_STATE], other * jnp.where(is_c, capped_miss, store_e))
     return rows * factor.astype(dtype), jnp.stack([other * store.astype(dtype), honey.astype(dtype)], axis=-1)
 
 

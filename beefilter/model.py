@@ -66,7 +66,8 @@ class BroodModel:
         return jnp.full((S.NUM_STATES,), 1.0 / S.NUM_STATES, matrix.dtype), jnp.zeros(STORAGE_LANES, matrix.dtype)
 
     def day_weight(self, params: ModelParams, dtype) -> jnp.ndarray | None:
-        """``(43,)`` weight multiplied into each whole-day prediction, or None for none."""
+        """``(43,)`` weight multiplied into each whole-day prediction, or None for none; an
+        untracked day (the robot down, ``beefilter.untracked``) carries none."""
         return None
 
     def first_weight(self, params: ModelParams, dtype) -> jnp.ndarray | None:
@@ -74,8 +75,9 @@ class BroodModel:
         multiply a first belief given per cell (``premap.first_beliefs``) by it too.  None for none."""
         return None
 
-    def storage_step(self, params: ModelParams, dtype) -> jnp.ndarray:
-        """``(2, 2)`` one whole day of the storage lanes (``generative.storage_matrix``)."""
+    def storage_step(self, params: ModelParams, dtype, tracked: bool = True) -> jnp.ndarray:
+        """``(2, 2)`` one whole day of the storage lanes (``generative.storage_matrix``); on an
+        untracked day (``tracked`` False, ``beefilter.untracked``) without the day weight."""
         return jnp.eye(STORAGE_LANES, dtype=dtype)
 
     def backfill(self, params: ModelParams, dtype) -> jnp.ndarray:
@@ -146,8 +148,9 @@ class GenerativeModel(BroodModel):
     def day_weight(self, params, dtype):
         return day_weights(params, dtype)
 
-    def storage_step(self, params, dtype):
-        return storage_matrix(params.honey_capping, storage_day_weight(params, dtype), jnp, dtype)
+    def storage_step(self, params, dtype, tracked=True):
+        keep = storage_day_weight(params, dtype) if tracked else jnp.ones((), dtype)
+        return storage_matrix(params.honey_capping, keep, jnp, dtype)
 
     def backfill(self, params, dtype):
         return jnp.asarray(params.backfill_share, dtype)

@@ -31,9 +31,10 @@ from .filter import update
 from .generative import STORAGE_LANES, backfilled_lanes, fold_storage
 from .model import BroodModel, get_model
 from .params import Gates, ModelParams
-from .sequences import E_POSITIVE, DaySteps, Sequences
+from .sequences import E_POSITIVE, E_POSITIVE_UNTRACKED, DaySteps, Sequences
 from .sensors import SENSOR_E
 from .transition import build_chain, transition_matrix
+from .untracked import UNTRACKED_STEP
 
 
 def _float():
@@ -51,18 +52,39 @@ def _powers(matrix: jnp.ndarray, num_bits: int):
 
 
 def _day_powers(params: ModelParams, model: BroodModel, num_bits: int, dtype):
-    """The model's first belief ``((43,), (2,) storage lanes)``, its day weight (or None), and
-    ``T^(2^j)`` for ``j < num_bits`` of its one-day step: the chain times the day weights,
-    over 45 lanes (open storage fed by back-filling, capped honey by open storage) for a model
-    with storage cells."""
-    matrix = transition_matrix(build_chain(params, dtype))
-    first = model.first(params, matrix)
+    """The model's first belief ``((43,), (2,) storage lanes)``, its day weight (or None),
+    ``T^(2^j)`` for ``j < num_bits`` of its one-day step (the chain times the day weights,
+    over 45 lanes, open storage fed by back-filling, capped honey by open storage, for a model
+    with storage cells), and the one-day step of an untracked day (``beefilter.untracked``: no
+    day weight)."""
+    chain_matrix = transition_matrix(build_chain(params, dtype))
+    first = model.first(params, chain_matrix)
     weight = model.day_weight(params, dtype)
-    if weight is not None:  # each day's prediction weighted per state entered
-        matrix = matrix * weight
-    if model.storage:  # one day of the 45 lanes: back-filled cells go from emptied brood to storage
-        matrix = backfilled_lanes(matrix, model.backfill(params, dtype), model.storage_step(params, dtype), jnp)
-    return first, weight, _powers(matrix, num_bits)
+
+    def one_day(tracked: bool):
+        matrix = chain_matrix * weight if weight is not None and tracked else chain_matrix
+        if model.storage:  # one day of the 45 lanes: back-filled cells go from emptied brood to storage
+            matrix = backfilled_lanes(matrix, model.backfill(params, dtype),
+                                      model.storage_step(params, dtype, tracked=tracked), jnp)
+        return matrix
+
+    tracked = one_day(True)
+    return first, weight, _powers(tracked, num_bits), (tracked, one_day(False))
+
+
+def _predict_lanes(b, days, untracked, powers, single):
+    """``b`` ``(S, L)`` lanes predicted by ``days`` ``(S,)`` whole days: the first ``U`` one at a
+    time (``single``: the tracked and the untracked day's step; ``untracked`` ``(S, U)`` says
+    which), the rest, all tracked, by the binary powers of the tracked step."""
+    tracked, free = single
+    lead = untracked.shape[-1]
+    for d in range(lead):
+        live = (d < days)[:, None]
+        b = jnp.where(live, jnp.where(untracked[:, d:d + 1], b @ free, b @ tracked), b)
+    rest = jnp.maximum(days - lead, 0) if lead else days
+    for j, p in enumerate(powers):
+        b = jnp.where(((rest >> j) & 1)[:, None] == 1, b @ p, b)
+    return b
 
 
 def filter_sequences(params: ModelParams, seq: Sequences, num_bits: int, gates: Gates = Gates(),
@@ -79,18 +101,17 @@ def filter_sequences(params: ModelParams, seq: Sequences, num_bits: int, gates: 
     model = get_model(model)
     dtype = _float()
     num = seq.days.shape[0]
-    (nest0, store0), weight, powers = _day_powers(params, model, num_bits, dtype)
+    (nest0, store0), weight, powers, single = _day_powers(params, model, num_bits, dtype)
     initial = jnp.broadcast_to(nest0.astype(dtype), (num, S.NUM_STATES))
 
     def step(carry, x):
         b, store = carry
-        days, first, valid, sensor, score, conf, repeat = x
+        days, first, valid, sensor, score, conf, repeat, untracked = x
         b = jnp.where(first[:, None], initial, b)
         store = jnp.where(first[:, None], store0, store)
         if model.storage:
             b = jnp.concatenate([b, store], axis=-1)
-        for j, p in enumerate(powers):
-            b = jnp.where(((days >> j) & 1)[:, None] == 1, b @ p, b)
+        b = _predict_lanes(b, days, untracked, powers, single)
         if model.storage:
             b, store = b[:, :S.NUM_STATES], b[:, S.NUM_STATES:]
         if weight is not None:  # the day weights made the prediction sub-stochastic
@@ -112,8 +133,8 @@ def filter_sequences(params: ModelParams, seq: Sequences, num_bits: int, gates: 
             log_z = log_z + jnp.log(jnp.where(valid, mass, 1.0))
         return (post, store), (cls_out, log_z)
 
-    xs = tuple(jnp.asarray(a).T for a in (seq.days, seq.first, seq.valid, seq.sensor, seq.score, seq.confidence,
-                                          seq.repeat))
+    xs = tuple(jnp.moveaxis(jnp.asarray(a), 1, 0) for a in (seq.days, seq.first, seq.valid, seq.sensor, seq.score,
+                                                            seq.confidence, seq.repeat, seq.untracked))
     _, (cls, log_z) = jax.lax.scan(step, (initial, jnp.zeros((num, STORAGE_LANES), dtype)), xs)
     return jnp.swapaxes(cls, 0, 1), log_z.T
 
@@ -125,26 +146,34 @@ def day_step_log_likelihood(params: ModelParams, steps: DaySteps, model: BroodMo
     included), but for a positive E row's egg-day-1 entry, affine in its confidence; a step's
     second and later positive E rows are repeats (``schedule.repeated_layings``: no whole day
     lies between the rows of a step)."""
-    sensor = jnp.asarray([0, 0, 1, 1, 2, 2] + [0, 0, 1, 1] * 2)
-    score = jnp.asarray([1.0, 0.0] * 7, dtype)
-    echo = jnp.asarray([FRESH] * 6 + [AGREES] * 4 + [DIFFERS] * 4)
+    sensor = jnp.asarray([0, 0, 1, 1, 2, 2] + [0, 0, 1, 1] * 2 + [2, 2])
+    score = jnp.asarray([1.0, 0.0] * 8, dtype)
+    echo = jnp.asarray([FRESH] * 6 + [AGREES] * 4 + [DIFFERS] * 4 + [UNTRACKED_STEP] * 2)
 
     def table(confidence, repeat):
-        code = jnp.where(sensor == SENSOR_E, int(repeat), echo)
+        code = jnp.where(sensor == SENSOR_E, echo | int(repeat), echo)
         nest, store = model.rows(params, sensor, score, jnp.full(sensor.shape, confidence, dtype), gates, dtype, code)
         return jnp.concatenate([nest, store], axis=-1) if model.storage else nest
 
     tables = {(c, r): table(c, r) for c in (0.0, 1.0) for r in (False, True)}
     at0 = tables[0.0, False]
-    # a positive E row's egg-day-1 entry at confidence 0 and 1, as the step's first and as a repeat
-    egg = {key: t[E_POSITIVE, S.EGG_FIRST] for key, t in tables.items()}
+    # a positive E row's egg-day-1 entry at confidence 0 and 1, as the step's first and as a
+    # repeat, in a tracked and in an untracked step
+    egg = {(c, r, u): t[E_POSITIVE_UNTRACKED if u else E_POSITIVE, S.EGG_FIRST]
+           for (c, r), t in tables.items() for u in (False, True)}
     tiny = jnp.asarray(1e-37, dtype)
     log_lik = jnp.asarray(steps.counts, dtype) @ jnp.log(jnp.maximum(at0, tiny))  # (S, T, L)
     conf = jnp.asarray(steps.e_confidence, dtype)
     repeat = jnp.arange(conf.shape[-1]) >= 1
-    entry = jnp.where(repeat, egg[0.0, True] + (egg[1.0, True] - egg[0.0, True]) * conf,
-                      egg[0.0, False] + (egg[1.0, False] - egg[0.0, False]) * conf)
-    shift = jnp.log(jnp.maximum(entry, tiny)) - jnp.log(jnp.maximum(egg[0.0, False], tiny))
+    untracked = jnp.asarray(steps.e_untracked)
+
+    def affine(r, u):
+        return egg[0.0, r, u] + (egg[1.0, r, u] - egg[0.0, r, u]) * conf
+
+    entry = jnp.where(untracked, jnp.where(repeat, affine(True, True), affine(False, True)),
+                      jnp.where(repeat, affine(True, False), affine(False, False)))
+    counted = jnp.where(untracked, egg[0.0, False, True], egg[0.0, False, False])  # what log_lik took
+    shift = jnp.log(jnp.maximum(entry, tiny)) - jnp.log(jnp.maximum(counted, tiny))
     return log_lik.at[..., S.EGG_FIRST].add(jnp.sum(jnp.where(steps.e_valid, shift, 0.0), axis=-1))
 
 
@@ -164,17 +193,16 @@ def filter_day_steps(params: ModelParams, steps: DaySteps, num_bits: int, gates:
         raise ValueError(f"filter {model.name!r} gates or mixes before each row: give it events, not day steps")
     dtype = _float()
     num = steps.days.shape[0]
-    (nest0, store0), _, powers = _day_powers(params, model, num_bits, dtype)
+    (nest0, store0), _, powers, single = _day_powers(params, model, num_bits, dtype)
     lanes0 = jnp.concatenate([nest0, store0]) if model.storage else nest0
     initial = jnp.broadcast_to(lanes0.astype(dtype), (num, lanes0.shape[0]))
     log_lik = day_step_log_likelihood(params, steps, model, gates, dtype)
     live = jnp.sum(jnp.asarray(steps.counts), axis=-1) > 0
 
     def step(b, x):
-        days, first, live, log_lik = x
+        days, first, live, log_lik, untracked = x
         b = jnp.where(first[:, None], initial, b)
-        for j, p in enumerate(powers):
-            b = jnp.where(((days >> j) & 1)[:, None] == 1, b @ p, b)
+        b = _predict_lanes(b, days, untracked, powers, single)
         mass = jnp.sum(b, axis=-1)  # below 1 where day weights made the prediction sub-stochastic
         # The scale: the largest lane of prior times likelihood, a constant to the derivatives
         # (log b would put 1 / b**2 into the Hessian, infinite in float32 for a lane of 1e-20).
@@ -192,7 +220,7 @@ def filter_day_steps(params: ModelParams, steps: DaySteps, num_bits: int, gates:
         nest = post[:, :S.NUM_STATES]
         return post, (S.class_probs(fold_storage(nest, store)), log_z)
 
-    xs = tuple(jnp.moveaxis(jnp.asarray(a), 1, 0) for a in (steps.days, steps.first, live, log_lik))
+    xs = tuple(jnp.moveaxis(jnp.asarray(a), 1, 0) for a in (steps.days, steps.first, live, log_lik, steps.untracked))
     _, (cls, log_z) = jax.lax.scan(step, initial, xs)
     return jnp.swapaxes(cls, 0, 1), log_z.T
 

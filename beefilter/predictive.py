@@ -11,7 +11,8 @@ paper's chain and Tables 6-8 plus how rows arise) with a season's parameters:
    restarts the clock at its time), parallel over cells.  Day 0 holds the model's first
    belief (``generative.first_mixture``); lanes 43 and 44 are the storage hypothesis (a cell
    that is honey or pollen all season: open, then perhaps capped honey).  A day's evidence is the product of its rows' likelihoods
-   (``generative.nest_and_storage_rows``) times the day weight of no E row.
+   (``generative.nest_and_storage_rows``) times the day weight of no E row (none on a day
+   entered while the robot was down, ``beefilter.untracked``).
 2. **Rows** from those paths.  Every image of the season (its B and C rows, at their times and
    cells) is imaged again: the cell is detected with ``open_detection`` when open,
    ``2 b_given_capped`` when capped (brood or honey), ``storage_detection`` when open storage, and a detection is a
@@ -19,7 +20,7 @@ paper's chain and Tables 6-8 plus how rows arise) with a season's parameters:
    probability ``scan_echo``, the outcome of the cell's previous row of the same sensor in the
    scan (``beefilter.echo``).  E rows come from
    the paths: a laying gives a candidate with ``laying_seen``, every other cell-day one with
-   ``false_candidate_rate``, and Table 8 draws its outcome.  A laying on a day that an E row of
+   ``false_candidate_rate`` (neither on a day the robot was down), and Table 8 draws its outcome.  A laying on a day that an E row of
    the season started is placed at that row's time; any other candidate at the season's E
    rows' time of day.  Scores and position confidence are drawn from the season's own values
    of the same sensor and outcome.
@@ -39,9 +40,10 @@ from .generative import (HONEY_LANE, NUM_LANES, STORAGE_LANE, backfilled_lanes, 
 from .observations import Observations
 from .params import Gates, ModelParams
 from .echo import REPEATED_LAYING, echo_codes, previous_in_scan
-from .schedule import day_steps, repeated_layings
+from .schedule import day_steps, repeated_layings, untracked_steps
 from .sensors import SENSOR_B, SENSOR_C, SENSOR_E, b_table, c_table, positive_outcome, resets_clock
 from .transition import build_chain, transition_matrix
+from .untracked import UNTRACKED_STEP, in_windows, untracked_windows
 
 STORAGE, HONEY = STORAGE_LANE, HONEY_LANE  # lanes 43 and 44: open storage, capped honey
 UNMAPPED = -1  # a day after the cell's last row
@@ -60,6 +62,9 @@ class CellClock:
         order: ``(M,)`` the rows sorted by cell, then time.
         anchor_t, anchor_day, anchor_is_e: ``(M,)`` per row in ``order``: the time and day of the
             anchor in force after it, and whether that anchor is an E row (else the first row).
+        untracked_step: ``(M,)`` bool, each row falls in an untracked clock step
+            (``schedule.untracked_steps``).
+        windows: ``(G, 2)`` the season's down-times (``untracked.untracked_windows``).
     """
 
     day: np.ndarray
@@ -68,6 +73,8 @@ class CellClock:
     anchor_t: np.ndarray
     anchor_day: np.ndarray
     anchor_is_e: np.ndarray
+    untracked_step: np.ndarray
+    windows: np.ndarray
 
 
 def cell_clock(obs: Observations, num_cells: int, gates: Gates = Gates()) -> CellClock:
@@ -76,14 +83,17 @@ def cell_clock(obs: Observations, num_cells: int, gates: Gates = Gates()) -> Cel
     cell, t = obs.cell[order], obs.t[order]
     starts = np.r_[True, cell[1:] != cell[:-1]] if t.size else np.zeros(0, bool)
     resets = np.asarray(resets_clock(obs.sensor[order], obs.score[order], gates), bool)
-    k, _, last_anchor = day_steps(t, starts, resets)
+    k, grid_start, last_anchor = day_steps(t, starts, resets)
     total = np.cumsum(k)
     day_sorted = total - total[np.maximum.accumulate(np.where(starts, np.arange(t.size), 0))] if t.size else k
     day = np.empty_like(day_sorted)
     day[order] = day_sorted
     num_days = np.zeros(num_cells, np.int64)
     np.maximum.at(num_days, cell, day_sorted + 1)
-    return CellClock(day, num_days, order, t[last_anchor], day_sorted[last_anchor], resets[last_anchor])
+    windows = untracked_windows(obs.t)
+    step = np.empty(t.size, bool)
+    step[order] = untracked_steps(t, starts, k, grid_start, last_anchor, windows)
+    return CellClock(day, num_days, order, t[last_anchor], day_sorted[last_anchor], resets[last_anchor], step, windows)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -94,10 +104,13 @@ class Paths:
         state: ``(draws, N, D)`` int8 state per day (0-42, ``STORAGE`` or ``HONEY``); days at or beyond
             a cell's ``clock.num_days`` are ``UNMAPPED``.
         clock: the season's ``CellClock``.
+        untracked: ``(N, D)`` bool, the days entered while the robot was down
+            (``untracked_cell_days``): no E row comes on them; None: none.
     """
 
     state: np.ndarray
     clock: CellClock
+    untracked: np.ndarray | None = None
 
 
 def lane_transition(params: ModelParams) -> np.ndarray:
@@ -116,11 +129,32 @@ def lane_prior(params: ModelParams) -> np.ndarray:
     return p / p.sum()
 
 
+def untracked_cell_days(clock: CellClock, sorted_cell: np.ndarray, windows: np.ndarray, total_days: int) -> np.ndarray:
+    """``(N, D)`` bool: day ``i`` of each cell's clock starts an untracked step (its midpoint lies
+    in a window, ``beefilter.untracked``), as the filters count it: the day carries no day
+    weight, and no E row can come on it.  Day 0, the cell's first step, is tracked."""
+    num_cells = clock.num_days.size
+    out = np.zeros((num_cells, total_days), bool)
+    if not len(windows) or not sorted_cell.size:
+        return out
+    cell, day = np.nonzero((np.arange(total_days)[None, :] < clock.num_days[:, None]) & (np.arange(total_days) >= 1))
+    sorted_day = clock.day[clock.order]
+    span = total_days + 2
+    # the anchor in force for the step into day i: that after the cell's last row on or before day i - 1
+    i = np.searchsorted(sorted_cell * span + sorted_day, cell * span + day - 1, side="right") - 1
+    mid = clock.anchor_t[i] + (day - clock.anchor_day[i]) + 0.5  # the midpoint of the step day i starts
+    out[cell, day] = in_windows(mid, windows)
+    return out
+
+
 def log_evidence(obs: Observations, cells: np.ndarray, day: np.ndarray, num_cells: int, num_days: int,
-                 params: ModelParams, gates: Gates = Gates()) -> np.ndarray:
+                 params: ModelParams, gates: Gates = Gates(), untracked: np.ndarray | None = None,
+                 untracked_rows: np.ndarray | None = None) -> np.ndarray:
     """``(num_cells, D, 45)`` float64 log-likelihood of each cell-day's rows per lane, the day
-    weight of no E row included; ``obs`` and ``day`` are the rows of the cells ``cells``
-    (local indices ``0..num_cells-1``)."""
+    weight of no E row included but on untracked days (``untracked`` ``(num_cells, D)``, None:
+    none); ``obs`` and ``day`` are the rows of the cells ``cells`` (local indices
+    ``0..num_cells-1``), ``untracked_rows`` ``(M,)`` those in an untracked clock step
+    (``CellClock.untracked_step``; None: none)."""
     out = np.zeros((num_cells * num_days, NUM_LANES))
     key = cells * num_days + day
     order = np.argsort(key, kind="stable")
@@ -133,6 +167,9 @@ def log_evidence(obs: Observations, cells: np.ndarray, day: np.ndarray, num_cell
     # the rows of a cell are in time order (its days in turn): a B or C row's echo code
     repeat = np.where(repeated_layings(np.zeros(order.size, np.int64), new_day, laying), REPEATED_LAYING,
                       echo_codes(new_cell, obs.t[order], sensor, positive))
+    if untracked_rows is not None:
+        repeat = np.where(untracked_rows[order] & (sensor == SENSOR_E), (repeat & REPEATED_LAYING) | UNTRACKED_STEP,
+                          repeat)
     for lo in range(0, len(obs), 1 << 18):  # the (K, 45) rows in pieces, summed per cell-day
         part = order[lo:lo + (1 << 18)]
         nest, store = nest_and_storage_rows(params, obs.sensor[part], obs.score[part],
@@ -142,7 +179,10 @@ def log_evidence(obs: Observations, cells: np.ndarray, day: np.ndarray, num_cell
         starts = np.flatnonzero(np.r_[True, k[1:] != k[:-1]])
         out[k[starts]] += np.add.reduceat(np.log(np.maximum(rows, 1e-300)), starts, axis=0)
     weight = np.append(np.asarray(day_weights(params), np.float64), [float(storage_day_weight(params))] * 2)
-    return out.reshape(num_cells, num_days, NUM_LANES) + np.log(np.maximum(weight, 1e-300))
+    log_w = np.broadcast_to(np.log(np.maximum(weight, 1e-300)), (num_cells, num_days, NUM_LANES))
+    if untracked is not None:
+        log_w = np.where(untracked[..., None], 0.0, log_w)
+    return out.reshape(num_cells, num_days, NUM_LANES) + log_w
 
 
 def _categorical(p: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -193,14 +233,16 @@ def draw_paths(obs: Observations, num_cells: int, params: ModelParams = ModelPar
     trans, prior = lane_transition(params), lane_prior(params)
     state = np.empty((draws, num_cells, total_days), np.int8)
     sorted_cell = obs.cell[clock.order]
+    untracked = untracked_cell_days(clock, sorted_cell, clock.windows, total_days)
     bounds = np.searchsorted(sorted_cell, np.arange(0, num_cells + _CELL_BLOCK, _CELL_BLOCK))
     for b, lo in enumerate(range(0, num_cells, _CELL_BLOCK)):
         hi = min(lo + _CELL_BLOCK, num_cells)
         rows = clock.order[bounds[b]:bounds[b + 1]]
         block = obs.take(rows)
-        log_e = log_evidence(block, block.cell - lo, clock.day[rows], hi - lo, total_days, params, gates)
+        log_e = log_evidence(block, block.cell - lo, clock.day[rows], hi - lo, total_days, params, gates,
+                             untracked[lo:hi], clock.untracked_step[rows])
         state[:, lo:hi] = _draw_block(log_e, clock.num_days[lo:hi], trans, prior, draws, rng)
-    return Paths(state, clock)
+    return Paths(state, clock, untracked)
 
 
 def _resample(values: np.ndarray, size: int, fallback: float, rng: np.random.Generator) -> np.ndarray:
@@ -265,6 +307,8 @@ def draw_rows(obs: Observations, paths: Paths, draw: int, params: ModelParams = 
     s = state[mapped_cell, mapped_day]
     laid = s == S.EGG_FIRST
     rate = np.where(laid, float(params.laying_seen), float(params.false_candidate_rate))
+    if paths.untracked is not None:  # the robot was down: no candidate could come
+        rate = np.where(paths.untracked[mapped_cell, mapped_day], 0.0, rate)
     cand = rng.random(s.size) < rate
     p_pos = np.where(laid, min(float(params.e_correct + params.e_incorrect), 1.0), float(params.e_given_other))
     e_cell, e_day, e_pos = mapped_cell[cand], mapped_day[cand], rng.random(int(cand.sum())) < p_pos[cand]

@@ -27,7 +27,7 @@ from .generative import STORAGE_LANES, fold_storage
 from .model import PAPER, BroodModel, get_model
 from .observations import Observations
 from .params import Gates, ModelParams
-from .schedule import Chunks, Plan, belief_rows, default_days, plan_replay
+from .schedule import Chunks, Plan, belief_rows, concatenate_chunks, default_days, empty_chunks, plan_replay
 from .transition import build_chain, transition_matrix
 
 
@@ -89,6 +89,7 @@ def _scan_chunks(params: ModelParams, gates: Gates, beliefs: jnp.ndarray, chunks
     start, store0 = model.first(params, transition_matrix(chain))
     start, store0 = start.astype(dtype), store0.astype(dtype)
     weight, storage_step = model.day_weight(params, dtype), model.storage_step(params, dtype)
+    free_step = model.storage_step(params, dtype, tracked=False)
     backfill = model.backfill(params, dtype)
     storage = jnp.zeros((beliefs.shape[0], STORAGE_LANES), dtype) if storage is None else storage
     start_of = first_rows(start, store0, first, dtype, model.first_weight(params, dtype))
@@ -99,9 +100,10 @@ def _scan_chunks(params: ModelParams, gates: Gates, beliefs: jnp.ndarray, chunks
         b = jnp.where(ch.first[:, None], start, beliefs[ch.cell])
         if model.storage:  # the storage hypothesis: two more lanes, fed by back-filling
             prior, store = predict_days_storage(b, jnp.where(ch.first[:, None], store0, storage[ch.cell]), ch.days,
-                                                chain, max_days, weight, storage_step, backfill)
+                                                chain, max_days, weight, storage_step, backfill, ch.untracked,
+                                                free_step)
         else:
-            prior = predict_days(b, ch.days, chain, max_days, weight)
+            prior = predict_days(b, ch.days, chain, max_days, weight, ch.untracked)
         prior_class = jnp.argmax(S.class_probs(prior), axis=-1)
         integrate = model.integrate(ch.sensor, ch.score, prior_class, gates) & ch.is_obs
         nest_lik, store_lik = model.rows(params, ch.sensor, ch.score, ch.confidence, gates, dtype, ch.repeat)
@@ -162,8 +164,7 @@ def pad_plan(plan: Plan, num_chunks: int) -> Plan:
     if extra <= 0:
         return plan
     k = plan.chunks.cell.shape[1]
-    fill = Chunks(plan.num_cells, 0, False, False, 0, 0.0, 1.0, False)
-    chunks = Chunks(*(np.concatenate([a, np.full((extra, k), f, a.dtype)]) for a, f in zip(plan.chunks, fill)))
+    chunks = concatenate_chunks([plan.chunks, empty_chunks(extra, k, plan.num_cells, plan.chunks.untracked.shape[-1])])
     out = np.concatenate([plan.out_index, np.full(extra * k, -1, plan.out_index.dtype)])
     grid = np.concatenate([plan.grid_start, np.zeros(extra * k)])
     rank = np.concatenate([plan.rank, np.full(extra * k, -1, plan.rank.dtype)])

@@ -25,7 +25,8 @@ import numpy as np
 from .echo import REPEATED_LAYING, echo_codes
 from .observations import Observations
 from .params import Gates
-from .sensors import positive_outcome, resets_clock
+from .sensors import SENSOR_E, positive_outcome, resets_clock
+from .untracked import UNTRACKED_STEP, in_windows, untracked_days, untracked_windows
 
 
 class Chunks(NamedTuple):
@@ -40,6 +41,9 @@ class Chunks(NamedTuple):
         sensor, score, confidence: the observation's fields (zeros elsewhere).
         repeat: int8 code: 1 on a positive E row after another of its cell in the same clock
             step (``repeated_layings``); on a B or C row its echo code (``echo.echo_codes``).
+        untracked: ``(num_chunks, chunk_size, U)`` bool: day ``j`` of the event's prediction
+            starts a clock step whose midpoint fell while the robot was down, so it carries no
+            day weight (``beefilter.untracked``); ``U`` is 0 for a season without down-times.
     """
 
     cell: np.ndarray
@@ -50,6 +54,7 @@ class Chunks(NamedTuple):
     score: np.ndarray
     confidence: np.ndarray
     repeat: np.ndarray
+    untracked: np.ndarray
 
 
 class Plan(NamedTuple):
@@ -165,18 +170,40 @@ def repeated_layings(k: np.ndarray, starts: np.ndarray, resets: np.ndarray) -> n
 
 
 def row_codes(k: np.ndarray, starts: np.ndarray, resets: np.ndarray, t: np.ndarray, sensor: np.ndarray,
-              positive: np.ndarray, is_row: np.ndarray | None = None) -> np.ndarray:
+              positive: np.ndarray, is_row: np.ndarray | None = None,
+              untracked: np.ndarray | None = None) -> np.ndarray:
     """``(K,)`` int8 the code every model's ``rows`` reads (``Chunks.repeat``) over events sorted
-    by cell, then time: 1 for a repeated laying (``repeated_layings``), else the echo code of a
-    B or C row (``echo.echo_codes``)."""
+    by cell, then time: on an E row, 1 for a repeated laying (``repeated_layings``) plus
+    ``untracked.UNTRACKED_STEP`` where its clock step is untracked (``untracked`` ``(K,)``,
+    ``untracked_steps``; None: none is), else the echo code of a B or C row (``echo.echo_codes``)."""
     echo = echo_codes(starts, t, sensor, positive, is_row)
-    return np.where(repeated_layings(k, starts, resets), REPEATED_LAYING, echo).astype(np.int8)
+    code = np.where(repeated_layings(k, starts, resets), REPEATED_LAYING, echo)
+    if untracked is not None:
+        code = np.where(untracked & (np.asarray(sensor) == SENSOR_E), (code & REPEATED_LAYING) | UNTRACKED_STEP, code)
+    return code.astype(np.int8)
+
+
+def untracked_steps(t: np.ndarray, starts: np.ndarray, k: np.ndarray, grid_start: np.ndarray,
+                    last_anchor: np.ndarray, windows: np.ndarray) -> np.ndarray:
+    """``(K,)`` bool over events sorted by cell, then time (``day_steps``' outputs): each event
+    falls in an untracked clock step (``beefilter.untracked``) that is not its cell's first (the
+    first belief carries that step's weight)."""
+    if not len(windows) or not t.size:
+        return np.zeros(t.size, bool)
+    index = np.arange(t.size)
+    anchor = np.where(starts, index, last_anchor[np.maximum(index - 1, 0)])  # in force before each event
+    anchor_t = t[anchor]
+    done = np.round(grid_start - anchor_t) + k  # whole days since the anchor: the step starts at anchor_t + done
+    boundary = anchor_t + done
+    first_step = starts[anchor] & (done == 0)
+    return ~first_step & in_windows(boundary + 0.5, windows)
 
 
 def plan_replay(obs: Observations, num_cells: int, days: np.ndarray | None = None,
                 gates: Gates = Gates(), chunk_size: int | None = None) -> Plan:
     """Cut a validated stream (plus daily snapshots at ``days``) into waves and chunks."""
     m, n = len(obs), num_cells
+    windows = untracked_windows(obs.t)
     days = np.zeros(0) if days is None else np.asarray(days, dtype=np.float64)
     first_time = np.full(n, np.inf)
     np.minimum.at(first_time, obs.cell, obs.t)
@@ -213,7 +240,8 @@ def plan_replay(obs: Observations, num_cells: int, days: np.ndarray | None = Non
     # leaves the result unchanged, bit for bit).
     k, grid_start, last_anchor = day_steps(ev_time, starts, resets)
     repeat = row_codes(k, starts, resets, ev_time, np.where(is_obs, obs.sensor[obs_row], 255),
-                       is_obs & positive_outcome(obs.sensor[obs_row], obs.score[obs_row], gates), is_obs)
+                       is_obs & positive_outcome(obs.sensor[obs_row], obs.score[obs_row], gates), is_obs,
+                       untracked_steps(ev_time, starts, k, grid_start, last_anchor, windows))
     clock = np.full(n, np.nan)
     if num_ev:
         last = np.flatnonzero(np.append(starts[1:], True))  # each cell's last event
@@ -227,6 +255,7 @@ def plan_replay(obs: Observations, num_cells: int, days: np.ndarray | None = Non
     # wave's events by increasing row, and wave w holds rows 0 .. n_w - 1).
     if chunk_size is None:
         chunk_size = default_chunk_size(n)
+    untracked = untracked_days(grid_start, k, windows)
     chunks_per_wave = -(-wave_sizes // chunk_size)
     first_chunk = np.concatenate([[0], np.cumsum(chunks_per_wave)])
     num_chunks = bucket(int(first_chunk[-1]))
@@ -248,6 +277,7 @@ def plan_replay(obs: Observations, num_cells: int, days: np.ndarray | None = Non
         score=_lay_sorted(score, slot, total, chunk_size, 0.0, np.float32),
         confidence=_lay_sorted(conf, slot, total, chunk_size, 1.0, np.float32),
         repeat=_lay_sorted(repeat[by_wave], slot, total, chunk_size, 0, np.int8),
+        untracked=_lay_sorted(untracked[by_wave], slot, total, chunk_size, False, bool),
     )
     out = np.full(total, -1, dtype=np.int64)
     out[slot] = out_index[by_wave]
@@ -258,8 +288,33 @@ def plan_replay(obs: Observations, num_cells: int, days: np.ndarray | None = Non
     return Plan(chunks, out, grid, ranks, n, m, int(days.size), clock, first_time, row_of_cell)
 
 
+def empty_chunks(num_chunks: int, chunk_size: int, dummy_row: int, untracked_width: int = 0) -> Chunks:
+    """``num_chunks`` chunks of padding only: every slot points at ``dummy_row`` and is no event."""
+    shape = (num_chunks, chunk_size)
+    return Chunks(np.full(shape, dummy_row, np.int32), np.zeros(shape, np.int32), np.zeros(shape, bool),
+                  np.zeros(shape, bool), np.zeros(shape, np.int32), np.zeros(shape, np.float32),
+                  np.ones(shape, np.float32), np.zeros(shape, np.int8), np.zeros((*shape, untracked_width), bool))
+
+
+def widened(chunks: Chunks, untracked_width: int) -> Chunks:
+    """``chunks`` with ``untracked`` padded to ``untracked_width`` days (at least its own): the
+    days beyond an event's own are not predicted, so their flags are never read."""
+    extra = untracked_width - chunks.untracked.shape[-1]
+    if extra <= 0:
+        return chunks
+    return chunks._replace(untracked=np.pad(np.asarray(chunks.untracked), ((0, 0), (0, 0), (0, extra))))
+
+
+def concatenate_chunks(parts: list[Chunks]) -> Chunks:
+    """Chunks one after another (along the chunk axis), ``untracked`` widened to the widest."""
+    width = max(p.untracked.shape[-1] for p in parts)
+    parts = [widened(p, width) for p in parts]
+    return Chunks(*(np.concatenate([np.asarray(getattr(p, f)) for p in parts]) for f in Chunks._fields))
+
+
 def _lay_sorted(values, slot, total, chunk_size, fill, dtype):
-    """``values`` (already in slot order) placed at ``slot`` of a padded ``(-1, chunk_size)`` array."""
-    a = np.full(total, fill, dtype=dtype)
+    """``values`` (already in slot order, ``(K, ...)``) placed at ``slot`` of a padded
+    ``(-1, chunk_size, ...)`` array."""
+    a = np.full((total, *np.shape(values)[1:]), fill, dtype=dtype)
     a[slot] = values
-    return a.reshape(-1, chunk_size)
+    return a.reshape(total // chunk_size, chunk_size, *a.shape[1:])

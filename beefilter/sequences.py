@@ -23,6 +23,7 @@ from .observations import Observations
 from .params import Gates
 from .schedule import bucket, plan_replay
 from .sensors import SENSOR_E, positive_outcome
+from .untracked import UNTRACKED_STEP
 
 
 class Sequences(NamedTuple):
@@ -34,6 +35,8 @@ class Sequences(NamedTuple):
         label: annotation 0-4 of the event, -1 if unannotated; row: observation row (-1 padding);
         repeat: int8, 1 on a positive E row after another in the same clock step, the echo
             code on a B or C row (``schedule.Chunks``).
+        untracked: ``(S, L, U)`` bool, the days of each event's prediction that carry no day
+            weight, the robot down (``schedule.Chunks``; ``U`` is 0 for a season without down-times).
     """
 
     days: np.ndarray
@@ -46,6 +49,7 @@ class Sequences(NamedTuple):
     row: np.ndarray
     repeat: np.ndarray
     cell: np.ndarray
+    untracked: np.ndarray
 
 
 def build_sequences(obs: Observations, num_cells: int, cells: np.ndarray, labels: np.ndarray,
@@ -67,8 +71,8 @@ def build_sequences(obs: Observations, num_cells: int, cells: np.ndarray, labels
     shape = (cells.size, max(length, 1))
 
     def lay(field, fill, dtype):
-        a = np.full(shape, fill, dtype=dtype)
-        a[s, j] = field.reshape(-1)[live]
+        a = np.full((*shape, *field.shape[2:]), fill, dtype=dtype)
+        a[s, j] = field.reshape(live.size, *field.shape[2:])[live]
         return a
 
     c = plan.chunks
@@ -76,28 +80,33 @@ def build_sequences(obs: Observations, num_cells: int, cells: np.ndarray, labels
     lab = np.where(row >= 0, labels[np.maximum(row, 0)], -1).astype(np.int8)
     return Sequences(lay(c.days, 0, np.int32), lay(c.first, False, bool), lay(c.is_obs, False, bool),
                      lay(c.sensor, 0, np.int32), lay(c.score, 0.0, np.float32), lay(c.confidence, 1.0, np.float32),
-                     lab, row, lay(c.repeat, 0, np.int8), cells)
+                     lab, row, lay(c.repeat, 0, np.int8), cells, lay(c.untracked, False, bool))
 
 
 def concatenate(parts: list[Sequences]) -> Sequences:
-    """Stack sequences of several seasons, padding to the longest."""
+    """Stack sequences of several seasons, padding to the longest (and to the widest
+    ``untracked``)."""
     length = max(p.days.shape[1] for p in parts)
-    parts = [padded(p, p.days.shape[0], length) for p in parts]
+    width = max(p.untracked.shape[2] for p in parts)
+    parts = [padded(p, p.days.shape[0], length, width) for p in parts]
     return Sequences(*(np.concatenate([getattr(p, f) for p in parts]) for f in Sequences._fields))
 
 
 # what an event that is not a row holds in each field; a sequence of no rows has cell -1
-_PADDING = Sequences(0, False, False, 0, 0.0, 1.0, -1, -1, 0, -1)
+_PADDING = Sequences(0, False, False, 0, 0.0, 1.0, -1, -1, 0, -1, False)
+_EVENT_FIELDS = ("days", "first", "valid", "sensor", "score", "confidence", "label", "row", "repeat")
 
 
-def padded(seq: Sequences, num: int, length: int) -> Sequences:
+def padded(seq: Sequences, num: int, length: int, width: int | None = None) -> Sequences:
     """``seq`` ``(S, L)`` padded to ``(num, length)`` (at least as large) with events that are
     not rows (``valid`` False) and sequences of no rows (cell -1), which add nothing to a loss,
-    its gradient or its terms."""
+    its gradient or its terms; ``untracked`` to ``width`` days (default its own)."""
     extra_s, extra_l = num - seq.days.shape[0], length - seq.days.shape[1]
-    fields = [np.pad(getattr(seq, f), ((0, extra_s), (0, extra_l)), constant_values=fill)
-              for f, fill in zip(Sequences._fields[:-1], _PADDING[:-1])]
-    return Sequences(*fields, np.pad(np.asarray(seq.cell), (0, extra_s), constant_values=_PADDING.cell))
+    extra_u = 0 if width is None else width - seq.untracked.shape[2]
+    fields = {f: np.pad(getattr(seq, f), ((0, extra_s), (0, extra_l)), constant_values=getattr(_PADDING, f))
+              for f in _EVENT_FIELDS}
+    return Sequences(**fields, cell=np.pad(np.asarray(seq.cell), (0, extra_s), constant_values=_PADDING.cell),
+                     untracked=np.pad(np.asarray(seq.untracked), ((0, extra_s), (0, extra_l), (0, extra_u))))
 
 
 def bucketed(seq: Sequences) -> Sequences:
@@ -105,7 +114,7 @@ def bucketed(seq: Sequences) -> Sequences:
     12.5 % larger each), so that the fits of seasons of about the same size share one compiled
     program (through JAX's persistent compilation cache, ``beefilter.cache``)."""
     num, length = seq.days.shape
-    return padded(seq, bucket(num), bucket(length))
+    return padded(seq, bucket(num), bucket(length), bucket(seq.untracked.shape[2]) if seq.untracked.shape[2] else 0)
 
 
 class DaySteps(NamedTuple):
@@ -119,6 +128,10 @@ class DaySteps(NamedTuple):
             sensor in the scan and the four of rows that differ from it (``echo.echo_codes``).
         e_confidence, e_valid: ``(S, T, E)`` the position confidence of each positive E row of
             the step (the only likelihood that reads more than the outcome), and which are rows.
+        untracked: ``(S, T, U)`` bool, the days of the step's prediction that carry no day
+            weight (``Sequences``).
+        e_untracked: ``(S, T, E)`` bool, the positive E rows that fell in an untracked clock
+            step (their code's ``untracked.UNTRACKED_STEP``).
     """
 
     days: np.ndarray
@@ -127,16 +140,20 @@ class DaySteps(NamedTuple):
     e_confidence: np.ndarray
     e_valid: np.ndarray
     cell: np.ndarray
+    untracked: np.ndarray
+    e_untracked: np.ndarray
 
 
 # Outcome k of a row: sensor code * 2, + 1 where the outcome is negative, + 6 for a B or C
 # row that agrees with the previous row of its sensor in the scan and + 10 for one that differs
-# (beefilter.echo); the compiled replay's row table, beefilter/native/replay.py, has this order
-# but for its repeated-laying row 6.
+# (beefilter.echo), + 10 for an E row in an untracked clock step (beefilter.untracked); the
+# compiled replay's row table, beefilter/native/replay.py, has this order but for its
+# repeated-laying rows.
 OUTCOMES = ("B+", "B-", "C+", "C-", "E+", "E-", "B+ agrees", "B- agrees", "C+ agrees", "C- agrees",
-            "B+ differs", "B- differs", "C+ differs", "C- differs")
-E_POSITIVE = 4
+            "B+ differs", "B- differs", "C+ differs", "C- differs", "E+ untracked", "E- untracked")
+E_POSITIVE, E_POSITIVE_UNTRACKED = 4, 14
 _ECHO_OFFSET = {AGREES: 6, DIFFERS: 10}
+_UNTRACKED_OFFSET = E_POSITIVE_UNTRACKED - E_POSITIVE
 
 
 def group_days(seq: Sequences, gates: Gates = Gates()) -> DaySteps:
@@ -162,10 +179,12 @@ def group_days(seq: Sequences, gates: Gates = Gates()) -> DaySteps:
     code = np.asarray(seq.repeat)[s_idx, e_idx]
     for echo, offset in _ECHO_OFFSET.items():
         outcome = np.where((sensor != SENSOR_E) & (code == echo), outcome + offset, outcome)
+    e_untracked_row = (sensor == SENSOR_E) & ((code & UNTRACKED_STEP) > 0)
+    outcome = np.where(e_untracked_row, outcome + _UNTRACKED_OFFSET, outcome)
     counts = np.zeros((*shape, len(OUTCOMES)), np.float32)
     np.add.at(counts, (s_idx, step_of, outcome), 1.0)
     # each positive E row's place among its step's
-    e = outcome == E_POSITIVE
+    e = (outcome == E_POSITIVE) | (outcome == E_POSITIVE_UNTRACKED)
     es, et = s_idx[e], step_of[e]
     key = es * shape[1] + et
     rank = np.arange(key.size) - np.searchsorted(key, key)  # events are in order: key is sorted
@@ -173,23 +192,31 @@ def group_days(seq: Sequences, gates: Gates = Gates()) -> DaySteps:
     e_conf, e_valid = np.ones((*shape, width), np.float32), np.zeros((*shape, width), bool)
     e_conf[es, et, rank] = np.asarray(seq.confidence)[s_idx[e], e_idx[e]]
     e_valid[es, et, rank] = True
+    e_untracked = np.zeros((*shape, width), bool)
+    e_untracked[es, et, rank] = e_untracked_row[e]
     days, first = np.zeros(shape, np.int32), np.zeros(shape, bool)
+    untracked = np.zeros((*shape, np.shape(seq.untracked)[2]), bool)
     head = starts[s_idx, e_idx]
     days[s_idx[head], step_of[head]] = np.asarray(seq.days)[s_idx[head], e_idx[head]]
     first[s_idx[head], step_of[head]] = np.asarray(seq.first)[s_idx[head], e_idx[head]]
-    return DaySteps(days, first, counts, e_conf, e_valid, seq.cell)
+    untracked[s_idx[head], step_of[head]] = np.asarray(seq.untracked)[s_idx[head], e_idx[head]]
+    return DaySteps(days, first, counts, e_conf, e_valid, seq.cell, untracked, e_untracked)
 
 
-def padded_steps(steps: DaySteps, num: int, length: int, width: int) -> DaySteps:
+def padded_steps(steps: DaySteps, num: int, length: int, width: int, untracked_width: int | None = None) -> DaySteps:
     """``steps`` ``(S, T)`` (``(S, T, E)`` positive E rows) padded to ``(num, length, width)``
-    with steps of no rows and sequences of none (cell -1): ``padded`` for the day-step layout."""
+    with steps of no rows and sequences of none (cell -1): ``padded`` for the day-step layout;
+    ``untracked`` to ``untracked_width`` days (default its own)."""
     s, t, e = steps.e_valid.shape
+    u = steps.untracked.shape[2]
     two = ((0, num - s), (0, length - t))
     return DaySteps(np.pad(steps.days, two), np.pad(steps.first, two, constant_values=False),
                     np.pad(steps.counts, (*two, (0, 0))),
                     np.pad(steps.e_confidence, (*two, (0, width - e)), constant_values=1.0),
                     np.pad(steps.e_valid, (*two, (0, width - e)), constant_values=False),
-                    np.pad(np.asarray(steps.cell), (0, num - s), constant_values=_PADDING.cell))
+                    np.pad(np.asarray(steps.cell), (0, num - s), constant_values=_PADDING.cell),
+                    np.pad(steps.untracked, (*two, (0, (u if untracked_width is None else untracked_width) - u))),
+                    np.pad(steps.e_untracked, (*two, (0, width - e)), constant_values=False))
 
 
 def bucketed_steps(steps: DaySteps) -> DaySteps:
@@ -197,4 +224,5 @@ def bucketed_steps(steps: DaySteps) -> DaySteps:
     (``bucketed`` for the day-step layout), and to the next power of two in positive E rows per
     step (2-3 in a season, differing between seeds; only a sum over them reads that axis)."""
     s, t, e = steps.e_valid.shape
-    return padded_steps(steps, bucket(s), bucket(t), 1 << (e - 1).bit_length())
+    u = steps.untracked.shape[2]
+    return padded_steps(steps, bucket(s), bucket(t), 1 << (e - 1).bit_length(), bucket(u) if u else 0)

@@ -44,7 +44,7 @@ from .observations import Observations
 from .params import Gates, ModelParams
 from .sensors import resets_clock
 from .generative import NUM_LANES, OPEN_STORAGE, STORAGE_LANES, fold_storage
-from .filter import emptied_rates
+from .filter import emptied_rates, untracked_flag, weight_on
 from .model import PAPER, BroodModel, get_model
 from .replay import ReplayResult, _scan_chunks_jit, final_beliefs, first_by_row, result_from_slots, scatter_slots, snapshot_days
 from .schedule import Chunks, Plan, belief_rows, plan_replay
@@ -75,33 +75,41 @@ class SmoothResult:
 
 
 def retrodict_days(values: jnp.ndarray, days: jnp.ndarray, chain: Chain,
-                   day_weight: jnp.ndarray | None = None) -> jnp.ndarray:
+                   day_weight: jnp.ndarray | None = None, untracked: jnp.ndarray | None = None) -> jnp.ndarray:
     """``(T diag(w))^days @ v`` per row: the transpose of ``filter.predict_days``, whose day
-    multiplies the prediction by ``day_weight`` (``w``) after the step."""
+    multiplies the prediction by ``day_weight`` (``w``) after the step, but on its untracked days
+    (``untracked`` ``(K, U)``).  Step ``d`` back undoes the prediction's day ``days - 1 - d``."""
     def body(d, v):
-        w = v if day_weight is None else v * day_weight
-        return jnp.where((d < days)[:, None], retrodict_one_day(w, chain), v)
+        w = weight_on(day_weight, untracked_flag(untracked, days - 1 - d))
+        a = v if w is None else v * w
+        return jnp.where((d < days)[:, None], retrodict_one_day(a, chain), v)
 
     return jax.lax.fori_loop(0, jnp.max(days, initial=0), body, values)
 
 
 def retrodict_days_storage(values: jnp.ndarray, storage_values: jnp.ndarray, days: jnp.ndarray, chain: Chain,
                            day_weight: jnp.ndarray | None, storage_step: jnp.ndarray,
-                           backfill) -> tuple[jnp.ndarray, jnp.ndarray]:
+                           backfill, untracked: jnp.ndarray | None = None,
+                           untracked_step: jnp.ndarray | None = None) -> tuple[jnp.ndarray, jnp.ndarray]:
     """The backward messages ``days`` earlier of the brood states ``(K, 43)`` and the storage
     lanes ``(K, 2)`` (``values``, ``storage_values`` at the end), for a model whose open storage
     takes in ``backfill`` of the cells emptied each day and whose lanes step by ``storage_step``
-    ``(2, 2)``: the transpose of ``filter.predict_days_storage``.  A day back, a brood state's
-    emptying leads to *other* with ``1 - backfill`` and to open storage with ``backfill``."""
+    ``(2, 2)`` (``untracked_step`` on untracked days): the transpose of
+    ``filter.predict_days_storage``.  A day back, a brood state's emptying leads to *other* with
+    ``1 - backfill`` and to open storage with ``backfill``."""
     emptying = emptied_rates(chain)
-    w_other = 1.0 if day_weight is None else day_weight[S.OTHER]
+    free_step = storage_step if untracked_step is None else untracked_step
 
     def body(d, carry):
         v, vs = carry
-        a = v if day_weight is None else v * day_weight
+        flag = untracked_flag(untracked, days - 1 - d)
+        w = weight_on(day_weight, flag)
+        w_other = 1.0 if w is None else w[..., S.OTHER]
+        a = v if w is None else v * w
         back = retrodict_one_day(a, chain) + (backfill * w_other * (vs[:, OPEN_STORAGE] - v[:, S.OTHER]))[:, None] * emptying
+        back_s = vs @ storage_step.T if flag is None else jnp.where(flag[:, None], vs @ free_step.T, vs @ storage_step.T)
         live = d < days
-        return jnp.where(live[:, None], back, v), jnp.where(live[:, None], vs @ storage_step.T, vs)
+        return jnp.where(live[:, None], back, v), jnp.where(live[:, None], back_s, vs)
 
     return jax.lax.fori_loop(0, jnp.max(days, initial=0), body, (values, storage_values))
 
@@ -134,6 +142,7 @@ def _backward(params: ModelParams, gates: Gates, messages: jnp.ndarray, chunks: 
     chain = build_chain(params, dtype)
     u = model.uncertainty(params)
     weight, storage_step = model.day_weight(params, dtype), model.storage_step(params, dtype)
+    free_step = model.storage_step(params, dtype, tracked=False)
     backfill = model.backfill(params, dtype)
 
     def step(carry, x):
@@ -160,9 +169,9 @@ def _backward(params: ModelParams, gates: Gates, messages: jnp.ndarray, chunks: 
         v = v.at[:, lanes].set(jnp.where(integ[:, None], mixed, v[:, lanes]))
         if model.storage:
             nest, store = retrodict_days_storage(v[:, :S.NUM_STATES], v[:, S.NUM_STATES:], ch.days, chain, weight,
-                                                 storage_step, backfill)
+                                                 storage_step, backfill, ch.untracked, free_step)
         else:
-            nest = retrodict_days(v[:, :S.NUM_STATES], ch.days, chain, weight)
+            nest = retrodict_days(v[:, :S.NUM_STATES], ch.days, chain, weight, ch.untracked)
             store = jnp.zeros((*ch.days.shape, STORAGE_LANES), dtype)
         v = jnp.concatenate([nest, store], axis=-1)
         scale = jnp.max(v, axis=-1, keepdims=True)  # messages are defined up to a constant

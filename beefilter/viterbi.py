@@ -27,6 +27,7 @@ import numpy as np
 
 from . import states as S
 from .params import Gates, ModelParams
+from .filter import untracked_flag
 from .generative import HONEY_LANE, NUM_LANES, STORAGE_LANE, STORAGE_LANES
 from .model import PAPER, BroodModel, get_model
 from .replay import _scan_chunks_jit, first_by_row, first_rows
@@ -56,6 +57,7 @@ def _viterbi_forward(params: ModelParams, gates: Gates, scores: jnp.ndarray, chu
     weight = model.day_weight(params, dtype)
     log_w = jnp.zeros(S.NUM_STATES, dtype) if weight is None else jnp.maximum(jnp.log(weight), _NEG)
     log_store = jnp.maximum(jnp.log(model.storage_step(params, dtype)), _NEG)  # (2, 2)
+    log_free_store = jnp.maximum(jnp.log(model.storage_step(params, dtype, tracked=False)), _NEG)
     start_of = first_rows(*model.first(params, transition_matrix(chain)), first, dtype,
                           model.first_weight(params, dtype))
 
@@ -71,32 +73,35 @@ def _viterbi_forward(params: ModelParams, gates: Gates, scores: jnp.ndarray, chu
     q = model.backfill(params, dtype)
     log_fill, log_unfilled = jnp.maximum(jnp.log(q), _NEG), jnp.log1p(-q)
     emptied = jnp.arange(S.NUM_STATES) != S.OTHER  # a step from these into *other* empties a cell
-    log_w_other = log_w[S.OTHER]
 
     def day(carry, d):
-        delta, days = carry
+        delta, days, untracked = carry
+        flag = untracked_flag(untracked, d)  # an untracked day carries no weight (beefilter.untracked)
+        lw = log_w if flag is None else jnp.where(flag[:, None], 0.0, log_w)
+        log_w_other = lw[..., S.OTHER]
+        ls = log_store if flag is None else jnp.where(flag[:, None, None], log_free_store, log_store)
         nest = delta[:, :S.NUM_STATES]
         cand = nest + log_to_other
         # into *other*: staying empty, or emptied and not back-filled
         to_other = cand + jnp.where(emptied, log_unfilled, 0.0)
         bp = jnp.argmax(to_other, axis=-1)
         new = jnp.take(nest, pred, axis=-1) + log_step
-        new = new.at[:, S.OTHER].set(jnp.max(to_other, axis=-1)) + log_w
+        new = new.at[:, S.OTHER].set(jnp.max(to_other, axis=-1)) + lw
         # open storage stays, or takes in a cell emptied and back-filled this day
         fill = jnp.where(emptied, cand, _NEG)
-        stay, filled = delta[:, STORAGE] + log_store[0, 0], jnp.max(fill, axis=-1) + log_fill + log_w_other
+        stay, filled = delta[:, STORAGE] + ls[..., 0, 0], jnp.max(fill, axis=-1) + log_fill + log_w_other
         # capped honey stays, or open storage is capped this day
-        kept, capped = delta[:, HONEY] + log_store[1, 1], delta[:, STORAGE] + log_store[0, 1]
+        kept, capped = delta[:, HONEY] + ls[..., 1, 1], delta[:, STORAGE] + ls[..., 0, 1]
         new = jnp.concatenate([new, jnp.maximum(stay, filled)[:, None], jnp.maximum(kept, capped)[:, None]], axis=-1)
         delta = jnp.where((d < days)[:, None], new, delta)
         packed = (bp + jnp.where(filled > stay, BACKFILLED, 0) + FILL_FROM * jnp.argmax(fill, axis=-1)
                   + jnp.where(capped > kept, CAPPED_TODAY, 0))
-        return (delta, days), packed.astype(jnp.int16)
+        return (delta, days, untracked), packed.astype(jnp.int16)
 
     def step(scores, x):
         ch, integ, use = x
         delta = jnp.where(ch.first[:, None], log_start(ch.cell), scores[ch.cell])
-        (delta, _), bp_days = jax.lax.scan(day, (delta, ch.days), jnp.arange(max_days))
+        (delta, _, _), bp_days = jax.lax.scan(day, (delta, ch.days, ch.untracked), jnp.arange(max_days))
         nest = delta[:, :S.NUM_STATES]  # the uniform mixture jumps between brood states only
         best = jnp.max(nest, axis=-1, keepdims=True)
         bp_mix = jnp.argmax(nest, axis=-1)

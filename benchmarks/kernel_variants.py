@@ -66,7 +66,8 @@ def main() -> None:
               jnp.asarray(rng.integers(0, 3, (num_chunks, C)).astype(np.int32)),
               jnp.asarray(rng.random((num_chunks, C)).astype(np.float32)),
               jnp.asarray(rng.random((num_chunks, C)).astype(np.float32)),
-              jnp.zeros((num_chunks, C), bool))  # no repeated E rows
+              jnp.zeros((num_chunks, C), bool),  # no repeated E rows
+              jnp.zeros((num_chunks, C, 0), bool))  # no down-times
     contiguous = np.tile(np.arange(rows).reshape(-1, C), (WAVES, 1)).astype(np.int32)
     perm = np.concatenate([rng.permutation(n), np.arange(n, rows)])
     shuffled = np.tile(perm.reshape(-1, C), (WAVES, 1)).astype(np.int32)

@@ -11,6 +11,10 @@ import math
 
 import numpy as np
 
+# beefilter.untracked's: a gap of over this many days between consecutive rows of the comb is a
+# down-time of the robot, whose days carry no day weight
+UNTRACKED_GAP_DAYS = 0.75
+
 # State layout of Table 2 (same documented order as beefilter.states).
 LAYOUT = [("other", 1), ("egg", 3), ("larva_w", 5), ("larva_d", 7), ("capped_w", 13), ("capped_d", 14)]
 START = {}
@@ -133,11 +137,13 @@ class ReferenceCell:
         return class_probs(self.belief)
 
 
-def generative_likelihood(p, sensor: int, score: np.float32, conf: float, repeat: bool = False) -> np.ndarray:
+def generative_likelihood(p, sensor: int, score: np.float32, conf: float, repeat: bool = False,
+                          untracked: bool = False) -> np.ndarray:
     """p(row | state) of beefilter.generative, written from its docstring: Tables 6-8 with
     negative outcomes, times detection (B) / miss (C) and candidate (E) factors; ``repeat``:
     a positive E row after another in the same clock step, a candidate that found no laying
-    (r on egg day 1, whose day carried no 1 - r)."""
+    (r on egg day 1, whose day carried no 1 - r); ``untracked``: an E row in a clock step that
+    carried no day weight (the robot down), so q on egg day 1 (r for a repeat) and r elsewhere."""
     capped = CLASS_OF == 3
     q, r = p["laying_seen"], p["false_candidate_rate"]
     if sensor == 0:
@@ -154,6 +160,10 @@ def generative_likelihood(p, sensor: int, score: np.float32, conf: float, repeat
     else:
         row = np.full(N_STATES, 1 - p["e_given_other"])
         row[START["egg"]] = 1 - p["e_correct"] - p["e_incorrect"]
+    if untracked:
+        row = row * r
+        row[START["egg"]] *= 1.0 if repeat else q / r  # egg day 1: r, or q
+        return row
     row = row * r / (1 - r)
     row[START["egg"]] *= (1 - r) if repeat else (q / (1 - q)) / (r / (1 - r))  # egg day 1: r, or q / (1 - q)
     return row
@@ -167,18 +177,19 @@ def first_belief(p: dict, T: np.ndarray) -> np.ndarray:
     return (1 - w) * start / start.sum() + w * np.eye(N_STATES)[START["other"]]
 
 
-def storage_likelihood(p, sensor: int, score: np.float32, conf: float) -> np.ndarray:
+def storage_likelihood(p, sensor: int, score: np.float32, conf: float, untracked: bool = False) -> np.ndarray:
     """p(row | storage cell), (open storage, capped honey): *other*'s entry of
     generative_likelihood, detected with storage_detection when open and as rarely as capped
     brood when capped; C scores capped honey as *other*, B as capped brood."""
     other = START["other"]
-    open_ = generative_likelihood({**p, "open_detection": p["storage_detection"]}, sensor, score, conf)[other]
+    open_ = generative_likelihood({**p, "open_detection": p["storage_detection"]}, sensor, score, conf,
+                                  untracked=untracked)[other]
     if sensor == 0:
         honey = likelihood(p, 0, score, conf)[START["capped_w"]]
     elif sensor == 1:
         honey = likelihood(p, 1, score, conf)[other] * max(1 - 2 * p["b_given_capped"], 0.0)
     else:
-        honey = generative_likelihood(p, 2, score, conf)[other]
+        honey = generative_likelihood(p, 2, score, conf, untracked=untracked)[other]
     return np.array([open_, honey])
 
 
@@ -192,8 +203,9 @@ class GenerativeCell(ReferenceCell):
     Every row integrated, no uniform mixture; a positive E resets the clock.  ``belief`` and
     ``store`` are the joint weights of the nest states and of the storage lanes (open, honey)."""
 
-    def __init__(self, p, start: np.ndarray | None = None):
+    def __init__(self, p, start: np.ndarray | None = None, windows=()):
         super().__init__()
+        self.windows = list(windows)  # (start, end) of the robot's down-times: untracked days
         self.first = start  # (45,) nest states and storage lanes at the first row, or None for the model's
         self.w = np.full(N_STATES, 1 - p["false_candidate_rate"])
         self.w[START["egg"]] = 1 - p["laying_seen"]
@@ -203,16 +215,25 @@ class GenerativeCell(ReferenceCell):
         self.echo = p.get("scan_echo", 0.0)
         self.last = {}  # sensor (B 0, C 1) -> (time, positive) of the cell's last row of it
 
-    def day(self, b: np.ndarray, store: np.ndarray, T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """One whole day: the nest's step and weight; of the cells it empties (a brood state
-        to *other*), the back-filled share goes to open storage instead, weighted like *other*;
-        open storage is capped as honey with honey_capping."""
+    def untracked(self, j: int) -> bool:
+        """The step that day j of the clock starts (from anchor + j + 1 to anchor + j + 2) has its
+        midpoint in a down-time: the prediction into it carries no weight."""
+        mid = self.anchor + j + 1.5
+        return any(a <= mid < b for a, b in self.windows)
+
+    def day(self, b: np.ndarray, store: np.ndarray, T: np.ndarray, untracked: bool = False
+            ) -> tuple[np.ndarray, np.ndarray]:
+        """One whole day: the nest's step and weight (none on an untracked day); of the cells
+        it empties (a brood state to *other*), the back-filled share goes to open storage
+        instead, weighted like *other*; open storage is capped as honey with honey_capping."""
         o = START["other"]
-        flow = self.fill * self.w[o] * (b @ T[:, o] - b[o] * T[o, o])
-        b = (b @ T) * self.w
+        w = np.ones(N_STATES) if untracked else self.w
+        keep = 1.0 if untracked else self.keep
+        flow = self.fill * w[o] * (b @ T[:, o] - b[o] * T[o, o])
+        b = (b @ T) * w
         b[o] -= flow
         open_, honey = store
-        return b, np.array([open_ * (1 - self.capping) * self.keep + flow, (honey + open_ * self.capping) * self.keep])
+        return b, np.array([open_ * (1 - self.capping) * keep + flow, (honey + open_ * self.capping) * keep])
 
     def folded(self, nest: np.ndarray, store: np.ndarray) -> np.ndarray:
         b = nest.copy()
@@ -221,8 +242,8 @@ class GenerativeCell(ReferenceCell):
 
     def predicted(self, t: float, T: np.ndarray) -> np.ndarray:
         b, store = self.belief.copy(), self.store.copy()
-        for _ in range(self.days_to(t)):
-            b, store = self.day(b, store, T)
+        for j in range(self.days_to(t)):
+            b, store = self.day(b, store, T, self.untracked(self.days_done + j))
         return self.folded(b, store)
 
     def state(self) -> np.ndarray:
@@ -238,14 +259,20 @@ class GenerativeCell(ReferenceCell):
             # the first clock step is weighted like any day: no E row, but for the step's own
             self.belief, self.store = self.belief * self.w, self.store * self.keep
             self.anchor, self.days_done, self.first_t, self.laid = t, 0, t, False
+            self.first_step = True  # its weight is in the first belief
         k = self.days_to(t)
-        for _ in range(k):
-            self.belief, self.store = self.day(self.belief, self.store, T)
+        for j in range(k):
+            self.belief, self.store = self.day(self.belief, self.store, T, self.untracked(self.days_done + j))
         self.days_done += k
         self.laid = self.laid and k == 0
+        self.first_step = self.first_step and k == 0
         positive_e = sensor == 2 and score > HALF
-        nest = generative_likelihood(p, sensor, score, conf, repeat=positive_e and self.laid)
-        store = storage_likelihood(p, sensor, score, conf)
+        # the step this row falls in, from anchor + days_done: untracked if its midpoint is in a down-time
+        step_mid = self.anchor + self.days_done + 0.5
+        untracked = not self.first_step and any(a <= step_mid < b for a, b in self.windows)
+        nest = generative_likelihood(p, sensor, score, conf, repeat=positive_e and self.laid,
+                                     untracked=sensor == 2 and untracked)
+        store = storage_likelihood(p, sensor, score, conf, untracked=sensor == 2 and untracked)
         if sensor != 2:
             # an echo of the last row of its sensor in the scan (beefilter.echo): with
             # probability scan_echo the classifier repeats that row's outcome, else draws anew
@@ -266,6 +293,7 @@ class GenerativeCell(ReferenceCell):
         self.log_z = np.log(z)
         self.belief, self.store = post / z, post_store / z
         if positive_e:
+            self.first_step = self.first_step and t == self.anchor  # a reset at the first row keeps its step
             self.anchor, self.days_done, self.laid = t, 0, True
         return class_probs(self.state())
 
@@ -282,7 +310,9 @@ def reference_replay(p: dict, num_cells: int, t, cell, sensor, score, conf, days
     T = transition_matrix(p)
     start = first_belief(p, T) if long_run else None
     starts = [None] * num_cells if first is None else [np.asarray(first[0], np.float64)[g] for g in first[1]]
-    cells = [GenerativeCell(p, starts[i]) if generative
+    # the robot's down-times: gaps of more than UNTRACKED_GAP_DAYS between consecutive rows of the stream
+    windows = [(t[m - 1], t[m]) for m in range(1, len(t)) if t[m] - t[m - 1] > UNTRACKED_GAP_DAYS]
+    cells = [GenerativeCell(p, starts[i], windows) if generative
              else ReferenceCell(c_if_capped, start if starts[i] is None else starts[i][:N_STATES])
              for i in range(num_cells)]
     posts = np.zeros((len(t), 4))

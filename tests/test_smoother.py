@@ -8,7 +8,7 @@ import numpy as np
 from float64 import run_in_float64
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from reference import (HALF, HIGH, N_STATES, START, class_probs, first_belief, generative_likelihood, likelihood,
+from reference import (UNTRACKED_GAP_DAYS, HALF, HIGH, N_STATES, START, class_probs, first_belief, generative_likelihood, likelihood,
                        storage_likelihood, transition_matrix)
 
 from beefilter import ModelParams, Observations
@@ -128,12 +128,10 @@ def generative_brute_force(p: dict, t, sensor, score, conf, days, start=None):
     events.sort(key=lambda e: (e[0], e[1]))
     mats, liks, kinds, ks, laid = [], [], [], [], []
     anchor, done, seen = None, 0, False  # seen: a positive E row came in this clock step
-    for time, is_obs, i in events:
-        if anchor is None:
-            anchor, done = time, 0
-        k = math.floor(time - anchor) - done
-        done += k
-        seen = seen and k == 0
+    # the robot's down-times (gaps of over UNTRACKED_GAP_DAYS between rows): their days carry no weight
+    windows = [(t[m - 1], t[m]) for m in range(1, len(t)) if t[m] - t[m - 1] > UNTRACKED_GAP_DAYS]
+
+    def one_day(w, keep):
         day = np.zeros((N_STATES + 2, N_STATES + 2))
         day[:N_STATES, :N_STATES] = T * w
         fill = p.get("backfill_share", 0.0)  # back-filled: that share of the cells emptied goes to storage
@@ -143,18 +141,36 @@ def generative_brute_force(p: dict, t, sensor, score, conf, days, start=None):
         h = p.get("honey_capping", 0.0)
         day[N_STATES, N_STATES], day[N_STATES, N_STATES + 1] = keep * (1 - h), keep * h
         day[N_STATES + 1, N_STATES + 1] = keep
-        A = np.linalg.matrix_power(day, k)
+        return day
+
+    tracked_day, untracked_day = one_day(w, keep), one_day(np.ones(N_STATES), 1.0)
+    first_step = True  # the cell's first clock step: its weight is in the first belief
+    for time, is_obs, i in events:
+        if anchor is None:
+            anchor, done = time, 0
+        k = math.floor(time - anchor) - done
+        A = np.eye(N_STATES + 2)
+        for j in range(done, done + k):  # the prediction into the step from anchor + j + 1
+            mid = anchor + j + 1.5
+            A = A @ (untracked_day if any(a <= mid < b for a, b in windows) else tracked_day)
+        done += k
+        seen = seen and k == 0
+        first_step = first_step and k == 0
+        step_mid = anchor + done + 0.5  # an E row in an untracked step: a sighting, nothing to swap
+        untracked = sensor[i] == 2 and is_obs and not first_step and any(a <= step_mid < b for a, b in windows)
         lik = np.ones(N_STATES + 2)
         ks.append(k)
         laid.append(None)
         if is_obs:
             s = np.float32(score[i])
             positive_e = sensor[i] == 2 and s > HALF
-            lik[:N_STATES] = generative_likelihood(p, int(sensor[i]), s, float(conf[i]), repeat=positive_e and seen)
-            lik[N_STATES:] = storage_likelihood(p, int(sensor[i]), s, float(conf[i]))
+            lik[:N_STATES] = generative_likelihood(p, int(sensor[i]), s, float(conf[i]), repeat=positive_e and seen,
+                                                   untracked=untracked)
+            lik[N_STATES:] = storage_likelihood(p, int(sensor[i]), s, float(conf[i]), untracked=untracked)
             if positive_e:
                 if not seen:  # a repeat is not the step's laying
                     laid[-1] = laid_weight(p, float(np.float32(conf[i])))
+                first_step = first_step and time == anchor
                 anchor, done, seen = time, 0, True
         mats.append(A)
         liks.append(lik)

@@ -9,7 +9,7 @@ from beefilter import ModelParams, Observations
 from beefilter.schedule import plan_replay
 from beefilter.smoother import run_smoother
 from beefilter.viterbi import timeline, viterbi
-from reference import (HALF, HIGH, N_STATES, START, class_probs, first_belief, generative_likelihood, likelihood,
+from reference import (UNTRACKED_GAP_DAYS, HALF, HIGH, N_STATES, START, class_probs, first_belief, generative_likelihood, likelihood,
                        storage_likelihood, transition_matrix)
 
 
@@ -97,27 +97,41 @@ def generative_node_model(p, t, sensor, score, conf, start=None):
     prior (``start`` ``(45,)``, else the model's first belief)."""
     w = np.full(N_STATES, 1 - p["false_candidate_rate"])
     w[START["egg"]] = 1 - p["laying_seen"]
-    day = np.zeros((N_STATES + 2, N_STATES + 2))
-    day[:N_STATES, :N_STATES] = transition_matrix(p) * w
-    fill = p.get("backfill_share", 0.0)  # back-filled: that share of the cells emptied goes to storage
-    emptied = np.arange(N_STATES) != START["other"]
-    day[:N_STATES, N_STATES] = np.where(emptied, fill * day[:N_STATES, START["other"]], 0.0)
-    day[:N_STATES, START["other"]] -= day[:N_STATES, N_STATES]
     keep, h = 1 - p["false_candidate_rate"], p.get("honey_capping", 0.0)
-    day[N_STATES, N_STATES], day[N_STATES, N_STATES + 1], day[N_STATES + 1, N_STATES + 1] = keep * (1 - h), keep * h, keep
-    logT = np.where(day > 0, np.log(np.maximum(day, 1e-300)), -np.inf)
+
+    def log_day(w, keep):
+        day = np.zeros((N_STATES + 2, N_STATES + 2))
+        day[:N_STATES, :N_STATES] = transition_matrix(p) * w
+        fill = p.get("backfill_share", 0.0)  # back-filled: that share of the cells emptied goes to storage
+        emptied = np.arange(N_STATES) != START["other"]
+        day[:N_STATES, N_STATES] = np.where(emptied, fill * day[:N_STATES, START["other"]], 0.0)
+        day[:N_STATES, START["other"]] -= day[:N_STATES, N_STATES]
+        day[N_STATES, N_STATES], day[N_STATES, N_STATES + 1], day[N_STATES + 1, N_STATES + 1] = keep * (1 - h), keep * h, keep
+        return np.where(day > 0, np.log(np.maximum(day, 1e-300)), -np.inf)
+
+    # a day whose midpoint lies in a gap of over UNTRACKED_GAP_DAYS between rows (the robot down) has no weight
+    tracked, untracked = log_day(w, keep), log_day(np.ones(N_STATES), 1.0)
+    windows = [(t[m - 1], t[m]) for m in range(1, len(t)) if t[m] - t[m - 1] > UNTRACKED_GAP_DAYS]
     anchor, done, seen = t[0], 0, False  # seen: a positive E row came in this clock step
     mats, liks = [], []
+    first_step = True  # the cell's first clock step: its weight is in the first belief
     for i in range(len(t)):
         k = math.floor(t[i] - anchor) - done
+        A = maxplus_power(tracked, 0)
+        for j in range(done, done + k):  # the prediction into the step from anchor + j + 1
+            A = maxplus(A, untracked if any(a <= anchor + j + 1.5 < b for a, b in windows) else tracked)
         done += k
         seen = seen and k == 0
-        A = maxplus_power(logT, k)
+        first_step = first_step and k == 0
         s = np.float32(score[i])
         positive_e = sensor[i] == 2 and s > HALF
-        lik = np.log(np.append(generative_likelihood(p, int(sensor[i]), s, float(conf[i]), repeat=positive_e and seen),
-                               storage_likelihood(p, int(sensor[i]), s, float(conf[i]))))
+        # an E row in an untracked step: a sighting, nothing to swap
+        free = sensor[i] == 2 and not first_step and any(a <= anchor + done + 0.5 < b for a, b in windows)
+        lik = np.log(np.append(generative_likelihood(p, int(sensor[i]), s, float(conf[i]), repeat=positive_e and seen,
+                                                     untracked=free),
+                               storage_likelihood(p, int(sensor[i]), s, float(conf[i]), untracked=free)))
         if positive_e:
+            first_step = first_step and t[i] == anchor
             anchor, done, seen = t[i], 0, True
         mats.append(A)
         liks.append(lik)

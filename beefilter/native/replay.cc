@@ -29,14 +29,19 @@ struct Model {
   const float* storage_start;   // (G, 2) the storage lanes' weights beside each (generative)
   const int32_t* start_group;   // (N,) a cell's row of start, or null for row 0 for every cell
   const float* day_weight;   // (43,) per-day weight, or null
-  const float* rows;         // (15, 43) likelihood of B+, B-, C+, C-, E+, E-, E+ after an E+ in
+  const float* rows;         // (18, 43) likelihood of B+, B-, C+, C-, E+, E-, E+ after an E+ in
                              // the same clock step (a repeat), then B+, B-, C+, C- as echoes that
                              // agree with the previous row of their sensor in the scan and the
-                             // same four as echoes that differ (beefilter/echo.py), at position
-                             // confidence 0
-  const float* egg_slope;    // (15,) d(egg day 1's likelihood)/d(confidence): it is affine in it
-  const float* storage_rows; // (15, 2) likelihood of each outcome for a storage cell, or null
+                             // same four as echoes that differ (beefilter/echo.py), then E+, E-
+                             // and a repeated E+ in an untracked clock step (beefilter/untracked.py),
+                             // at position confidence 0
+  const float* egg_slope;    // (18,) d(egg day 1's likelihood)/d(confidence): it is affine in it
+  const float* storage_rows; // (18, 2) likelihood of each outcome for a storage cell, or null
   const float* storage_step; // (2, 2) one day of the storage lanes (open storage, capped honey)
+  const float* free_storage_step;  // (2, 2) the same on an untracked day, without its day weight
+  const double* untracked_start;   // (U,) sorted starts of the robot's down-times (beefilter/untracked.py)
+  const double* untracked_end;     // (U,) their ends: a clock step whose midpoint lies in one has no day weight
+  int64_t num_untracked;
   float uncertainty;
   float backfill;       // share of each day's emptied cells moved to storage (generative)
   float b_positive, c_positive, c_if_larva, c_otherwise, c_if_capped, e_positive;
@@ -101,17 +106,26 @@ inline void PredictDays(Vec& b, int64_t days, const ChainV& c, const Vec* weight
   }
 }
 
+// Whether time `mid` lies in one of the robot's down-times (start <= mid < end).
+inline bool Untracked(const Model& md, double mid) {
+  const double* s = md.untracked_start;
+  const int64_t i = std::upper_bound(s, s + md.num_untracked, mid) - s - 1;
+  return i >= 0 && mid < md.untracked_end[i];
+}
+
 // One cell's state while its events are applied.  In memory it is one 64-byte aligned row of
 // 48 floats: the belief in lanes 0-42, the storage lanes (generative filter) in lanes 43 (open
 // storage) and 47 (capped honey), and the clock in the other pad lanes (the anchor, a double,
-// in lanes 44-45, the days done, an int32, in 46, times 2 plus 1 where an E row above its gate
-// came since the clock's last whole day), so an event touches three cache lines.
+// in lanes 44-45, the days done, an int32, in 46, times 4, plus 2 while in the cell's first
+// clock step, plus 1 where an E row above its gate came since the clock's last whole day), so an
+// event touches three cache lines.
 struct CellState {
   Vec b;
   double anchor;
   int32_t done;
   float storage, honey;
   bool laid;  // a positive E row came in the current clock step: the next one is a repeat
+  bool first;  // still in the cell's first clock step (its weight is in the first belief)
 
   // one day of the storage lanes, open storage taking in `flow` back-filled cells (as
   // beefilter.filter.predict_days_storage)
@@ -121,31 +135,36 @@ struct CellState {
     storage = s;
   }
 
-  inline void AdvanceTo(double t, const ChainV& chain, const Vec* weight, const float* step, float backfill,
-                        const float* to_other) {
+  inline void AdvanceTo(double t, const ChainV& chain, const Vec* weight, const Model& md) {
     const int32_t k = static_cast<int32_t>(std::floor(t - anchor)) - done;
-    if (backfill > 0.f) {
-      // of the cells emptied each day (brood state to *other*, lane 0), the back-filled share
-      // goes to open storage
+    const bool tracking = weight && md.num_untracked > 0;
+    if (md.backfill > 0.f || tracking) {
+      // day by day: of the cells emptied each day (brood state to *other*, lane 0), the
+      // back-filled share goes to open storage; an untracked day carries no day weight
       Vec m;
-      const float w_other = weight ? weight->v[0][0] : 1.f;
+      const double grid = anchor + done;
       for (int32_t d = 0; d < k; ++d) {
-        float emptied = 0.f;
-        for (int i = 1; i < K; ++i) emptied += b.v[i / W][i % W] * to_other[i];
-        const float flow = backfill * w_other * emptied;
+        const bool untracked = tracking && Untracked(md, grid + d + 1.5);  // the step day d starts
+        const Vec* w = untracked ? nullptr : weight;
+        float flow = 0.f;
+        if (md.backfill > 0.f) {
+          float emptied = 0.f;
+          for (int i = 1; i < K; ++i) emptied += b.v[i / W][i % W] * md.to_other[i];
+          flow = md.backfill * (w ? w->v[0][0] : 1.f) * emptied;
+        }
         b = Predict(b, chain, m);
-        if (weight)
-          for (int j = 0; j < NV; ++j) b.v[j] *= weight->v[j];
+        if (w)
+          for (int j = 0; j < NV; ++j) b.v[j] *= w->v[j];
         b.v[0][0] -= flow;
-        StorageDay(step, flow);
+        StorageDay(untracked ? md.free_storage_step : md.storage_step, flow);
       }
     } else {
       PredictDays(b, k, chain, weight);
       if (storage != 0.f || honey != 0.f)
-        for (int32_t d = 0; d < k; ++d) StorageDay(step, 0.f);
+        for (int32_t d = 0; d < k; ++d) StorageDay(md.storage_step, 0.f);
     }
     done += k;
-    if (k > 0) laid = false;
+    if (k > 0) laid = first = false;
   }
 };
 
@@ -157,7 +176,8 @@ inline CellState Load(const float* state, int64_t cell) {
   std::memcpy(&c.anchor, &c.b.v[2][12], sizeof(double));
   std::memcpy(&c.done, &c.b.v[2][14], sizeof(int32_t));
   c.laid = c.done & 1;
-  c.done >>= 1;
+  c.first = c.done & 2;
+  c.done >>= 2;
   c.storage = c.b.v[2][K - 2 * W];
   c.honey = c.b.v[2][15];
   for (int l = K - 2 * W; l < W; ++l) c.b.v[2][l] = 0.f;
@@ -167,7 +187,7 @@ inline CellState Load(const float* state, int64_t cell) {
 inline void Store(CellState c, float* state, int64_t cell) {
   c.b.v[2][K - 2 * W] = c.storage;
   std::memcpy(&c.b.v[2][12], &c.anchor, sizeof(double));
-  const int32_t clock = c.done * 2 + (c.laid ? 1 : 0);
+  const int32_t clock = c.done * 4 + (c.first ? 2 : 0) + (c.laid ? 1 : 0);
   std::memcpy(&c.b.v[2][14], &clock, sizeof(int32_t));
   c.b.v[2][15] = c.honey;
   std::memcpy(state + cell * kRow, &c.b, sizeof(Vec));
@@ -181,15 +201,20 @@ void Observe(int64_t m, const Model& md, const ChainV& chain, const Vec* weight,
   CellState c = Load(o.state, cell);
   if (std::isnan(c.anchor)) {
     const int64_t g = md.start_group ? md.start_group[cell] : 0;
-    c = {LoadRow(md.start + g * K), t, 0, md.storage_start[2 * g], md.storage_start[2 * g + 1], false};
+    c = {LoadRow(md.start + g * K), t, 0, md.storage_start[2 * g], md.storage_start[2 * g + 1], false, true};
   }
-  c.AdvanceTo(t, chain, weight, md.storage_step, md.backfill, md.to_other);
+  c.AdvanceTo(t, chain, weight, md);
   const int sensor = s.sensor[m];
   const float score = s.score[m];
   int outcome;
   if (sensor == kSensorB) outcome = score > md.b_positive ? 0 : 1;
   else if (sensor == kSensorC) outcome = score > md.c_positive ? 2 : 3;
-  else outcome = score > md.e_positive ? (c.laid ? 6 : 4) : 5;
+  else {
+    outcome = score > md.e_positive ? (c.laid ? 6 : 4) : 5;
+    // an E row in an untracked clock step (not the cell's first): a sighting, nothing to swap
+    if (md.day_weight && md.num_untracked > 0 && !c.first && Untracked(md, c.anchor + c.done + 0.5))
+      outcome = outcome == 6 ? 17 : outcome + 11;
+  }
   if (o.echo && sensor != kSensorE) {
     double* last = o.echo + cell * 4 + (sensor == kSensorC ? 2 : 0);
     const double positive = (outcome & 1) == 0 ? 1.0 : 0.0;
@@ -239,6 +264,7 @@ void Observe(int64_t m, const Model& md, const ChainV& chain, const Vec* weight,
   o.integrated[m] = integrate;
   o.log_normalizer[m] = log_z;
   if (sensor == kSensorE && score > md.e_positive) {
+    c.first = c.first && t == c.anchor;  // a reset at the first row keeps its step
     c.anchor = t;  // egg-laying resets the clock (§5.5.3)
     c.done = 0;
     c.laid = true;
@@ -257,7 +283,7 @@ void Snapshot(int64_t d, int64_t lo, int64_t hi, const Model& md, const ChainV& 
       o.daily_observed[d * n + cell] = 0;
       continue;
     }
-    c.AdvanceTo(s.days[d], chain, weight, md.storage_step, md.backfill, md.to_other);
+    c.AdvanceTo(s.days[d], chain, weight, md);
     ClassProbs(c.b, c.storage + c.honey, md.normalise_class, o.daily + (d * n + cell) * 4);
     o.daily_observed[d * n + cell] = 1;
     Store(c, o.state, cell);
@@ -323,6 +349,7 @@ void beefilter_replay_init(float* state, int64_t n) {
   c.storage = 0.f;
   c.honey = 0.f;
   c.laid = false;
+  c.first = false;
   for (int64_t i = 0; i < n; ++i) Store(c, state, i);
 }
 

@@ -26,6 +26,7 @@ from ..model import PAPER, BroodModel
 from ..observations import Observations
 from ..params import Gates, ModelParams
 from ..transition import build_chain, transition_matrix
+from ..untracked import UNTRACKED_STEP, untracked_windows
 from . import available, library, unavailable_reason
 
 _F = ctypes.POINTER(ctypes.c_float)
@@ -39,6 +40,8 @@ class _Model(ctypes.Structure):
     _fields_ = [("advance", _F), ("to_other", _F), ("entry", _F), ("start", _F), ("storage_start", _F),
                 ("start_group", _I32), ("day_weight", _F),
                 ("rows", _F), ("egg_slope", _F), ("storage_rows", _F), ("storage_step", _F),
+                ("free_storage_step", _F), ("untracked_start", _D), ("untracked_end", _D),
+                ("num_untracked", ctypes.c_int64),
                 ("uncertainty", ctypes.c_float), ("backfill", ctypes.c_float),
                 ("b_positive", ctypes.c_float), ("c_positive", ctypes.c_float), ("c_if_larva", ctypes.c_float),
                 ("c_otherwise", ctypes.c_float), ("c_if_capped", ctypes.c_float), ("e_positive", ctypes.c_float),
@@ -70,7 +73,7 @@ def _ptr(a: np.ndarray, kind):
 assert np.array_equal(S.STATE_CLASS, np.repeat([S.OTHER, S.EGG, S.LARVA, S.CAPPED], [1, 3, 12, 27]))
 
 
-_OUTCOMES = 15  # rows of the kernel's likelihood tables (replay.cc: Model::rows)
+_OUTCOMES = 18  # rows of the kernel's likelihood tables (replay.cc: Model::rows)
 
 
 def _lib():
@@ -89,9 +92,10 @@ def _model_arrays(params: ModelParams, gates: Gates, model: BroodModel) -> dict:
     chain = build_chain(params, jnp.float32)
     # each outcome of each sensor, a positive E row that repeats one of its clock step, and the
     # B and C outcomes as echoes that agree with the previous row of their sensor, then differ
-    sensor = jnp.asarray([0, 0, 1, 1, 2, 2, 2] + [0, 0, 1, 1] * 2)
-    score = jnp.asarray([1.0, 0.0, 1.0, 0.0, 1.0, 0.0, 1.0] + [1.0, 0.0] * 4, jnp.float32)
-    repeat = jnp.asarray([0] * 6 + [REPEATED_LAYING] + [AGREES] * 4 + [DIFFERS] * 4)
+    sensor = jnp.asarray([0, 0, 1, 1, 2, 2, 2] + [0, 0, 1, 1] * 2 + [2, 2, 2])
+    score = jnp.asarray([1.0, 0.0, 1.0, 0.0, 1.0, 0.0, 1.0] + [1.0, 0.0] * 4 + [1.0, 0.0, 1.0], jnp.float32)
+    repeat = jnp.asarray([0] * 6 + [REPEATED_LAYING] + [AGREES] * 4 + [DIFFERS] * 4
+                         + [UNTRACKED_STEP] * 2 + [UNTRACKED_STEP | REPEATED_LAYING])
     (at0, storage), (at1, _) = (model.rows(params, sensor, score, jnp.full(_OUTCOMES, c, jnp.float32), gates,
                                            jnp.float32, repeat) for c in (0.0, 1.0))
     start, store = model.first(params, transition_matrix(chain))
@@ -101,6 +105,7 @@ def _model_arrays(params: ModelParams, gates: Gates, model: BroodModel) -> dict:
             "egg_slope": at1[:, S.EGG_FIRST] - at0[:, S.EGG_FIRST],
             "storage_rows": storage if model.storage else None,
             "storage_start": store[None], "storage_step": model.storage_step(params, jnp.float32),
+            "free_storage_step": model.storage_step(params, jnp.float32, tracked=False),
             "backfill": model.backfill(params, jnp.float32)}
 
 
@@ -114,8 +119,8 @@ def model_tables(params: ModelParams, gates: Gates, model: BroodModel) -> dict[s
     (``beefilter.model``, as the jitted replay reads them): the likelihood row of each
     outcome (``replay.cc``: ``Model::rows``) at position confidence 0, the slope in the confidence of its egg-day-1 entry (the
     only entry that reads it, affinely), the first belief, the day weight, and for a model
-    with storage cells a storage cell's likelihood of each outcome ``(15, 2)``, its first
-    weights and its day step ``(2, 2)`` (the first belief as a one-row table: ``start``
+    with storage cells a storage cell's likelihood of each outcome ``(18, 2)``, its first
+    weights and its day step ``(2, 2)`` (and the same without its day weight, for untracked days) (the first belief as a one-row table: ``start``
     ``(1, 43)``, ``storage_start`` ``(1, 2)``)."""
     arrays = dict(_model_arrays_jit(params, gates, model))
     scalars = {"backfill": float(arrays.pop("backfill"))}
@@ -127,6 +132,7 @@ def model_tables(params: ModelParams, gates: Gates, model: BroodModel) -> dict[s
 
 
 _SHAPES = {"start": (1, S.NUM_STATES), "storage_start": (1, STORAGE_LANES), "storage_step": (STORAGE_LANES,) * 2,
+           "free_storage_step": (STORAGE_LANES,) * 2,
            "rows": (_OUTCOMES, S.NUM_STATES), "storage_rows": (_OUTCOMES, STORAGE_LANES)}
 
 
@@ -150,6 +156,8 @@ def replay_native(obs: Observations, num_cells: int, days: np.ndarray, params: M
         if group.shape != (n,) or (group < 0).any() or (group >= len(tables["start"])).any():
             raise ValueError(f"first: group of shape {group.shape} with rows outside the table of "
                              f"{len(tables['start'])}, expected ({n},)")
+    windows = untracked_windows(obs.t)  # the robot's down-times, from the whole stream
+    w_start, w_end = (np.ascontiguousarray(windows[:, i], np.float64) for i in (0, 1))
     md = _Model(
         _ptr(tables["advance"], _F), _ptr(tables["to_other"], _F), _ptr(tables["entry"], _F),
         _ptr(tables["start"], _F), _ptr(tables["storage_start"], _F),
@@ -157,7 +165,9 @@ def replay_native(obs: Observations, num_cells: int, days: np.ndarray, params: M
         _ptr(tables["day_weight"], _F) if tables["day_weight"] is not None else None,
         _ptr(tables["rows"], _F), _ptr(tables["egg_slope"], _F),
         _ptr(tables["storage_rows"], _F) if tables["storage_rows"] is not None else None,
-        _ptr(tables["storage_step"], _F), float(np.float32(model.uncertainty(params))), tables["backfill"],
+        _ptr(tables["storage_step"], _F), _ptr(tables["free_storage_step"], _F),
+        _ptr(w_start, _D), _ptr(w_end, _D), len(windows),
+        float(np.float32(model.uncertainty(params))), tables["backfill"],
         *(float(np.float32(g)) for g in (gates.b_positive, 0.5, gates.c_if_larva, gates.c_otherwise,
                                          gates.c_if_capped, gates.e_positive)), SCAN_DAYS,
         int(model.gated), S.EGG_FIRST, int(tables["day_weight"] is not None))
@@ -190,12 +200,12 @@ def replay_native(obs: Observations, num_cells: int, days: np.ndarray, params: M
         if progress is not None:
             progress((s + 1) / segments)
     # The rows hold the belief in lanes 0-42, open storage in 43, the clock in 44-46 and capped
-    # honey in 47 (replay.cc: CellState; lane 46 the days done times 2, plus 1 after an E row in
-    # the step); the final state is a view of them, not a copy (fresh memory is slow to fault in
+    # honey in 47 (replay.cc: CellState; lane 46 the days done times 4, plus 2 in the first step,
+    # plus 1 after an E row in the step); the final state is a view of them, not a copy (fresh memory is slow to fault in
     # on this VM).
     final = state[:, :S.NUM_STATES]
     anchor = np.ascontiguousarray(state[:, 44:46]).view(np.float64)[:, 0]
-    done = np.ascontiguousarray(state[:, 46:47]).view(np.int32)[:, 0] >> 1
+    done = np.ascontiguousarray(state[:, 46:47]).view(np.int32)[:, 0] >> 2
     clock = anchor + done  # NaN where never observed
     if model.storage:  # the storage lanes folded into *other*, the last prediction normalised
         final = np.asarray(fold_storage(final, state[:, [S.NUM_STATES, 47]]))

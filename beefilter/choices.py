@@ -21,4 +21,4 @@ DEFAULT_MODEL = "generative"
 MODEL_DEFAULT_CHANGES = {"paper": {}, "long_run": {}, "generative": {"egg_emergence": 0.15}}
 WORLD_NAMES = ("paper", "literature", "overlap", "correlated", "capped_honey", "backfill", "crowded", "downtime", "field")
 FIRST_BELIEFS = ("model", "premap")
-DEFAULT_FROZEN = ("b_noise", "c_noise", "b_given_capped", "e_given_other", "early_emergence", "backfill_share")
+DEFAULT_FROZEN = ("b_noise", "c_noise", "b_given_capped", "e_given_other", "early_emergence")

@@ -119,7 +119,7 @@ class ModelParams:
             from brood states).  At the rim of a shrinking nest bees store nectar in emptied
             cells and later cap it: without this path the model can explain a cell that has just
             emerged and is then never detected again only by a new laying.  Default 0: the
-            paper's chain, where no nest cell turns into storage.
+            paper's chain, where no nest cell turns into storage; the unsupervised fit learns it.
         honey_capping: probability per day that the bees cap an open storage cell's honey
             (generative model only, ``generative.storage_matrix``).  Capped honey is not
             detected again, and C scores it as any cell that is not capped brood.

@@ -15,7 +15,7 @@ from beefilter.season import Annotations
 
 def test_unconstrained_round_trip_and_frozen_fields():
     p = ModelParams(egg_cannibalism=0.3, worker_drone_ratio=7.0, early_emergence=0.1, e_correct=0.7, e_incorrect=0.2,
-                    honey_capping=0.05, scan_echo=0.3)
+                    honey_capping=0.05, scan_echo=0.3, backfill_share=0.1)
     back = from_unconstrained(to_unconstrained(p), p.replace(b_noise=0.2))
     for name in DEFAULT_TRAINABLE:
         assert np.isclose(float(getattr(back, name)), float(getattr(p, name)), rtol=1e-5), name

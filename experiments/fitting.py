@@ -35,6 +35,7 @@ from beefilter.sequences import build_sequences
 from beefilter.simulate import (FATE_CAPPED, FATE_EGG, FATE_EMERGED, FATE_LARVA, SeasonConfig, class_at,
                                simulate_season)
 from beefilter.states import CLASS_NAMES
+from beefilter.untracked import in_windows, untracked_windows
 
 RESULTS = Path(__file__).resolve().parent / "results"
 TRUTH_CONFIG = SeasonConfig(egg_cannibalism=0.35, b_recall_egg=0.65, b_recall_larva=0.65,
@@ -167,13 +168,18 @@ def true_events(truth, cfg: SeasonConfig) -> dict[str, int]:
 
 def true_process(season, truth, cfg: SeasonConfig) -> dict[str, float]:
     """The simulated season's observation process in the generative model's terms
-    (``generative``): detection of open nest cells and of storage cells apart."""
+    (``generative``): detection of open nest cells and of storage cells apart; the share of
+    layings seen and the false candidates per cell-day while the robot was running, outside the
+    down-times read from the season's rows (``untracked.untracked_windows``), which the model
+    gives no weight."""
     obs, lay = season.observations, truth.layings
     image = obs.sensor <= 1
     nest = truth.cell_zone == NEST
     open_img = image & (truth.obs_class != 3) & nest[obs.cell]
     storage_img = image & ~nest[obs.cell]
-    in_season = (lay["t_lay"] >= 0) & (lay["t_lay"] < cfg.days)
+    windows = untracked_windows(obs.t)
+    in_season = (lay["t_lay"] >= 0) & (lay["t_lay"] < cfg.days) & ~in_windows(lay["t_lay"], windows)
+    tracked_days = cfg.days - float(np.sum(np.clip(windows[:, 1], 0, cfg.days) - np.clip(windows[:, 0], 0, cfg.days)))
     e_rows = obs.sensor == 2
     false = e_rows & ~truth.obs_correct_cell
     noise = ModelParams().b_noise
@@ -181,7 +187,7 @@ def true_process(season, truth, cfg: SeasonConfig) -> dict[str, float]:
             "storage_detection": float(np.mean(obs.sensor[storage_img] == 0)) if storage_img.any() else float("nan"),
             "nest_share": float(np.mean(nest)),
             "laying_seen": float(np.mean(lay["detected"][in_season])),
-            "false_candidate_rate": float(false.sum() / (season.num_cells * cfg.days)),
+            "false_candidate_rate": float(false.sum() / (season.num_cells * tracked_days)),
             "b_open_given_brood": (cfg.b_recall_egg - noise / 2) / (1 - noise)}
 
 

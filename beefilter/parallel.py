@@ -22,6 +22,7 @@ from .observations import Observations
 from .params import Gates, ModelParams
 from .replay import ReplayResult, snapshot_days
 from .schedule import default_chunk_size, plan_replay
+from .untracked import untracked_windows
 
 
 def replay_parallel(obs: Observations, num_cells: int, params: ModelParams | None = None,
@@ -39,8 +40,10 @@ def replay_parallel(obs: Observations, num_cells: int, params: ModelParams | Non
     subs = [Observations(obs.t[r], obs.cell[r] // groups, obs.sensor[r], obs.score[r], obs.position_confidence[r])
             for r in rows]
     chunk = chunk_size or default_chunk_size(max(c.size for c in cells))
+    windows = untracked_windows(obs.t)  # the whole comb's down-times, not a group's
     with ThreadPoolExecutor(groups) as pool:
-        plans = list(pool.map(lambda g: plan_replay(subs[g], cells[g].size, days_arr, gates, chunk), range(groups)))
+        plans = list(pool.map(lambda g: plan_replay(subs[g], cells[g].size, days_arr, gates, chunk, windows),
+                              range(groups)))
     parts = replay_seasons(plans, params, gates, filter=filter)
     m, d = len(obs), days_arr.size
     posterior = np.empty((m, S.NUM_CLASSES), np.float32)

@@ -200,10 +200,14 @@ def untracked_steps(t: np.ndarray, starts: np.ndarray, k: np.ndarray, grid_start
 
 
 def plan_replay(obs: Observations, num_cells: int, days: np.ndarray | None = None,
-                gates: Gates = Gates(), chunk_size: int | None = None) -> Plan:
-    """Cut a validated stream (plus daily snapshots at ``days``) into waves and chunks."""
+                gates: Gates = Gates(), chunk_size: int | None = None,
+                windows: np.ndarray | None = None) -> Plan:
+    """Cut a validated stream (plus daily snapshots at ``days``) into waves and chunks.
+
+    ``windows``: the season's down-times ``(G, 2)`` (``untracked.untracked_windows``); None reads
+    them from ``obs``, which must then be the whole season's rows, not a part of its cells."""
     m, n = len(obs), num_cells
-    windows = untracked_windows(obs.t)
+    windows = untracked_windows(obs.t) if windows is None else np.asarray(windows, np.float64).reshape(-1, 2)
     days = np.zeros(0) if days is None else np.asarray(days, dtype=np.float64)
     first_time = np.full(n, np.inf)
     np.minimum.at(first_time, obs.cell, obs.t)

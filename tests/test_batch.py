@@ -42,6 +42,15 @@ SCRIPT = textwrap.dedent("""
         want = replay(obs, n, chunk_size=16, filter=model, backend="xla")
         for f in ("posterior_class_prob", "daily_class_prob", "final_state", "final_clock"):
             np.testing.assert_allclose(getattr(got, f), getattr(want, f), atol=1e-6)
+    # rows a third of a day apart, but a day and more apart within each group of cells: the
+    # down-times are the whole comb's (beefilter.untracked), none here
+    from beefilter.untracked import untracked_windows
+    t = np.arange(0.1, 10.0, 1 / 3)
+    obs = Observations.from_arrays(t, np.arange(t.size) % 12, np.full(t.size, 0), np.full(t.size, 0.9), np.ones(t.size))
+    assert len(untracked_windows(t)) == 0
+    got = replay_parallel(obs, 12, chunk_size=16, filter="generative")
+    want = replay(obs, 12, chunk_size=16, filter="generative", backend="xla")
+    np.testing.assert_allclose(got.log_normalizer, want.log_normalizer, atol=1e-5)
     print("ok")
 """)
 

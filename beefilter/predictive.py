@@ -12,7 +12,7 @@ paper's chain and Tables 6-8 plus how rows arise) with a season's parameters:
    belief (``generative.first_mixture``); lanes 43 and 44 are the storage hypothesis (a cell
    that is honey or pollen all season: open, then perhaps capped honey).  A day's evidence is the product of its rows' likelihoods
    (``generative.nest_and_storage_rows``) times the day weight of no E row (none on a day
-   entered while the robot was down, ``beefilter.untracked``).
+   that starts a clock step the robot was down for, ``beefilter.untracked``).
 2. **Rows** from those paths.  Every image of the season (its B and C rows, at their times and
    cells) is imaged again: the cell is detected with ``open_detection`` when open,
    ``2 b_given_capped`` when capped (brood or honey), ``storage_detection`` when open storage, and a detection is a
@@ -104,7 +104,7 @@ class Paths:
         state: ``(draws, N, D)`` int8 state per day (0-42, ``STORAGE`` or ``HONEY``); days at or beyond
             a cell's ``clock.num_days`` are ``UNMAPPED``.
         clock: the season's ``CellClock``.
-        untracked: ``(N, D)`` bool, the days entered while the robot was down
+        untracked: ``(N, D)`` bool, the days that start a clock step the robot was down for
             (``untracked_cell_days``): no E row comes on them; None: none.
     """
 

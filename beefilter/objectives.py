@@ -26,15 +26,14 @@ import jax
 import jax.numpy as jnp
 
 from . import states as S
-from .echo import AGREES, DIFFERS, FRESH
 from .filter import update
 from .generative import STORAGE_LANES, backfilled_lanes, fold_storage
 from .model import BroodModel, get_model
+from .outcomes import E_POSITIVE, E_POSITIVE_UNTRACKED, outcome_arrays
 from .params import Gates, ModelParams
-from .sequences import E_POSITIVE, E_POSITIVE_UNTRACKED, DaySteps, Sequences
+from .sequences import DaySteps, Sequences
 from .sensors import SENSOR_E
 from .transition import build_chain, transition_matrix
-from .untracked import UNTRACKED_STEP
 
 
 def _float():
@@ -142,13 +141,12 @@ def filter_sequences(params: ModelParams, seq: Sequences, num_bits: int, gates: 
 def day_step_log_likelihood(params: ModelParams, steps: DaySteps, model: BroodModel, gates: Gates, dtype):
     """``(S, T, L)`` log-likelihood of each day step's rows over the model's lanes (43, and the
     two storage lanes for a model with them).  A row's likelihood is its outcome's row
-    (``model.rows`` at each outcome of ``sequences.OUTCOMES``, the echoes of ``beefilter.echo``
+    (``model.rows`` at each outcome of ``outcomes.OUTCOMES``, the echoes of ``beefilter.echo``
     included), but for a positive E row's egg-day-1 entry, affine in its confidence; a step's
     second and later positive E rows are repeats (``schedule.repeated_layings``: no whole day
     lies between the rows of a step)."""
-    sensor = jnp.asarray([0, 0, 1, 1, 2, 2] + [0, 0, 1, 1] * 2 + [2, 2])
-    score = jnp.asarray([1.0, 0.0] * 8, dtype)
-    echo = jnp.asarray([FRESH] * 6 + [AGREES] * 4 + [DIFFERS] * 4 + [UNTRACKED_STEP] * 2)
+    sensor, score, echo = (jnp.asarray(a) for a in outcome_arrays())
+    score = score.astype(dtype)
 
     def table(confidence, repeat):
         code = jnp.where(sensor == SENSOR_E, echo | int(repeat), echo)

@@ -18,8 +18,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .echo import AGREES, DIFFERS
 from .observations import Observations
+from .outcomes import E_POSITIVE, E_POSITIVE_UNTRACKED, ECHO_OFFSET, OUTCOMES, UNTRACKED_OFFSET
 from .params import Gates
 from .schedule import bucket, plan_replay
 from .sensors import SENSOR_E, positive_outcome
@@ -122,10 +122,11 @@ class DaySteps(NamedTuple):
 
     Attributes:
         days: whole days to predict before the step; first: the step starts its sequence.
-        counts: ``(S, T, 14)`` float32: the step's rows by outcome, in the order of
-            ``OUTCOMES``: B positive, B negative, C positive, C negative, E positive, E negative,
-            then the four B and C outcomes of rows that agree with the previous row of their
-            sensor in the scan and the four of rows that differ from it (``echo.echo_codes``).
+        counts: ``(S, T, 16)`` float32: the step's rows by outcome, in the order of
+            ``outcomes.OUTCOMES``: B positive, B negative, C positive, C negative, E positive, E
+            negative, then the four B and C outcomes of rows that agree with the previous row of
+            their sensor in the scan and the four of rows that differ from it
+            (``echo.echo_codes``), then E positive and negative in an untracked clock step.
         e_confidence, e_valid: ``(S, T, E)`` the position confidence of each positive E row of
             the step (the only likelihood that reads more than the outcome), and which are rows.
         untracked: ``(S, T, U)`` bool, the days of the step's prediction that carry no day
@@ -142,18 +143,6 @@ class DaySteps(NamedTuple):
     cell: np.ndarray
     untracked: np.ndarray
     e_untracked: np.ndarray
-
-
-# Outcome k of a row: sensor code * 2, + 1 where the outcome is negative, + 6 for a B or C
-# row that agrees with the previous row of its sensor in the scan and + 10 for one that differs
-# (beefilter.echo), + 10 for an E row in an untracked clock step (beefilter.untracked); the
-# compiled replay's row table, beefilter/native/replay.py, has this order but for its
-# repeated-laying rows.
-OUTCOMES = ("B+", "B-", "C+", "C-", "E+", "E-", "B+ agrees", "B- agrees", "C+ agrees", "C- agrees",
-            "B+ differs", "B- differs", "C+ differs", "C- differs", "E+ untracked", "E- untracked")
-E_POSITIVE, E_POSITIVE_UNTRACKED = 4, 14
-_ECHO_OFFSET = {AGREES: 6, DIFFERS: 10}
-_UNTRACKED_OFFSET = E_POSITIVE_UNTRACKED - E_POSITIVE
 
 
 def group_days(seq: Sequences, gates: Gates = Gates()) -> DaySteps:
@@ -177,10 +166,10 @@ def group_days(seq: Sequences, gates: Gates = Gates()) -> DaySteps:
     sensor, score = np.asarray(seq.sensor)[s_idx, e_idx], np.asarray(seq.score)[s_idx, e_idx]
     outcome = 2 * sensor + ~positive_outcome(sensor, score, gates)
     code = np.asarray(seq.repeat)[s_idx, e_idx]
-    for echo, offset in _ECHO_OFFSET.items():
+    for echo, offset in ECHO_OFFSET.items():
         outcome = np.where((sensor != SENSOR_E) & (code == echo), outcome + offset, outcome)
     e_untracked_row = (sensor == SENSOR_E) & ((code & UNTRACKED_STEP) > 0)
-    outcome = np.where(e_untracked_row, outcome + _UNTRACKED_OFFSET, outcome)
+    outcome = np.where(e_untracked_row, outcome + UNTRACKED_OFFSET, outcome)
     counts = np.zeros((*shape, len(OUTCOMES)), np.float32)
     np.add.at(counts, (s_idx, step_of, outcome), 1.0)
     # each positive E row's place among its step's

@@ -19,6 +19,8 @@ using namespace beefilter;
 
 constexpr int kLarva = 2, kCapped = 3;
 constexpr int kSensorB = 0, kSensorC = 1, kSensorE = 2;
+// rows of Model::rows beyond 2 * sensor + (negative), as beefilter/outcomes.py orders them
+constexpr int kAgreesOffset = 6, kDiffersOffset = 10, kUntrackedOffset = 10, kERepeat = 16, kERepeatUntracked = 17;
 
 // Everything a replay reads besides the stream: see beefilter/native/replay.py.
 struct Model {
@@ -29,12 +31,13 @@ struct Model {
   const float* storage_start;   // (G, 2) the storage lanes' weights beside each (generative)
   const int32_t* start_group;   // (N,) a cell's row of start, or null for row 0 for every cell
   const float* day_weight;   // (43,) per-day weight, or null
-  const float* rows;         // (18, 43) likelihood of B+, B-, C+, C-, E+, E-, E+ after an E+ in
-                             // the same clock step (a repeat), then B+, B-, C+, C- as echoes that
-                             // agree with the previous row of their sensor in the scan and the
-                             // same four as echoes that differ (beefilter/echo.py), then E+, E-
-                             // and a repeated E+ in an untracked clock step (beefilter/untracked.py),
-                             // at position confidence 0
+  const float* rows;         // (18, 43) likelihood of each outcome of beefilter/outcomes.py's
+                             // REPLAY_OUTCOMES: B+, B-, C+, C-, E+, E-, then B+, B-, C+, C- as
+                             // echoes that agree with the previous row of their sensor in the scan
+                             // and the same four as echoes that differ (beefilter/echo.py), E+ and
+                             // E- in an untracked clock step (beefilter/untracked.py), and an E+
+                             // after an E+ in the same clock step (a repeat) in a tracked and in
+                             // an untracked step, at position confidence 0
   const float* egg_slope;    // (18,) d(egg day 1's likelihood)/d(confidence): it is affine in it
   const float* storage_rows; // (18, 2) likelihood of each outcome for a storage cell, or null
   const float* storage_step; // (2, 2) one day of the storage lanes (open storage, capped honey)
@@ -210,15 +213,16 @@ void Observe(int64_t m, const Model& md, const ChainV& chain, const Vec* weight,
   if (sensor == kSensorB) outcome = score > md.b_positive ? 0 : 1;
   else if (sensor == kSensorC) outcome = score > md.c_positive ? 2 : 3;
   else {
-    outcome = score > md.e_positive ? (c.laid ? 6 : 4) : 5;
     // an E row in an untracked clock step (not the cell's first): a sighting, nothing to swap
-    if (md.day_weight && md.num_untracked > 0 && !c.first && Untracked(md, c.anchor + c.done + 0.5))
-      outcome = outcome == 6 ? 17 : outcome + 11;
+    const bool untracked = md.day_weight && md.num_untracked > 0 && !c.first &&
+                           Untracked(md, c.anchor + c.done + 0.5);
+    if (score > md.e_positive && c.laid) outcome = untracked ? kERepeatUntracked : kERepeat;
+    else outcome = (score > md.e_positive ? 4 : 5) + (untracked ? kUntrackedOffset : 0);
   }
   if (o.echo && sensor != kSensorE) {
     double* last = o.echo + cell * 4 + (sensor == kSensorC ? 2 : 0);
     const double positive = (outcome & 1) == 0 ? 1.0 : 0.0;
-    if (t - last[0] < md.scan_days) outcome += positive == last[1] ? 7 : 11;
+    if (t - last[0] < md.scan_days) outcome += positive == last[1] ? kAgreesOffset : kDiffersOffset;
     last[0] = t;
     last[1] = positive;
   }

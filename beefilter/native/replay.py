@@ -20,13 +20,15 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import states as S
-from ..echo import AGREES, DIFFERS, REPEATED_LAYING, SCAN_DAYS
+from ..echo import AGREES, DIFFERS, SCAN_DAYS
 from ..generative import STORAGE_LANES, fold_storage
 from ..model import PAPER, BroodModel
 from ..observations import Observations
+from ..outcomes import (E_REPEAT, E_REPEAT_UNTRACKED, ECHO_OFFSET, REPLAY_OUTCOMES, UNTRACKED_OFFSET,
+                        outcome_arrays)
 from ..params import Gates, ModelParams
 from ..transition import build_chain, transition_matrix
-from ..untracked import UNTRACKED_STEP, untracked_windows
+from ..untracked import untracked_windows
 from . import available, library, unavailable_reason
 
 _F = ctypes.POINTER(ctypes.c_float)
@@ -73,7 +75,9 @@ def _ptr(a: np.ndarray, kind):
 assert np.array_equal(S.STATE_CLASS, np.repeat([S.OTHER, S.EGG, S.LARVA, S.CAPPED], [1, 3, 12, 27]))
 
 
-_OUTCOMES = 18  # rows of the kernel's likelihood tables (replay.cc: Model::rows)
+_OUTCOMES = len(REPLAY_OUTCOMES)  # rows of the kernel's likelihood tables (replay.cc: Model::rows)
+# replay.cc picks a row by these offsets (kAgreesOffset, kDiffersOffset, kUntrackedOffset, kERepeat, ...)
+assert (ECHO_OFFSET[AGREES], ECHO_OFFSET[DIFFERS], UNTRACKED_OFFSET, E_REPEAT, E_REPEAT_UNTRACKED) == (6, 10, 10, 16, 17)
 
 
 def _lib():
@@ -90,12 +94,8 @@ def _lib():
 def _model_arrays(params: ModelParams, gates: Gates, model: BroodModel) -> dict:
     """``model_tables``' arrays as JAX values, traced once (``_model_arrays_jit``)."""
     chain = build_chain(params, jnp.float32)
-    # each outcome of each sensor, a positive E row that repeats one of its clock step, and the
-    # B and C outcomes as echoes that agree with the previous row of their sensor, then differ
-    sensor = jnp.asarray([0, 0, 1, 1, 2, 2, 2] + [0, 0, 1, 1] * 2 + [2, 2, 2])
-    score = jnp.asarray([1.0, 0.0, 1.0, 0.0, 1.0, 0.0, 1.0] + [1.0, 0.0] * 4 + [1.0, 0.0, 1.0], jnp.float32)
-    repeat = jnp.asarray([0] * 6 + [REPEATED_LAYING] + [AGREES] * 4 + [DIFFERS] * 4
-                         + [UNTRACKED_STEP] * 2 + [UNTRACKED_STEP | REPEATED_LAYING])
+    # every outcome a row can have, in the kernel's order (beefilter.outcomes)
+    sensor, score, repeat = (jnp.asarray(a) for a in outcome_arrays(REPLAY_OUTCOMES))
     (at0, storage), (at1, _) = (model.rows(params, sensor, score, jnp.full(_OUTCOMES, c, jnp.float32), gates,
                                            jnp.float32, repeat) for c in (0.0, 1.0))
     start, store = model.first(params, transition_matrix(chain))

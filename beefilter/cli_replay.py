@@ -48,6 +48,8 @@ def replay_files(seasons: list[Path], outputs: list[Path], params_path: Path | N
 
         ranges = fit_ranges(params, ranges_in_file(params_path) or {}) or None  # none: RATE_RANGES
     loaded = [read_season(p) for p in seasons]  # validate everything before any work
+    if not quiet:
+        _report_down_times(loaded, seasons, params, filter)
     # one (parameters, band ranges, fit summary) per season: the same for all, or each season's own fit
     settings = [fitted_to_season(s, params, rate_sets > 0, quiet) for s in loaded] if fit else \
         [(params, ranges, None)] * len(loaded)
@@ -175,3 +177,21 @@ def write_timeline_csv(path: Path, table: dict) -> None:
         lines.append(f"{cell},{lay:.3f},{'' if np.isnan(cap) else f'{cap:.3f}'},"
                      f"{'' if np.isnan(end) else f'{end:.3f}'},{int(drone)},{FATES[fate]}")
     atomic_write_text(Path(path), "\n".join(lines) + "\n")
+
+
+def _report_down_times(loaded, paths, params, filter) -> None:
+    """Say on stderr which down-times of each season the model gives no day weight
+    (``beefilter.untracked``): they are read from the rows, and a user should see them."""
+    import sys
+
+    from .model import get_model
+    from .untracked import UNTRACKED_GAP_DAYS, untracked_windows
+
+    if get_model(filter).day_weight(params, np.float32) is None:
+        return
+    for season, path in zip(loaded, paths):
+        windows = untracked_windows(season.observations.t)
+        if len(windows):
+            print(f"{path}: {len(windows)} gap(s) of more than {UNTRACKED_GAP_DAYS} d between rows "
+                  f"({float(np.sum(windows[:, 1] - windows[:, 0])):.2f} d in all) read as robot down-times: "
+                  "their days carry no evidence of unseen layings", file=sys.stderr)

@@ -220,3 +220,15 @@ def test_simulate_a_named_world(tmp_path):
     assert config["downtimes"] == 3 and config["days"] == 5.0 and config["full_scans"] == 8
     with pytest.raises(SystemExit):
         main(["simulate", "--world", "meadow", "-o", str(s)])
+
+
+def test_replay_says_which_down_times_it_reads(tmp_path, capsys):
+    # beefilter.untracked: gaps of over 0.75 d between rows carry no day weight, and replay says so
+    s = tmp_path / "d.h5"
+    assert main(["simulate", "--world", "downtime", "-o", str(s), "--days", "6", "--scans", "12", "--seed", "1"]) == 0
+    capsys.readouterr()
+    assert main(["replay", str(s), "-o", str(tmp_path / "b.h5")]) == 0
+    assert "read as robot down-times" in capsys.readouterr().err
+    # the paper's filter weighs no day, so there is nothing to say
+    assert main(["replay", str(s), "-o", str(tmp_path / "p.h5"), "--filter", "paper"]) == 0
+    assert "down-times" not in capsys.readouterr().err

@@ -195,7 +195,9 @@ def untracked_steps(t: np.ndarray, starts: np.ndarray, k: np.ndarray, grid_start
     anchor_t = t[anchor]
     done = np.round(grid_start - anchor_t) + k  # whole days since the anchor: the step starts at anchor_t + done
     boundary = anchor_t + done
-    first_step = starts[anchor] & (done == 0)
+    # still the cell's first step: no day predicted, and no reset but at the first row's time
+    first_t = t[np.maximum.accumulate(np.where(starts, index, 0))]
+    first_step = (done == 0) & (anchor_t == first_t)
     return ~first_step & in_windows(boundary + 0.5, windows)
 
 

@@ -68,13 +68,15 @@ def untracked_days(grid_start: np.ndarray, days: np.ndarray, windows: np.ndarray
     g, k = np.asarray(grid_start, np.float64), np.asarray(days, np.int64)
     if not len(windows) or not g.size:
         return np.zeros((g.size, 0), bool)
-    width = 0
-    for start, end in windows:  # the last day j with a midpoint g + j + 1.5 in [start, end)
-        first = np.maximum(np.ceil(start - g - 1.5), 0)
-        last = np.minimum(np.ceil(end - g - 1.5), k) - 1
+    bound = 0
+    for start, end in windows:  # a day past the last j with a midpoint g + j + 1.5 in [start, end)
+        first = np.maximum(np.ceil(start - g - 1.5) - 1, 0)  # a day early and late: rounding at
+        last = np.minimum(np.ceil(end - g - 1.5) + 1, k) - 1  # the ends is the membership test's
         hit = last >= first
         if hit.any():
-            width = max(width, int(last[hit].max()) + 1)
-    j = np.arange(width)
-    return (j[None, :] < k[:, None]) & in_windows(g[:, None] + j[None, :] + 1.5, windows)
+            bound = max(bound, int(last[hit].max()) + 1)
+    j = np.arange(bound)
+    flags = (j[None, :] < k[:, None]) & in_windows(g[:, None] + j[None, :] + 1.5, windows)
+    used = np.flatnonzero(flags.any(axis=0))
+    return flags[:, :used[-1] + 1 if used.size else 0]
 

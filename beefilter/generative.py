@@ -184,6 +184,8 @@ def _independent_rows(params, sensor, score, confidence, gates, dtype, repeat):
     q, r = params.laying_seen, params.false_candidate_rate
     false_odds = r / (1.0 - r)
     candidate = jnp.full((S.NUM_STATES,), false_odds).at[S.EGG_FIRST].set(q / (1.0 - q))
+    # a storage cell's E row is a false candidate: swapped for the day's weight, or not where none was applied
+    store_e = false_odds
     if repeat is not None:  # egg day 1 carries no "no false candidate" weight: the repeat's is r
         code = jnp.asarray(repeat)
         again = jnp.full((S.NUM_STATES,), false_odds).at[S.EGG_FIRST].set(r)
@@ -193,11 +195,10 @@ def _independent_rows(params, sensor, score, confidence, gates, dtype, repeat):
         untracked = ((code & UNTRACKED_STEP) > 0)[:, None]
         repeated = ((code & REPEATED_LAYING) > 0)[:, None]
         candidate = jnp.where(untracked, jnp.where(repeated, seen_again, seen), jnp.where(repeated, again, candidate))
+        store_e = jnp.where(untracked[:, 0], r, false_odds)
     is_b, is_c = sensor == SENSOR_B, sensor == SENSOR_C
     factor = jnp.where(is_b[:, None], detect, jnp.where(is_c[:, None], miss, candidate))
     other = rows[:, S.OTHER]
-    # a storage cell's E row is a false candidate: swapped for the day's weight, or not where none was applied
-    store_e = false_odds if repeat is None else jnp.where((jnp.asarray(repeat) & UNTRACKED_STEP) > 0, r, false_odds)
     store = jnp.where(is_b, params.storage_detection, jnp.where(is_c, 1.0 - params.storage_detection, store_e))
     honey = jnp.where(is_b, rows[:, _CAPPED_STATE], other * jnp.where(is_c, capped_miss, store_e))
     return rows * factor.astype(dtype), jnp.stack([other * store.astype(dtype), honey.astype(dtype)], axis=-1)

@@ -23,6 +23,7 @@ from typing import Callable
 import numpy as np
 
 from .params import ModelParams
+from .untracked import UNTRACKED_GAP_DAYS
 
 # name: (low, high), each a range a real hive may need (the parameter docstrings give the paper's
 # values).  ``storage_detection`` follows ``open_detection`` (experiments/README.md, detection
@@ -119,11 +120,13 @@ def rate_bands(totals_of: Callable[[ModelParams], np.ndarray], base: ModelParams
 def season_rate_bands(obs, num_cells: int, params: ModelParams, filter: str, own_sd: np.ndarray,
                       num_sets: int = 16, seed: int = 0, include_unobserved: bool = True,
                       fill: str = "model", plan=None, progress: Callable[[int], None] | None = None,
-                      ranges: dict[str, tuple[float, float]] | None = None, first: str = "model") -> np.ndarray:
+                      ranges: dict[str, tuple[float, float]] | None = None, first: str = "model",
+                      down_time_gap: float = UNTRACKED_GAP_DAYS) -> np.ndarray:
     """``rate_bands`` of a season's daily totals as ``beefilter replay`` counts them: filtered
     (``replay``), or smoothed where ``plan`` (``schedule.plan_replay`` of the season) is given.
     ``fill``: ``"model"`` (``premap.model_fill`` at each set) or a name of ``UNOBSERVED_FILLS``;
-    ``first``: a newly mapped cell's belief (``premap.resolve_first``), at each set."""
+    ``first``: a newly mapped cell's belief (``premap.resolve_first``), at each set;
+    ``down_time_gap`` as ``replay``'s (a given ``plan`` has its own down-times)."""
     from .premap import resolve_fill, resolve_first
     from .replay import expected_totals, replay
     from .schedule import default_days
@@ -133,7 +136,7 @@ def season_rate_bands(obs, num_cells: int, params: ModelParams, filter: str, own
     def totals_of(p: ModelParams) -> np.ndarray:
         starts = resolve_first(first, obs, num_cells, p, filter)
         if plan is None:
-            result = replay(obs, num_cells, p, filter=filter, first=starts)
+            result = replay(obs, num_cells, p, filter=filter, first=starts, down_time_gap=down_time_gap)
             daily, observed = result.daily_class_prob, result.daily_observed
         else:
             from .smoother import run_smoother

@@ -36,6 +36,7 @@ from .observations import Observations
 from .params import Gates, ModelParams
 from .predictive import draw_paths, draw_rows
 from .sensors import SENSOR_B, SENSOR_C, SENSOR_E, positive_outcome
+from .untracked import UNTRACKED_GAP_DAYS
 
 
 @dataclasses.dataclass(frozen=True)
@@ -211,7 +212,8 @@ def compare(season: dict[str, float], replicates: list[dict[str, float]], tolera
 
 def check_season(obs: Observations, num_cells: int, params: ModelParams | None = None, draws: int = 20,
                  seed: int = 0, tolerance: float = 0.05, gates: Gates = Gates(),
-                 progress: Callable[[int], None] | None = None) -> list[CheckRow]:
+                 progress: Callable[[int], None] | None = None,
+                 down_time_gap: float = UNTRACKED_GAP_DAYS) -> list[CheckRow]:
     """Compare the season's statistics with ``draws`` seasons drawn from the model given it.
 
     Args:
@@ -221,13 +223,14 @@ def check_season(obs: Observations, num_cells: int, params: ModelParams | None =
         draws: replicate seasons; the flag needs the season outside all of them.
         tolerance: the relative difference below which a statistic is never flagged.
         progress: called with 1 after each replicate.
+        down_time_gap: the gap that reads a robot down-time (``replay.replay``'s).
 
     Returns:
         one ``CheckRow`` per statistic of ``STATISTICS``.
     """
     params = MODELS["generative"].default_params() if params is None else params
     num_days = int(np.floor(obs.t.max()) - np.floor(obs.t.min())) + 1 if len(obs) else 0
-    paths = draw_paths(obs, num_cells, params, draws, seed, gates)
+    paths = draw_paths(obs, num_cells, params, draws, seed, gates, down_time_gap)
     replicates = []
     for r in range(draws):
         replicates.append(season_statistics(draw_rows(obs, paths, r, params, seed, gates), num_days, gates))

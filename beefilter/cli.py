@@ -14,8 +14,26 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from .untracked import UNTRACKED_GAP_DAYS
+
 EXIT_OK, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 2, 130
 DEFAULT_BLOCK_MM = 50.0  # fit's block standard errors: about 9 cells of 5.4 mm across
+
+
+def _positive_days(text: str) -> float:
+    value = float(text)
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a positive number of days (inf for none)")
+    return value
+
+
+def add_down_time_gap(p: argparse.ArgumentParser, default: str) -> None:
+    """``--down-time-gap DAYS``, for every command whose model reads the robot's down-times."""
+    p.add_argument("--down-time-gap", type=_positive_days, default=None, metavar="DAYS",
+                   help="a gap of more than DAYS between consecutive rows of a season is a robot down-time "
+                        "(no scans, no queen tracking), whose days carry no evidence of unseen layings "
+                        f"(beefilter.untracked; default {default}); inf: none.  Raise it for a robot "
+                        "that pauses that long in normal operation")
 
 
 def _cmd_params(args) -> int:
@@ -74,16 +92,18 @@ def _cmd_replay(args) -> int:
         timelines = [Path(p) for p in args.timeline]
     t0 = time.perf_counter()
     from .cli_replay import replay_files
-    from .params import load_params, params_filter
+    from .params import load_params, params_down_time_gap, params_filter
 
-    filter = args.filter
-    if filter is None and args.params:  # the filter the parameter file is for, where it says
+    filter, gap = args.filter, args.down_time_gap
+    if args.params:  # the filter and down-time gap the parameter file was fitted with, where it says
         load_params(args.params)
-        filter = params_filter(args.params)
+        filter = params_filter(args.params) if filter is None else filter
+        gap = params_down_time_gap(args.params) if gap is None else gap
     replay_files(seasons, outputs, args.params, not args.exclude_unobserved, args.quiet,
                  smooth=args.smooth or timelines is not None, timelines=timelines, filter=filter,
-                 fill=args.unobserved_fill, rate_sets=args.rate_bands, first=args.first_belief,
-                 compression=args.compression, fit=args.fit)
+                 fill=args.unobserved_fill, rate_sets=args.rate_bands,
+                 first=args.first_belief or ("premap" if args.fit else "model"),
+                 compression=args.compression, fit=args.fit, down_time_gap=gap)
     for o in outputs:
         print(f"wrote {o}")
     print(f"replayed {len(seasons)} season(s) in {time.perf_counter() - t0:.1f} s")
@@ -205,11 +225,14 @@ def build_parser() -> argparse.ArgumentParser:
                    help="how the daily totals count a cell not yet observed: 'model' (default), the model's belief "
                         "of a cell imaged on every scan but not yet detected open (beefilter.premap: mostly capped "
                         "brood); 'states', uniform over the 43 states (§4.4.1); 'classes', 0.25 per class (§5.7.2)")
-    r.add_argument("--first-belief", choices=FIRST_BELIEFS, default="model",
-                   help="a newly mapped cell's belief at its first row: 'model' (default), the model's own "
-                        "(BroodModel.first); 'premap', the model's belief of a cell imaged on every earlier scan "
-                        "without a detection (beefilter.premap.first_beliefs: mapped late, it has most often just "
-                        "emerged from capped brood)")
+    r.add_argument("--first-belief", choices=FIRST_BELIEFS, default=None,
+                   help="a newly mapped cell's belief at its first row: 'model' (the default), the model's own "
+                        "(BroodModel.first); 'premap' (the default with --fit), the model's belief of a cell imaged "
+                        "on every earlier scan without a detection (beefilter.premap.first_beliefs: mapped late, it "
+                        "has most often just emerged from capped brood), only as good as the model's rates: at the "
+                        "season's own fit it cut the filtered totals' error in 7 of 8 simulated worlds, at the "
+                        "paper's rates it raised the larva totals' where nectar is back-filled "
+                        "(experiments/README.md, robustness)")
     r.add_argument("--rate-bands", type=int, default=0, metavar="K",
                    help="also write the daily totals' sd with the model's uncertainty about its rates: the season "
                         "replayed under K parameter sets over beefilter.bands.RATE_RANGES (e.g. 16; K times the "
@@ -221,11 +244,14 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--fit", action="store_true",
                    help="first fit the generative model's parameters to each season itself, as 'beefilter fit S.h5 "
                         "-o P.json' does with no options (no labels needed; from --params where given), then replay "
-                        "it at them; --rate-bands then spans the fit's own block standard errors.  About a minute "
+                        "it at them, each newly mapped cell from --first-belief premap unless told otherwise; "
+                        "--rate-bands then spans the fit's own block standard errors.  About a minute "
                         "per season of 2 800 cells on 2 cores: the route for a season of one's own, which the "
                         "defaults (the paper's tables) may not describe (experiments/README.md, robustness)")
     r.add_argument("--smooth", action="store_true",
                    help="also smooth (beliefs given the whole season) and write Viterbi brood timelines")
+    add_down_time_gap(r, f"the one --params was fitted with, else {UNTRACKED_GAP_DAYS:g} d; recorded in the beliefs "
+                         "file for 'beefilter check'")
     r.add_argument("--timeline", action="append", help="write the Viterbi timeline CSV (implies --smooth), once per season")
     r.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     r.set_defaults(func=_cmd_replay)
@@ -282,6 +308,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"also the block sandwich's standard errors on square blocks of MM mm (default "
                         f"{DEFAULT_BLOCK_MM:g}; 0: none): cells in different blocks taken as independent, not "
                         "every cell; what replay --rate-bands reads first")
+    add_down_time_gap(f, f"{UNTRACKED_GAP_DAYS:g} d")
     f.add_argument("-q", "--quiet", action="store_true")
     f.set_defaults(func=_cmd_fit)
 

@@ -6,13 +6,16 @@ import json
 import math
 from pathlib import Path
 
+from .cli import add_down_time_gap
+
 EXIT_MISFIT = 1  # only with --strict
 
 
 def check_files(season_path: Path, beliefs_path: Path, params_path: Path | None = None, draws: int = 20,
-                seed: int = 0, tolerance: float = 0.05, quiet: bool = False):
+                seed: int = 0, tolerance: float = 0.05, quiet: bool = False, down_time_gap: float | None = None):
     """Check ``season_path`` against seasons drawn from the model with the beliefs file's
-    parameters (or ``params_path``'s); return the ``check.CheckRow`` list."""
+    parameters (or ``params_path``'s) and down-time gap (or ``down_time_gap``); return the
+    ``check.CheckRow`` list."""
     from tqdm import tqdm
 
     from .check import check_season
@@ -26,9 +29,10 @@ def check_files(season_path: Path, beliefs_path: Path, params_path: Path | None 
                          f"{season_path} has {season.num_cells}")
     params = (load_params(params_path) if params_path is not None
               else params_from_dict(beliefs.parameters, f"{beliefs_path}: attribute 'parameters'"))
+    gap = beliefs.down_time_gap if down_time_gap is None else down_time_gap
     with tqdm(total=draws, desc="check", unit="season", disable=quiet) as bar:
         return check_season(season.observations, season.num_cells, params, draws, seed, tolerance,
-                            progress=bar.update)
+                            progress=bar.update, down_time_gap=gap)
 
 
 def _finite(x: float) -> float | None:
@@ -40,7 +44,7 @@ def _cmd_check(args) -> int:
     from .params import atomic_write_text
 
     rows = check_files(Path(args.season), Path(args.beliefs), args.params, args.draws, args.seed,
-                       args.tolerance, args.quiet)
+                       args.tolerance, args.quiet, args.down_time_gap)
     print(format_check(rows))
     if args.output:
         doc = {"season": str(args.season), "beliefs": str(args.beliefs), "draws": args.draws, "seed": args.seed,
@@ -66,5 +70,6 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                    help="relative difference below which a statistic is never a misfit (default 0.05)")
     c.add_argument("-o", "--output", help="also write the comparison as JSON")
     c.add_argument("--strict", action="store_true", help=f"exit {EXIT_MISFIT} when any statistic misfits")
+    add_down_time_gap(c, "the one the beliefs file was replayed with")
     c.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     c.set_defaults(func=_cmd_check)

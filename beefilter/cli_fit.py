@@ -16,7 +16,8 @@ def fit_config(args, trainable: tuple[str, ...]):
     return FitConfig(objective=args.objective, trainable=trainable, steps=args.steps, patience=args.patience,
                      learning_rate=args.learning_rate, optimizer="lbfgs" if optimizer == "lbfgs" else None,
                      val_fraction=args.val_fraction, class_weighted=args.class_weighted, seed=args.seed,
-                     newton_steps=args.newton_steps, standard_errors=args.standard_errors)
+                     newton_steps=args.newton_steps, standard_errors=args.standard_errors,
+                     **({} if args.down_time_gap is None else {"down_time_gap": args.down_time_gap}))
 
 
 def fit_files(args) -> None:

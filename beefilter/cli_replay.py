@@ -7,12 +7,14 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from .untracked import UNTRACKED_GAP_DAYS
+
 
 def replay_files(seasons: list[Path], outputs: list[Path], params_path: Path | None,
                  include_unobserved: bool = True, quiet: bool = False, smooth: bool = False,
                  timelines: list[Path] | None = None, filter: str | None = None,
                  fill: str = "model", rate_sets: int = 0, first: str = "model",
-                 compression: str = "none", fit: bool = False) -> None:
+                 compression: str = "none", fit: bool = False, down_time_gap: float | None = None) -> None:
     """Replay several season files, each to its own beliefs file, with one compiled shape.
 
     With ``smooth`` the beliefs files also get ``/smoothed`` (class probabilities given the
@@ -28,7 +30,8 @@ def replay_files(seasons: list[Path], outputs: list[Path], params_path: Path | N
     of the class probabilities in the beliefs files (``season.COMPRESSIONS``).  ``fit``: replay
     each season at the generative model's parameters fitted to that season first
     (``fitted_to_season``; from ``params_path`` where given), its rate bands over the fit's own
-    block standard errors."""
+    block standard errors.  ``down_time_gap``: a gap longer than this (days) between consecutive
+    rows of a season is a robot down-time (``beefilter.untracked``; None: the default, ``inf``: none)."""
     from . import native
     from .model import DEFAULT_MODEL, get_model
     from .params import load_params
@@ -36,8 +39,10 @@ def replay_files(seasons: list[Path], outputs: list[Path], params_path: Path | N
     from .replay import expected_totals, replay, run_plan
     from .schedule import belief_rows, default_chunk_size, default_days, plan_replay
     from .season import read_season, write_beliefs
+    from .untracked import untracked_windows
 
     filter = filter or DEFAULT_MODEL
+    gap = UNTRACKED_GAP_DAYS if down_time_gap is None else float(down_time_gap)
 
     if fit and get_model(filter).name != "generative":
         raise ValueError(f"--fit fits the generative model (the unsupervised objective), not --filter {filter}")
@@ -49,9 +54,9 @@ def replay_files(seasons: list[Path], outputs: list[Path], params_path: Path | N
         ranges = fit_ranges(params, ranges_in_file(params_path) or {}) or None  # none: RATE_RANGES
     loaded = [read_season(p) for p in seasons]  # validate everything before any work
     if not quiet:
-        _report_down_times(loaded, seasons, params, filter)
+        _report_down_times(loaded, seasons, params, filter, gap)
     # one (parameters, band ranges, fit summary) per season: the same for all, or each season's own fit
-    settings = [fitted_to_season(s, params, rate_sets > 0, quiet) for s in loaded] if fit else \
+    settings = [fitted_to_season(s, params, rate_sets > 0, quiet, gap) for s in loaded] if fit else \
         [(params, ranges, None)] * len(loaded)
     segments = 8
     bar = tqdm(total=len(loaded) * segments, desc="replay", unit="piece", disable=quiet)
@@ -59,17 +64,18 @@ def replay_files(seasons: list[Path], outputs: list[Path], params_path: Path | N
         for season, path, out, (params, ranges, fitted) in zip(loaded, seasons, outputs, settings):
             starts = resolve_first(first, season.observations, season.num_cells, params, filter)
             result = replay(season.observations, season.num_cells, params, filter=filter, segments=segments,
-                            progress=lambda f: bar.update(1), first=starts)
+                            progress=lambda f: bar.update(1), first=starts, down_time_gap=gap)
             counts, std, rates = _filtered_totals(season, result, params, filter, include_unobserved, fill,
-                                                  rate_sets, ranges, quiet, first)
+                                                  rate_sets, ranges, quiet, first, gap)
             write_beliefs(out, result, counts, std, params.to_dict(), season_path=str(path), filter=filter,
-                          counts_std_rates=rates, first_belief=first, compression=compression, fit=fitted)
+                          counts_std_rates=rates, first_belief=first, compression=compression, fit=fitted,
+                          down_time_gap=gap)
         bar.close()
         return
     max_cells = max(s.num_cells for s in loaded)
     chunk = default_chunk_size(max_cells)
-    plans = [plan_replay(s.observations, s.num_cells, default_days(s.observations.t), chunk_size=chunk)
-             for s in loaded]
+    plans = [plan_replay(s.observations, s.num_cells, default_days(s.observations.t), chunk_size=chunk,
+                         windows=untracked_windows(s.observations.t, gap)) for s in loaded]
     num_chunks = max(p.chunks.cell.shape[0] for p in plans)
     num_chunks = -(-num_chunks // segments) * segments
     rows = belief_rows(max_cells)
@@ -96,7 +102,7 @@ def replay_files(seasons: list[Path], outputs: list[Path], params_path: Path | N
             smoothed = {"class_prob": sm.smoothed_class_prob, "daily_class_prob": sm.smoothed_daily_class_prob,
                         "daily_counts": s_counts, "daily_counts_std": s_std}
             s_rates = _rate_sd(season, params, filter, s_std, rate_sets, include_unobserved, fill, quiet, plan,
-                               ranges, first)
+                               ranges, first, gap)
             if s_rates is not None:
                 smoothed["daily_counts_std_rates"] = s_rates
             bar.update(segments - segments // 2)
@@ -105,27 +111,30 @@ def replay_files(seasons: list[Path], outputs: list[Path], params_path: Path | N
                               filter=filter, first=starts)
         result = dataclasses.replace(result, daily_t=days)
         counts, std, rates = _filtered_totals(season, result, params, filter, include_unobserved, fill,
-                                              rate_sets, ranges, quiet, first)
+                                              rate_sets, ranges, quiet, first, gap)
         write_beliefs(out, result, counts, std, params.to_dict(), season_path=str(path),
                       smoothed=smoothed, timeline=table, filter=filter, counts_std_rates=rates, first_belief=first,
-                      compression=compression, fit=fitted)
+                      compression=compression, fit=fitted, down_time_gap=gap)
         if table is not None and timelines:
             write_timeline_csv(timelines[i], table)
     bar.close()
 
 
-def fitted_to_season(season, init, standard_errors: bool, quiet: bool = False):
+def fitted_to_season(season, init, standard_errors: bool, quiet: bool = False, down_time_gap: float | None = None):
     """``(parameters, band ranges, summary)``: the generative model's parameters fitted to
     ``season`` itself from ``init``, as ``beefilter fit S.h5 -o P.json`` fits them
     (``fit.season_fit_config``); with ``standard_errors``, the ranges of ``--rate-bands`` from
     their block standard errors (``cli.DEFAULT_BLOCK_MM``; None without); and what the beliefs
-    file records of the fit (its ``fit`` attribute, as a parameter file's ``fit``)."""
+    file records of the fit (its ``fit`` attribute, as a parameter file's ``fit``); ``down_time_gap``
+    as ``replay_files``'s."""
     from .bands import fit_ranges
     from .cli import DEFAULT_BLOCK_MM
     from .fit import fit, fit_summary, season_fit_config, season_labels
 
     labels = season_labels(season.observations, season.annotations)
     config = season_fit_config(standard_errors=standard_errors)
+    if down_time_gap is not None:
+        config = dataclasses.replace(config, down_time_gap=down_time_gap)
     res = fit([(season.observations, season.num_cells, labels)], config, init, progress=not quiet)
     ranges = None
     if standard_errors and res.errors is not None:
@@ -137,7 +146,7 @@ def fitted_to_season(season, init, standard_errors: bool, quiet: bool = False):
 
 
 def _rate_sd(season, params, filter: str, own_sd, rate_sets: int, include_unobserved: bool, fill: str,
-             quiet: bool, plan=None, ranges=None, first: str = "model"):
+             quiet: bool, plan=None, ranges=None, first: str = "model", down_time_gap: float = UNTRACKED_GAP_DAYS):
     """The daily totals' sd with the rates' uncertainty (``bands.season_rate_bands``, over
     ``ranges`` or ``bands.RATE_RANGES``), filtered or, given ``plan``, smoothed; None when
     ``rate_sets`` is 0."""
@@ -149,11 +158,12 @@ def _rate_sd(season, params, filter: str, own_sd, rate_sets: int, include_unobse
     with tqdm(total=rate_sets, desc=f"rate bands, {what}", unit="set", disable=quiet) as bar:
         return season_rate_bands(season.observations, season.num_cells, params, filter, own_sd, rate_sets,
                                  include_unobserved=include_unobserved, fill=fill, plan=plan,
-                                 progress=bar.update, ranges=ranges, first=first)
+                                 progress=bar.update, ranges=ranges, first=first, down_time_gap=down_time_gap)
 
 
 def _filtered_totals(season, result, params, filter: str, include_unobserved: bool, fill: str,
-                     rate_sets: int, ranges, quiet: bool, first: str = "model"):
+                     rate_sets: int, ranges, quiet: bool, first: str = "model",
+                     down_time_gap: float = UNTRACKED_GAP_DAYS):
     """The filtered daily totals written to ``/daily``: counts and sd (Eq. 7-8, cells not yet
     observed counted as ``fill``) and the sd with the rates' uncertainty (None without
     ``rate_sets``)."""
@@ -163,7 +173,7 @@ def _filtered_totals(season, result, params, filter: str, include_unobserved: bo
     unseen = resolve_fill(fill, season.observations, result.daily_t, result.daily_observed, params, filter)
     counts, std = daily_counts(result, include_unobserved, unseen)
     return counts, std, _rate_sd(season, params, filter, std, rate_sets, include_unobserved, fill, quiet,
-                                 ranges=ranges, first=first)
+                                 ranges=ranges, first=first, down_time_gap=down_time_gap)
 
 
 def write_timeline_csv(path: Path, table: dict) -> None:
@@ -179,19 +189,19 @@ def write_timeline_csv(path: Path, table: dict) -> None:
     atomic_write_text(Path(path), "\n".join(lines) + "\n")
 
 
-def _report_down_times(loaded, paths, params, filter) -> None:
+def _report_down_times(loaded, paths, params, filter, gap: float) -> None:
     """Say on stderr which down-times of each season the model gives no day weight
     (``beefilter.untracked``): they are read from the rows, and a user should see them."""
     import sys
 
     from .model import get_model
-    from .untracked import UNTRACKED_GAP_DAYS, untracked_windows
+    from .untracked import untracked_windows
 
     if get_model(filter).day_weight(params, np.float32) is None:
         return
     for season, path in zip(loaded, paths):
-        windows = untracked_windows(season.observations.t)
+        windows = untracked_windows(season.observations.t, gap)
         if len(windows):
-            print(f"{path}: {len(windows)} gap(s) of more than {UNTRACKED_GAP_DAYS} d between rows "
+            print(f"{path}: {len(windows)} gap(s) of more than {gap:g} d between rows "
                   f"({float(np.sum(windows[:, 1] - windows[:, 0])):.2f} d in all) read as robot down-times: "
-                  "their days carry no evidence of unseen layings", file=sys.stderr)
+                  "their days carry no evidence of unseen layings (--down-time-gap to change)", file=sys.stderr)

@@ -27,6 +27,7 @@ from .observations import Observations
 from .params import Gates, ModelParams
 from .sequences import Sequences, bucketed, bucketed_steps, build_sequences, concatenate, group_days
 from .uncertainty import ParameterErrors, standard_errors
+from .untracked import UNTRACKED_GAP_DAYS
 
 
 def unmoved_starts(init: ModelParams, start: ModelParams, fitted: ModelParams,
@@ -63,6 +64,9 @@ class FitConfig:
             parameter, shared with the Newton steps where they ended at the estimate).  The
             block sandwich for any block size follows from them without refitting:
             ``FitResult.errors.blocked(cell_xy, side)``.
+        down_time_gap: a gap longer than this (days) between consecutive rows of a season is a
+            robot down-time whose days carry no day weight (``beefilter.untracked``); ``inf``
+            reads none.
     """
 
     objective: str = "supervised"
@@ -76,6 +80,7 @@ class FitConfig:
     seed: int = 0
     newton_steps: int = 0
     standard_errors: bool = False
+    down_time_gap: float = UNTRACKED_GAP_DAYS
 
 
 def season_fit_config(trainable: tuple[str, ...] = DEFAULT_TRAINABLE, standard_errors: bool = True) -> FitConfig:
@@ -99,9 +104,11 @@ class FitResult:
 
 def fit_summary(result: FitResult, config: FitConfig) -> dict:
     """What a parameter file's ``fit`` (``beefilter fit``) and a beliefs file's ``fit``
-    (``replay --fit``) record of a fit: its objective, best step and validation scores."""
+    (``replay --fit``) record of a fit: its objective, best step, validation scores and the gap
+    that read the seasons' down-times (null: none, ``inf``)."""
+    gap = config.down_time_gap
     return {"objective": config.objective, "best_step": result.best_step, "validation_before": result.before,
-            "validation_after": result.after}
+            "validation_after": result.after, "down_time_gap": None if gap == float("inf") else float(gap)}
 
 
 def season_labels(obs: Observations, annotations) -> np.ndarray:
@@ -188,9 +195,9 @@ def fit(seasons: list[tuple[Observations, int, np.ndarray]], config: FitConfig =
         if supervised and not (labels >= 0).any():
             raise ValueError("the supervised objective needs annotations (/annotations in the season file)")
         tr, va = split_cells(n, labels, obs.cell, config.val_fraction, rng, supervised)
-        train.append(build_sequences(obs, n, tr, labels, gates))
+        train.append(build_sequences(obs, n, tr, labels, gates, config.down_time_gap))
         train_season.append(np.full(len(tr), k, np.int64))
-        val.append(build_sequences(obs, n, va, labels, gates))
+        val.append(build_sequences(obs, n, va, labels, gates, config.down_time_gap))
     train, val = concatenate(train), concatenate(val)
     train_cells = train.cell
     num_bits = max(1, int(max(train.days.max(), val.days.max())).bit_length())

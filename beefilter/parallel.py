@@ -22,12 +22,13 @@ from .observations import Observations
 from .params import Gates, ModelParams
 from .replay import ReplayResult, snapshot_days
 from .schedule import default_chunk_size, plan_replay
-from .untracked import untracked_windows
+from .untracked import UNTRACKED_GAP_DAYS, untracked_windows
 
 
 def replay_parallel(obs: Observations, num_cells: int, params: ModelParams | None = None,
                     days: np.ndarray | None | str = "auto", gates: Gates = Gates(), groups: int | None = None,
-                    chunk_size: int | None = None, filter: str = "paper") -> ReplayResult:
+                    chunk_size: int | None = None, filter: str = "paper",
+                    down_time_gap: float = UNTRACKED_GAP_DAYS) -> ReplayResult:
     """``replay.replay`` over ``groups`` cell groups (default: the larger of the device and core
     counts), planned in parallel threads; the arguments and result of ``replay``, every model
     of ``beefilter.model`` (``filter``)."""
@@ -40,7 +41,7 @@ def replay_parallel(obs: Observations, num_cells: int, params: ModelParams | Non
     subs = [Observations(obs.t[r], obs.cell[r] // groups, obs.sensor[r], obs.score[r], obs.position_confidence[r])
             for r in rows]
     chunk = chunk_size or default_chunk_size(max(c.size for c in cells))
-    windows = untracked_windows(obs.t)  # the whole comb's down-times, not a group's
+    windows = untracked_windows(obs.t, down_time_gap)  # the whole comb's down-times, not a group's
     with ThreadPoolExecutor(groups) as pool:
         plans = list(pool.map(lambda g: plan_replay(subs[g], cells[g].size, days_arr, gates, chunk, windows),
                               range(groups)))

@@ -318,6 +318,21 @@ def params_filter(path: str | os.PathLike) -> str | None:
     return name
 
 
+def params_down_time_gap(path: str | os.PathLike) -> float | None:
+    """The gap that read the robot's down-times in the fit a parameter file records (its
+    ``fit.down_time_gap``, ``inf`` for a recorded null), or None where it records none."""
+    doc = json.loads(Path(path).read_text())
+    fit = doc.get("fit") if isinstance(doc, dict) else None
+    if not isinstance(fit, dict) or "down_time_gap" not in fit:
+        return None
+    gap = fit["down_time_gap"]
+    if gap is None:
+        return float("inf")
+    if not isinstance(gap, (int, float)) or not gap > 0:
+        raise ValueError(f"{path}: fit.down_time_gap {gap!r} is not a positive number of days")
+    return float(gap)
+
+
 def load_params(path: str | os.PathLike) -> ModelParams:
     """Read a parameter file written by ``save_params`` (or by hand).
 

@@ -43,7 +43,7 @@ from .echo import REPEATED_LAYING, echo_codes, previous_in_scan
 from .schedule import day_steps, repeated_layings, untracked_steps
 from .sensors import SENSOR_B, SENSOR_C, SENSOR_E, b_table, c_table, positive_outcome, resets_clock
 from .transition import build_chain, transition_matrix
-from .untracked import UNTRACKED_STEP, in_windows, untracked_windows
+from .untracked import UNTRACKED_GAP_DAYS, UNTRACKED_STEP, in_windows, untracked_windows
 
 STORAGE, HONEY = STORAGE_LANE, HONEY_LANE  # lanes 43 and 44: open storage, capped honey
 UNMAPPED = -1  # a day after the cell's last row
@@ -77,8 +77,10 @@ class CellClock:
     windows: np.ndarray
 
 
-def cell_clock(obs: Observations, num_cells: int, gates: Gates = Gates()) -> CellClock:
-    """The filters' day count of every row (``CellClock``)."""
+def cell_clock(obs: Observations, num_cells: int, gates: Gates = Gates(),
+               down_time_gap: float = UNTRACKED_GAP_DAYS) -> CellClock:
+    """The filters' day count of every row (``CellClock``), the season's down-times read with
+    ``down_time_gap`` (``untracked.untracked_windows``)."""
     order = np.lexsort((obs.t, obs.cell))
     cell, t = obs.cell[order], obs.t[order]
     starts = np.r_[True, cell[1:] != cell[:-1]] if t.size else np.zeros(0, bool)
@@ -90,7 +92,7 @@ def cell_clock(obs: Observations, num_cells: int, gates: Gates = Gates()) -> Cel
     day[order] = day_sorted
     num_days = np.zeros(num_cells, np.int64)
     np.maximum.at(num_days, cell, day_sorted + 1)
-    windows = untracked_windows(obs.t)
+    windows = untracked_windows(obs.t, down_time_gap)
     step = np.empty(t.size, bool)
     step[order] = untracked_steps(t, starts, k, grid_start, last_anchor, windows)
     return CellClock(day, num_days, order, t[last_anchor], day_sorted[last_anchor], resets[last_anchor], step, windows)
@@ -216,7 +218,7 @@ def _draw_block(log_e: np.ndarray, num_days: np.ndarray, trans: np.ndarray, prio
 
 
 def draw_paths(obs: Observations, num_cells: int, params: ModelParams = ModelParams(), draws: int = 20,
-               seed: int = 0, gates: Gates = Gates()) -> Paths:
+               seed: int = 0, gates: Gates = Gates(), down_time_gap: float = UNTRACKED_GAP_DAYS) -> Paths:
     """Hidden paths of every cell drawn from the posterior given ``obs`` (module docstring).
 
     Args:
@@ -228,7 +230,7 @@ def draw_paths(obs: Observations, num_cells: int, params: ModelParams = ModelPar
         ``Paths`` with ``state`` ``(draws, N, D)``, ``D`` the most days of any cell.
     """
     rng = np.random.default_rng(seed)
-    clock = cell_clock(obs, num_cells, gates)
+    clock = cell_clock(obs, num_cells, gates, down_time_gap)
     total_days = max(int(clock.num_days.max()) if num_cells else 0, 1)
     trans, prior = lane_transition(params), lane_prior(params)
     state = np.empty((draws, num_cells, total_days), np.int8)

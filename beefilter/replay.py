@@ -29,6 +29,7 @@ from .observations import Observations
 from .params import Gates, ModelParams
 from .schedule import Chunks, Plan, belief_rows, concatenate_chunks, default_days, empty_chunks, plan_replay
 from .transition import build_chain, transition_matrix
+from .untracked import UNTRACKED_GAP_DAYS, untracked_windows
 
 
 @dataclasses.dataclass(frozen=True)
@@ -268,7 +269,7 @@ def scatter_slots(plan: Plan, values: np.ndarray, fill, index: SlotIndex | None 
 def replay(obs: Observations, num_cells: int, params: ModelParams | None = None,
            days: np.ndarray | None | str = "auto", gates: Gates = Gates(),
            chunk_size: int | None = None, filter: str | BroodModel = "paper", backend: str = "auto",
-           **run_options) -> ReplayResult:
+           down_time_gap: float = UNTRACKED_GAP_DAYS, **run_options) -> ReplayResult:
     """Replay a season through the filter.
 
     Args:
@@ -290,6 +291,8 @@ def replay(obs: Observations, num_cells: int, params: ModelParams | None = None,
             it builds, else the jitted scan; ``"xla"``: the jitted scan over a host plan
             (``schedule.plan_replay``, ``run_plan``); ``"native"``: the compiled replay or an
             error.  Both give the same outputs to float32 rounding (tests/test_native_replay.py).
+        down_time_gap: a gap longer than this (days) between consecutive rows of the season is
+            a robot down-time (``beefilter.untracked``); ``inf`` reads none.
         run_options: passed to ``run_plan`` (``rows``, ``segments``, ``progress``,
             ``init_state``); the compiled replay takes ``segments`` and ``progress`` (pieces
             of the stream) and runs the scan where ``init_state`` is given.
@@ -307,8 +310,8 @@ def replay(obs: Observations, num_cells: int, params: ModelParams | None = None,
 
         return replay_native(obs, num_cells, days_arr, params, gates, model,
                              segments=run_options.get("segments", 1), progress=run_options.get("progress"),
-                             first=run_options.get("first"))
-    plan = plan_replay(obs, num_cells, days_arr, gates, chunk_size)
+                             first=run_options.get("first"), down_time_gap=down_time_gap)
+    plan = plan_replay(obs, num_cells, days_arr, gates, chunk_size, untracked_windows(obs.t, down_time_gap))
     result = run_plan(plan, params, gates, filter=model, **run_options)
     return dataclasses.replace(result, daily_t=days_arr)
 

@@ -22,6 +22,7 @@ import h5py
 import numpy as np
 
 from .observations import Observations
+from .untracked import UNTRACKED_GAP_DAYS
 
 SEASON_FORMAT = "beefilter.season"
 BELIEFS_FORMAT = "beefilter.beliefs"
@@ -227,7 +228,8 @@ def write_beliefs(path: str | os.PathLike, result, counts: np.ndarray, counts_st
                   params: dict, season_path: str | None = None, smoothed: dict | None = None,
                   timeline: dict | None = None, filter: str = "paper",
                   counts_std_rates: np.ndarray | None = None, first_belief: str = "model",
-                  compression: str = "none", fit: dict | None = None) -> None:
+                  compression: str = "none", fit: dict | None = None,
+                  down_time_gap: float = UNTRACKED_GAP_DAYS) -> None:
     """Write a replay's outputs (a ``ReplayResult`` and its daily totals) atomically.
 
     ``smoothed`` (optional) maps ``class_prob``, ``daily_class_prob``, ``daily_counts`` and
@@ -237,7 +239,8 @@ def write_beliefs(path: str | os.PathLike, result, counts: np.ndarray, counts_st
     (``bands.rate_bands``; ``smoothed`` may hold ``daily_counts_std_rates`` too);
     ``first_belief`` a newly mapped cell's belief (``premap.FIRST_BELIEFS``); ``compression``
     that of the class probabilities, a name of ``COMPRESSIONS``; ``fit`` what a fit of the
-    parameters to the season itself reported (``replay --fit``), kept as the ``fit`` attribute.
+    parameters to the season itself reported (``replay --fit``), kept as the ``fit`` attribute;
+    ``down_time_gap`` the gap that read the season's robot down-times (``beefilter.untracked``).
     """
     # np.asarray, not astype: what is already at the file's dtype is written without a copy (at
     # 7.5 million rows the (M, 4) class probabilities alone are 120 MB of fresh pages to fill)
@@ -245,7 +248,8 @@ def write_beliefs(path: str | os.PathLike, result, counts: np.ndarray, counts_st
         raise ValueError(f"compression {compression!r}: expected one of {tuple(COMPRESSIONS)}")
     with atomic_h5(path) as f:
         f.attrs.update(format=BELIEFS_FORMAT, version=VERSION, time_unit="day",
-                       parameters=json.dumps(params, sort_keys=True), filter=filter, first_belief=first_belief)
+                       parameters=json.dumps(params, sort_keys=True), filter=filter, first_belief=first_belief,
+                       down_time_gap=float(down_time_gap))
         if season_path is not None:
             f.attrs["season"] = str(season_path)
         if fit is not None:
@@ -290,6 +294,7 @@ class Beliefs:
     counts_std_rates: np.ndarray | None = None  # (D, 4) with the rates' uncertainty (--rate-bands)
     integrated: np.ndarray | None = None  # (M,) whether each observation passed its gate
     filter: str = "paper"  # the brood model's name (files without the attribute: the paper's)
+    down_time_gap: float = UNTRACKED_GAP_DAYS  # what read the robot's down-times (files without it: the default)
 
 
 def read_beliefs(path: str | os.PathLike) -> Beliefs:
@@ -323,8 +328,9 @@ def read_beliefs(path: str | os.PathLike) -> Beliefs:
         integrated = _read(f, "posterior/integrated", np.bool_, (), post.shape[0])
         model = f.attrs.get("filter", "paper")
         model = model.decode() if isinstance(model, bytes) else str(model)
+        gap = float(f.attrs.get("down_time_gap", UNTRACKED_GAP_DAYS))
     return Beliefs(post, dt, daily, seen, counts, std, state, clock, params, season, smoothed, timeline, rates,
-                   integrated, model)
+                   integrated, model, gap)
 
 
 def read_beliefs_with_season(beliefs_path: str | os.PathLike, season_path: str | os.PathLike | None = None

@@ -23,7 +23,7 @@ from .outcomes import E_POSITIVE, E_POSITIVE_UNTRACKED, ECHO_OFFSET, OUTCOMES, U
 from .params import Gates
 from .schedule import bucket, plan_replay
 from .sensors import SENSOR_E, positive_outcome
-from .untracked import UNTRACKED_STEP
+from .untracked import UNTRACKED_GAP_DAYS, UNTRACKED_STEP, untracked_windows
 
 
 class Sequences(NamedTuple):
@@ -53,14 +53,16 @@ class Sequences(NamedTuple):
 
 
 def build_sequences(obs: Observations, num_cells: int, cells: np.ndarray, labels: np.ndarray,
-                    gates: Gates = Gates()) -> Sequences:
+                    gates: Gates = Gates(), down_time_gap: float = UNTRACKED_GAP_DAYS) -> Sequences:
     """Sequences of the observations of ``cells``.
 
     Args:
         labels: ``(M,)`` annotation of each observation row (-1 where none).
+        down_time_gap: a gap longer than this (days) between consecutive rows of the whole
+            season is a robot down-time (``beefilter.untracked``); ``inf`` reads none.
     """
     cells = np.asarray(cells, dtype=np.int64)
-    plan = plan_replay(obs, num_cells, None, gates)
+    plan = plan_replay(obs, num_cells, None, gates, windows=untracked_windows(obs.t, down_time_gap))
     seq_of = np.full(num_cells + 1, -1)
     seq_of[cells] = np.arange(cells.size)
     cell_slot = plan.cell_of_row()[plan.chunks.cell.reshape(-1)]

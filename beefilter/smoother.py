@@ -49,6 +49,7 @@ from .model import PAPER, BroodModel, get_model
 from .replay import ReplayResult, _scan_chunks_jit, final_beliefs, first_by_row, result_from_slots, scatter_slots, snapshot_days
 from .schedule import Chunks, Plan, belief_rows, plan_replay
 from .transition import Chain, build_chain, retrodict_one_day
+from .untracked import UNTRACKED_GAP_DAYS, untracked_windows
 
 _TINY = 1e-30
 
@@ -214,10 +215,12 @@ def run_smoother(plan: Plan, params: ModelParams | None = None, gates: Gates = G
 
 def smooth(obs: Observations, num_cells: int, params: ModelParams | None = None,
            days: np.ndarray | None | str = "auto", gates: Gates = Gates(),
-           chunk_size: int | None = None, filter: str | BroodModel = "paper", first=None) -> SmoothResult:
+           chunk_size: int | None = None, filter: str | BroodModel = "paper", first=None,
+           down_time_gap: float = UNTRACKED_GAP_DAYS) -> SmoothResult:
     """Filter and smooth a season (arguments as ``replay.replay``; every model of
     ``beefilter.model``)."""
     obs.validate(num_cells)
     days_arr = snapshot_days(obs, days)
-    result = run_smoother(plan_replay(obs, num_cells, days_arr, gates, chunk_size), params, gates, filter, first)
+    plan = plan_replay(obs, num_cells, days_arr, gates, chunk_size, untracked_windows(obs.t, down_time_gap))
+    result = run_smoother(plan, params, gates, filter, first)
     return dataclasses.replace(result, filtered=dataclasses.replace(result.filtered, daily_t=days_arr))

@@ -39,7 +39,14 @@ UNTRACKED_STEP = 2
 
 def untracked_windows(t: np.ndarray, gap: float = UNTRACKED_GAP_DAYS) -> np.ndarray:
     """``(G, 2)`` float64 ``(start, end)`` of every gap longer than ``gap`` days between
-    consecutive rows of a season (``t`` ``(M,)`` the rows' times, sorted)."""
+    consecutive rows of a season (``t`` ``(M,)`` the rows' times, sorted); ``gap`` ``inf``
+    reads none.
+
+    Raises:
+        ValueError: when ``gap`` is not positive.
+    """
+    if not gap > 0:
+        raise ValueError(f"down-time gap {gap!r}: expected a positive number of days (inf for none)")
     t = np.asarray(t, np.float64)
     if t.size < 2:
         return np.zeros((0, 2))

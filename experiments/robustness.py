@@ -9,7 +9,9 @@ generative filter, also with each cell's own first belief from the scans that mi
 (``premap.first_beliefs``, ``replay --first-belief premap``); each at its default parameters,
 each filtered, smoothed and its Viterbi timeline taken.  ``--methods ... 'generative filter, self-fitted'`` adds the generative filter at
 the parameters of its unsupervised fit on each season itself (about a minute or two per season
-here; not in the default run).
+here; not in the default run), ``'generative filter, self-fitted, premap first'`` the same with each
+cell's first belief from the scans that missed it (``replay --fit --first-belief premap``; one fit
+per season serves both).
 
 Scores per world, seed, way and pass (filtered / smoothed):
 
@@ -66,9 +68,12 @@ METHODS = {"paper filter, paper gates": ("paper", PAPER_GATES),
            # each cell's first belief from the scans that missed it (premap.first_beliefs)
            "generative filter, premap first": ("generative", Gates()),
            # the same at the parameters of its unsupervised fit on the season itself (--fit)
-           "generative filter, self-fitted": ("generative", Gates())}
+           "generative filter, self-fitted": ("generative", Gates()),
+           # both: the season's fit and each cell's first belief from it (--fit --first-belief premap)
+           "generative filter, self-fitted, premap first": ("generative", Gates())}
 FITTED = "generative filter, self-fitted"
-PREMAP_FIRST = {"generative filter, premap first"}
+FITTED_WAYS = {FITTED, "generative filter, self-fitted, premap first"}  # one fit per season, shared
+PREMAP_FIRST = {"generative filter, premap first", "generative filter, self-fitted, premap first"}
 BROOD = (S.EGG, S.LARVA, S.CAPPED)
 FIRST_DAY = 3.0  # totals and bands are scored from day 3 on: the map is still filling before
 
@@ -127,13 +132,16 @@ def run_season(world: str, seed: int, changes: dict | None = None,
     days = default_days(obs.t)
     rows = []
     base = {"world": world, "seed": seed, "cells": n, "rows_per_cell": len(obs) / n}
+    fitted = None  # (parameters, seconds) of the season's one fit
     for name in methods:
         model, gates = METHODS[name]
         params = get_model(model).default_params().replace(**(changes or {}))
         t0 = time.perf_counter()
-        if name == FITTED:
-            params = self_fit(obs, n, params, frozen, extra)
-            base_fit = {"fit_seconds": time.perf_counter() - t0, "fitted": params.to_dict()}
+        if name in FITTED_WAYS:
+            if fitted is None:
+                fitted = (self_fit(obs, n, params, frozen, extra), time.perf_counter() - t0)
+            params = fitted[0]
+            base_fit = {"fit_seconds": fitted[1], "fitted": params.to_dict()}
         else:
             base_fit = {}
         first = first_beliefs(obs, n, params, model) if name in PREMAP_FIRST else None
@@ -264,8 +272,8 @@ def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--worlds", nargs="+", default=list(WORLD_NAMES), choices=WORLD_NAMES)
-    ap.add_argument("--methods", nargs="+", default=[m for m in METHODS if m != FITTED], choices=list(METHODS),
-                    metavar="METHOD", help=f"ways of running to score (default all but {FITTED!r}, which fits "
+    ap.add_argument("--methods", nargs="+", default=[m for m in METHODS if m not in FITTED_WAYS], choices=list(METHODS),
+                    metavar="METHOD", help="ways of running to score (default all but the self-fitted ones, which fit "
                                            f"each season first: {', '.join(METHODS)})")
     ap.add_argument("--set", nargs="+", default=[], metavar="NAME=VALUE",
                     help="parameters other than the defaults, for every way (e.g. open_detection=0.905)")
@@ -295,7 +303,7 @@ def main(argv: list[str] | None = None) -> None:
     lines = [f"# Robustness across simulated worlds ({args.seeds} seeds each)", "",
              f"Command: `python -m experiments.robustness --seeds {args.seeds}"
              + ("" if args.worlds == list(WORLD_NAMES) else " --worlds " + " ".join(args.worlds))
-             + ("" if args.methods == [m for m in METHODS if m != FITTED]
+             + ("" if args.methods == [m for m in METHODS if m not in FITTED_WAYS]
                 else " --methods " + " ".join(f"'{m}'" for m in args.methods))
              + ("" if not args.set else " --set " + " ".join(args.set))
              + ("" if not args.freeze else " --freeze " + " ".join(args.freeze))

@@ -194,3 +194,18 @@ def test_check_command(tmp_path, capsys):
     assert "statistic" in capsys.readouterr().out
     assert main(["check", str(s), str(tmp_path / "missing.h5")]) == 2
     assert "missing.h5" in capsys.readouterr().err
+
+
+
+def test_check_reads_the_down_time_gap_the_beliefs_were_replayed_with(tmp_path, monkeypatch):
+    import beefilter.check
+    from beefilter.cli_check import check_files
+
+    s, b = tmp_path / "s.h5", tmp_path / "b.h5"
+    assert main(["simulate", "-o", str(s), "--days", "4", "--scans", "8", "--seed", "1"]) == 0
+    assert main(["replay", str(s), "-o", str(b), "-q", "--down-time-gap", "3"]) == 0
+    gaps = []
+    monkeypatch.setattr(beefilter.check, "check_season", lambda *a, **k: gaps.append(k["down_time_gap"]) or [])
+    check_files(s, b, quiet=True)
+    check_files(s, b, quiet=True, down_time_gap=0.5)
+    assert gaps == [3.0, 0.5]

@@ -1,6 +1,8 @@
 """The command line end to end on a small season."""
 import json
 
+import numpy as np
+
 import pytest
 
 from beefilter.cli import main
@@ -115,11 +117,12 @@ def test_fit_writes_params_replay_reads(tmp_path, capsys):
     s = _annotated_season(tmp_path)
     p = tmp_path / "fitted.json"
     assert main(["fit", str(s), "-o", str(p), "--objective", "supervised", "--steps", "5", "-q", "--freeze",
-                 "worker_drone_ratio", "--newton-steps", "0", "--train", "early_emergence"]) == 0
+                 "worker_drone_ratio", "--newton-steps", "0", "--train", "early_emergence", "--down-time-gap", "2"]) == 0
     out = capsys.readouterr().out
     assert "cross-entropy at annotations" in out and "F1 egg" in out
     doc = json.loads(p.read_text())
     assert doc["parameters"]["worker_drone_ratio"] == 20.0 and doc["fit"]["objective"] == "supervised"
+    assert doc["fit"]["down_time_gap"] == 2.0
     assert 0.01 < doc["parameters"]["early_emergence"] < 1.0  # trained from inside its range, not from 0
     assert doc["parameters"]["honey_capping"] == 0.0  # the paper's filter has no honey lane: left as given
     assert doc["fit"]["standard_errors"]["honey_capping"] is None
@@ -129,11 +132,14 @@ def test_fit_writes_params_replay_reads(tmp_path, capsys):
     import h5py
 
     with h5py.File(tmp_path / "b.h5") as f:  # replay --params runs the filter the file is for ...
-        assert f.attrs["filter"] == "paper"
+        assert f.attrs["filter"] == "paper" and f.attrs["down_time_gap"] == 2.0  # ... and its fit's gap
     assert main(["replay", str(s), "-o", str(tmp_path / "b2.h5"), "--params", str(p), "--filter", "generative",
                  "-q"]) == 0
     with h5py.File(tmp_path / "b2.h5") as f:  # ... unless told otherwise
         assert f.attrs["filter"] == "generative"
+    assert main(["replay", str(s), "-o", str(tmp_path / "b4.h5"), "--params", str(p), "--down-time-gap", "1", "-q"]) == 0
+    with h5py.File(tmp_path / "b4.h5") as f:
+        assert f.attrs["down_time_gap"] == 1.0
     doc["filter"] = "no_such_filter"
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps(doc))
@@ -154,6 +160,7 @@ def test_fit_by_default_is_unsupervised_with_block_errors(tmp_path, capsys):
     assert "robust standard error" in out and "on 40 mm blocks" in out and "--filter generative" in out
     fitted = json.loads(q.read_text())
     assert fitted["filter"] == "generative" and fitted["fit"]["objective"] == "unsupervised"  # the default
+    assert fitted["fit"]["down_time_gap"] == 0.75
     nest_rate = fitted["parameters"]["egg_emergence"]
     assert 0 < fitted["fit"]["pooled_egg_emergence"] < nest_rate  # spread over storage cells too
     newton = fitted["fit"]["newton_train_losses"]  # one Newton step by default, never uphill
@@ -202,9 +209,14 @@ def test_fit_defaults_are_one_config_and_replay_fit_replays_at_the_seasons_own_f
         assert json.loads(f.attrs["parameters"]) == pytest.approx(own.to_dict())
         assert f.attrs["filter"] == "generative"
         assert json.loads(f.attrs["fit"])["best_step"] == 7  # the fit is recorded beside its parameters
+        assert f.attrs["first_belief"] == "premap"  # the first belief at a season's own fit, unless told
+    assert main(["replay", str(s), "-o", str(tmp_path / "m.h5"), "--fit", "--first-belief", "model", "-q"]) == 0
+    with h5py.File(tmp_path / "m.h5") as f:
+        assert f.attrs["first_belief"] == "model"
     assert main(["replay", str(s), "-o", str(tmp_path / "d.h5"), "-q"]) == 0
     with h5py.File(tmp_path / "d.h5") as f:
         assert "fit" not in f.attrs  # no fit, no record of one
+        assert f.attrs["first_belief"] == "model"
     capsys.readouterr()
     assert main(["replay", str(s), "-o", str(tmp_path / "c.h5"), "--fit", "--filter", "paper", "-q"]) == 2
     assert "--fit fits the generative model" in capsys.readouterr().err and not (tmp_path / "c.h5").exists()
@@ -232,3 +244,30 @@ def test_replay_says_which_down_times_it_reads(tmp_path, capsys):
     # the paper's filter weighs no day, so there is nothing to say
     assert main(["replay", str(s), "-o", str(tmp_path / "p.h5"), "--filter", "paper"]) == 0
     assert "down-times" not in capsys.readouterr().err
+
+
+
+def test_the_down_time_gap_is_an_option_and_recorded(tmp_path, capsys):
+    import h5py
+
+    s = tmp_path / "d.h5"
+    assert main(["simulate", "--world", "downtime", "-o", str(s), "--days", "6", "--scans", "12", "--seed", "1"]) == 0
+    capsys.readouterr()
+    # above the season's one gap between rows (2.7 d): none is read, none is said, and the beliefs differ
+    assert main(["replay", str(s), "-o", str(tmp_path / "g.h5"), "--down-time-gap", "3"]) == 0
+    assert "down-times" not in capsys.readouterr().err
+    assert main(["replay", str(s), "-o", str(tmp_path / "b.h5"), "-q"]) == 0
+    wide, default = read_beliefs(tmp_path / "g.h5"), read_beliefs(tmp_path / "b.h5")
+    assert (wide.down_time_gap, default.down_time_gap) == (3.0, 0.75)
+    assert np.abs(wide.counts - default.counts).max() > 0.5
+    assert main(["replay", str(s), "-o", str(tmp_path / "n.h5"), "-q", "--down-time-gap", "inf"]) == 0
+    assert read_beliefs(tmp_path / "n.h5").down_time_gap == np.inf
+    np.testing.assert_array_equal(read_beliefs(tmp_path / "n.h5").counts, wide.counts)
+    for bad in ("0", "-1", "soon"):
+        with pytest.raises(SystemExit):
+            main(["replay", str(s), "-o", str(tmp_path / "x.h5"), "--down-time-gap", bad])
+    assert not (tmp_path / "x.h5").exists()
+    # a beliefs file written before the attribute existed reads the default gap
+    with h5py.File(tmp_path / "b.h5", "a") as f:
+        del f.attrs["down_time_gap"]
+    assert read_beliefs(tmp_path / "b.h5").down_time_gap == 0.75

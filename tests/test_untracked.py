@@ -86,3 +86,36 @@ def test_the_model_checks_clock_frees_the_same_days():
     got = untracked_cell_days(clock, obs.cell[clock.order], clock.windows, 4)
     np.testing.assert_array_equal(got, [[False, True, True, False]])
     assert not clock.untracked_step.any()  # the E row's step (from 3.1) is tracked
+
+
+def test_the_gap_option_reads_fewer_or_no_down_times():
+    t = np.array([0.1, 0.2, 0.3, 2.0, 2.1, 5.0])
+    np.testing.assert_array_equal(untracked_windows(t, 2.5), [[2.1, 5.0]])
+    assert untracked_windows(t, np.inf).shape == (0, 2)
+    for bad in (0.0, -1.0, np.nan):
+        with pytest.raises(ValueError, match="down-time gap"):
+            untracked_windows(t, bad)
+
+
+def test_every_kernel_takes_the_same_gap():
+    # with the gap above the season's down-times (1.25 d) none is read: the objective, both
+    # replays and the smoother give one log-likelihood, unlike the default gap's
+    obs, n = _down_season()
+    p = ModelParams(egg_emergence=0.3, laying_seen=0.6, backfill_share=0.1, honey_capping=0.05)
+    cells, none = np.arange(n), np.full(len(obs), -1, np.int8)
+    seq = build_sequences(obs, n, cells, none, down_time_gap=np.inf)
+    assert seq.untracked.shape[2] == 0 and not ((seq.repeat & UNTRACKED_STEP) > 0).any()
+    bits = int(seq.days.max()).bit_length()
+    by_event = float(np.asarray(unsupervised_terms(p, seq, bits), np.float64).sum())
+    default = float(np.asarray(unsupervised_terms(p, build_sequences(obs, n, cells, none), bits), np.float64).sum())
+    assert abs(by_event - default) > 1.0
+    np.testing.assert_allclose(float(np.asarray(unsupervised_terms(p, group_days(seq), bits)).sum()), by_event,
+                               rtol=2e-5)
+    for backend in ("xla", "native"):
+        r = replay(obs, n, p, days=None, filter="generative", backend=backend, down_time_gap=2.0)
+        np.testing.assert_allclose(r.log_normalizer.astype(np.float64).sum(), -by_event, rtol=2e-5)
+    sm = smooth(obs, n, p, filter="generative", down_time_gap=2.0)
+    np.testing.assert_allclose(sm.log_likelihood, -by_event, rtol=2e-5)
+    clock = cell_clock(obs, n, down_time_gap=2.0)
+    assert clock.windows.shape == (0, 2) and not clock.untracked_step.any()
+    assert len(cell_clock(obs, n).windows) == 2

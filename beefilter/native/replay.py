@@ -28,7 +28,7 @@ from ..outcomes import (E_REPEAT, E_REPEAT_UNTRACKED, ECHO_OFFSET, REPLAY_OUTCOM
                         outcome_arrays)
 from ..params import Gates, ModelParams
 from ..transition import build_chain, transition_matrix
-from ..untracked import untracked_windows
+from ..untracked import UNTRACKED_GAP_DAYS, untracked_windows
 from . import available, library, unavailable_reason
 
 _F = ctypes.POINTER(ctypes.c_float)
@@ -138,9 +138,11 @@ _SHAPES = {"start": (1, S.NUM_STATES), "storage_start": (1, STORAGE_LANES), "sto
 
 def replay_native(obs: Observations, num_cells: int, days: np.ndarray, params: ModelParams | None = None,
                   gates: Gates = Gates(), model: BroodModel = PAPER, segments: int = 1,
-                  progress: Callable[[float], None] | None = None, first=None):
+                  progress: Callable[[float], None] | None = None, first=None,
+                  down_time_gap: float = UNTRACKED_GAP_DAYS):
     """Replay a validated stream; returns the ``ReplayResult`` of ``beefilter.replay.replay``.
-    ``first``: ``premap.FirstBeliefs``, each cell's belief at its first row (None: the model's)."""
+    ``first``: ``premap.FirstBeliefs``, each cell's belief at its first row (None: the model's);
+    ``down_time_gap`` as ``replay``'s."""
     from ..replay import ReplayResult
 
     lib = _lib()
@@ -156,7 +158,7 @@ def replay_native(obs: Observations, num_cells: int, days: np.ndarray, params: M
         if group.shape != (n,) or (group < 0).any() or (group >= len(tables["start"])).any():
             raise ValueError(f"first: group of shape {group.shape} with rows outside the table of "
                              f"{len(tables['start'])}, expected ({n},)")
-    windows = untracked_windows(obs.t)  # the robot's down-times, from the whole stream
+    windows = untracked_windows(obs.t, down_time_gap)  # the robot's down-times, from the whole stream
     w_start, w_end = (np.ascontiguousarray(windows[:, i], np.float64) for i in (0, 1))
     md = _Model(
         _ptr(tables["advance"], _F), _ptr(tables["to_other"], _F), _ptr(tables["entry"], _F),

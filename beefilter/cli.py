@@ -92,17 +92,19 @@ def _cmd_replay(args) -> int:
         timelines = [Path(p) for p in args.timeline]
     t0 = time.perf_counter()
     from .cli_replay import replay_files
-    from .params import load_params, params_down_time_gap, params_filter
+    from .params import load_params, params_down_time_gap, params_filter, params_fit
 
-    filter, gap = args.filter, args.down_time_gap
+    filter, gap, fitted = args.filter, args.down_time_gap, args.fit
     if args.params:  # the filter and down-time gap the parameter file was fitted with, where it says
         load_params(args.params)
         filter = params_filter(args.params) if filter is None else filter
         gap = params_down_time_gap(args.params) if gap is None else gap
+        # parameters of a season's unsupervised fit: what replay --fit replays at
+        fitted = fitted or (params_fit(args.params) or {}).get("objective") == "unsupervised"
     replay_files(seasons, outputs, args.params, not args.exclude_unobserved, args.quiet,
                  smooth=args.smooth or timelines is not None, timelines=timelines, filter=filter,
                  fill=args.unobserved_fill, rate_sets=args.rate_bands,
-                 first=args.first_belief or ("premap" if args.fit else "model"),
+                 first=args.first_belief or ("premap" if fitted else "model"),
                  compression=args.compression, fit=args.fit, down_time_gap=gap)
     for o in outputs:
         print(f"wrote {o}")
@@ -227,9 +229,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "brood); 'states', uniform over the 43 states (§4.4.1); 'classes', 0.25 per class (§5.7.2)")
     r.add_argument("--first-belief", choices=FIRST_BELIEFS, default=None,
                    help="a newly mapped cell's belief at its first row: 'model' (the default), the model's own "
-                        "(BroodModel.first); 'premap' (the default with --fit), the model's belief of a cell imaged "
-                        "on every earlier scan without a detection (beefilter.premap.first_beliefs: mapped late, it "
-                        "has most often just emerged from capped brood), only as good as the model's rates: at the "
+                        "(BroodModel.first); 'premap' (the default with --fit, or with --params from an unsupervised "
+                        "'beefilter fit'), the model's belief of a cell imaged on every earlier scan without a "
+                        "detection (beefilter.premap.first_beliefs: mapped late, it has most often just emerged from "
+                        "capped brood), only as good as the model's rates: at the "
                         "season's own fit it cut the filtered totals' error in 7 of 8 simulated worlds, at the "
                         "paper's rates it raised the larva totals' where nectar is back-filled "
                         "(experiments/README.md, robustness)")

@@ -318,12 +318,19 @@ def params_filter(path: str | os.PathLike) -> str | None:
     return name
 
 
+def params_fit(path: str | os.PathLike) -> dict | None:
+    """The record of the fit that made a parameter file (its ``fit``, written by ``beefilter
+    fit``), or None where it has none."""
+    doc = json.loads(Path(path).read_text())
+    fit = doc.get("fit") if isinstance(doc, dict) else None
+    return fit if isinstance(fit, dict) else None
+
+
 def params_down_time_gap(path: str | os.PathLike) -> float | None:
     """The gap that read the robot's down-times in the fit a parameter file records (its
     ``fit.down_time_gap``, ``inf`` for a recorded null), or None where it records none."""
-    doc = json.loads(Path(path).read_text())
-    fit = doc.get("fit") if isinstance(doc, dict) else None
-    if not isinstance(fit, dict) or "down_time_gap" not in fit:
+    fit = params_fit(path)
+    if fit is None or "down_time_gap" not in fit:
         return None
     gap = fit["down_time_gap"]
     if gap is None:

@@ -133,6 +133,7 @@ def test_fit_writes_params_replay_reads(tmp_path, capsys):
 
     with h5py.File(tmp_path / "b.h5") as f:  # replay --params runs the filter the file is for ...
         assert f.attrs["filter"] == "paper" and f.attrs["down_time_gap"] == 2.0  # ... and its fit's gap
+        assert f.attrs["first_belief"] == "model"  # a supervised fit's: the paper's filter, its own first belief
     assert main(["replay", str(s), "-o", str(tmp_path / "b2.h5"), "--params", str(p), "--filter", "generative",
                  "-q"]) == 0
     with h5py.File(tmp_path / "b2.h5") as f:  # ... unless told otherwise
@@ -170,6 +171,13 @@ def test_fit_by_default_is_unsupervised_with_block_errors(tmp_path, capsys):
     assert errors["egg_cannibalism"] > 0
     blocks = fitted["fit"]["block_standard_errors"]
     assert fitted["fit"]["block_mm"] == 40 and blocks["uncertainty"] is None and blocks["egg_cannibalism"] > 0
+    # replayed at a season's unsupervised fit, as replay --fit replays: cells mapped late start from premap
+    assert main(["replay", str(s), "-o", str(tmp_path / "b.h5"), "--params", str(q), "-q"]) == 0
+    assert read_beliefs(tmp_path / "b.h5").filter == "generative"
+    import h5py
+
+    with h5py.File(tmp_path / "b.h5") as f:
+        assert f.attrs["first_belief"] == "premap" and f.attrs["down_time_gap"] == 0.75
 
 
 def test_fit_defaults_are_one_config_and_replay_fit_replays_at_the_seasons_own_fit(tmp_path, capsys, monkeypatch):

@@ -92,7 +92,7 @@ def _cmd_replay(args) -> int:
         timelines = [Path(p) for p in args.timeline]
     t0 = time.perf_counter()
     from .cli_replay import replay_files
-    from .params import load_params, params_down_time_gap, params_filter, params_fit
+    from .params import load_params, params_down_time_gap, params_filter, season_fitted
 
     filter, gap, fitted = args.filter, args.down_time_gap, args.fit
     if args.params:  # the filter and down-time gap the parameter file was fitted with, where it says
@@ -100,12 +100,12 @@ def _cmd_replay(args) -> int:
         filter = params_filter(args.params) if filter is None else filter
         gap = params_down_time_gap(args.params) if gap is None else gap
         # parameters of a season's unsupervised fit: what replay --fit replays at
-        fitted = fitted or (params_fit(args.params) or {}).get("objective") == "unsupervised"
+        fitted = fitted or season_fitted(args.params)
     replay_files(seasons, outputs, args.params, not args.exclude_unobserved, args.quiet,
                  smooth=args.smooth or timelines is not None, timelines=timelines, filter=filter,
                  fill=args.unobserved_fill, rate_sets=args.rate_bands,
                  first=args.first_belief or ("premap" if fitted else "model"),
-                 compression=args.compression, fit=args.fit, down_time_gap=gap)
+                 compression=args.compression, fit=args.fit, down_time_gap=gap, band=args.band)
     for o in outputs:
         print(f"wrote {o}")
     print(f"replayed {len(seasons)} season(s) in {time.perf_counter() - t0:.1f} s")
@@ -240,6 +240,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also write the daily totals' sd with the model's uncertainty about its rates: the season "
                         "replayed under K parameter sets over beefilter.bands.RATE_RANGES (e.g. 16; K times the "
                         "replay's time), as /daily/counts_std_rates (and /smoothed/daily_counts_std_rates)")
+    r.add_argument("--band", choices=("misfit", "eq8"), default="misfit",
+                   help="the daily totals' sd written as /daily/counts_std: 'misfit' (default), Eq. 8's with the "
+                        "model's own misfit, an sd of a share of each total calibrated across the simulated worlds "
+                        "for this filter at default or fitted parameters (beefilter.misfit; the truth inside ±2 sd "
+                        "on most days of a world left out of the calibration, experiments/README.md); 'eq8', Eq. 8's "
+                        "alone, the paper's band (written as /daily/counts_std_eq8 either way)")
     r.add_argument("--compression", choices=("none", "gzip", "lzf"), default="none",
                    help="of the class probabilities in the beliefs file: none (default; float32 beliefs "
                         "compress by 10-15 %% and gzip writes 25 times slower, beefilter.season.COMPRESSIONS), "

@@ -7,14 +7,19 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from .misfit import load_shares, misfit_sd, way_of
+from .params import season_fitted
 from .untracked import UNTRACKED_GAP_DAYS
+
+BANDS = ("misfit", "eq8")
 
 
 def replay_files(seasons: list[Path], outputs: list[Path], params_path: Path | None,
                  include_unobserved: bool = True, quiet: bool = False, smooth: bool = False,
                  timelines: list[Path] | None = None, filter: str | None = None,
                  fill: str = "model", rate_sets: int = 0, first: str = "model",
-                 compression: str = "none", fit: bool = False, down_time_gap: float | None = None) -> None:
+                 compression: str = "none", fit: bool = False, down_time_gap: float | None = None,
+                 band: str = "misfit") -> None:
     """Replay several season files, each to its own beliefs file, with one compiled shape.
 
     With ``smooth`` the beliefs files also get ``/smoothed`` (class probabilities given the
@@ -31,7 +36,10 @@ def replay_files(seasons: list[Path], outputs: list[Path], params_path: Path | N
     each season at the generative model's parameters fitted to that season first
     (``fitted_to_season``; from ``params_path`` where given), its rate bands over the fit's own
     block standard errors.  ``down_time_gap``: a gap longer than this (days) between consecutive
-    rows of a season is a robot down-time (``beefilter.untracked``; None: the default, ``inf``: none)."""
+    rows of a season is a robot down-time (``beefilter.untracked``; None: the default, ``inf``: none).
+    ``band``: ``"misfit"`` writes the totals' sd with the model's misfit (``beefilter.misfit``, the
+    shares calibrated for this filter at default or fitted parameters) as ``counts_std``, Eq. 8's
+    alone as ``counts_std_eq8``; ``"eq8"`` Eq. 8's alone as both."""
     from . import native
     from .model import DEFAULT_MODEL, get_model
     from .params import load_params
@@ -47,6 +55,7 @@ def replay_files(seasons: list[Path], outputs: list[Path], params_path: Path | N
     if fit and get_model(filter).name != "generative":
         raise ValueError(f"--fit fits the generative model (the unsupervised objective), not --filter {filter}")
     params = load_params(params_path) if params_path else get_model(filter).default_params()
+    shares = _misfit_shares(band, filter, fit or (params_path is not None and season_fitted(params_path)), quiet)
     ranges = None
     if rate_sets > 0 and params_path:  # a fit's own standard errors, where it recorded them
         from .bands import fit_ranges, ranges_in_file
@@ -65,11 +74,11 @@ def replay_files(seasons: list[Path], outputs: list[Path], params_path: Path | N
             starts = resolve_first(first, season.observations, season.num_cells, params, filter)
             result = replay(season.observations, season.num_cells, params, filter=filter, segments=segments,
                             progress=lambda f: bar.update(1), first=starts, down_time_gap=gap)
-            counts, std, rates = _filtered_totals(season, result, params, filter, include_unobserved, fill,
-                                                  rate_sets, ranges, quiet, first, gap)
+            counts, std, eq8, rates = _filtered_totals(season, result, params, filter, include_unobserved, fill,
+                                                       rate_sets, ranges, quiet, first, gap, shares)
             write_beliefs(out, result, counts, std, params.to_dict(), season_path=str(path), filter=filter,
                           counts_std_rates=rates, first_belief=first, compression=compression, fit=fitted,
-                          down_time_gap=gap)
+                          down_time_gap=gap, counts_std_eq8=eq8, misfit=shares and shares.to_dict())
         bar.close()
         return
     max_cells = max(s.num_cells for s in loaded)
@@ -97,10 +106,12 @@ def replay_files(seasons: list[Path], outputs: list[Path], params_path: Path | N
             table = timeline(viterbi(plan, params, slot_gates=sm.slot_gates, filter=filter, first=starts))
             s_fill = resolve_fill(fill, season.observations, days, result.daily_observed, params, filter,
                                   smoothed=True)
-            s_counts, s_std = expected_totals(sm.smoothed_daily_class_prob, result.daily_observed,
+            s_counts, s_eq8 = expected_totals(sm.smoothed_daily_class_prob, result.daily_observed,
                                               include_unobserved, s_fill)
+            s_std = s_eq8 if shares is None else \
+                misfit_sd(s_eq8, s_counts, shares.daily("smoothed", days, _start(season)))
             smoothed = {"class_prob": sm.smoothed_class_prob, "daily_class_prob": sm.smoothed_daily_class_prob,
-                        "daily_counts": s_counts, "daily_counts_std": s_std}
+                        "daily_counts": s_counts, "daily_counts_std": s_std, "daily_counts_std_eq8": s_eq8}
             s_rates = _rate_sd(season, params, filter, s_std, rate_sets, include_unobserved, fill, quiet, plan,
                                ranges, first, gap)
             if s_rates is not None:
@@ -110,11 +121,12 @@ def replay_files(seasons: list[Path], outputs: list[Path], params_path: Path | N
             result = run_plan(plan, params, rows=rows, segments=segments, progress=lambda f: bar.update(1),
                               filter=filter, first=starts)
         result = dataclasses.replace(result, daily_t=days)
-        counts, std, rates = _filtered_totals(season, result, params, filter, include_unobserved, fill,
-                                              rate_sets, ranges, quiet, first, gap)
+        counts, std, eq8, rates = _filtered_totals(season, result, params, filter, include_unobserved, fill,
+                                                   rate_sets, ranges, quiet, first, gap, shares)
         write_beliefs(out, result, counts, std, params.to_dict(), season_path=str(path),
                       smoothed=smoothed, timeline=table, filter=filter, counts_std_rates=rates, first_belief=first,
-                      compression=compression, fit=fitted, down_time_gap=gap)
+                      compression=compression, fit=fitted, down_time_gap=gap, counts_std_eq8=eq8,
+                      misfit=shares and shares.to_dict())
         if table is not None and timelines:
             write_timeline_csv(timelines[i], table)
     bar.close()
@@ -163,17 +175,42 @@ def _rate_sd(season, params, filter: str, own_sd, rate_sets: int, include_unobse
 
 def _filtered_totals(season, result, params, filter: str, include_unobserved: bool, fill: str,
                      rate_sets: int, ranges, quiet: bool, first: str = "model",
-                     down_time_gap: float = UNTRACKED_GAP_DAYS):
-    """The filtered daily totals written to ``/daily``: counts and sd (Eq. 7-8, cells not yet
-    observed counted as ``fill``) and the sd with the rates' uncertainty (None without
-    ``rate_sets``)."""
+                     down_time_gap: float = UNTRACKED_GAP_DAYS, shares=None):
+    """The filtered daily totals written to ``/daily``: counts, their sd with the model's misfit
+    ``shares`` (``misfit.MisfitShares``; Eq. 8's alone where None), Eq. 8's sd (Eq. 7-8, cells
+    not yet observed counted as ``fill``) and the sd with the rates' uncertainty besides (None
+    without ``rate_sets``)."""
     from .premap import resolve_fill
     from .replay import daily_counts
 
     unseen = resolve_fill(fill, season.observations, result.daily_t, result.daily_observed, params, filter)
-    counts, std = daily_counts(result, include_unobserved, unseen)
-    return counts, std, _rate_sd(season, params, filter, std, rate_sets, include_unobserved, fill, quiet,
+    counts, eq8 = daily_counts(result, include_unobserved, unseen)
+    std = eq8 if shares is None else misfit_sd(eq8, counts, shares.daily("filtered", result.daily_t, _start(season)))
+    return counts, std, eq8, _rate_sd(season, params, filter, std, rate_sets, include_unobserved, fill, quiet,
                                  ranges=ranges, first=first, down_time_gap=down_time_gap)
+
+
+def _start(season) -> float:
+    """The time of a season's first row (what the misfit's early days count from)."""
+    t = season.observations.t
+    return float(np.min(t)) if len(t) else 0.0
+
+
+def _misfit_shares(band: str, filter: str, fitted: bool, quiet: bool):
+    """The misfit shares of replaying with ``filter`` at default or ``fitted`` parameters for
+    ``band`` ``"misfit"`` (None for ``"eq8"``, or where none were calibrated, said on stderr)."""
+    import sys
+
+    if band not in BANDS:
+        raise ValueError(f"band {band!r}: expected one of {BANDS}")
+    if band == "eq8":
+        return None
+    way = way_of(filter, fitted)
+    shares = load_shares(way)
+    if shares is None and not quiet:
+        print(f"no misfit shares calibrated for the {filter} filter at "
+              f"{'fitted' if fitted else 'default'} parameters: the bands are Eq. 8's alone", file=sys.stderr)
+    return shares
 
 
 def write_timeline_csv(path: Path, table: dict) -> None:

@@ -326,6 +326,12 @@ def params_fit(path: str | os.PathLike) -> dict | None:
     return fit if isinstance(fit, dict) else None
 
 
+def season_fitted(path: str | os.PathLike) -> bool:
+    """Whether a parameter file holds an unsupervised fit of a season (``beefilter fit`` with
+    its default objective): what ``replay --fit`` replays at, each newly mapped cell from premap."""
+    return (params_fit(path) or {}).get("objective") == "unsupervised"
+
+
 def params_down_time_gap(path: str | os.PathLike) -> float | None:
     """The gap that read the robot's down-times in the fit a parameter file records (its
     ``fit.down_time_gap``, ``inf`` for a recorded null), or None where it records none."""

@@ -29,12 +29,19 @@ def plot_totals(beliefs: Beliefs, path: Path, truth_t=None, truth_counts=None) -
     ax.set_yscale("log")
     ax.set_xlabel("day of season")
     ax.set_ylabel("expected number of cells")
-    title = "Comb state over time (bands: ±2 sd, " + ("Eq. 8 and the rates" if rates else "Eq. 8") + ")"
-    ax.set_title(title + ("; dotted: simulator truth" if truth_counts is not None else ""))
+    title = "Comb state over time\nbands ±2 sd: " + band_name(beliefs)
+    ax.set_title(title + ("; dotted: simulator truth" if truth_counts is not None else ""), fontsize=10)
     ax.legend(loc="lower right", fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
+
+
+def band_name(beliefs: Beliefs) -> str:
+    """What the reported band of a beliefs file holds: Eq. 8, the model's misfit, the rates."""
+    parts = ["Eq. 8"] + (["the model's misfit"] if beliefs.misfit is not None else []) + \
+        (["the rates"] if beliefs.counts_std_rates is not None else [])
+    return ", ".join(parts)
 
 
 def plot_comb_map(beliefs: Beliefs, season: Season, path: Path) -> None:
@@ -62,11 +69,12 @@ def summary_text(beliefs: Beliefs, season: Season) -> str:
     lines = [f"cells: {season.num_cells}, observations: {len(obs)} "
              f"(B {int((obs.sensor == 0).sum())}, C {int((obs.sensor == 1).sum())}, E {int((obs.sensor == 2).sum())})",
              f"season: day {obs.t[0]:.2f} to {obs.t[-1]:.2f}" if len(obs) else "season: empty",
-             "", "expected totals (± sd) at the last day boundary:"]
+             "", f"expected totals (± sd: {band_name(beliefs)}) at the last day boundary:"]
     if beliefs.daily_t.size:
         for k, name in enumerate(CLASS_NAMES):
-            rates = "" if beliefs.counts_std_rates is None else f" (± {beliefs.counts_std_rates[-1, k]:.1f} with the rates)"
-            lines.append(f"  {name:<13} {beliefs.counts[-1, k]:8.1f} ± {beliefs.counts_std[-1, k]:.1f}{rates}")
+            sd = beliefs.counts_std if beliefs.counts_std_rates is None else beliefs.counts_std_rates
+            eq8 = "" if beliefs.misfit is None else f" (Eq. 8 alone ± {beliefs.counts_std_eq8[-1, k]:.1f})"
+            lines.append(f"  {name:<13} {beliefs.counts[-1, k]:8.1f} ± {sd[-1, k]:.1f}{eq8}")
     cls = np.asarray(class_probs(beliefs.final_state)).argmax(axis=1)
     lines.append("")
     lines.append("final map, most likely class: " + ", ".join(

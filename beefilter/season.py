@@ -229,7 +229,8 @@ def write_beliefs(path: str | os.PathLike, result, counts: np.ndarray, counts_st
                   timeline: dict | None = None, filter: str = "paper",
                   counts_std_rates: np.ndarray | None = None, first_belief: str = "model",
                   compression: str = "none", fit: dict | None = None,
-                  down_time_gap: float = UNTRACKED_GAP_DAYS) -> None:
+                  down_time_gap: float = UNTRACKED_GAP_DAYS, counts_std_eq8: np.ndarray | None = None,
+                  misfit: dict | None = None) -> None:
     """Write a replay's outputs (a ``ReplayResult`` and its daily totals) atomically.
 
     ``smoothed`` (optional) maps ``class_prob``, ``daily_class_prob``, ``daily_counts`` and
@@ -240,7 +241,10 @@ def write_beliefs(path: str | os.PathLike, result, counts: np.ndarray, counts_st
     ``first_belief`` a newly mapped cell's belief (``premap.FIRST_BELIEFS``); ``compression``
     that of the class probabilities, a name of ``COMPRESSIONS``; ``fit`` what a fit of the
     parameters to the season itself reported (``replay --fit``), kept as the ``fit`` attribute;
-    ``down_time_gap`` the gap that read the season's robot down-times (``beefilter.untracked``).
+    ``down_time_gap`` the gap that read the season's robot down-times (``beefilter.untracked``);
+    ``counts_std_eq8`` Eq. 8's sd alone where ``counts_std`` holds the model's misfit too, with
+    ``misfit`` the shares that made it (``misfit.MisfitShares.to_dict``; ``smoothed`` may hold
+    ``daily_counts_std_eq8``), kept as the ``misfit`` attribute.
     """
     # np.asarray, not astype: what is already at the file's dtype is written without a copy (at
     # 7.5 million rows the (M, 4) class probabilities alone are 120 MB of fresh pages to fill)
@@ -254,6 +258,8 @@ def write_beliefs(path: str | os.PathLike, result, counts: np.ndarray, counts_st
             f.attrs["season"] = str(season_path)
         if fit is not None:
             f.attrs["fit"] = json.dumps(fit, sort_keys=True)
+        if misfit is not None:
+            f.attrs["misfit"] = json.dumps(misfit, sort_keys=True)
         _write_large(f, "posterior/class_prob", np.asarray(result.posterior_class_prob, np.float32), compression)
         f["posterior/integrated"] = np.asarray(result.integrated, bool)
         f["posterior/log_normalizer"] = np.asarray(result.log_normalizer, np.float32)
@@ -262,6 +268,7 @@ def write_beliefs(path: str | os.PathLike, result, counts: np.ndarray, counts_st
         f["daily/observed"] = np.asarray(result.daily_observed, bool)
         f["daily/counts"] = np.asarray(counts, np.float64)
         f["daily/counts_std"] = np.asarray(counts_std, np.float64)
+        f["daily/counts_std_eq8"] = np.asarray(counts_std if counts_std_eq8 is None else counts_std_eq8, np.float64)
         if counts_std_rates is not None:
             f["daily/counts_std_rates"] = np.asarray(counts_std_rates, np.float64)
         f["final/state"] = np.asarray(result.final_state, np.float32)
@@ -295,6 +302,8 @@ class Beliefs:
     integrated: np.ndarray | None = None  # (M,) whether each observation passed its gate
     filter: str = "paper"  # the brood model's name (files without the attribute: the paper's)
     down_time_gap: float = UNTRACKED_GAP_DAYS  # what read the robot's down-times (files without it: the default)
+    counts_std_eq8: np.ndarray | None = None  # (D, 4) Eq. 8's sd alone (files without it: counts_std is)
+    misfit: dict | None = None  # the misfit shares in counts_std (beefilter.misfit); None: Eq. 8's alone
 
 
 def read_beliefs(path: str | os.PathLike) -> Beliefs:
@@ -320,6 +329,8 @@ def read_beliefs(path: str | os.PathLike) -> Beliefs:
                 "daily_class_prob": _read(f, "smoothed/daily_class_prob", np.float32, (n, 4), d),
                 "daily_counts": _read(f, "smoothed/daily_counts", np.float64, (4,), d),
                 "daily_counts_std": _read(f, "smoothed/daily_counts_std", np.float64, (4,), d)}
+            if "smoothed/daily_counts_std_eq8" in f:
+                smoothed["daily_counts_std_eq8"] = _read(f, "smoothed/daily_counts_std_eq8", np.float64, (4,), d)
             if "smoothed/daily_counts_std_rates" in f:
                 smoothed["daily_counts_std_rates"] = _read(f, "smoothed/daily_counts_std_rates", np.float64, (4,), d)
         rates = _read(f, "daily/counts_std_rates", np.float64, (4,), d) if "daily/counts_std_rates" in f else None
@@ -329,8 +340,10 @@ def read_beliefs(path: str | os.PathLike) -> Beliefs:
         model = f.attrs.get("filter", "paper")
         model = model.decode() if isinstance(model, bytes) else str(model)
         gap = float(f.attrs.get("down_time_gap", UNTRACKED_GAP_DAYS))
+        eq8 = _read(f, "daily/counts_std_eq8", np.float64, (4,), d) if "daily/counts_std_eq8" in f else std
+        misfit = json.loads(f.attrs["misfit"]) if "misfit" in f.attrs else None
     return Beliefs(post, dt, daily, seen, counts, std, state, clock, params, season, smoothed, timeline, rates,
-                   integrated, model, gap)
+                   integrated, model, gap, eq8, misfit)
 
 
 def read_beliefs_with_season(beliefs_path: str | os.PathLike, season_path: str | os.PathLike | None = None

@@ -169,7 +169,7 @@ def view_arrays(season: Season, beliefs: Beliefs, truth: Truth | None = None,
             "filter": beliefs.filter, "classes": list(CLASS_NAMES), "colors": list(CLASS_COLORS),
             "sensors": list(SENSOR_NAMES), "sides": sorted(int(s) for s in np.unique(arrays["side"])),
             "region": None if region is None else [float(v) for v in region],
-            "rate_bands": beliefs.counts_std_rates is not None}
+            "rate_bands": beliefs.counts_std_rates is not None, "misfit_band": beliefs.misfit is not None}
     return meta, arrays
 
 

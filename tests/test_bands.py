@@ -63,7 +63,7 @@ def test_replay_writes_rate_bands(tmp_path):
     assert main(["replay", str(s), "-o", str(plain), "-q"]) == 0
     assert read_beliefs(plain).counts_std_rates is None
     assert main(["report", str(tmp_path / "b0.h5"), "-o", str(tmp_path / "r")]) == 0
-    assert "with the rates" in (tmp_path / "r" / "summary.txt").read_text()
+    assert "the rates" in (tmp_path / "r" / "summary.txt").read_text()
 
 
 def test_band_coverage_by_hand():

@@ -155,7 +155,7 @@
       tctx.fillText(`${META.classes[k]} ${D ? p.counts[4 * state.day + k].toFixed(0) : ""}`, W - R + 12, Tp + 14 + 16 * k);
     }
     tctx.fillStyle = "#555";
-    tctx.fillText(`expected totals ±2 sd (${META.rate_bands ? "Eq. 8 and the rates" : "Eq. 8"}), ${state.pass}` +
+    tctx.fillText(`expected totals ±2 sd (${["Eq. 8", META.misfit_band ? "the model's misfit" : "", META.rate_bands ? "the rates" : ""].filter(Boolean).join(", ")}), ${state.pass}` +
                   (A.truth_counts ? "; dotted: truth" : "") + "; right: at the shown day", L, 12);
     if (D) { tctx.strokeStyle = "#000"; tctx.beginPath(); tctx.moveTo(X(T[state.day]), Tp); tctx.lineTo(X(T[state.day]), H - B); tctx.stroke(); }
   }

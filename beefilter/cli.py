@@ -244,8 +244,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the daily totals' sd written as /daily/counts_std: 'misfit' (default), Eq. 8's with the "
                         "model's own misfit, an sd of a share of each total calibrated across the simulated worlds "
                         "for this filter at default or fitted parameters (beefilter.misfit; the truth inside ±2 sd "
-                        "on most days of a world left out of the calibration, experiments/README.md); 'eq8', Eq. 8's "
-                        "alone, the paper's band (written as /daily/counts_std_eq8 either way)")
+                        "on most days of a world left out of the calibration, experiments/README.md; calibrated with "
+                        "--unobserved-fill model); 'eq8', Eq. 8's alone, the paper's band (written as "
+                        "/daily/counts_std_eq8 either way)")
     r.add_argument("--compression", choices=("none", "gzip", "lzf"), default="none",
                    help="of the class probabilities in the beliefs file: none (default; float32 beliefs "
                         "compress by 10-15 %% and gzip writes 25 times slower, beefilter.season.COMPRESSIONS), "

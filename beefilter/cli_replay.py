@@ -55,7 +55,8 @@ def replay_files(seasons: list[Path], outputs: list[Path], params_path: Path | N
     if fit and get_model(filter).name != "generative":
         raise ValueError(f"--fit fits the generative model (the unsupervised objective), not --filter {filter}")
     params = load_params(params_path) if params_path else get_model(filter).default_params()
-    shares = _misfit_shares(band, filter, fit or (params_path is not None and season_fitted(params_path)), quiet)
+    shares = _misfit_shares(band, filter, fit or (params_path is not None and season_fitted(params_path)), quiet,
+                            fill == "model" and include_unobserved)
     ranges = None
     if rate_sets > 0 and params_path:  # a fit's own standard errors, where it recorded them
         from .bands import fit_ranges, ranges_in_file
@@ -196,9 +197,11 @@ def _start(season) -> float:
     return float(np.min(t)) if len(t) else 0.0
 
 
-def _misfit_shares(band: str, filter: str, fitted: bool, quiet: bool):
+def _misfit_shares(band: str, filter: str, fitted: bool, quiet: bool, default_fill: bool = True):
     """The misfit shares of replaying with ``filter`` at default or ``fitted`` parameters for
-    ``band`` ``"misfit"`` (None for ``"eq8"``, or where none were calibrated, said on stderr)."""
+    ``band`` ``"misfit"`` (None for ``"eq8"``, or where none were calibrated, said on stderr).
+    They were calibrated with cells not yet observed counted as the model's belief; where
+    ``default_fill`` is False the totals count them otherwise, which stderr says too."""
     import sys
 
     if band not in BANDS:
@@ -210,6 +213,10 @@ def _misfit_shares(band: str, filter: str, fitted: bool, quiet: bool):
     if shares is None and not quiet:
         print(f"no misfit shares calibrated for the {filter} filter at "
               f"{'fitted' if fitted else 'default'} parameters: the bands are Eq. 8's alone", file=sys.stderr)
+    if shares is not None and not default_fill and not quiet:
+        print("the misfit shares were calibrated with cells not yet observed counted as the model's belief "
+              "(--unobserved-fill model, the default); these totals count them otherwise, and may be further off",
+              file=sys.stderr)
     return shares
 
 

@@ -62,13 +62,18 @@ class MisfitShares:
     def daily(self, pass_name: str, daily_t: np.ndarray, start: float) -> np.ndarray:
         """``(D, 4)`` each day's shares of ``pass_name``: the early row before ``start +
         EARLY_DAYS`` (``start`` the season's first row), the late one after."""
-        early, late = self.of(pass_name)
-        since = np.asarray(daily_t, dtype=np.float64)[:, None] - start
-        return np.where(since < EARLY_DAYS, early, late)
+        return shares_by_day(self.of(pass_name), np.asarray(daily_t, dtype=np.float64) - start)
 
     def to_dict(self) -> dict:
         return {"way": self.way, "filtered": [list(r) for r in self.filtered],
                 "smoothed": [list(r) for r in self.smoothed], "early_days": EARLY_DAYS, "source": self.source}
+
+
+def shares_by_day(shares: np.ndarray, since: np.ndarray) -> np.ndarray:
+    """``(D, 4)``: row 0 of ``(2, 4)`` ``shares`` on the days whose time since the season's first
+    row, ``since`` ``(D,)``, is below ``EARLY_DAYS``, row 1 on the others."""
+    shares = np.asarray(shares, dtype=np.float64)
+    return np.where(np.asarray(since, dtype=np.float64)[:, None] < EARLY_DAYS, shares[0], shares[1])
 
 
 def way_of(filter: str, fitted: bool) -> str | None:
@@ -86,7 +91,7 @@ def load_shares(way: str | None, path: str | Path | None = None) -> MisfitShares
 
     Raises:
         ValueError: naming the file, for a file that is not a misfit file or a way whose shares
-            are not 4 finite non-negative numbers per pass.
+            are not 2 rows (early, late) of 4 finite non-negative numbers per pass.
     """
     path = Path(MISFIT_PATH if path is None else path)
     if way is None or not path.exists():

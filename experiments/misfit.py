@@ -15,7 +15,7 @@ Coverage is scored leave-one-world-out: the share that scores a world is calibra
 worlds only, so it measures what a season of a hive outside the calibration gets.  ``--write``
 stores the shares calibrated on every world in ``beefilter/misfit.json`` (what ``replay`` reads).
 
-    python -m experiments.misfit [--seeds 3] [--fitted-seeds 2] [--worlds ...] [--cache DIR] [--write]
+    python -m experiments.misfit [--seeds 3] [--fitted-seeds 3] [--worlds ...] [--cache DIR] [--write]
 
 Writes experiments/results/misfit.md; its last output line is one JSON object.
 """
@@ -32,7 +32,8 @@ import numpy as np
 from tqdm import tqdm
 
 from beefilter.cache import enable_compilation_cache
-from beefilter.misfit import COVERAGE, EARLY_DAYS, WAYS, calibrate_split, misfit_file_record, misfit_sd, write_misfit
+from beefilter.misfit import (COVERAGE, EARLY_DAYS, WAYS, calibrate_split, misfit_file_record, misfit_sd,
+                              shares_by_day, write_misfit)
 from beefilter.model import get_model
 from beefilter.params import atomic_write_text
 from beefilter.premap import model_fill, resolve_first
@@ -89,11 +90,6 @@ def cached_totals(world: str, seed: int, way: str, cache: Path | None) -> tuple[
     return out, False
 
 
-def daily_shares(shares: np.ndarray, since: np.ndarray) -> np.ndarray:
-    """``(D, 4)`` each day's row of ``(2, 4)`` ``shares`` (``MisfitShares.daily``)."""
-    return np.where(np.asarray(since)[:, None] < EARLY_DAYS, shares[0], shares[1])
-
-
 def coverage(block: np.ndarray, share: np.ndarray) -> np.ndarray:
     """``(4,)`` % of days whose truth lies within ±2 sd; ``block`` ``(3, D, 4)`` as
     ``season_totals`` gives, the sd Eq. 8's with the misfit ``share`` ``(4,)`` or ``(D, 4)``."""
@@ -125,9 +121,9 @@ def analyse(data: dict, worlds: list[str]) -> dict:
                 held_out = calibrate_split([blocks[v] for v in others], [since[v] for v in others]) \
                     if others else shares[way][p]
                 scores.append({"way": way, "pass": p, "world": w, "held_out_share": held_out.tolist(),
-                               "coverage_pct": coverage(block, daily_shares(held_out, since[w])).tolist(),
+                               "coverage_pct": coverage(block, shares_by_day(held_out, since[w])).tolist(),
                                "eq8_coverage_pct": coverage(block, np.zeros(4)).tolist(),
-                               "halfwidth_pct": halfwidth(block, daily_shares(held_out, since[w])).tolist(),
+                               "halfwidth_pct": halfwidth(block, shares_by_day(held_out, since[w])).tolist(),
                                "eq8_halfwidth_pct": halfwidth(block, np.zeros(4)).tolist()})
     return {"shares": {w: {p: s.tolist() for p, s in v.items()} for w, v in shares.items()}, "scores": scores}
 
@@ -160,7 +156,7 @@ def main(argv: list[str] | None = None) -> None:
     enable_compilation_cache()
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seeds", type=int, default=3, help="seeds per world of the ways at default parameters")
-    ap.add_argument("--fitted-seeds", type=int, default=2, help="seeds per world of the self-fitted way")
+    ap.add_argument("--fitted-seeds", type=int, default=3, help="seeds per world of the self-fitted way")
     ap.add_argument("--worlds", nargs="+", default=list(WORLD_NAMES), choices=WORLD_NAMES)
     ap.add_argument("--ways", nargs="+", default=list(WAYS), choices=list(WAYS))
     ap.add_argument("--cache", type=Path, help="keep each season's totals here (reruns read them)")

@@ -15,9 +15,13 @@ Coverage is scored leave-one-world-out: the share that scores a world is calibra
 worlds only, so it measures what a season of a hive outside the calibration gets.  ``--write``
 stores the shares calibrated on every world in ``beefilter/misfit.json`` (what ``replay`` reads).
 
-    python -m experiments.misfit [--seeds 3] [--fitted-seeds 3] [--worlds ...] [--cache DIR] [--write]
+    python -m experiments.misfit [--seeds 3] [--fitted-seeds 3] [--worlds ...] [--ways ...] [--cache DIR] [--write]
+                                 [--new-seeds K]
 
-Writes experiments/results/misfit.md; its last output line is one JSON object.
+``--new-seeds K`` also scores K more seeds of every world, seasons outside the calibration, with
+the shares calibrated on every world (what ``replay`` would report for them).  Writes
+experiments/results/misfit.md (misfit_new_seeds.md with ``--new-seeds``); its last output line is
+one JSON object.
 """
 from __future__ import annotations
 
@@ -128,6 +132,36 @@ def analyse(data: dict, worlds: list[str]) -> dict:
     return {"shares": {w: {p: s.tolist() for p, s in v.items()} for w, v in shares.items()}, "scores": scores}
 
 
+def score_new_seeds(shares: dict, data: dict, worlds: list[str]) -> list[dict]:
+    """Per (way, pass, world) the coverage of seasons not in the calibration (``data`` as
+    ``analyse`` takes it) with the ``shares`` calibrated on every world (``analyse``'s)."""
+    scores = []
+    for way, by_world in data.items():
+        for w in (w for w in worlds if w in by_world):
+            since = np.concatenate([s["since"] for s in by_world[w]])
+            for p in PASSES:
+                block = np.concatenate([s[p] for s in by_world[w]], axis=1)
+                daily = shares_by_day(np.asarray(shares[way][p]), since)
+                scores.append({"way": way, "pass": p, "world": w, "coverage_pct": coverage(block, daily).tolist()})
+    return scores
+
+
+def new_seeds_table(scores: list[dict], seeds: str) -> list[str]:
+    """Markdown: per way how many (world, pass) rows and (world, pass, class) cells of the new
+    seeds are covered on >= COVERAGE of days, and the rows that are not."""
+    out = [f"## Seasons outside the calibration: seed(s) {seeds}, the shares calibrated on every world", "",
+           "| way | rows with every brood class ≥ 90 % | cells ≥ 90 % | rows that miss (egg / larva / capped %) |",
+           "|---|---|---|---|"]
+    for way in dict.fromkeys(r["way"] for r in scores):
+        rows = [r for r in scores if r["way"] == way]
+        ok = [all(r["coverage_pct"][k] >= COVERAGE * 100 for k in BROOD) for r in rows]
+        cells = sum(r["coverage_pct"][k] >= COVERAGE * 100 for r in rows for k in BROOD)
+        miss = "; ".join(f"{r['world']} {r['pass']} " + " / ".join(f"{r['coverage_pct'][k]:.0f}" for k in BROOD)
+                         for r, good in zip(rows, ok) if not good)
+        out.append(f"| {way} | {sum(ok)} of {len(rows)} | {cells} of {3 * len(rows)} | {miss or 'none'} |")
+    return out
+
+
 def tables(result: dict, worlds: list[str]) -> list[str]:
     """Markdown: the shares, then per way the held-out coverage table, egg / larva / capped."""
     out = [f"| way | pass | share other / egg / larva / capped, days < {EARLY_DAYS:g} | the same, after |",
@@ -160,12 +194,16 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--worlds", nargs="+", default=list(WORLD_NAMES), choices=WORLD_NAMES)
     ap.add_argument("--ways", nargs="+", default=list(WAYS), choices=list(WAYS))
     ap.add_argument("--cache", type=Path, help="keep each season's totals here (reruns read them)")
+    ap.add_argument("--new-seeds", type=int, default=0, metavar="K",
+                    help="also score K more seeds of every world, outside the calibration, with its shares")
     ap.add_argument("--write", action="store_true", help="store the shares in beefilter/misfit.json")
-    ap.add_argument("--out", type=Path, default=RESULTS / "misfit.md")
+    ap.add_argument("--out", type=Path, help="default results/misfit.md (misfit_new_seeds.md with --new-seeds)")
     args = ap.parse_args(argv)
+    if args.write and args.new_seeds:
+        ap.error("--write stores the calibration's shares; run it without --new-seeds")
     t0 = time.perf_counter()
-    jobs = [(way, w, s) for way in args.ways for w in args.worlds
-            for s in range(args.fitted_seeds if WAYS[way][1] else args.seeds)]
+    calibrated = {way: args.fitted_seeds if WAYS[way][1] else args.seeds for way in args.ways}  # seeds 0..n-1
+    jobs = [(way, w, s) for way in args.ways for w in args.worlds for s in range(calibrated[way])]
     data: dict = {}
     read = 0
     for way, w, s in tqdm(jobs, desc="way x world x seed"):
@@ -173,22 +211,36 @@ def main(argv: list[str] | None = None) -> None:
         data.setdefault(way, {}).setdefault(w, []).append(totals)
         read += cached
     result = analyse(data, args.worlds)
+    new_data: dict = {}
+    new_jobs = [(way, w, s) for way in args.ways for w in args.worlds
+                for s in range(calibrated[way], calibrated[way] + args.new_seeds)]
+    for way, w, s in tqdm(new_jobs, desc="new seeds", disable=not new_jobs):
+        totals, cached = cached_totals(w, s, way, args.cache)
+        new_data.setdefault(way, {}).setdefault(w, []).append(totals)
+        read += cached
+    if new_data:
+        result["new_seed_scores"] = score_new_seeds(result["shares"], new_data, args.worlds)
     wall = time.perf_counter() - t0
     machine = f"{platform.machine()}, {platform.processor() or 'cpu'}, {len(os.sched_getaffinity(0))} cores"
     command = (f"python -m experiments.misfit --seeds {args.seeds} --fitted-seeds {args.fitted_seeds}"
                + ("" if args.worlds == list(WORLD_NAMES) else " --worlds " + " ".join(args.worlds))
-               + ("" if args.ways == list(WAYS) else " --ways " + " ".join(f"'{w}'" for w in args.ways)))
+               + ("" if args.ways == list(WAYS) else " --ways " + " ".join(f"'{w}'" for w in args.ways))
+               + (f" --new-seeds {args.new_seeds}" if args.new_seeds else ""))
     lines = ["# Model-misfit bands across simulated worlds", "",
              f"Command: `{command}`; {time.strftime('%Y-%m-%d')}, {machine}, {wall / 60:.1f} min"
-             + (f" ({read} of {len(jobs)} seasons' totals read from `--cache`)" if read else "") + f". Days ≥ {FIRST_DAY:g}; "
+             + (f" ({read} of {len(jobs) + len(new_jobs)} seasons' totals read from `--cache`)" if read else "") + f". Days ≥ {FIRST_DAY:g}; "
              f"bands ±2 sqrt(Eq. 8² + (share · total)²); each share (one for the days before {EARLY_DAYS:g} d "
              f"after the season's first row, one after) the smallest that covers the truth on ≥ {COVERAGE:.0%} "
              "of those days in every calibration world; coverage of each world with the shares calibrated on "
              "the others.", ""] + tables(result, args.worlds)
-    atomic_write_text(args.out, "\n".join(lines) + "\n")
+    if new_data:
+        seeds = ", ".join((f"{calibrated[way]}" if args.new_seeds == 1 else
+                           f"{calibrated[way]}-{calibrated[way] + args.new_seeds - 1}") + f" ({way})" for way in args.ways)
+        lines += [""] + new_seeds_table(result["new_seed_scores"], seeds)
+    atomic_write_text(args.out or RESULTS / ("misfit_new_seeds.md" if args.new_seeds else "misfit.md"),
+                      "\n".join(lines) + "\n")
     if args.write:
-        write_misfit(misfit_file_record(result["shares"], command, machine, args.worlds,
-                                        {way: args.fitted_seeds if WAYS[way][1] else args.seeds for way in args.ways}))
+        write_misfit(misfit_file_record(result["shares"], command, machine, args.worlds, calibrated))
     print("\n".join(lines))
     print(json.dumps({"experiment": "misfit", "seconds": wall, **result}))
 

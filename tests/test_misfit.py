@@ -146,7 +146,7 @@ def test_replay_writes_the_misfit_band(tmp_path, monkeypatch):
 
 
 def test_experiment_scores_each_world_with_the_others_shares():
-    from experiments.misfit import analyse
+    from experiments.misfit import analyse, new_seeds_table, score_new_seeds
 
     days = np.arange(3.0, 25.0)
     est = np.full((days.size, 4), 100.0)
@@ -162,3 +162,7 @@ def test_experiment_scores_each_world_with_the_others_shares():
     np.testing.assert_allclose(score["a"]["held_out_share"], [[0.03] * 4] * 2, rtol=1e-6)  # from c
     assert score["a"]["coverage_pct"] == [0.0] * 4 and score["b"]["coverage_pct"] == [100.0] * 4
     assert score["a"]["eq8_coverage_pct"] == [0.0] * 4
+    # a new season of world b, scored with the shares calibrated on all three: 0.2 covers 30 % off
+    new = score_new_seeds(result["shares"], {"generative": {"b": [season(0.3)]}}, ["a", "b"])
+    assert [r["coverage_pct"] for r in new] == [[100.0] * 4] * 2
+    assert "| generative | 1 of 2 |" in "\n".join(new_seeds_table(new[:1] + [{**new[1], "coverage_pct": [0.0] * 4}], "3"))

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from .misfit import BANDS
 from .untracked import UNTRACKED_GAP_DAYS
 
 EXIT_OK, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 2, 130
@@ -92,19 +93,16 @@ def _cmd_replay(args) -> int:
         timelines = [Path(p) for p in args.timeline]
     t0 = time.perf_counter()
     from .cli_replay import replay_files
-    from .params import load_params, params_down_time_gap, params_filter, season_fitted
+    from .params import load_params, params_down_time_gap, params_filter
 
-    filter, gap, fitted = args.filter, args.down_time_gap, args.fit
+    filter, gap = args.filter, args.down_time_gap
     if args.params:  # the filter and down-time gap the parameter file was fitted with, where it says
         load_params(args.params)
         filter = params_filter(args.params) if filter is None else filter
         gap = params_down_time_gap(args.params) if gap is None else gap
-        # parameters of a season's unsupervised fit: what replay --fit replays at
-        fitted = fitted or season_fitted(args.params)
     replay_files(seasons, outputs, args.params, not args.exclude_unobserved, args.quiet,
                  smooth=args.smooth or timelines is not None, timelines=timelines, filter=filter,
-                 fill=args.unobserved_fill, rate_sets=args.rate_bands,
-                 first=args.first_belief or ("premap" if fitted else "model"),
+                 fill=args.unobserved_fill, rate_sets=args.rate_bands, first=args.first_belief,
                  compression=args.compression, fit=args.fit, down_time_gap=gap, band=args.band)
     for o in outputs:
         print(f"wrote {o}")
@@ -240,7 +238,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also write the daily totals' sd with the model's uncertainty about its rates: the season "
                         "replayed under K parameter sets over beefilter.bands.RATE_RANGES (e.g. 16; K times the "
                         "replay's time), as /daily/counts_std_rates (and /smoothed/daily_counts_std_rates)")
-    r.add_argument("--band", choices=("misfit", "eq8"), default="misfit",
+    r.add_argument("--band", choices=BANDS, default="misfit",
                    help="the daily totals' sd written as /daily/counts_std: 'misfit' (default), Eq. 8's with the "
                         "model's own misfit, an sd of a share of each total calibrated across the simulated worlds "
                         "for this filter at default or fitted parameters (beefilter.misfit; the truth inside ±2 sd "

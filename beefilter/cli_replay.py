@@ -7,17 +7,15 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from .misfit import load_shares, misfit_sd, way_of
+from .misfit import BANDS, load_shares, reported_sd, way_of
 from .params import season_fitted
 from .untracked import UNTRACKED_GAP_DAYS
-
-BANDS = ("misfit", "eq8")
 
 
 def replay_files(seasons: list[Path], outputs: list[Path], params_path: Path | None,
                  include_unobserved: bool = True, quiet: bool = False, smooth: bool = False,
                  timelines: list[Path] | None = None, filter: str | None = None,
-                 fill: str = "model", rate_sets: int = 0, first: str = "model",
+                 fill: str = "model", rate_sets: int = 0, first: str | None = None,
                  compression: str = "none", fit: bool = False, down_time_gap: float | None = None,
                  band: str = "misfit") -> None:
     """Replay several season files, each to its own beliefs file, with one compiled shape.
@@ -31,7 +29,8 @@ def replay_files(seasons: list[Path], outputs: list[Path], params_path: Path | N
     > 0 also writes the totals' sd with the rates' uncertainty (``bands.season_rate_bands``
     over that many parameter sets) as ``counts_std_rates``.  ``first``: a newly mapped cell's
     belief, ``"model"`` (``BroodModel.first``) or ``"premap"`` (``premap.first_beliefs``: from the
-    scans that imaged it before without a detection; ``premap.resolve_first``).  ``compression``:
+    scans that imaged it before without a detection; ``premap.resolve_first``); None: ``"premap"``
+    at a season's unsupervised fit (``fit``, or ``params_path`` of one), else ``"model"``.  ``compression``:
     of the class probabilities in the beliefs files (``season.COMPRESSIONS``).  ``fit``: replay
     each season at the generative model's parameters fitted to that season first
     (``fitted_to_season``; from ``params_path`` where given), its rate bands over the fit's own
@@ -55,8 +54,9 @@ def replay_files(seasons: list[Path], outputs: list[Path], params_path: Path | N
     if fit and get_model(filter).name != "generative":
         raise ValueError(f"--fit fits the generative model (the unsupervised objective), not --filter {filter}")
     params = load_params(params_path) if params_path else get_model(filter).default_params()
-    shares = _misfit_shares(band, filter, fit or (params_path is not None and season_fitted(params_path)), quiet,
-                            fill == "model" and include_unobserved)
+    fitted_params = fit or (params_path is not None and season_fitted(params_path))
+    first = first or ("premap" if fitted_params else "model")
+    shares = _misfit_shares(band, filter, fitted_params, quiet, fill == "model" and include_unobserved)
     ranges = None
     if rate_sets > 0 and params_path:  # a fit's own standard errors, where it recorded them
         from .bands import fit_ranges, ranges_in_file
@@ -109,8 +109,7 @@ def replay_files(seasons: list[Path], outputs: list[Path], params_path: Path | N
                                   smoothed=True)
             s_counts, s_eq8 = expected_totals(sm.smoothed_daily_class_prob, result.daily_observed,
                                               include_unobserved, s_fill)
-            s_std = s_eq8 if shares is None else \
-                misfit_sd(s_eq8, s_counts, shares.daily("smoothed", days, _start(season)))
+            s_std = reported_sd(shares, "smoothed", s_eq8, s_counts, days, _start(season))
             smoothed = {"class_prob": sm.smoothed_class_prob, "daily_class_prob": sm.smoothed_daily_class_prob,
                         "daily_counts": s_counts, "daily_counts_std": s_std, "daily_counts_std_eq8": s_eq8}
             s_rates = _rate_sd(season, params, filter, s_std, rate_sets, include_unobserved, fill, quiet, plan,
@@ -186,7 +185,7 @@ def _filtered_totals(season, result, params, filter: str, include_unobserved: bo
 
     unseen = resolve_fill(fill, season.observations, result.daily_t, result.daily_observed, params, filter)
     counts, eq8 = daily_counts(result, include_unobserved, unseen)
-    std = eq8 if shares is None else misfit_sd(eq8, counts, shares.daily("filtered", result.daily_t, _start(season)))
+    std = reported_sd(shares, "filtered", eq8, counts, result.daily_t, _start(season))
     return counts, std, eq8, _rate_sd(season, params, filter, std, rate_sets, include_unobserved, fill, quiet,
                                  ranges=ranges, first=first, down_time_gap=down_time_gap)
 

@@ -39,6 +39,7 @@ WAYS: dict[str, tuple[str, bool]] = {"generative": ("generative", False),
                                      "paper": ("paper", False),
                                      "long_run": ("long_run", False)}
 PASSES = ("filtered", "smoothed")
+BANDS = ("misfit", "eq8")  # replay --band: Eq. 8's sd with the misfit, or alone
 
 
 @dataclasses.dataclass(frozen=True)
@@ -106,15 +107,17 @@ def load_shares(way: str | None, path: str | Path | None = None) -> MisfitShares
     if way not in ways:
         return None
     entry = ways[way]
+    if not isinstance(entry, dict):
+        raise ValueError(f"{path}: ways/{way} must map each pass to its shares, got {entry!r}")
     shares = {}
     for p in PASSES:
         try:
-            value = np.asarray(entry.get(p, []), dtype=np.float64) if isinstance(entry, dict) else np.zeros(0)
-        except (TypeError, ValueError):
+            value = np.asarray(entry.get(p, []), dtype=np.float64)
+        except (TypeError, ValueError):  # ragged or not numbers
             value = np.zeros(0)
         if value.shape != (2, 4) or not np.isfinite(value).all() or (value < 0).any():
             raise ValueError(f"{path}: ways/{way}/{p} must be 2 rows (early, late) of 4 finite non-negative "
-                             f"shares, got {entry.get(p) if isinstance(entry, dict) else entry!r}")
+                             f"shares, got {entry.get(p)!r}")
         shares[p] = tuple(tuple(float(x) for x in row) for row in value)
     return MisfitShares(way, shares["filtered"], shares["smoothed"], str(doc.get("source", path)))
 
@@ -127,6 +130,15 @@ def misfit_sd(own_sd: np.ndarray, totals: np.ndarray, share: np.ndarray) -> np.n
     below one cell counts as one, so an empty class keeps a band of ``share`` cells."""
     scale = np.maximum(np.asarray(totals, dtype=np.float64), 1.0)
     return np.hypot(np.asarray(own_sd, dtype=np.float64), np.asarray(share, dtype=np.float64) * scale)
+
+
+def reported_sd(shares: MisfitShares | None, pass_name: str, own_sd: np.ndarray, totals: np.ndarray,
+                daily_t: np.ndarray, start: float) -> np.ndarray:
+    """``(D, 4)`` the sd ``replay`` reports for one pass: ``misfit_sd`` with ``shares``' days
+    (``MisfitShares.daily``), or Eq. 8's ``own_sd`` itself where ``shares`` is None."""
+    if shares is None:
+        return own_sd
+    return misfit_sd(own_sd, totals, shares.daily(pass_name, daily_t, start))
 
 
 def needed_share(est: np.ndarray, own_sd: np.ndarray, true: np.ndarray) -> np.ndarray:

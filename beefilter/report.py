@@ -18,10 +18,10 @@ CLASS_COLORS = ("#d62728", "#1f77b4", "#9467bd", "#2ca02c")  # other, egg, larva
 def plot_totals(beliefs: Beliefs, path: Path, truth_t=None, truth_counts=None) -> None:
     """Expected totals per class with +-2 sd bands over time (Fig. 16), log scale."""
     fig, ax = plt.subplots(figsize=(8, 4.5))
-    rates = beliefs.counts_std_rates is not None
+    drawn = band_sd(beliefs)
     for k, name in enumerate(CLASS_NAMES):
         mu = beliefs.counts[:, k]
-        sd = (beliefs.counts_std_rates if rates else beliefs.counts_std)[:, k]
+        sd = drawn[:, k]
         ax.plot(beliefs.daily_t, mu, color=CLASS_COLORS[k], label=name)
         ax.fill_between(beliefs.daily_t, np.maximum(mu - 2 * sd, 0.5), mu + 2 * sd, color=CLASS_COLORS[k], alpha=0.25)
         if truth_counts is not None:
@@ -35,6 +35,11 @@ def plot_totals(beliefs: Beliefs, path: Path, truth_t=None, truth_counts=None) -
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
+
+
+def band_sd(beliefs: Beliefs) -> np.ndarray:
+    """``(D, 4)`` the widest sd a beliefs file holds: with the rates where it has them."""
+    return beliefs.counts_std if beliefs.counts_std_rates is None else beliefs.counts_std_rates
 
 
 def band_name(beliefs: Beliefs) -> str:
@@ -71,8 +76,8 @@ def summary_text(beliefs: Beliefs, season: Season) -> str:
              f"season: day {obs.t[0]:.2f} to {obs.t[-1]:.2f}" if len(obs) else "season: empty",
              "", f"expected totals (± sd: {band_name(beliefs)}) at the last day boundary:"]
     if beliefs.daily_t.size:
+        sd = band_sd(beliefs)
         for k, name in enumerate(CLASS_NAMES):
-            sd = beliefs.counts_std if beliefs.counts_std_rates is None else beliefs.counts_std_rates
             eq8 = "" if beliefs.misfit is None else f" (Eq. 8 alone ± {beliefs.counts_std_eq8[-1, k]:.1f})"
             lines.append(f"  {name:<13} {beliefs.counts[-1, k]:8.1f} ± {sd[-1, k]:.1f}{eq8}")
     cls = np.asarray(class_probs(beliefs.final_state)).argmax(axis=1)

@@ -42,7 +42,7 @@ from .robustness import BROOD, FIRST_DAY, default_fit
 RESULTS = Path(__file__).resolve().parent / "results"
 
 
-def _aligned(days: np.ndarray, true_t: np.ndarray, true: np.ndarray, *per_day: np.ndarray) -> list[np.ndarray]:
+def aligned(days: np.ndarray, true_t: np.ndarray, true: np.ndarray, *per_day: np.ndarray) -> list[np.ndarray]:
     """The true totals and each ``(D, 4)`` of ``per_day`` on the days >= 3 both have."""
     _, i_est, i_true = np.intersect1d(days, true_t, return_indices=True)
     keep = days[i_est] >= FIRST_DAY
@@ -51,7 +51,7 @@ def _aligned(days: np.ndarray, true_t: np.ndarray, true: np.ndarray, *per_day: n
 
 def coverage(days: np.ndarray, est: np.ndarray, sd: np.ndarray, true_t: np.ndarray, true: np.ndarray) -> np.ndarray:
     """``(4,)`` % of days >= 3 whose true total lies within ±2 ``sd`` of ``est`` (both ``(D, 4)``)."""
-    t, e, s = _aligned(days, true_t, true, est, sd)
+    t, e, s = aligned(days, true_t, true, est, sd)
     return (np.abs(e - t) <= 2 * s).mean(axis=0) * 100
 
 
@@ -96,7 +96,7 @@ def _halfwidth(days: np.ndarray, sd: np.ndarray, truth) -> list[float]:
 
 def _error(days: np.ndarray, est: np.ndarray, truth) -> list[float]:
     """Mean absolute error of the totals over days >= 3 as % of the mean true total, per class."""
-    t, e = _aligned(days, truth.daily_t, truth.daily_counts, est)
+    t, e = aligned(days, truth.daily_t, truth.daily_counts, est)
     return (np.abs(e - t).mean(axis=0) / np.maximum(t.mean(axis=0), 1.0) * 100).tolist()
 
 

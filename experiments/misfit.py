@@ -47,6 +47,7 @@ from beefilter.simulate import simulate_season
 from beefilter.smoother import run_smoother
 from beefilter.worlds import WORLD_NAMES, world_config
 
+from .bands import aligned
 from .robustness import BROOD, FIRST_DAY, default_fit
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -69,13 +70,12 @@ def season_totals(world: str, seed: int, way: str) -> dict[str, np.ndarray]:
     days = default_days(obs.t)
     sm = run_smoother(plan_replay(obs, n, days), params, filter=filter, first=first)
     observed = sm.filtered.daily_observed
-    _, i_est, i_true = np.intersect1d(days, truth.daily_t, return_indices=True)
-    keep = days[i_est] >= FIRST_DAY
-    out = {"since": days[i_est][keep] - float(np.min(obs.t))}
+    out = {"since": aligned(days, truth.daily_t, truth.daily_counts, days)[1] - float(np.min(obs.t))}
     for name, daily in (("filtered", sm.filtered.daily_class_prob), ("smoothed", sm.smoothed_daily_class_prob)):
         fill = model_fill(obs, days, observed, params, filter, smoothed=name == "smoothed")
         est, sd = expected_totals(daily, observed, fill=fill)
-        out[name] = np.stack([est[i_est][keep], sd[i_est][keep], truth.daily_counts[i_true][keep]])
+        true, est, sd = aligned(days, truth.daily_t, truth.daily_counts, est, sd)
+        out[name] = np.stack([est, sd, true])
     return out
 
 

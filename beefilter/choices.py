@@ -21,4 +21,8 @@ DEFAULT_MODEL = "generative"
 MODEL_DEFAULT_CHANGES = {"paper": {}, "long_run": {}, "generative": {"egg_emergence": 0.15}}
 WORLD_NAMES = ("paper", "literature", "overlap", "correlated", "capped_honey", "backfill", "crowded", "downtime", "field")
 FIRST_BELIEFS = ("model", "premap")
+# ``beefilter fit``'s objectives (``fit.FitConfig``); the two after the first score the
+# generative model's likelihood, the joint one with the §5.4 annotations as a sensor (``beefilter.labels``)
+OBJECTIVES = ("supervised", "unsupervised", "joint")
+LIKELIHOOD_OBJECTIVES = ("unsupervised", "joint")
 DEFAULT_FROZEN = ("b_noise", "c_noise", "b_given_capped", "e_given_other", "early_emergence")

@@ -189,7 +189,7 @@ def _cmd_demo(args) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     # names only (beefilter.choices): --help and argument errors import no JAX
-    from .choices import DEFAULT_FROZEN, DEFAULT_MODEL, FIRST_BELIEFS, MODEL_NAMES, WORLD_NAMES
+    from .choices import DEFAULT_FROZEN, DEFAULT_MODEL, FIRST_BELIEFS, MODEL_NAMES, OBJECTIVES, WORLD_NAMES
 
     p = argparse.ArgumentParser(prog="beefilter", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True)
@@ -286,13 +286,14 @@ def build_parser() -> argparse.ArgumentParser:
     d.set_defaults(func=_cmd_demo)
 
     f = sub.add_parser("fit", help="fit the model's parameters by gradient on season file(s)")
-    f.add_argument("seasons", nargs="+", help="season file(s); the supervised objective needs /annotations")
+    f.add_argument("seasons", nargs="+", help="season file(s); the supervised and joint objectives need /annotations")
     f.add_argument("-o", "--output", required=True, help="parameter JSON to write (what --params reads)")
-    f.add_argument("--objective", choices=("supervised", "unsupervised"), default="unsupervised",
+    f.add_argument("--objective", choices=OBJECTIVES, default="unsupervised",
                    help="unsupervised (default): the generative model's likelihood of the observations, for "
-                        "replay's default filter, no labels needed; supervised: the paper's filter's "
-                        "cross-entropy at the /annotations (experiments/README.md, robustness: the "
-                        "unsupervised fit raised filtered F1 in every class of every simulated world)")
+                        "replay's default filter, no labels needed; joint: the same likelihood with the "
+                        "/annotations as a sensor that knows §5.4's labelling protocol (beefilter.labels); "
+                        "supervised: the paper's filter's cross-entropy at the /annotations "
+                        "(experiments/README.md, robustness and fitting)")
     f.add_argument("--params", type=Path, help="starting parameters (default: the generative model's, beefilter params; the paper's for --objective supervised)")
     f.add_argument("--freeze", nargs="*", help="parameters to keep fixed, of those fitted by default")
     f.add_argument("--train", nargs="*", help="parameters to fit beside the default ones (frozen by default: "

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import math
 
+from .choices import LIKELIHOOD_OBJECTIVES
 from .cli import DEFAULT_BLOCK_MM
 
 
@@ -12,7 +13,7 @@ def fit_config(args, trainable: tuple[str, ...]):
 
     # L-BFGS for the unsupervised objective unless told otherwise: a dozen smooth parameters,
     # where it reached a better likelihood in under half Adam's time (benchmarks/fit.py)
-    optimizer = args.optimizer or ("lbfgs" if args.objective == "unsupervised" else "adam")
+    optimizer = args.optimizer or ("lbfgs" if args.objective in LIKELIHOOD_OBJECTIVES else "adam")
     return FitConfig(objective=args.objective, trainable=trainable, steps=args.steps, patience=args.patience,
                      learning_rate=args.learning_rate, optimizer="lbfgs" if optimizer == "lbfgs" else None,
                      val_fraction=args.val_fraction, class_weighted=args.class_weighted, seed=args.seed,
@@ -31,7 +32,7 @@ def fit_files(args) -> None:
     from .states import CLASS_NAMES
 
     # the unsupervised objective is the generative model's likelihood: start from its defaults
-    default = get_model("generative").default_params() if args.objective == "unsupervised" else ModelParams()
+    default = get_model("generative").default_params() if args.objective in LIKELIHOOD_OBJECTIVES else ModelParams()
     init = load_params(args.params) if args.params else default
     frozen, extra = set(args.freeze or []), list(args.train or [])
     for flag, names in (("--freeze", frozen), ("--train", extra)):
@@ -64,11 +65,12 @@ def fit_files(args) -> None:
     if blocked is not None:
         summary["block_mm"] = block_mm
         summary["block_standard_errors"] = {k: (v if math.isfinite(v) else None) for k, v in blocked.items()}
-    if cfg.objective == "unsupervised":  # the paper's filter has no storage cells
+    likelihood = cfg.objective in LIKELIHOOD_OBJECTIVES
+    if likelihood:  # the paper's filter has no storage cells
         summary["pooled_egg_emergence"] = pooled_emergence(res.params)
     # which filter the parameters are for: the supervised loss scores the paper's gated filter,
     # the unsupervised one the generative model (beefilter.objectives); replay --params reads it
-    fitted_for = "generative" if cfg.objective == "unsupervised" else "paper"
+    fitted_for = "generative" if likelihood else "paper"
     save_params(res.params, args.output, extra={"filter": fitted_for, "fit": summary})
     print(f"validation ({cfg.val_fraction:.0%} of cells), before -> after, best step {res.best_step}"
           + (f" and {len(res.polish.losses) - 1} Newton step(s)" if res.polish is not None else "") + ":")
@@ -87,7 +89,7 @@ def fit_files(args) -> None:
         for k in res.errors.names:
             print(f"  {k:<22} {res.errors.estimate[k]:.4g} +- {shown(res.errors.robust[k])}"
                   + (f"  (blocks: +- {shown(blocked[k])})" if blocked is not None else ""))
-    if cfg.objective == "unsupervised":
+    if likelihood:
         print(f"these are the generative model's parameters (replay's default --filter generative).  Its "
               f"egg_emergence ({res.params.egg_emergence:.4g}) is the brood nest's; the paper's filter, which has "
               f"no storage cells, would read the pooled {summary['pooled_egg_emergence']:.4g}")

@@ -20,8 +20,10 @@ import numpy as np
 import optax
 from tqdm import tqdm
 
+from .choices import OBJECTIVES
 from .constrain import DEFAULT_TRAINABLE, fold_noise, from_unconstrained, start_inside, to_unconstrained
 from .newton import Polish, newton_polish
+from .labels import C_CAPPED, annotator_rates, label_codes
 from .objectives import filter_sequences, loss_scale, supervised_loss, unsupervised_loss
 from .observations import Observations
 from .params import Gates, ModelParams
@@ -45,7 +47,9 @@ class FitConfig:
     """Knobs of ``fit``.
 
     Attributes:
-        objective: ``"supervised"`` (annotations) or ``"unsupervised"`` (observations only).
+        objective: ``"supervised"`` (annotations), ``"unsupervised"`` (observations only) or
+            ``"joint"`` (the observations and the annotations in one likelihood, the labels a
+            sensor of the true state, ``beefilter.labels``).
         trainable: parameter names to fit; every other keeps its initial value.
         steps: maximum optimiser steps; patience: early-stopping window (validation loss).
         learning_rate: Adam's step size (ignored when ``optimizer`` is given).
@@ -186,18 +190,25 @@ def fit(seasons: list[tuple[Observations, int, np.ndarray]], config: FitConfig =
     """Fit ``config.trainable`` parameters on seasons of ``(observations, num_cells, labels)``
     (``labels``: ``(M,)`` int8 per observation, -1 where unannotated; ``None`` for none)."""
     rng = np.random.default_rng(config.seed)
-    supervised = config.objective == "supervised"
-    if config.objective not in ("supervised", "unsupervised"):
-        raise ValueError(f"objective {config.objective!r}: expected 'supervised' or 'unsupervised'")
-    train, val, train_season = [], [], []
+    supervised, joint = config.objective == "supervised", config.objective == "joint"
+    if config.objective not in OBJECTIVES:
+        raise ValueError(f"objective {config.objective!r}: expected one of {', '.join(OBJECTIVES)}")
+    train, val, train_season, codes = [], [], [], {"train": [], "val": []}
+    annotator, shown = np.zeros(2), 0
     for k, (obs, n, labels) in enumerate(seasons):
         labels = np.full(len(obs), -1, np.int8) if labels is None else np.asarray(labels)
-        if supervised and not (labels >= 0).any():
-            raise ValueError("the supervised objective needs annotations (/annotations in the season file)")
+        if (supervised or joint) and not (labels >= 0).any():
+            raise ValueError(f"the {config.objective} objective needs annotations (/annotations in the season file)")
         tr, va = split_cells(n, labels, obs.cell, config.val_fraction, rng, supervised)
         train.append(build_sequences(obs, n, tr, labels, gates, config.down_time_gap))
         train_season.append(np.full(len(tr), k, np.int64))
         val.append(build_sequences(obs, n, va, labels, gates, config.down_time_gap))
+        if joint:  # each event's label code, laid out as its sequences
+            row_codes = label_codes(obs, labels)
+            for part, seq in (("train", train[-1]), ("val", val[-1])):
+                codes[part].append(seq._replace(label=np.where(seq.row >= 0, row_codes[np.maximum(seq.row, 0)], -1)))
+            m = int(np.sum(row_codes == C_CAPPED))  # the seasons' rates, pooled by labelled rows
+            annotator, shown = annotator + np.asarray(annotator_rates(obs, row_codes)) * m, shown + m
     train, val = concatenate(train), concatenate(val)
     train_cells = train.cell
     num_bits = max(1, int(max(train.days.max(), val.days.max())).bit_length())
@@ -206,8 +217,10 @@ def fit(seasons: list[tuple[Observations, int, np.ndarray]], config: FitConfig =
     train, val = bucketed(train), bucketed(val)
     # the unsupervised objective integrates every row: it runs by day step, a few dozen
     # columns where a season with overlapping tiles has hundreds of rows per cell
-    train_steps, val_steps = (train, val) if supervised else (bucketed_steps(group_days(train, gates)),
-                                                              bucketed_steps(group_days(val, gates)))
+    annotator = tuple(annotator / shown) if shown else None
+    train_steps, val_steps = (train, val) if supervised else tuple(
+        bucketed_steps(group_days(seq, gates, bucketed(concatenate(codes[part])).label if joint else None, annotator))
+        for part, seq in (("train", train), ("val", val)))
     weights = None
     if supervised and config.class_weighted:
         counts = np.bincount(train.label[train.label >= 0], minlength=5).astype(float)

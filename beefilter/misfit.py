@@ -169,7 +169,8 @@ def calibrate_share(blocks: list[np.ndarray], coverage: float = COVERAGE) -> np.
             continue
         need = np.sort(needed_share(est, sd, true), axis=0)
         k = max(math.ceil(coverage * need.shape[0] - 1e-9), 1)
-        out = np.maximum(out, need[k - 1] * (1 + 1e-9))  # the rounding of sqrt must not drop that day
+        # the rounding of sqrt must not drop that day, nor an error too small to halve (a denormal)
+        out = np.maximum(out, np.nextafter(need[k - 1] * (1 + 1e-9), np.inf))
     return out
 
 

@@ -19,6 +19,10 @@ Objectives (both per event, lower is better):
   cells beside the nest).  The filter's own
   likelihood is not one; fitted on simulated seasons it made 70% of eggs and up to 93% of
   larvae vanish.  ``uncertainty`` gets no gradient from this objective.
+* the joint objective: ``unsupervised_loss`` on day steps that carry label rows
+  (``sequences.group_days(..., codes=...)``): the observations and the §5.4 annotations in
+  one likelihood, each label scored as a sensor of the true state that knows the labelling
+  protocol (``beefilter.labels``).
 """
 from __future__ import annotations
 
@@ -28,6 +32,7 @@ import jax.numpy as jnp
 from . import states as S
 from .filter import update
 from .generative import STORAGE_LANES, backfilled_lanes, fold_storage
+from .labels import label_table
 from .model import BroodModel, get_model
 from .outcomes import E_POSITIVE, E_POSITIVE_UNTRACKED, outcome_arrays
 from .params import Gates, ModelParams
@@ -144,7 +149,8 @@ def day_step_log_likelihood(params: ModelParams, steps: DaySteps, model: BroodMo
     (``model.rows`` at each outcome of ``outcomes.OUTCOMES``, the echoes of ``beefilter.echo``
     included), but for a positive E row's egg-day-1 entry, affine in its confidence; a step's
     second and later positive E rows are repeats (``schedule.repeated_layings``: no whole day
-    lies between the rows of a step)."""
+    lies between the rows of a step).  Steps with label rows (the joint objective) add their
+    codes' log-probabilities (``labels.label_table``)."""
     sensor, score, echo = (jnp.asarray(a) for a in outcome_arrays())
     score = score.astype(dtype)
 
@@ -172,7 +178,12 @@ def day_step_log_likelihood(params: ModelParams, steps: DaySteps, model: BroodMo
                       jnp.where(repeat, affine(True, False), affine(False, False)))
     counted = jnp.where(untracked, egg[0.0, False, True], egg[0.0, False, False])  # what log_lik took
     shift = jnp.log(jnp.maximum(entry, tiny)) - jnp.log(jnp.maximum(counted, tiny))
-    return log_lik.at[..., S.EGG_FIRST].add(jnp.sum(jnp.where(steps.e_valid, shift, 0.0), axis=-1))
+    log_lik = log_lik.at[..., S.EGG_FIRST].add(jnp.sum(jnp.where(steps.e_valid, shift, 0.0), axis=-1))
+    if steps.labels is not None:
+        annotator = jnp.asarray(steps.annotator, dtype)
+        table = label_table(params, model.storage, annotator[0], annotator[1], dtype)
+        log_lik = log_lik + jnp.asarray(steps.labels, dtype) @ jnp.log(jnp.maximum(table, tiny))
+    return log_lik
 
 
 def filter_day_steps(params: ModelParams, steps: DaySteps, num_bits: int, gates: Gates = Gates(),

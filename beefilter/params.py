@@ -327,9 +327,11 @@ def params_fit(path: str | os.PathLike) -> dict | None:
 
 
 def season_fitted(path: str | os.PathLike) -> bool:
-    """Whether a parameter file holds an unsupervised fit of a season (``beefilter fit`` with
-    its default objective): what ``replay --fit`` replays at, each newly mapped cell from premap."""
-    return (params_fit(path) or {}).get("objective") == "unsupervised"
+    """Whether a parameter file holds a likelihood fit of a season (``beefilter fit`` with
+    its default objective, or the joint one): what ``replay --fit`` replays at, each newly mapped cell from premap."""
+    from .choices import LIKELIHOOD_OBJECTIVES
+
+    return (params_fit(path) or {}).get("objective") in LIKELIHOOD_OBJECTIVES
 
 
 def params_down_time_gap(path: str | os.PathLike) -> float | None:

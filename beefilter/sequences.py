@@ -18,6 +18,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .labels import NUM_CODES
 from .observations import Observations
 from .outcomes import E_POSITIVE, E_POSITIVE_UNTRACKED, ECHO_OFFSET, OUTCOMES, UNTRACKED_OFFSET
 from .params import Gates
@@ -135,6 +136,10 @@ class DaySteps(NamedTuple):
             weight (``Sequences``).
         e_untracked: ``(S, T, E)`` bool, the positive E rows that fell in an untracked clock
             step (their code's ``untracked.UNTRACKED_STEP``).
+        labels: ``(S, T, labels.NUM_CODES)`` float32, the step's label rows by code
+            (``beefilter.labels``), for the joint objective; None without.
+        annotator: ``(2,)`` float32, how the annotator sees capped brood (``labels.annotator_rates``:
+            the share of its rows labelled capped, the rate of those labels per day).
     """
 
     days: np.ndarray
@@ -145,9 +150,12 @@ class DaySteps(NamedTuple):
     cell: np.ndarray
     untracked: np.ndarray
     e_untracked: np.ndarray
+    labels: np.ndarray | None = None
+    annotator: np.ndarray | None = None
 
 
-def group_days(seq: Sequences, gates: Gates = Gates()) -> DaySteps:
+def group_days(seq: Sequences, gates: Gates = Gates(), codes: np.ndarray | None = None,
+               annotator: tuple[float, float] | None = None) -> DaySteps:
     """``seq`` by day step: one column per prediction (an event that starts a sequence or
     predicts at least one day, with the events after it that predict none), its rows counted
     by outcome (thresholded as the filters threshold them, ``sensors.positive_outcome``).
@@ -157,6 +165,10 @@ def group_days(seq: Sequences, gates: Gates = Gates()) -> DaySteps:
     one predicted belief in turn, their normalisers multiply to that of the product of their
     likelihoods, and a row's likelihood is its outcome's, but for a positive E row's
     egg-day-1 entry, affine in its position confidence (``objectives.day_step_log_likelihood``).
+
+    ``codes``: ``(S, L)`` each event's label code (``beefilter.labels``, -1 for none; laid out
+    as ``seq``), counted into ``labels`` for the joint objective, with the ``annotator``'s
+    rates (``labels.annotator_rates``).
     """
     valid = np.asarray(seq.valid, bool)  # a sequence's events come first, then its padding
     col = np.broadcast_to(np.arange(valid.shape[1]), valid.shape)
@@ -191,7 +203,14 @@ def group_days(seq: Sequences, gates: Gates = Gates()) -> DaySteps:
     days[s_idx[head], step_of[head]] = np.asarray(seq.days)[s_idx[head], e_idx[head]]
     first[s_idx[head], step_of[head]] = np.asarray(seq.first)[s_idx[head], e_idx[head]]
     untracked[s_idx[head], step_of[head]] = np.asarray(seq.untracked)[s_idx[head], e_idx[head]]
-    return DaySteps(days, first, counts, e_conf, e_valid, seq.cell, untracked, e_untracked)
+    labels = None
+    if codes is not None:
+        code = np.asarray(codes)[s_idx, e_idx]
+        labels = np.zeros((*shape, NUM_CODES), np.float32)
+        np.add.at(labels, (s_idx[code >= 0], step_of[code >= 0], code[code >= 0]), 1.0)
+        annotator = np.asarray((0.5, 2.0) if annotator is None else annotator, np.float32)
+    return DaySteps(days, first, counts, e_conf, e_valid, seq.cell, untracked, e_untracked, labels,
+                    None if labels is None else annotator)
 
 
 def padded_steps(steps: DaySteps, num: int, length: int, width: int, untracked_width: int | None = None) -> DaySteps:
@@ -207,7 +226,8 @@ def padded_steps(steps: DaySteps, num: int, length: int, width: int, untracked_w
                     np.pad(steps.e_valid, (*two, (0, width - e)), constant_values=False),
                     np.pad(np.asarray(steps.cell), (0, num - s), constant_values=_PADDING.cell),
                     np.pad(steps.untracked, (*two, (0, (u if untracked_width is None else untracked_width) - u))),
-                    np.pad(steps.e_untracked, (*two, (0, width - e)), constant_values=False))
+                    np.pad(steps.e_untracked, (*two, (0, width - e)), constant_values=False),
+                    None if steps.labels is None else np.pad(steps.labels, (*two, (0, 0))), steps.annotator)
 
 
 def bucketed_steps(steps: DaySteps) -> DaySteps:

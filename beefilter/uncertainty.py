@@ -194,7 +194,8 @@ def standard_errors(params: ModelParams, seq: Sequences, num_bits: int, trainabl
         params: the fitted parameters (the estimate).
         seq: the sequences the estimate was fitted on (its training cells); for the
             unsupervised objective, by events or by day step (``sequences.group_days``).
-        objective: ``"unsupervised"`` or ``"supervised"``, as in ``fit``.
+        objective: ``"unsupervised"``, ``"joint"`` (day steps with label rows) or
+            ``"supervised"``, as in ``fit``.
         hessian: ``(P, P)`` the Hessian of the summed terms over the unconstrained
             ``trainable`` (in that order) at ``params``, where already known (``fit``'s
             Newton polish computes it); otherwise computed here.

@@ -26,6 +26,7 @@ from beefilter import states as S
 from beefilter.annotate import annotate
 from beefilter.cache import enable_compilation_cache
 from beefilter.comb import NEST, CombLayout
+from beefilter.choices import LIKELIHOOD_OBJECTIVES, OBJECTIVES
 from beefilter.constrain import DEFAULT_TRAINABLE
 from beefilter.fit import FitConfig, evaluate, fit
 from beefilter.generative import pooled_emergence
@@ -211,7 +212,7 @@ def run_seed(seed: int, steps: int, trainable: tuple[str, ...] = DEFAULT_TRAINAB
     out = {"seed": seed, "truth": true_transition(train_truth, TRUTH_CONFIG, train_season),
            "events": true_events(train_truth, TRUTH_CONFIG), "default": scores(ModelParams(), seqs, bits),
            "process": true_process(train_season, train_truth, TRUTH_CONFIG)}
-    for objective in ("supervised", "unsupervised"):
+    for objective in OBJECTIVES:
         t = time.perf_counter()
         res = fit([(train_season.observations, train_season.num_cells, train_labels)],
                   FitConfig(objective=objective, optimizer="lbfgs", steps=steps, patience=15, newton_steps=1,
@@ -220,7 +221,7 @@ def run_seed(seed: int, steps: int, trainable: tuple[str, ...] = DEFAULT_TRAINAB
         seconds = time.perf_counter() - t
         # The paper's filter has no storage cells: it reads the generative fit's pooled rate.
         pooled = pooled_emergence(res.params)
-        paper = res.params.replace(egg_emergence=pooled) if objective == "unsupervised" else None
+        paper = res.params.replace(egg_emergence=pooled) if objective in LIKELIHOOD_OBJECTIVES else None
         out[objective] = {"seconds": seconds, "best_step": res.best_step, "params": res.params.to_dict(),
                           "newton_train_losses": list(res.polish.losses),
                           "pooled_egg_emergence": pooled, "se": res.errors.robust,
@@ -258,32 +259,36 @@ def main() -> None:
          "L-BFGS (`optax.lbfgs`), early stopping on a validation split, then one Newton step on the "
          "training loss (`beefilter.newton`).", "",
          "## Transition parameters (mean ± sd over seeds; relative error of the mean fit)", "",
-         "| parameter | paper default | truth | supervised fit | error | unsupervised fit | error |",
-         "|---|---|---|---|---|---|---|"]
+         "| parameter | paper default | truth | " + " | ".join(f"{o} fit | error" for o in OBJECTIVES) + " |",
+         "|---|---|---|" + "---|---|" * len(OBJECTIVES)]
     d = ModelParams().to_dict()
     for k in rows:
         truth = np.mean([r["truth"][k] for r in runs])
         cells = []
-        for obj in ("supervised", "unsupervised"):
+        for obj in OBJECTIVES:
             v = [r[obj]["params"][k] for r in runs]
             cells += [ms(v), f"{np.mean(v) / truth - 1:+.0%}"]
         L.append(f"| {k} | {d[k]:.4g} | {ms([r['truth'][k] for r in runs])} | " + " | ".join(cells) + " |")
     truth = np.mean([r["truth"]["egg_emergence_all"] for r in runs])
     cells = []
-    for obj, key in (("supervised", None), ("unsupervised", "pooled_egg_emergence")):
-        v = [r[obj][key] if key else r[obj]["params"]["egg_emergence"] for r in runs]
+    for obj in OBJECTIVES:
+        v = [r[obj]["pooled_egg_emergence"] if obj in LIKELIHOOD_OBJECTIVES else r[obj]["params"]["egg_emergence"]
+             for r in runs]
         cells += [ms(v), f"{np.mean(v) / truth - 1:+.0%}"]
     L.append(f"| egg_emergence pooled over all cells | {d['egg_emergence']:.4g} | "
              f"{ms([r['truth']['egg_emergence_all'] for r in runs])} | " + " | ".join(cells) + " |")
     L += ["", "egg_emergence is the brood nest's rate (the generative model's storage cells are never laid in); "
           "the supervised fit is the paper's filter, whose single rate is compared on the last row with the "
-          "layings per empty day of every cell, and so is the unsupervised fit's pooled rate "
-          "(`generative.pooled_emergence`), which its paper's-filter scores below use."]
-    L += ["", "## The observation process (unsupervised fit against the training season)", "",
-          "| parameter | default | truth | unsupervised fit |", "|---|---|---|---|"]
+          "layings per empty day of every cell, and so are the likelihood fits' pooled rates "
+          "(`generative.pooled_emergence`), which their paper's-filter scores below use. The joint fit: "
+          "the unsupervised objective with the annotations as a sensor of the true state that knows the "
+          "labelling protocol (`beefilter.labels`)."]
+    L += ["", "## The observation process (likelihood fits against the training season)", "",
+          "| parameter | default | truth | " + " | ".join(f"{o} fit" for o in LIKELIHOOD_OBJECTIVES) + " |",
+          "|---|---|---|" + "---|" * len(LIKELIHOOD_OBJECTIVES)]
     for k in ("nest_share", "open_detection", "storage_detection", "laying_seen", "false_candidate_rate"):
         L.append(f"| {k} | {d[k]:.4g} | {ms([r['process'][k] for r in runs])} | "
-                 f"{ms([r['unsupervised']['params'][k] for r in runs])} |")
+                 + " | ".join(ms([r[o]['params'][k] for r in runs]) for o in LIKELIHOOD_OBJECTIVES) + " |")
     L += ["", "Worker:drone truth: the eggs that hatch into larvae during the season. Counted over every egg "
           "whose brood the season shows (laid up to 24 days before it began) it is "
           f"{ms([r['truth']['worker_drone_ratio_all'] for r in runs])}: the queen visits the drone cells in bouts."]
@@ -294,8 +299,9 @@ def main() -> None:
           "square blocks of that side (cells in different blocks independent, `ParameterErrors.blocked`). "
           "Covered: seeds whose fit ± 1.96 SE holds the truth.", "",
           "| parameter | events | unsupervised SE | SE / truth | covered | "
-          + " | ".join(f"{b:g} mm blocks: SE / truth | covered" for b in BLOCK_MM) + " | supervised SE | covered |",
-          "|---|---|---|---|---|" + "---|---|" * len(BLOCK_MM) + "---|---|"]
+          + " | ".join(f"{b:g} mm blocks: SE / truth | covered" for b in BLOCK_MM) + " | supervised SE | covered "
+          "| joint SE | covered |",
+          "|---|---|---|---|---|" + "---|---|" * len(BLOCK_MM) + "---|---|---|---|"]
     for k in rows:
         ev = [r["events"][k] for r in runs]
         row = [f"{np.mean(ev):.0f} ± {np.std(ev):.0f}"]
@@ -305,7 +311,7 @@ def main() -> None:
             hit = int(np.sum(np.abs(est - tru) <= 1.96 * se))
             return f"{hit} of {len(runs)}" + ("" if np.isfinite(se).all() else f" ({int(np.sum(~np.isfinite(se)))} undetermined)")
 
-        for obj in ("unsupervised", "supervised"):
+        for obj in ("unsupervised", "supervised", "joint"):
             se = np.asarray([r[obj]["se"][k] for r in runs], float)
             est = np.asarray([r[obj]["params"][k] for r in runs])
             row += [f"{np.nanmean(se):.3g}"] + ([f"{np.nanmean(se / tru):.0%}"] if obj == "unsupervised" else [])
@@ -316,15 +322,16 @@ def main() -> None:
                     row += [f"{np.nanmean(sb / tru):.0%}", covered(est, sb)]
         L.append(f"| {k} | " + " | ".join(row) + " |")
     for against in ("annotations", "truth", "annotations, generative filter", "truth, generative filter"):
-        which = "" if "generative" in against else " (the paper's filter: the unsupervised fit with its pooled egg emergence)"
+        which = "" if "generative" in against else " (the paper's filter: the likelihood fits with their pooled egg emergence)"
         L += ["", f"## Held-out per-class F1 against the {against}{which} (annotated cells of the test season)", "",
-              "| class | default | supervised fit | unsupervised fit |", "|---|---|---|---|"]
+              "| class | default | " + " | ".join(f"{o} fit" for o in OBJECTIVES) + " |",
+              "|---|---|" + "---|" * len(OBJECTIVES)]
         for c, name in enumerate(CLASS_NAMES):
             f1 = [[(r[m] if m == "default" else r[m]["test"])[against]["f1"][c] for r in runs]
-                  for m in ("default", "supervised", "unsupervised")]
+                  for m in ("default",) + OBJECTIVES]
             L.append(f"| {name} | " + " | ".join(ms(v) for v in f1) + " |")
-    L += ["", f"Fit and standard errors per season (~{np.mean([r['cells'] for r in runs]):.0f} cells): supervised "
-          f"{ms([r['supervised']['seconds'] for r in runs])} s, unsupervised {ms([r['unsupervised']['seconds'] for r in runs])} s.", ""]
+    L += ["", f"Fit and standard errors per season (~{np.mean([r['cells'] for r in runs]):.0f} cells): "
+          + ", ".join(f"{o} {ms([r[o]['seconds'] for r in runs])} s" for o in OBJECTIVES) + ".", ""]
     RESULTS.mkdir(exist_ok=True)
     (RESULTS / f"{out_name}.md").write_text("\n".join(L))
     print("\n".join(L))

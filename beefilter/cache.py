@@ -1,5 +1,6 @@
 """Where beefilter keeps what it builds once per machine: its compiled native kernels
-(``beefilter.native``) and JAX's compiled programs.
+(``beefilter.native``), JAX's compiled programs, and the compiled replay's model tables
+(``beefilter.tables_cache``).
 
 Both live under ``$BEEFILTER_CACHE`` (default ``$XDG_CACHE_HOME/beefilter``, else
 ``~/.cache/beefilter``).  The command line turns on JAX's persistent compilation cache there
@@ -7,7 +8,7 @@ Both live under ``$BEEFILTER_CACHE`` (default ``$XDG_CACHE_HOME/beefilter``, els
 programs the first one compiled: the scan, the smoother, Viterbi, the objectives and the
 fixed-step filter alike; so do the experiments that fit many seasons, whose fits share their
 programs across seasons of about one size (``sequences.bucketed``).
-``BEEFILTER_COMPILATION_CACHE=0`` turns it off.  The cache is trusted code: keep it in a folder
+``BEEFILTER_COMPILATION_CACHE=0`` turns it and the tables' cache off.  The cache is trusted code: keep it in a folder
 only you can write to (JAX's own warning).
 """
 from __future__ import annotations

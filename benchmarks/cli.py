@@ -4,7 +4,8 @@ For each season size (synthetic streams as ``benchmarks/replay.py``'s: B/C/E mix
 times, daily snapshots), the season file is written first (not timed), then:
 
 - ``cold`` / ``warm``: wall time of ``beefilter replay S.h5 -o B.h5 -q`` in a fresh process,
-  with an empty JAX compilation cache and with the cache the cold run left (``beefilter.cache``);
+  with an empty cache (JAX's compiled programs, ``beefilter.cache``, and the compiled replay's
+  model tables, ``beefilter.tables_cache``) and with the cache the cold run left;
   the native kernels are built beforehand, as after installation;
 - a breakdown of one warm run, from a profile of that same command in a child process
   (``python -m cProfile``, which slows the Python-heavy phases, tracing above all): read and

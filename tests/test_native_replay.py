@@ -74,3 +74,59 @@ def test_empty_stream_and_bad_backend():
     np.testing.assert_array_equal(r.final_state, np.float32(1.0 / 43))
     with pytest.raises(ValueError, match="backend"):
         replay(empty, 3, backend="gpu")
+
+
+def test_model_tables_are_kept_on_disk_for_the_next_run(tmp_path, monkeypatch):
+    # beefilter.beefilter.tables_cache: a second build at the same parameters reads the file the first
+    # wrote, the same arrays; other parameters, the cache off, or a model outside MODELS build anew
+    import dataclasses
+
+    from beefilter.model import MODELS
+    from beefilter.native import replay as native_replay
+    from beefilter.params import Gates
+
+    monkeypatch.setenv("BEEFILTER_CACHE", str(tmp_path))
+    monkeypatch.setenv("BEEFILTER_COMPILATION_CACHE", "1")
+    model, gates = MODELS["generative"], Gates()
+    params = model.default_params().replace(scan_echo=0.2, backfill_share=0.1)
+    built = native_replay.model_tables(params, gates, model)
+    assert len(list((tmp_path / "tables").glob("*.npz"))) == 1
+    calls = []
+    real = native_replay._model_arrays_jit
+    monkeypatch.setattr(native_replay, "_model_arrays_jit", lambda *a, **k: calls.append(1) or real(*a, **k))
+    kept = native_replay.model_tables(params, gates, model)
+    assert not calls and kept.keys() == built.keys() and kept["backfill"] == built["backfill"]
+    for k, v in built.items():
+        if isinstance(v, np.ndarray):
+            assert kept[k].dtype == v.dtype and kept[k].flags.c_contiguous
+            np.testing.assert_array_equal(kept[k], v, err_msg=k)
+        else:
+            assert kept[k] == v, k
+    paper = native_replay.model_tables(ModelParams(), gates, MODELS["paper"])  # storage_rows None
+    assert paper["storage_rows"] is None and native_replay.model_tables(ModelParams(), gates, MODELS["paper"])["storage_rows"] is None
+    native_replay.model_tables(params.replace(scan_echo=0.3), gates, model)
+    assert len(calls) == 2
+    native_replay.model_tables(params, gates, dataclasses.replace(model))  # equal, but not MODELS' own
+    assert len(calls) == 3
+    monkeypatch.setenv("BEEFILTER_COMPILATION_CACHE", "0")
+    native_replay.model_tables(params, gates, model)
+    assert len(calls) == 4
+    # the chain of a newly mapped cell's belief (beefilter.premap) is kept the same way
+    from beefilter import premap
+
+    monkeypatch.setenv("BEEFILTER_COMPILATION_CACHE", "1")
+    fresh = premap._chain(model, params)
+    chains = []
+    real_chain = premap._matrix_and_prior_jit
+    monkeypatch.setattr(premap, "_matrix_and_prior_jit", lambda *a: chains.append(1) or real_chain(*a))
+    for got, want in zip(premap._chain(model, params), fresh):
+        np.testing.assert_array_equal(got, want)
+    assert not chains
+    premap._chain(model, params.replace(egg_cannibalism=0.2))
+    assert chains == [1]
+    # and a replay through the kept tables is the one through fresh ones
+    obs = random_stream(50, 20, 5.0, 1)
+    monkeypatch.setenv("BEEFILTER_COMPILATION_CACHE", "1")
+    a = replay(obs, 50, params, filter="generative", backend="native")
+    monkeypatch.setenv("BEEFILTER_COMPILATION_CACHE", "0")
+    assert_same(a, replay(obs, 50, params, filter="generative", backend="native"), atol=0, rtol=0)

@@ -25,6 +25,12 @@ def cache_dir() -> Path:
     return Path(root)
 
 
+def caching_on() -> bool:
+    """Whether beefilter keeps what it builds (JAX's programs, ``tables_cache``'s tables):
+    ``BEEFILTER_COMPILATION_CACHE`` is not ``0``."""
+    return os.environ.get("BEEFILTER_COMPILATION_CACHE", "1") != "0"
+
+
 def enable_compilation_cache() -> Path | None:
     """Turn on JAX's persistent compilation cache in ``cache_dir() / "xla"`` for every
     program, however quick its compile (a cold command line compiles tens of small ones);
@@ -33,7 +39,7 @@ def enable_compilation_cache() -> Path | None:
 
     Before JAX is imported this sets the environment variables JAX reads its options from
     when it is, so a command that never needs JAX (``beefilter params``) does not import it."""
-    if os.environ.get("BEEFILTER_COMPILATION_CACHE", "1") == "0":
+    if not caching_on():
         return None
     folder = cache_dir() / "xla"
     options = {"jax_compilation_cache_dir": str(folder), "jax_persistent_cache_min_compile_time_secs": 0.0,

@@ -56,6 +56,10 @@ LABEL_NOISE = 0.01
 EXCLUDED = NUM_LABELS  # the sixth outcome of rule (a): an image left out
 _CAPPING_AGE = {S.WORKER: S.EGG_DAYS + S.LARVA_DAYS[S.WORKER], S.DRONE: S.EGG_DAYS + S.LARVA_DAYS[S.DRONE]}
 _LAGS = 8  # quadrature points of the annotator's lag
+_OPEN_BROOD = np.isin(S.STATE_CLASS, (S.EGG, S.LARVA))
+# how the annotator sees capped brood where a season says nothing of it (no C row labelled):
+# half the capped rows, two capped labels a day (annotator_rates)
+DEFAULT_ANNOTATOR = (0.5, 2.0)
 
 
 def _unseen_rule(before, xp=np):
@@ -113,7 +117,7 @@ def capping_chances(params, dtype):
     from .transition import build_chain, retrodict_one_day
 
     chain = build_chain(params, dtype)
-    open_brood = jnp.asarray(np.isin(S.STATE_CLASS, (S.EGG, S.LARVA)))
+    open_brood = jnp.asarray(_OPEN_BROOD)
     out = []
     for sex in (S.WORKER, S.DRONE):
         target = jnp.asarray(((S.STATE_CLASS == S.CAPPED) & (S.STATE_SEX == sex)).astype(np.float64), dtype)
@@ -141,8 +145,7 @@ def label_table(params, storage: bool, visibility, lag_rate, dtype):
     unseen = (1.0 - LABEL_NOISE) * unseen + LABEL_NOISE / NUM_LABELS
     # after a seen laying (rule (b)), an image is brood where the state is open brood whose
     # capping the annotator dates, else other (rule (c))
-    open_brood = jnp.asarray(np.isin(S.STATE_CLASS, (S.EGG, S.LARVA)))
-    brood = jnp.where(open_brood, worker * shares["dated_worker"] + drone * shares["dated_drone"], 0.0).astype(dtype)
+    brood = jnp.where(jnp.asarray(_OPEN_BROOD), worker * shares["dated_worker"] + drone * shares["dated_drone"], 0.0).astype(dtype)
     brood = (1.0 - LABEL_NOISE) * brood + LABEL_NOISE / 2
     seen = jnp.stack([1.0 - brood, brood], axis=1).reshape(2 * HORIZONS, S.NUM_STATES)
     capped = jnp.asarray(S.STATE_CLASS == S.CAPPED)
@@ -204,7 +207,7 @@ def annotator_rates(obs: Observations, codes: np.ndarray) -> tuple[float, float]
     """How the annotator sees capped brood, from an annotated season: the share of its C rows
     labelled capped within capped runs (from the first to the last capped label of a run,
     labels at most ``annotate.SEQUENCE_GAP`` apart), and the rate per day of those labels in
-    a run (what dates a capping late).  ``(0.5, 2.0)`` where no C row is labelled."""
+    a run (what dates a capping late).  ``DEFAULT_ANNOTATOR`` where no C row is labelled."""
     order = _by_cell_time(obs)
     t, cell, code = obs.t[order], obs.cell[order], np.asarray(codes)[order]
     c = (code == C_CAPPED) | (code == C_UNLABELLED)
@@ -212,7 +215,7 @@ def annotator_rates(obs: Observations, codes: np.ndarray) -> tuple[float, float]
     rows = np.flatnonzero(capped)
     joined = (cell[rows[1:]] == cell[rows[:-1]]) & (t[rows[1:]] - t[rows[:-1]] <= SEQUENCE_GAP)
     if not joined.any():
-        return 0.5, 2.0
+        return DEFAULT_ANNOTATOR
     inside = int(rows.size + np.sum(np.where(joined, rows[1:] - rows[:-1] - 1, 0)))
     gaps = (t[rows[1:]] - t[rows[:-1]])[joined]
     return float(np.clip(rows.size / inside, 0.05, 0.99)), float(1.0 / max(gaps.mean(), 1e-3))

@@ -42,7 +42,7 @@ from .model import BroodModel, get_model
 from .observations import Observations
 from .params import ModelParams
 from .sensors import SENSOR_E
-from .tables_cache import key_of, params_record, read_tables, write_tables
+from .tables_cache import kept_tables, key_of, params_record
 
 
 def interval_images(obs: Observations, days: np.ndarray) -> np.ndarray:
@@ -83,11 +83,8 @@ def _chain(model: BroodModel, params: ModelParams) -> tuple[np.ndarray, np.ndarr
     """The daily transition matrix ``(L, L)``, the long-run prior ``(L,)`` and each lane's
     per-image detection rate ``(L,)``: 43 brood states, and the two storage lanes (open,
     capped honey) for models with them."""
-    key = key_of({"kind": "premap", "params": params_record(params)})
-    kept = read_tables(key)
-    if kept is None:
-        kept = dict(zip(("a", "prior"), (np.asarray(x) for x in _matrix_and_prior_jit(params))))
-        write_tables(key, kept)
+    kept = kept_tables(key_of({"kind": "premap", "params": params_record(params)}),
+                       lambda: dict(zip(("a", "prior"), (np.asarray(x) for x in _matrix_and_prior_jit(params)))))
     a, prior = (np.asarray(kept[k], dtype=np.float64) for k in ("a", "prior"))
     capped = S.CLASS_MATRIX[:, S.CAPPED] > 0
     detect = np.where(capped, min(2.0 * float(params.b_given_capped), 1.0), float(params.open_detection))

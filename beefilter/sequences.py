@@ -18,7 +18,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .labels import NUM_CODES
+from .labels import DEFAULT_ANNOTATOR, NUM_CODES
 from .observations import Observations
 from .outcomes import E_POSITIVE, E_POSITIVE_UNTRACKED, ECHO_OFFSET, OUTCOMES, UNTRACKED_OFFSET
 from .params import Gates
@@ -208,7 +208,7 @@ def group_days(seq: Sequences, gates: Gates = Gates(), codes: np.ndarray | None 
         code = np.asarray(codes)[s_idx, e_idx]
         labels = np.zeros((*shape, NUM_CODES), np.float32)
         np.add.at(labels, (s_idx[code >= 0], step_of[code >= 0], code[code >= 0]), 1.0)
-        annotator = np.asarray((0.5, 2.0) if annotator is None else annotator, np.float32)
+        annotator = np.asarray(DEFAULT_ANNOTATOR if annotator is None else annotator, np.float32)
     return DaySteps(days, first, counts, e_conf, e_valid, seq.cell, untracked, e_untracked, labels,
                     None if labels is None else annotator)
 

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .cache import cache_dir
+from .cache import cache_dir, caching_on
 
 _PACKAGE = Path(__file__).resolve().parent
 
@@ -38,14 +38,10 @@ def _code_hash() -> str:
     return h.hexdigest()
 
 
-def enabled() -> bool:
-    return os.environ.get("BEEFILTER_COMPILATION_CACHE", "1") != "0"
-
-
 def key_of(what: dict) -> str | None:
     """The file name of the tables ``what`` describes (plain JSON: what they are a function
     of), with the package's code; None where the cache is off."""
-    if not enabled():
+    if not caching_on():
         return None
     return hashlib.sha256(json.dumps({**what, "code": _code_hash()}, sort_keys=True).encode()).hexdigest()
 
@@ -82,6 +78,15 @@ def read_tables(key: str | None) -> dict | None:
     tables = {k: float(v) if v.ndim == 0 else np.ascontiguousarray(v)
               for k, v in out.items() if not k.startswith("absent:")}
     tables.update({k[len("absent:"):]: None for k in out if k.startswith("absent:")})
+    return tables
+
+
+def kept_tables(key: str | None, build) -> dict:
+    """The tables kept under ``key``, or ``build()``'s, kept there for the next run."""
+    tables = read_tables(key)
+    if tables is None:
+        tables = build()
+        write_tables(key, tables)
     return tables
 
 

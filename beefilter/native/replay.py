@@ -30,7 +30,7 @@ from ..params import Gates, ModelParams
 from ..transition import build_chain, transition_matrix
 from ..untracked import UNTRACKED_GAP_DAYS, untracked_windows
 from . import available, library, unavailable_reason
-from ..tables_cache import read_tables, tables_key, write_tables
+from ..tables_cache import kept_tables, tables_key
 
 _F = ctypes.POINTER(ctypes.c_float)
 _D = ctypes.POINTER(ctypes.c_double)
@@ -124,17 +124,16 @@ def model_tables(params: ModelParams, gates: Gates, model: BroodModel) -> dict[s
     weights and its day step ``(2, 2)`` (and the same without its day weight, for untracked days) (the first belief as a one-row table: ``start``
     ``(1, 43)``, ``storage_start`` ``(1, 2)``).  Kept on disk for the next run at the same
     parameters (``beefilter.tables_cache``)."""
-    key = tables_key(model, params, gates)
-    kept = read_tables(key)
-    if kept is not None:
-        return kept
+    return kept_tables(tables_key(model, params, gates), lambda: _built_tables(params, gates, model))
+
+
+def _built_tables(params: ModelParams, gates: Gates, model: BroodModel) -> dict[str, np.ndarray]:
     arrays = dict(_model_arrays_jit(params, gates, model))
     scalars = {"backfill": float(arrays.pop("backfill"))}
     tables = {k: None if v is None else np.ascontiguousarray(v, np.float32) for k, v in arrays.items()}
     for name, shape in _SHAPES.items():  # the kernel reads these many floats, whatever the model says
         if tables[name] is not None and tables[name].shape != shape:
             raise ValueError(f"model {model.name!r}: {name} of shape {tables[name].shape}, expected {shape}")
-    write_tables(key, {**tables, **scalars})
     return {**tables, **scalars}
 
 

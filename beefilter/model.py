@@ -168,6 +168,19 @@ MODELS: dict[str, BroodModel] = {m.name: m for m in (PaperModel(), LongRunModel(
 PAPER = MODELS["paper"]
 
 
+def rows_per_setting(model: BroodModel, params: ModelParams, sensor: jnp.ndarray, score: jnp.ndarray,
+                     settings: list[tuple[float, jnp.ndarray]], gates: Gates, dtype) -> list[tuple[jnp.ndarray, jnp.ndarray]]:
+    """``model.rows`` of the outcomes ``sensor``, ``score`` ``(K,)`` at each of ``settings``,
+    ``[(confidence, codes (K,))]``, in one call over that many copies of them (a row is scored
+    on its own), so that a program and its derivatives compile one table's graph, not one per
+    setting.  Returns ``[(nest (K, 43), store (K, 2))]`` in the settings' order."""
+    k, n = sensor.shape[0], len(settings)
+    confidence = jnp.repeat(jnp.asarray([c for c, _ in settings], dtype), k)
+    codes = jnp.concatenate([jnp.asarray(c) for _, c in settings])
+    nest, store = model.rows(params, jnp.tile(sensor, n), jnp.tile(score, n), confidence, gates, dtype, codes)
+    return [(nest[i * k:(i + 1) * k], store[i * k:(i + 1) * k]) for i in range(n)]
+
+
 def get_model(model: str | BroodModel) -> BroodModel:
     """A model from its name (``MODELS``) or the model itself.
 

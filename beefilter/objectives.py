@@ -33,7 +33,7 @@ from . import states as S
 from .filter import update
 from .generative import STORAGE_LANES, backfilled_lanes, fold_storage
 from .labels import label_table
-from .model import BroodModel, get_model
+from .model import BroodModel, get_model, rows_per_setting
 from .outcomes import E_POSITIVE, E_POSITIVE_UNTRACKED, outcome_arrays
 from .params import Gates, ModelParams
 from .sequences import DaySteps, Sequences
@@ -154,16 +154,12 @@ def day_step_log_likelihood(params: ModelParams, steps: DaySteps, model: BroodMo
     sensor, score, echo = (jnp.asarray(a) for a in outcome_arrays())
     score = score.astype(dtype)
 
-    # every outcome at confidence 0 and 1, as a step's first positive E row and as a repeat: one
-    # call of the model's rows over the four copies (rows are scored one by one), so that the
-    # loss and its derivatives compile one table's graph, not four
+    # every outcome at confidence 0 and 1, as a step's first positive E row and as a repeat
     settings = [(c, r) for c in (0.0, 1.0) for r in (False, True)]
-    k = sensor.shape[0]
-    codes = jnp.concatenate([jnp.where(sensor == SENSOR_E, echo | int(r), echo) for _, r in settings])
-    confidence = jnp.repeat(jnp.asarray([c for c, _ in settings], dtype), k)
-    nest, store = model.rows(params, jnp.tile(sensor, 4), jnp.tile(score, 4), confidence, gates, dtype, codes)
-    lanes = jnp.concatenate([nest, store], axis=-1) if model.storage else nest
-    tables = {setting: lanes[i * k:(i + 1) * k] for i, setting in enumerate(settings)}
+    rows = rows_per_setting(model, params, sensor, score,
+                            [(c, jnp.where(sensor == SENSOR_E, echo | int(r), echo)) for c, r in settings], gates, dtype)
+    tables = {setting: jnp.concatenate([nest, store], axis=-1) if model.storage else nest
+              for setting, (nest, store) in zip(settings, rows)}
     at0 = tables[0.0, False]
     # a positive E row's egg-day-1 entry at confidence 0 and 1, as the step's first and as a
     # repeat, in a tracked and in an untracked step

@@ -22,7 +22,7 @@ import numpy as np
 from .. import states as S
 from ..echo import AGREES, DIFFERS, SCAN_DAYS
 from ..generative import STORAGE_LANES, fold_storage
-from ..model import PAPER, BroodModel
+from ..model import PAPER, BroodModel, rows_per_setting
 from ..observations import Observations
 from ..outcomes import (E_REPEAT, E_REPEAT_UNTRACKED, ECHO_OFFSET, REPLAY_OUTCOMES, UNTRACKED_OFFSET,
                         outcome_arrays)
@@ -97,12 +97,8 @@ def _model_arrays(params: ModelParams, gates: Gates, model: BroodModel) -> dict:
     chain = build_chain(params, jnp.float32)
     # every outcome a row can have, in the kernel's order (beefilter.outcomes)
     sensor, score, repeat = (jnp.asarray(a) for a in outcome_arrays(REPLAY_OUTCOMES))
-    # confidence 0 and 1 in one call of the model's rows (rows are scored one by one): one
-    # table's graph to compile, not two
-    confidence = jnp.repeat(jnp.asarray([0.0, 1.0], jnp.float32), _OUTCOMES)
-    nest, store = model.rows(params, jnp.tile(sensor, 2), jnp.tile(score, 2), confidence, gates, jnp.float32,
-                             jnp.tile(repeat, 2))
-    at0, at1, storage = nest[:_OUTCOMES], nest[_OUTCOMES:], store[:_OUTCOMES]
+    (at0, storage), (at1, _) = rows_per_setting(model, params, sensor, score, [(0.0, repeat), (1.0, repeat)], gates,
+                                                jnp.float32)
     start, store = model.first(params, transition_matrix(chain))
     weight = model.day_weight(params, jnp.float32)
     return {"advance": chain.advance, "to_other": chain.to_other, "entry": chain.entry_weight,

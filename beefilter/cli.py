@@ -174,7 +174,8 @@ def _cmd_demo(args) -> int:
     write_truth(out / "season.truth.h5", truth)
     steps.update(1)
     # the totals' bands with the rates' uncertainty: Eq. 8's alone miss the truth on most days
-    replay_files([out / "season.h5"], [out / "beliefs.h5"], None, quiet=True, rate_sets=DEMO_RATE_SETS)
+    # replay's default route: the season's own fit first, then the bands over its standard errors
+    replay_files([out / "season.h5"], [out / "beliefs.h5"], None, quiet=True, rate_sets=DEMO_RATE_SETS, fit=None)
     steps.update(1)
     text = report_files(out / "beliefs.h5", out / "season.h5", out / "season.truth.h5", out)
     write_view(out / "view.html", out / "beliefs.h5", out / "season.h5", out / "season.truth.h5")
@@ -226,8 +227,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "of a cell imaged on every scan but not yet detected open (beefilter.premap: mostly capped "
                         "brood); 'states', uniform over the 43 states (§4.4.1); 'classes', 0.25 per class (§5.7.2)")
     r.add_argument("--first-belief", choices=FIRST_BELIEFS, default=None,
-                   help="a newly mapped cell's belief at its first row: 'model' (the default), the model's own "
-                        "(BroodModel.first); 'premap' (the default with --fit, or with --params from an unsupervised "
+                   help="a newly mapped cell's belief at its first row: 'model' (the default at "
+                        "parameters not fitted to the season), the model's own (BroodModel.first); 'premap' (the "
+                        "default at the season's own fit, replay's default, or with --params from an unsupervised "
                         "'beefilter fit'), the model's belief of a cell imaged on every earlier scan without a "
                         "detection (beefilter.premap.first_beliefs: mapped late, it has most often just emerged from "
                         "capped brood), only as good as the model's rates: at the "
@@ -249,13 +251,15 @@ def build_parser() -> argparse.ArgumentParser:
                    help="of the class probabilities in the beliefs file: none (default; float32 beliefs "
                         "compress by 10-15 %% and gzip writes 25 times slower, beefilter.season.COMPRESSIONS), "
                         "gzip (with the shuffle filter) or lzf; per-day chunks when compressed")
-    r.add_argument("--fit", action="store_true",
+    r.add_argument("--fit", action=argparse.BooleanOptionalAction, default=None,
                    help="first fit the generative model's parameters to each season itself, as 'beefilter fit S.h5 "
                         "-o P.json' does with no options (no labels needed; from --params where given), then replay "
                         "it at them, each newly mapped cell from --first-belief premap unless told otherwise; "
-                        "--rate-bands then spans the fit's own block standard errors.  About a minute "
-                        "per season of 2 800 cells on 2 cores: the route for a season of one's own, which the "
-                        "defaults (the paper's tables) may not describe (experiments/README.md, robustness)")
+                        "--rate-bands then spans the fit's own block standard errors.  The default for the "
+                        "generative filter without --params, for a season with at least 200 cells with rows: "
+                        "F1 up in every class of every simulated world and the totals' error down in all but one "
+                        "(experiments/README.md, robustness).  About a minute per season of 2 800 cells on 2 cores; "
+                        "--no-fit replays at the default parameters (the paper's tables), as large batches may want")
     r.add_argument("--smooth", action="store_true",
                    help="also smooth (beliefs given the whole season) and write Viterbi brood timelines")
     add_down_time_gap(r, f"the one --params was fitted with, else {UNTRACKED_GAP_DAYS:g} d; recorded in the beliefs "

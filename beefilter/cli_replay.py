@@ -11,12 +11,16 @@ from .misfit import BANDS, load_shares, reported_sd, way_of
 from .params import season_fitted
 from .untracked import UNTRACKED_GAP_DAYS
 
+# below this many cells with rows the default route replays at the given parameters: the fit
+# stops on the 30 % of cells it holds out, and fewer than 60 cells would judge its 21 rates
+MIN_FIT_CELLS = 200
+
 
 def replay_files(seasons: list[Path], outputs: list[Path], params_path: Path | None,
                  include_unobserved: bool = True, quiet: bool = False, smooth: bool = False,
                  timelines: list[Path] | None = None, filter: str | None = None,
                  fill: str = "model", rate_sets: int = 0, first: str | None = None,
-                 compression: str = "none", fit: bool = False, down_time_gap: float | None = None,
+                 compression: str = "none", fit: bool | None = False, down_time_gap: float | None = None,
                  band: str = "misfit") -> None:
     """Replay several season files, each to its own beliefs file, with one compiled shape.
 
@@ -34,7 +38,9 @@ def replay_files(seasons: list[Path], outputs: list[Path], params_path: Path | N
     of the class probabilities in the beliefs files (``season.COMPRESSIONS``).  ``fit``: replay
     each season at the generative model's parameters fitted to that season first
     (``fitted_to_season``; from ``params_path`` where given), its rate bands over the fit's own
-    block standard errors.  ``down_time_gap``: a gap longer than this (days) between consecutive
+    block standard errors; None, ``beefilter replay``'s default: the same for each season with at
+    least ``MIN_FIT_CELLS`` cells with rows where the model is the generative one and no
+    ``params_path`` is given, the others replayed at the parameters (said on stderr).  ``down_time_gap``: a gap longer than this (days) between consecutive
     rows of a season is a robot down-time (``beefilter.untracked``; None: the default, ``inf``: none).
     ``band``: ``"misfit"`` writes the totals' sd with the model's misfit (``beefilter.misfit``, the
     shares calibrated for this filter at default or fitted parameters) as ``counts_std``, Eq. 8's
@@ -54,9 +60,6 @@ def replay_files(seasons: list[Path], outputs: list[Path], params_path: Path | N
     if fit and get_model(filter).name != "generative":
         raise ValueError(f"--fit fits the generative model (the unsupervised objective), not --filter {filter}")
     params = load_params(params_path) if params_path else get_model(filter).default_params()
-    fitted_params = fit or (params_path is not None and season_fitted(params_path))
-    first = first or ("premap" if fitted_params else "model")
-    shares = _misfit_shares(band, filter, fitted_params, quiet, fill == "model" and include_unobserved)
     ranges = None
     if rate_sets > 0 and params_path:  # a fit's own standard errors, where it recorded them
         from .bands import fit_ranges, ranges_in_file
@@ -65,13 +68,20 @@ def replay_files(seasons: list[Path], outputs: list[Path], params_path: Path | N
     loaded = [read_season(p) for p in seasons]  # validate everything before any work
     if not quiet:
         _report_down_times(loaded, seasons, params, filter, gap)
-    # one (parameters, band ranges, fit summary) per season: the same for all, or each season's own fit
-    settings = [fitted_to_season(s, params, rate_sets > 0, quiet, gap) for s in loaded] if fit else \
-        [(params, ranges, None)] * len(loaded)
+    fits = [_fits_season(s, p, fit, get_model(filter).name, params_path, quiet) for s, p in zip(loaded, seasons)]
+    # per season: (parameters, band ranges, fit summary), the first belief and the misfit shares
+    settings = [fitted_to_season(s, params, rate_sets > 0, quiet, gap) if own else (params, ranges, None)
+                for s, own in zip(loaded, fits)]
+    fitted = [own or (params_path is not None and season_fitted(params_path)) for own in fits]
+    firsts = [first or ("premap" if f else "model") for f in fitted]
+    shares_of = {f: _misfit_shares(band, filter, f, quiet, fill == "model" and include_unobserved)
+                 for f in sorted(set(fitted))}
+    all_shares = [shares_of[f] for f in fitted]
     segments = 8
     bar = tqdm(total=len(loaded) * segments, desc="replay", unit="piece", disable=quiet)
     if not smooth and native.available():  # the compiled replay: no plans, no compiled shapes
-        for season, path, out, (params, ranges, fitted) in zip(loaded, seasons, outputs, settings):
+        for season, path, out, (params, ranges, fitted), first, shares in zip(
+                loaded, seasons, outputs, settings, firsts, all_shares):
             starts = resolve_first(first, season.observations, season.num_cells, params, filter)
             result = replay(season.observations, season.num_cells, params, filter=filter, segments=segments,
                             progress=lambda f: bar.update(1), first=starts, down_time_gap=gap)
@@ -92,7 +102,7 @@ def replay_files(seasons: list[Path], outputs: list[Path], params_path: Path | N
     from .replay import pad_plan
 
     for i, (season, plan, path, out) in enumerate(zip(loaded, plans, seasons, outputs)):
-        params, ranges, fitted = settings[i]
+        (params, ranges, fitted), first, shares = settings[i], firsts[i], all_shares[i]
         plan = pad_plan(plan, num_chunks)
         days = default_days(season.observations.t)
         smoothed = table = None
@@ -130,6 +140,29 @@ def replay_files(seasons: list[Path], outputs: list[Path], params_path: Path | N
         if table is not None and timelines:
             write_timeline_csv(timelines[i], table)
     bar.close()
+
+
+def _fits_season(season, path: Path, fit: bool | None, filter: str, params_path: Path | None,
+                 quiet: bool) -> bool:
+    """Whether ``season`` (read from ``path``) is replayed at its own fit: ``fit`` where given, else
+    (the default route) where the model is the generative one, no parameter file is given and
+    the season has at least ``MIN_FIT_CELLS`` cells with rows; each default decision said on stderr."""
+    import sys
+
+    if fit is not None:
+        return fit
+    if filter != "generative" or params_path is not None:
+        return False
+    cells = int(np.unique(season.observations.cell).size)
+    if cells < MIN_FIT_CELLS:
+        if not quiet:
+            print(f"{path}: {cells} cells with rows, fewer than {MIN_FIT_CELLS} to fit the season's own rates "
+                  "on: replayed at the default parameters (--fit to fit anyway)", file=sys.stderr)
+        return False
+    if not quiet:
+        print(f"{path}: fitting the generative model to the season first, half a minute to a minute per 3 000 cells "
+              "(--no-fit: replay at the default parameters)", file=sys.stderr)
+    return True
 
 
 def fitted_to_season(season, init, standard_errors: bool, quiet: bool = False, down_time_gap: float | None = None):

@@ -68,12 +68,26 @@ def plot_comb_map(beliefs: Beliefs, season: Season, path: Path) -> None:
     plt.close(fig)
 
 
+def parameters_text(fit: dict | None) -> str:
+    """Which parameters a replay ran at: its fit to the season (``Beliefs.fit``) or those given."""
+    if fit is None:
+        return "at the parameters replay was given (not fitted by it)"
+    before, after = fit.get("validation_before", {}), fit.get("validation_after", {})
+    score = ""
+    if "loglik_per_obs" in before and "loglik_per_obs" in after:
+        score = (f", held-out log-likelihood per row {before['loglik_per_obs']:.4f} -> "
+                 f"{after['loglik_per_obs']:.4f}")
+    return f"at its parameters fitted to this season ({fit.get('objective', '?')} objective, best step " \
+           f"{fit.get('best_step', '?')}{score})"
+
+
 def summary_text(beliefs: Beliefs, season: Season) -> str:
     """A short plain-text summary of a replay."""
     obs = season.observations
     lines = [f"cells: {season.num_cells}, observations: {len(obs)} "
              f"(B {int((obs.sensor == 0).sum())}, C {int((obs.sensor == 1).sum())}, E {int((obs.sensor == 2).sum())})",
              f"season: day {obs.t[0]:.2f} to {obs.t[-1]:.2f}" if len(obs) else "season: empty",
+             f"model: the {beliefs.filter} filter, {parameters_text(beliefs.fit)}",
              "", f"expected totals (± sd: {band_name(beliefs)}) at the last day boundary:"]
     if beliefs.daily_t.size:
         sd = band_sd(beliefs)

@@ -304,6 +304,7 @@ class Beliefs:
     down_time_gap: float = UNTRACKED_GAP_DAYS  # what read the robot's down-times (files without it: the default)
     counts_std_eq8: np.ndarray | None = None  # (D, 4) Eq. 8's sd alone (files without it: counts_std is)
     misfit: dict | None = None  # the misfit shares in counts_std (beefilter.misfit); None: Eq. 8's alone
+    fit: dict | None = None  # what the fit of the parameters to the season reported (fit.fit_summary); None: no fit
 
 
 def read_beliefs(path: str | os.PathLike) -> Beliefs:
@@ -342,8 +343,9 @@ def read_beliefs(path: str | os.PathLike) -> Beliefs:
         gap = float(f.attrs.get("down_time_gap", UNTRACKED_GAP_DAYS))
         eq8 = _read(f, "daily/counts_std_eq8", np.float64, (4,), d) if "daily/counts_std_eq8" in f else std
         misfit = json.loads(f.attrs["misfit"]) if "misfit" in f.attrs else None
+        fit = json.loads(f.attrs["fit"]) if "fit" in f.attrs else None
     return Beliefs(post, dt, daily, seen, counts, std, state, clock, params, season, smoothed, timeline, rates,
-                   integrated, model, gap, eq8, misfit)
+                   integrated, model, gap, eq8, misfit, fit)
 
 
 def read_beliefs_with_season(beliefs_path: str | os.PathLike, season_path: str | os.PathLike | None = None

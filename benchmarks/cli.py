@@ -3,7 +3,7 @@
 For each season size (synthetic streams as ``benchmarks/replay.py``'s: B/C/E mixed, irregular
 times, daily snapshots), the season file is written first (not timed), then:
 
-- ``cold`` / ``warm``: wall time of ``beefilter replay S.h5 -o B.h5 -q`` in a fresh process,
+- ``cold`` / ``warm``: wall time of ``beefilter replay S.h5 -o B.h5 -q --no-fit`` in a fresh process,
   with an empty cache (JAX's compiled programs, ``beefilter.cache``, and the compiled replay's
   model tables, ``beefilter.tables_cache``) and with the cache the cold run left;
   the native kernels are built beforehand, as after installation;
@@ -12,6 +12,9 @@ times, daily snapshots), the season file is written first (not timed), then:
   validate (``read_season``), the validation ``replay`` repeats, the model tables
   (``model_tables``), the kernel (the compiled replay's calls), the totals (the premap fill and
   Eq. 7-8), the write (``write_beliefs``) and the rest (the interpreter, the imports, parsing);
+- the default route on the default simulated season (``beefilter simulate``'s, 2 800 cells):
+  ``beefilter replay S.h5 -o B.h5 -q``, which fits the season first, cold and warm, beside the
+  same with ``--no-fit``;
 - fresh processes: ``python -c pass``, ``import numpy, h5py``, ``beefilter --help``,
   ``beefilter params`` and the imports a replay needs;
 - the in-process ``replay()`` (compiled replay, best of 2) and the per-cell float64 reference
@@ -62,9 +65,9 @@ def synthetic_season(n: int, per_cell: int) -> Season:
     return Season(xy.astype(np.float64), np.full(n, 2.6), obs)
 
 
-def run_cli(season: Path, out: Path, env: dict, profile: Path | None = None) -> float:
+def run_cli(season: Path, out: Path, env: dict, profile: Path | None = None, fit: bool = False) -> float:
     cmd = [sys.executable] + (["-m", "cProfile", "-o", str(profile)] if profile else []) + \
-          ["-m", "beefilter.cli", "replay", str(season), "-o", str(out), "-q"]
+          ["-m", "beefilter.cli", "replay", str(season), "-o", str(out), "-q"] + ([] if fit else ["--no-fit"])
     t = time.perf_counter()
     done = subprocess.run(cmd, env={**os.environ, **env}, capture_output=True, text=True)
     wall = time.perf_counter() - t
@@ -101,6 +104,34 @@ def process_seconds(code: str, repeats: int = 3) -> float:
     return best
 
 
+def fresh_cache(root: Path) -> dict:
+    """The environment of a run whose cache folder ``root`` holds the kernels already built (as
+    after installation) and no compiled JAX programs yet."""
+    root.mkdir()
+    for so in native.cache_dir().glob("kernels-*.so"):
+        shutil.copy2(so, root / so.name)
+    # JAX's own cache folder, if the caller set one, would take the place of beefilter's
+    return {"BEEFILTER_CACHE": str(root), "BEEFILTER_COMPILATION_CACHE": "1", "JAX_COMPILATION_CACHE_DIR": ""}
+
+
+def default_route(tmp: Path) -> dict:
+    """Seconds of ``beefilter replay`` on the default simulated season, cold and warm, with its
+    default fit and with ``--no-fit``."""
+    from beefilter.simulate import SeasonConfig, simulate_season
+
+    season, _ = simulate_season(SeasonConfig(), seed=0)
+    path, out = tmp / "default.h5", tmp / "default.beliefs.h5"
+    write_season(path, season)
+    env = fresh_cache(tmp / "cache-default")
+    got = {"cells": season.num_cells, "rows": len(season.observations)}
+    got["fit_cold_s"] = run_cli(path, out, env, fit=True)
+    got["fit_warm_s"] = run_cli(path, out, env, fit=True)
+    env = fresh_cache(tmp / "cache-default-nofit")
+    got["no_fit_cold_s"] = run_cli(path, out, env)
+    got["no_fit_warm_s"] = run_cli(path, out, env)
+    return got
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--sizes", type=int, nargs="+", default=[40_000, 400_000])
@@ -128,14 +159,7 @@ def main() -> None:
             obs = season.observations
             path, out = tmp / f"s{n}.h5", tmp / f"b{n}.h5"
             write_season(path, season)
-            # a cache folder of this run's own, holding the kernels already built (as after
-            # installation) and no compiled JAX programs yet
-            root = tmp / f"cache{n}"
-            root.mkdir()
-            for so in native.cache_dir().glob("kernels-*.so"):
-                shutil.copy2(so, root / so.name)
-            # JAX's own cache folder, if the caller set one, would take the place of beefilter's
-            env_jax = {"BEEFILTER_CACHE": str(root), "BEEFILTER_COMPILATION_CACHE": "1", "JAX_COMPILATION_CACHE_DIR": ""}
+            env_jax = fresh_cache(tmp / f"cache{n}")
             cold = run_cli(path, out, env_jax)
             warm = min(run_cli(path, out, env_jax) for _ in range(2))
             prof = tmp / f"p{n}.prof"
@@ -157,6 +181,7 @@ def main() -> None:
                             "in_process_rows_per_s": m / inproc, "warm_over_in_process": warm / inproc,
                             "warm_over_reference": m / warm / ref_rate})
             print(f"done {n} cells, {m} rows", flush=True)
+        route = default_route(tmp)
     print(f"\nfresh processes, best of 3: python -c pass {start:.2f} s; import numpy, h5py {bare:.2f} s; "
           f"beefilter --help {helps:.2f} s ({helps / bare:.1f}x); beefilter params {params_s:.2f} s "
           f"({params_s / bare:.1f}x); everything replay imports {imports:.2f} s")
@@ -167,11 +192,15 @@ def main() -> None:
         b = " / ".join(f"{v:.2f}" for v in r["breakdown_s"].values())
         print(f"{r['cells']:>8} {r['rows']:>10} {r['cold_s']:>7.2f} {r['warm_s']:>7.2f} {r['warm_rows_per_s']:>9.3g} "
               f"{r['in_process_s']:>9.2f} {r['warm_over_in_process']:>9.1f} {r['warm_over_reference']:>6.0f} | {b}")
+    print(f"\nthe default route, beefilter replay S.h5 -o B.h5 on the default simulated season ({route['cells']} "
+          f"cells, {route['rows']} rows): {route['fit_cold_s']:.1f} s cold, {route['fit_warm_s']:.1f} s warm, "
+          f"its fit included; --no-fit {route['no_fit_cold_s']:.1f} s cold, {route['no_fit_warm_s']:.1f} s warm "
+          f"({route['fit_warm_s'] / route['no_fit_warm_s']:.0f}x)")
     print(json.dumps({"benchmark": "cli", "machine": info, "filter": "generative (the CLI default)",
                       "python_start_s": start, "numpy_h5py_import_s": bare, "help_s": helps,
                       "help_over_numpy_h5py": helps / bare, "params_s": params_s,
                       "params_over_numpy_h5py": params_s / bare, "replay_imports_s": imports,
-                      "reference_rows_per_s": ref_rate, "results": results}))
+                      "reference_rows_per_s": ref_rate, "results": results, "default_route": route}))
 
 
 if __name__ == "__main__":

@@ -93,7 +93,8 @@ def main() -> None:
             s, b, v = tmp / f"s{k}.h5", tmp / f"b{k}.h5", tmp / f"v{k}.html"
             write_season(s, season)
             smooth = season.num_cells <= args.no_smooth_above
-            cmd = [sys.executable, "-m", "beefilter.cli", "replay", str(s), "-o", str(b), "-q"] + (["--smooth"] if smooth else [])
+            cmd = [sys.executable, "-m", "beefilter.cli", "replay", str(s), "-o", str(b), "-q", "--no-fit"] + \
+                (["--smooth"] if smooth else [])
             subprocess.run(cmd, check=True)
             t0 = time.perf_counter()
             subprocess.run([sys.executable, "-m", "beefilter.cli", "view", str(b), "-o", str(v)], check=True,

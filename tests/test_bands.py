@@ -51,7 +51,7 @@ def test_replay_writes_rate_bands(tmp_path):
     assert main(["simulate", "-o", str(s), "--days", "6", "--scans", "12", "--seed", "1"]) == 0
     for extra in ([], ["--smooth"]):
         b = tmp_path / f"b{len(extra)}.h5"
-        assert main(["replay", str(s), "-o", str(b), "--rate-bands", "3", "-q", *extra]) == 0
+        assert main(["replay", str(s), "-o", str(b), "--rate-bands", "3", "-q", "--no-fit", *extra]) == 0
         beliefs = read_beliefs(b)
         assert beliefs.counts_std_rates.shape == beliefs.counts_std.shape
         assert (beliefs.counts_std_rates >= beliefs.counts_std - 1e-9).all()
@@ -60,7 +60,7 @@ def test_replay_writes_rate_bands(tmp_path):
             sm = beliefs.smoothed
             assert (sm["daily_counts_std_rates"] >= sm["daily_counts_std"] - 1e-9).all()
     plain = tmp_path / "plain.h5"
-    assert main(["replay", str(s), "-o", str(plain), "-q"]) == 0
+    assert main(["replay", str(s), "-o", str(plain), "-q", "--no-fit"]) == 0
     assert read_beliefs(plain).counts_std_rates is None
     assert main(["report", str(tmp_path / "b0.h5"), "-o", str(tmp_path / "r")]) == 0
     assert "the rates" in (tmp_path / "r" / "summary.txt").read_text()

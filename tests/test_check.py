@@ -184,7 +184,7 @@ def test_a_season_drawn_from_the_model_passes():
 def test_check_command(tmp_path, capsys):
     s, b = tmp_path / "s.h5", tmp_path / "b.h5"
     assert main(["simulate", "-o", str(s), "--days", "6", "--scans", "12", "--seed", "1"]) == 0
-    assert main(["replay", str(s), "-o", str(b), "-q"]) == 0
+    assert main(["replay", str(s), "-o", str(b), "-q", "--no-fit"]) == 0
     out = tmp_path / "check.json"
     code = main(["check", str(s), str(b), "--draws", "5", "-o", str(out), "-q", "--strict"])
     doc = json.loads(out.read_text())
@@ -203,7 +203,7 @@ def test_check_reads_the_down_time_gap_the_beliefs_were_replayed_with(tmp_path, 
 
     s, b = tmp_path / "s.h5", tmp_path / "b.h5"
     assert main(["simulate", "-o", str(s), "--days", "4", "--scans", "8", "--seed", "1"]) == 0
-    assert main(["replay", str(s), "-o", str(b), "-q", "--down-time-gap", "3"]) == 0
+    assert main(["replay", str(s), "-o", str(b), "-q", "--down-time-gap", "3", "--no-fit"]) == 0
     gaps = []
     monkeypatch.setattr(beefilter.check, "check_season", lambda *a, **k: gaps.append(k["down_time_gap"]) or [])
     check_files(s, b, quiet=True)

@@ -29,7 +29,7 @@ def test_simulate_replay_report(tmp_path, capsys):
     with h5py.File(tmp_path / "b" / "s.beliefs.h5") as f:
         assert f.attrs["filter"] == "generative"  # model.DEFAULT_MODEL, the best across the worlds
     assert main(["report", str(tmp_path / "b" / "s.beliefs.h5"), "-o", str(tmp_path / "r")]) == 0
-    assert main(["replay", str(s), "-o", str(tmp_path / "sm.h5"), "--timeline", str(tmp_path / "tl.csv"), "-q"]) == 0
+    assert main(["replay", str(s), "-o", str(tmp_path / "sm.h5"), "--timeline", str(tmp_path / "tl.csv"), "-q", "--no-fit"]) == 0
     sm = read_beliefs(tmp_path / "sm.h5")
     assert sm.smoothed["class_prob"].shape == b.posterior_class_prob.shape
     header = (tmp_path / "tl.csv").read_text().splitlines()[0]
@@ -38,11 +38,11 @@ def test_simulate_replay_report(tmp_path, capsys):
         assert (tmp_path / "r" / name).stat().st_size > 0
     # the generative model's filter: every observation integrated, recorded in the file
     import h5py
-    assert main(["replay", str(s), "-o", str(tmp_path / "g.h5"), "--filter", "generative", "-q"]) == 0
+    assert main(["replay", str(s), "-o", str(tmp_path / "g.h5"), "--filter", "generative", "-q", "--no-fit"]) == 0
     with h5py.File(tmp_path / "g.h5") as f:
         assert f.attrs["filter"] == "generative" and f["posterior/integrated"][:].all()
     # every model is smoothed and gets its Viterbi timeline, the generative one too
-    assert main(["replay", str(s), "-o", str(tmp_path / "g2.h5"), "--filter", "generative", "--smooth", "-q"]) == 0
+    assert main(["replay", str(s), "-o", str(tmp_path / "g2.h5"), "--filter", "generative", "--smooth", "-q", "--no-fit"]) == 0
     g2 = read_beliefs(tmp_path / "g2.h5")
     assert g2.smoothed["class_prob"].shape == b.posterior_class_prob.shape and len(g2.timeline["cell"]) > 0
 
@@ -61,7 +61,7 @@ def test_replay_first_belief_premap(tmp_path):
     assert main(["simulate", "-o", str(s), "--days", "8", "--scans", "16", "--seed", "4"]) == 0
     for extra in ([], ["--smooth"]):
         out = tmp_path / f"b{len(extra)}.h5"
-        assert main(["replay", str(s), "-o", str(out), "--first-belief", "premap", "-q", *extra]) == 0
+        assert main(["replay", str(s), "-o", str(out), "--first-belief", "premap", "-q", "--no-fit", *extra]) == 0
         with h5py.File(out) as f:
             assert f.attrs["first_belief"] == "premap"
             got = f["posterior/class_prob"][:]
@@ -70,7 +70,7 @@ def test_replay_first_belief_premap(tmp_path):
         own = replay(obs, n, filter="generative", first=first_beliefs(obs, n, model="generative"))
         np.testing.assert_allclose(got, own.posterior_class_prob, atol=1e-5)
         assert not np.allclose(got, replay(obs, n, filter="generative").posterior_class_prob, atol=1e-3)
-    assert main(["replay", str(s), "-o", str(tmp_path / "m.h5"), "-q"]) == 0
+    assert main(["replay", str(s), "-o", str(tmp_path / "m.h5"), "-q", "--no-fit"]) == 0
     with h5py.File(tmp_path / "m.h5") as f:
         assert f.attrs["first_belief"] == "model"
 
@@ -180,11 +180,12 @@ def test_fit_by_default_is_unsupervised_with_block_errors(tmp_path, capsys):
         assert f.attrs["first_belief"] == "premap" and f.attrs["down_time_gap"] == 0.75
 
 
-def test_fit_defaults_are_one_config_and_replay_fit_replays_at_the_seasons_own_fit(tmp_path, capsys, monkeypatch):
+def test_fit_defaults_are_one_config_and_replay_replays_at_the_seasons_own_fit_by_default(tmp_path, capsys, monkeypatch):
     import argparse
 
     import h5py
 
+    import beefilter.cli_replay
     import beefilter.fit
     from beefilter.cli import build_parser
     from beefilter.cli_fit import fit_config
@@ -207,7 +208,9 @@ def test_fit_defaults_are_one_config_and_replay_fit_replays_at_the_seasons_own_f
     monkeypatch.setattr(beefilter.fit, "fit", fake_fit)
     s = tmp_path / "s.h5"
     assert main(["simulate", "-o", str(s), "--days", "4", "--scans", "6"]) == 0
-    assert main(["replay", str(s), "-o", str(tmp_path / "b.h5"), "--fit", "-q"]) == 0
+    capsys.readouterr()
+    assert main(["replay", str(s), "-o", str(tmp_path / "b.h5")]) == 0  # the default route: the season's fit
+    assert "fitting the generative model to the season first" in capsys.readouterr().err
     [(seasons, config, init)] = calls
     assert config == season_fit_config(standard_errors=False) and init == ModelParams(egg_emergence=0.15)
     [(obs, n, labels)] = seasons
@@ -218,13 +221,29 @@ def test_fit_defaults_are_one_config_and_replay_fit_replays_at_the_seasons_own_f
         assert f.attrs["filter"] == "generative"
         assert json.loads(f.attrs["fit"])["best_step"] == 7  # the fit is recorded beside its parameters
         assert f.attrs["first_belief"] == "premap"  # the first belief at a season's own fit, unless told
+    assert main(["report", str(tmp_path / "b.h5"), "-o", str(tmp_path / "r")]) == 0
+    assert "fitted to this season (unsupervised objective, best step 7" in (tmp_path / "r" / "summary.txt").read_text()
     assert main(["replay", str(s), "-o", str(tmp_path / "m.h5"), "--fit", "--first-belief", "model", "-q"]) == 0
     with h5py.File(tmp_path / "m.h5") as f:
         assert f.attrs["first_belief"] == "model"
-    assert main(["replay", str(s), "-o", str(tmp_path / "d.h5"), "-q"]) == 0
-    with h5py.File(tmp_path / "d.h5") as f:
-        assert "fit" not in f.attrs  # no fit, no record of one
-        assert f.attrs["first_belief"] == "model"
+    assert len(calls) == 2
+    for extra in (["--no-fit"], ["--params", str(tmp_path / "p.json")], ["--filter", "paper"]):
+        assert main(["params", "-o", str(tmp_path / "p.json")]) == 0
+        assert main(["replay", str(s), "-o", str(tmp_path / "d.h5"), "-q", *extra]) == 0
+        with h5py.File(tmp_path / "d.h5") as f:
+            assert "fit" not in f.attrs  # no fit, no record of one
+            assert f.attrs["first_belief"] == "model"
+        assert read_beliefs(tmp_path / "d.h5").fit is None
+    assert len(calls) == 2
+    # a season with too few cells to stop a fit on is replayed at the defaults, and replay says so
+    monkeypatch.setattr(beefilter.cli_replay, "MIN_FIT_CELLS", 10 ** 6)
+    capsys.readouterr()
+    assert main(["replay", str(s), "-o", str(tmp_path / "few.h5")]) == 0
+    assert "fewer than 1000000 to fit" in capsys.readouterr().err and len(calls) == 2
+    with h5py.File(tmp_path / "few.h5") as f:
+        assert "fit" not in f.attrs
+    assert main(["replay", str(s), "-o", str(tmp_path / "asked.h5"), "--fit", "-q"]) == 0  # unless asked to
+    assert len(calls) == 3
     capsys.readouterr()
     assert main(["replay", str(s), "-o", str(tmp_path / "c.h5"), "--fit", "--filter", "paper", "-q"]) == 2
     assert "--fit fits the generative model" in capsys.readouterr().err and not (tmp_path / "c.h5").exists()
@@ -247,7 +266,7 @@ def test_replay_says_which_down_times_it_reads(tmp_path, capsys):
     s = tmp_path / "d.h5"
     assert main(["simulate", "--world", "downtime", "-o", str(s), "--days", "6", "--scans", "12", "--seed", "1"]) == 0
     capsys.readouterr()
-    assert main(["replay", str(s), "-o", str(tmp_path / "b.h5")]) == 0
+    assert main(["replay", str(s), "-o", str(tmp_path / "b.h5"), "--no-fit"]) == 0
     assert "read as robot down-times" in capsys.readouterr().err
     # the paper's filter weighs no day, so there is nothing to say
     assert main(["replay", str(s), "-o", str(tmp_path / "p.h5"), "--filter", "paper"]) == 0
@@ -262,13 +281,13 @@ def test_the_down_time_gap_is_an_option_and_recorded(tmp_path, capsys):
     assert main(["simulate", "--world", "downtime", "-o", str(s), "--days", "6", "--scans", "12", "--seed", "1"]) == 0
     capsys.readouterr()
     # above the season's one gap between rows (2.7 d): none is read, none is said, and the beliefs differ
-    assert main(["replay", str(s), "-o", str(tmp_path / "g.h5"), "--down-time-gap", "3"]) == 0
+    assert main(["replay", str(s), "-o", str(tmp_path / "g.h5"), "--down-time-gap", "3", "--no-fit"]) == 0
     assert "down-times" not in capsys.readouterr().err
-    assert main(["replay", str(s), "-o", str(tmp_path / "b.h5"), "-q"]) == 0
+    assert main(["replay", str(s), "-o", str(tmp_path / "b.h5"), "-q", "--no-fit"]) == 0
     wide, default = read_beliefs(tmp_path / "g.h5"), read_beliefs(tmp_path / "b.h5")
     assert (wide.down_time_gap, default.down_time_gap) == (3.0, 0.75)
     assert np.abs(wide.counts - default.counts).max() > 0.5
-    assert main(["replay", str(s), "-o", str(tmp_path / "n.h5"), "-q", "--down-time-gap", "inf"]) == 0
+    assert main(["replay", str(s), "-o", str(tmp_path / "n.h5"), "-q", "--down-time-gap", "inf", "--no-fit"]) == 0
     assert read_beliefs(tmp_path / "n.h5").down_time_gap == np.inf
     np.testing.assert_array_equal(read_beliefs(tmp_path / "n.h5").counts, wide.counts)
     for bad in ("0", "-1", "soon"):

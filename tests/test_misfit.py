@@ -118,8 +118,8 @@ def test_replay_writes_the_misfit_band(tmp_path, monkeypatch):
     table.write_text(json.dumps({"source": "test", "ways": {"generative": shares, "generative, fitted": shares}}))
     monkeypatch.setattr(misfit, "MISFIT_PATH", table)
     band, eq8 = tmp_path / "band.h5", tmp_path / "eq8.h5"
-    assert main(["replay", str(s), "-o", str(band), "--smooth", "-q"]) == 0
-    assert main(["replay", str(s), "-o", str(eq8), "--smooth", "--band", "eq8", "-q"]) == 0
+    assert main(["replay", str(s), "-o", str(band), "--smooth", "-q", "--no-fit"]) == 0
+    assert main(["replay", str(s), "-o", str(eq8), "--smooth", "--band", "eq8", "-q", "--no-fit"]) == 0
     b, e = read_beliefs(band), read_beliefs(eq8)
     assert b.misfit["way"] == "generative" and e.misfit is None
     np.testing.assert_allclose(b.counts_std_eq8, e.counts_std)

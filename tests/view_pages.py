@@ -29,5 +29,5 @@ def make_view_files(folder: Path) -> ViewFiles:
     s, t, b = folder / "season.h5", folder / "season.truth.h5", folder / "beliefs.h5"
     write_season(s, season)
     write_truth(t, truth)
-    assert main(["replay", str(s), "-o", str(b), "--smooth", "-q"]) == 0
+    assert main(["replay", str(s), "-o", str(b), "--smooth", "-q", "--no-fit"]) == 0
     return ViewFiles(s, t, b, season, truth)

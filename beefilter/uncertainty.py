@@ -34,6 +34,7 @@ pass with as many tangents (``jax.jacfwd``) for the per-sequence gradients.
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import jax
 import jax.numpy as jnp
@@ -60,6 +61,10 @@ class ParameterErrors:
             columns for undetermined parameters); jacobian: ``(P, P)`` of the readable
             parameters in the unconstrained ones.  What ``blocked`` recombines.
         sequence_cells: ``(S, 2)`` each sequence's season (its index in ``fit``'s list) and cell.
+        remaining: the Newton step still left to the training loss's minimum, per parameter in
+            readable units (``-H^-1 g`` by the delta method; ``nan`` where undetermined): where it
+            exceeds the standard error (``unsettled``) the fit stopped short along that
+            parameter, and ``estimate -+ 1.96 se`` is no 95 % interval.
     """
 
     names: tuple[str, ...]
@@ -72,6 +77,16 @@ class ParameterErrors:
     bread: np.ndarray
     jacobian: np.ndarray
     sequence_cells: np.ndarray
+    remaining: dict[str, float] = dataclasses.field(default_factory=dict)
+
+    def unsettled(self, errors: dict[str, float] | None = None) -> tuple[str, ...]:
+        """The parameters whose ``remaining`` step is larger than their standard error
+        (``errors``, e.g. ``blocked``'s, else ``robust``): their estimates are not yet at the
+        minimum the errors are derived at (the module's caveats)."""
+        errors = self.robust if errors is None else errors
+        return tuple(n for n in self.names
+                     if math.isfinite(self.remaining.get(n, math.nan)) and math.isfinite(errors[n])
+                     and abs(self.remaining[n]) > errors[n])
 
     def interval(self, name: str, z: float = 1.96) -> tuple[float, float]:
         """``estimate -+ z * robust`` for ``name`` (95% by default)."""
@@ -173,6 +188,17 @@ def term_gradients(terms, x: jnp.ndarray, data: tuple = ()) -> np.ndarray:
     return np.asarray(jax.jit(jax.jacfwd(terms))(x, *data), np.float64)
 
 
+def remaining_step(h_inv: np.ndarray, gradient: np.ndarray, jac: np.ndarray) -> np.ndarray:
+    """``(P,)`` the Newton step ``-H^-1 g`` from the estimate to the quadratic model's minimum,
+    mapped to readable units by ``jac``; ``nan`` for an undetermined parameter (a ``nan`` row of
+    ``h_inv``) and for any readable parameter that reads one."""
+    bad = np.isnan(np.diag(h_inv))
+    step = -np.where(np.isnan(h_inv), 0.0, h_inv) @ np.where(bad, 0.0, gradient)
+    out = jac @ np.where(bad, 0.0, step)
+    out[(np.abs(jac[:, bad]) > 0).any(axis=1)] = np.nan
+    return out
+
+
 def _delta(jac: np.ndarray, cov: np.ndarray) -> np.ndarray:
     """``jac cov jac^T`` where undetermined (``nan``) parameters stay ``nan`` and do not
     spread to the others (``jac`` is diagonal but for ``e_incorrect``'s dependence)."""
@@ -230,7 +256,8 @@ def standard_errors(params: ModelParams, seq: Sequences, num_bits: int, trainabl
     jac = np.asarray(jax.jacfwd(readable)(flat), np.float64)  # (P, P): e_incorrect reads e_correct too
     cov, cov_model = (_delta(jac, c) for c in (cov_free, h_inv))
     est = {n: float(getattr(params, n)) for n in names}
+    left = remaining_step(h_inv, scores[live].sum(axis=0), jac)
     scores = np.where(live[:, None], scores, 0.0)
     cells = np.column_stack([np.zeros(len(seq.cell), np.int64), np.asarray(seq.cell, np.int64)])
     return ParameterErrors(names, est, _sd(cov, names), _sd(cov_model, names), cov, int(live.sum()), scores, h_inv,
-                           jac, cells)
+                           jac, cells, dict(zip(names, left.tolist())))

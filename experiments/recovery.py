@@ -49,10 +49,13 @@ def run_season(world: str, seed: int, block_mm: float) -> dict:
     t0 = time.perf_counter()
     res = default_fit(obs, n, get_model("generative").default_params(), standard_errors=True)
     blocked = res.errors.blocked([season.xy], block_mm)
+    unsettled = res.errors.unsettled(blocked)
     true = {**true_transition(truth, cfg, season), **true_process(season, truth, cfg)}
     return {"world": world, "seed": seed, "seconds": time.perf_counter() - t0,
             "rates": {k: {"estimate": float(getattr(res.params, k)), "se": float(res.errors.robust[k]),
-                          "se_blocks": float(blocked[k]), "truth": float(true[k])} for k in RATES}}
+                          "se_blocks": float(blocked[k]), "truth": float(true[k]),
+                          "remaining": float(res.errors.remaining[k]), "unsettled": k in unsettled}
+                      for k in RATES}}
 
 
 def _covered(r: dict, key: str) -> bool | None:
@@ -68,18 +71,23 @@ def tables(runs: list[dict], worlds: list[str], block_mm: float) -> list[str]:
         cells = []
         for w in worlds:
             sel = [r["rates"][k] for r in runs if r["world"] == w]
-            marks = "".join({True: "", False: "*", None: "?"}[_covered(x, "se_blocks")] for x in sel)
+            marks = "".join({True: "", False: "*", None: "?"}[_covered(x, "se_blocks")]
+                            + ("~" if x.get("unsettled") else "") for x in sel)
             est = np.mean([x["estimate"] for x in sel])
             se = np.mean([x["se_blocks"] for x in sel])
             cells.append(f"{est:.3g} ± {1.96 * se:.2g} ({np.mean([x['truth'] for x in sel]):.3g}){marks}")
         lines.append(f"| `{k}` | " + " | ".join(cells) + " |")
-    lines += ["", f"| rate | robust SE: held / determined | {block_mm:g} mm blocks: held / determined |", "|---|---|---|"]
+    lines += ["", f"| rate | robust SE: held / determined | {block_mm:g} mm blocks: held / determined | unsettled "
+              "(blocks) | misses of the blocks' interval among the unsettled |", "|---|---|---|---|---|"]
     for k in RATES:
         out = []
         for key in ("se", "se_blocks"):
             marks = [_covered(r["rates"][k], key) for r in runs]
             held, known = sum(m is True for m in marks), sum(m is not None for m in marks)
             out.append(f"{held} / {known}")
+        unsettled = [r["rates"][k] for r in runs if r["rates"][k].get("unsettled")]
+        out.append(f"{len(unsettled)} / {len(runs)}")
+        out.append(f"{sum(_covered(x, 'se_blocks') is False for x in unsettled)} / {len(unsettled)}")
         lines.append(f"| `{k}` | " + " | ".join(out) + " |")
     return lines
 
@@ -103,7 +111,9 @@ def main(argv: list[str] | None = None) -> None:
              + f" --block-mm {args.block_mm:g}`; {time.strftime('%Y-%m-%d')}, {machine}, {wall / 60:.1f} min. "
              "Each season fitted as `beefilter fit S.h5 -o P.json --block-mm "
              f"{args.block_mm:g}` fits it. Per world: the estimate ± 1.96 block standard errors (the truth in "
-             "brackets; * where the interval misses it, ? where the error is undetermined), means over seeds.",
+             "brackets; * where the interval misses it, ? where the error is undetermined, ~ where the fit stopped "
+             "more than a block standard error short of its minimum along the rate, `ParameterErrors.unsettled`), "
+             "means over seeds.",
              "", ] + tables(runs, args.worlds, args.block_mm)
     atomic_write_text(args.out, "\n".join(lines) + "\n")
     print("\n".join(lines))

@@ -171,6 +171,11 @@ def test_fit_by_default_is_unsupervised_with_block_errors(tmp_path, capsys):
     assert errors["egg_cannibalism"] > 0
     blocks = fitted["fit"]["block_standard_errors"]
     assert fitted["fit"]["block_mm"] == 40 and blocks["uncertainty"] is None and blocks["egg_cannibalism"] > 0
+    # what is left to the minimum, per parameter, and those it leaves more than a block error short
+    left, unsettled = fitted["fit"]["remaining_step"], fitted["fit"]["unsettled"]
+    assert set(left) == set(errors) and left["uncertainty"] is None
+    assert unsettled == [k for k in errors if blocks[k] is not None and left[k] is not None and abs(left[k]) > blocks[k]]
+    assert ("unsettled: the fit stopped" in out) == bool(unsettled)
     # replayed at a season's unsupervised fit, as replay --fit replays: cells mapped late start from premap
     assert main(["replay", str(s), "-o", str(tmp_path / "b.h5"), "--params", str(q), "-q"]) == 0
     assert read_beliefs(tmp_path / "b.h5").filter == "generative"

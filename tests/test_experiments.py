@@ -152,13 +152,19 @@ def test_robustness_refuses_an_unknown_parameter_to_freeze(capsys):
 def test_recovery_counts_intervals_that_hold_the_truth():
     from experiments.recovery import RATES, tables
 
-    def run(world, est, se):
-        return {"world": world, "rates": {k: {"estimate": est, "se": se, "se_blocks": 2 * se, "truth": 1.0}
-                                          for k in RATES}}
+    def run(world, est, se, unsettled=False):
+        return {"world": world, "rates": {k: {"estimate": est, "se": se, "se_blocks": 2 * se, "truth": 1.0,
+                                              "unsettled": unsettled} for k in RATES}}
 
     # |1.1 - 1| = 0.1: outside 1.96 x 0.04, inside 1.96 x 0.08; an undetermined error counts for neither
     lines = tables([run("a", 1.1, 0.04), run("b", 1.1, float("nan"))], ["a", "b"], 50.0)
     row = next(line for line in lines if line.startswith(f"| `{RATES[0]}` |") and "/" in line)
-    assert row == f"| `{RATES[0]}` | 0 / 1 | 1 / 1 |"
+    assert row == f"| `{RATES[0]}` | 0 / 1 | 1 / 1 | 0 / 2 | 0 / 0 |"
     per_world = next(line for line in lines if line.startswith(f"| `{RATES[0]}` |"))
     assert per_world.endswith("(1)? |") and "(1) |" in per_world  # world b undetermined, world a held
+    # a fit stopped short along a rate is marked, and its misses counted apart
+    lines = tables([run("a", 1.1, 0.02, unsettled=True), run("b", 1.1, 0.04)], ["a", "b"], 50.0)
+    row = next(line for line in lines if line.startswith(f"| `{RATES[0]}` |") and "/" in line)
+    assert row == f"| `{RATES[0]}` | 0 / 2 | 1 / 2 | 1 / 2 | 1 / 1 |"
+    per_world = next(line for line in lines if line.startswith(f"| `{RATES[0]}` |"))
+    assert "(1)*~ |" in per_world

@@ -10,7 +10,7 @@ from test_fit import sample_from_model
 
 from beefilter import ModelParams
 from beefilter.fit import FitConfig, fit
-from beefilter.uncertainty import ParameterErrors, _delta, _sandwich
+from beefilter.uncertainty import ParameterErrors, _delta, _sandwich, remaining_step
 
 
 def test_sandwich_is_h_inverse_j_h_inverse():
@@ -102,6 +102,38 @@ def test_parameter_with_non_finite_curvature_is_undetermined_and_does_not_spread
     keep = [0, 2]
     inv = np.linalg.inv(h[np.ix_(keep, keep)])
     np.testing.assert_allclose(cov[np.ix_(keep, keep)], inv @ scores[:, keep].T @ scores[:, keep] @ inv)
+
+
+def test_remaining_step_reaches_a_quadratics_minimum_in_one_step():
+    # terms 0.5 (x - y_i)^T A (x - y_i): H = n A, g = n A (x - mean y), so -H^-1 g = mean y - x
+    rng = np.random.default_rng(5)
+    a = rng.normal(size=(3, 3))
+    a = a @ a.T + np.eye(3)
+    y = rng.normal(size=(25, 3))
+    x = np.array([0.3, -1.0, 2.0])
+    scores = (x - y) @ a
+    _, h_inv = _sandwich(len(y) * a, scores)
+    np.testing.assert_allclose(remaining_step(h_inv, scores.sum(axis=0), np.eye(3)), y.mean(axis=0) - x, rtol=1e-10)
+    jac = np.diag([0.5, 2.0, 1.0])  # readable units: the step times each parameter's slope
+    np.testing.assert_allclose(remaining_step(h_inv, scores.sum(axis=0), jac), jac @ (y.mean(axis=0) - x), rtol=1e-10)
+    # an undetermined parameter has no step, and neither has one that reads it
+    h = len(y) * a
+    h[1, :] = h[:, 1] = 0.0
+    _, h_inv = _sandwich(h, scores)
+    jac = np.eye(3)
+    jac[2, 1] = 0.1
+    step = remaining_step(h_inv, scores.sum(axis=0), jac)
+    assert np.isnan(step[1]) and np.isnan(step[2]) and np.isfinite(step[0])
+
+
+def test_unsettled_names_steps_larger_than_their_error():
+    h, scores = np.diag([4.0, 4.0, 4.0]), np.random.default_rng(6).normal(size=(40, 3))
+    errors = _errors(h, scores)
+    se = errors.robust
+    errors = ParameterErrors(**{**errors.__dict__, "remaining": {"p0": 2 * se["p0"], "p1": -0.5 * se["p1"],
+                                                                  "p2": float("nan")}})
+    assert errors.unsettled() == ("p0",)
+    assert errors.unsettled({"p0": 3 * se["p0"], "p1": 0.1 * se["p1"], "p2": 1.0}) == ("p1",)
 
 
 def test_delta_method_keeps_nan_local():

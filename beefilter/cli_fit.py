@@ -66,9 +66,11 @@ def fit_files(args) -> None:
         summary["block_mm"] = block_mm
         summary["block_standard_errors"] = {k: (v if math.isfinite(v) else None) for k, v in blocked.items()}
     unsettled = res.errors.unsettled(blocked) if res.errors is not None else ()
+    at_edge = res.errors.at_edge(blocked) if res.errors is not None else ()
     if res.errors is not None:  # where the fit stopped short of the minimum its errors assume
         summary["remaining_step"] = {k: (v if math.isfinite(v) else None) for k, v in res.errors.remaining.items()}
         summary["unsettled"] = list(unsettled)
+        summary["at_edge"] = list(at_edge)
     likelihood = cfg.objective in LIKELIHOOD_OBJECTIVES
     if likelihood:  # the paper's filter has no storage cells
         summary["pooled_egg_emergence"] = pooled_emergence(res.params)
@@ -93,11 +95,15 @@ def fit_files(args) -> None:
         for k in res.errors.names:
             print(f"  {k:<22} {res.errors.estimate[k]:.4g} +- {shown(res.errors.robust[k])}"
                   + (f"  (blocks: +- {shown(blocked[k])})" if blocked is not None else "")
-                  + (f"  unsettled: {res.errors.remaining[k]:+.2g} to the minimum" if k in unsettled else ""))
-        if unsettled:
+                  + (f"  {'at its edge' if k in at_edge else 'unsettled'}: {res.errors.remaining[k]:+.2g} to the "
+                     "minimum" if k in unsettled else ""))
+        settling = [k for k in unsettled if k not in at_edge]
+        if settling:
             print(f"unsettled: the fit stopped more than one standard error short of the loss's minimum along "
-                  f"{', '.join(unsettled)}; their intervals are not 95 % intervals (more --newton-steps may "
-                  "settle them; one heading for the edge of its range stays unsettled)")
+                  f"{', '.join(settling)}; their intervals are not 95 % intervals (more --newton-steps settle most)")
+        if at_edge:
+            print(f"at its edge: the loss's minimum along {', '.join(at_edge)} lies at the edge of its range, which "
+                  "a fitted rate approaches but never reaches; read the estimate as that edge, without an interval")
     if likelihood:
         print(f"these are the generative model's parameters (replay's default --filter generative).  Its "
               f"egg_emergence ({res.params.egg_emergence:.4g}) is the brood nest's; the paper's filter, which has "

@@ -258,6 +258,12 @@ _RANGES: dict[str, tuple[float, float, bool, bool]] = {
 PARAM_NAMES = tuple(f.name for f in dataclasses.fields(ModelParams))
 assert set(_RANGES) == set(PARAM_NAMES)
 
+
+def param_range(name: str) -> tuple[float, float]:
+    """``(low, high)``: the edges of parameter ``name``'s range (``ModelParams``)."""
+    lo, hi, _, _ = _RANGES[name]
+    return lo, hi
+
 FORMAT = "beefilter.params"
 VERSION = 1
 

@@ -43,7 +43,7 @@ import numpy as np
 from . import newton
 from .constrain import from_unconstrained, to_unconstrained
 from .objectives import _float, supervised_terms, unsupervised_terms
-from .params import Gates, ModelParams
+from .params import Gates, ModelParams, param_range
 from .sequences import DaySteps, Sequences
 
 
@@ -64,7 +64,8 @@ class ParameterErrors:
         remaining: the Newton step still left to the training loss's minimum, per parameter in
             readable units (``-H^-1 g`` by the delta method; ``nan`` where undetermined): where it
             exceeds the standard error (``unsettled``) the fit stopped short along that
-            parameter, and ``estimate -+ 1.96 se`` is no 95 % interval.
+            parameter, and ``estimate -+ 1.96 se`` is no 95 % interval; where it also heads for
+            an edge of the parameter's range (``at_edge``), the minimum is at that edge.
     """
 
     names: tuple[str, ...]
@@ -87,6 +88,21 @@ class ParameterErrors:
         return tuple(n for n in self.names
                      if math.isfinite(self.remaining.get(n, math.nan)) and math.isfinite(errors[n])
                      and abs(self.remaining[n]) > errors[n])
+
+    def at_edge(self, errors: dict[str, float] | None = None) -> tuple[str, ...]:
+        """Of the ``unsettled`` parameters, those whose remaining step covers at least half
+        the way from the estimate to the nearer edge of its range, toward it (``e_incorrect``
+        falling to 0 where the queen is never tracked to the wrong cell, ``honey_capping``
+        where no honey is capped): the data put their minimum at that edge, which a rate in
+        a logit never reaches, so more Newton steps do not settle them."""
+        out = []
+        for n in self.unsettled(errors):
+            lo, hi = param_range(n)
+            e, step = self.estimate[n], self.remaining[n]
+            edge = lo if (e - lo) <= (hi - e) else hi
+            if (edge - e) * step > 0 and abs(step) >= 0.5 * abs(edge - e):
+                out.append(n)
+        return tuple(out)
 
     def interval(self, name: str, z: float = 1.96) -> tuple[float, float]:
         """``estimate -+ z * robust`` for ``name`` (95% by default)."""

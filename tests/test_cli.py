@@ -175,7 +175,10 @@ def test_fit_by_default_is_unsupervised_with_block_errors(tmp_path, capsys):
     left, unsettled = fitted["fit"]["remaining_step"], fitted["fit"]["unsettled"]
     assert set(left) == set(errors) and left["uncertainty"] is None
     assert unsettled == [k for k in errors if blocks[k] is not None and left[k] is not None and abs(left[k]) > blocks[k]]
-    assert ("unsettled: the fit stopped" in out) == bool(unsettled)
+    edge = fitted["fit"]["at_edge"]
+    assert set(edge) <= set(unsettled)
+    assert ("unsettled: the fit stopped" in out) == bool(set(unsettled) - set(edge))
+    assert ("at its edge: the loss's minimum" in out) == bool(edge)
     # replayed at a season's unsupervised fit, as replay --fit replays: cells mapped late start from premap
     assert main(["replay", str(s), "-o", str(tmp_path / "b.h5"), "--params", str(q), "-q"]) == 0
     assert read_beliefs(tmp_path / "b.h5").filter == "generative"

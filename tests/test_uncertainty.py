@@ -136,6 +136,24 @@ def test_unsettled_names_steps_larger_than_their_error():
     assert errors.unsettled({"p0": 3 * se["p0"], "p1": 0.1 * se["p1"], "p2": 1.0}) == ("p1",)
 
 
+def test_at_edge_names_unsettled_rates_whose_minimum_is_at_their_range_edge():
+    names = ("e_incorrect", "egg_cannibalism", "e_correct", "worker_drone_ratio")
+    est = {"e_incorrect": 5e-4, "egg_cannibalism": 0.35, "e_correct": 0.995, "worker_drone_ratio": 3.0}
+    se = dict.fromkeys(names, 1e-5)
+    left = {"e_incorrect": -5e-4, "egg_cannibalism": -0.02, "e_correct": 0.004, "worker_drone_ratio": -2.0}
+    h = np.eye(4)
+    base = _errors(h, np.zeros((3, 4)))
+    errors = ParameterErrors(names, est, se, se, base.covariance, 3, base.scores, base.bread, base.jacobian,
+                             base.sequence_cells, left)
+    assert errors.unsettled() == names
+    # toward 0 by all the way, toward 1 by most of it, toward 0 by most of the way from 3
+    assert errors.at_edge() == ("e_incorrect", "e_correct", "worker_drone_ratio")
+    left["e_incorrect"] = 2e-4  # away from its edge: unsettled, not at it
+    left["e_correct"] = 0.001  # a fifth of the way
+    assert errors.at_edge() == ("worker_drone_ratio",)
+    assert errors.at_edge(dict.fromkeys(names, 10.0)) == ()  # settled within errors this wide
+
+
 def test_delta_method_keeps_nan_local():
     cov = np.array([[1.0, np.nan, 0.1], [np.nan, np.nan, np.nan], [0.1, np.nan, 2.0]])
     jac = np.diag([2.0, 1.0, 3.0])

@@ -65,9 +65,9 @@ def fit_files(args) -> None:
     if blocked is not None:
         summary["block_mm"] = block_mm
         summary["block_standard_errors"] = {k: (v if math.isfinite(v) else None) for k, v in blocked.items()}
-    unsettled = res.errors.unsettled(blocked) if res.errors is not None else ()
-    at_edge = res.errors.at_edge(blocked) if res.errors is not None else ()
+    unsettled = at_edge = ()
     if res.errors is not None:  # where the fit stopped short of the minimum its errors assume
+        unsettled, at_edge = res.errors.unsettled(blocked), res.errors.at_edge(blocked)
         summary["remaining_step"] = {k: (v if math.isfinite(v) else None) for k, v in res.errors.remaining.items()}
         summary["unsettled"] = list(unsettled)
         summary["at_edge"] = list(at_edge)

@@ -40,8 +40,9 @@ def replay_files(seasons: list[Path], outputs: list[Path], params_path: Path | N
     (``fitted_to_season``; from ``params_path`` where given), its rate bands over the fit's own
     block standard errors; None, ``beefilter replay``'s default: the same for each season with at
     least ``MIN_FIT_CELLS`` cells with rows where the model is the generative one and no
-    ``params_path`` is given, the others replayed at the parameters (said on stderr).  ``down_time_gap``: a gap longer than this (days) between consecutive
-    rows of a season is a robot down-time (``beefilter.untracked``; None: the default, ``inf``: none).
+    ``params_path`` is given, the others replayed at the parameters (said on stderr).
+    ``down_time_gap``: a gap longer than this (days) between consecutive rows of a season is a
+    robot down-time (``beefilter.untracked``; None: the default, ``inf``: none).
     ``band``: ``"misfit"`` writes the totals' sd with the model's misfit (``beefilter.misfit``, the
     shares calibrated for this filter at default or fitted parameters) as ``counts_std``, Eq. 8's
     alone as ``counts_std_eq8``; ``"eq8"`` Eq. 8's alone as both."""

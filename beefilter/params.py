@@ -264,6 +264,7 @@ def param_range(name: str) -> tuple[float, float]:
     lo, hi, _, _ = _RANGES[name]
     return lo, hi
 
+
 FORMAT = "beefilter.params"
 VERSION = 1
 

@@ -381,6 +381,15 @@ def load_params(path: str | os.PathLike) -> ModelParams:
     return params_from_dict(doc, where=str(path))
 
 
+def new_file_mode() -> int:
+    """The permissions ``open(path, "w")`` gives a new file (``0o666`` less the umask): a
+    temporary file from ``tempfile.mkstemp`` is private (``0o600``), and renamed into place it
+    would leave a season, beliefs or parameter file unreadable to the group that shares it."""
+    mask = os.umask(0)
+    os.umask(mask)
+    return 0o666 & ~mask
+
+
 def atomic_write_text(path: Path, text: str) -> None:
     """Write text to ``path`` through a temporary file in the same folder, then rename."""
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -388,6 +397,7 @@ def atomic_write_text(path: Path, text: str) -> None:
     try:
         with os.fdopen(fd, "w") as f:
             f.write(text)
+        os.chmod(tmp, new_file_mode())
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

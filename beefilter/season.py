@@ -22,6 +22,7 @@ import h5py
 import numpy as np
 
 from .observations import Observations
+from .params import new_file_mode
 from .untracked import UNTRACKED_GAP_DAYS
 
 SEASON_FORMAT = "beefilter.season"
@@ -74,6 +75,7 @@ def atomic_h5(path: str | os.PathLike) -> Iterator[h5py.File]:
     try:
         with h5py.File(tmp, "w") as f:
             yield f
+        os.chmod(tmp, new_file_mode())
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

@@ -81,6 +81,25 @@ def test_interrupted_write_leaves_nothing(tmp_path):
     assert os.listdir(tmp_path) == ["out.h5"]  # and no temporary file is left behind
 
 
+@pytest.mark.parametrize("umask", [0o022, 0o077])
+def test_written_files_get_the_permissions_of_the_umask(tmp_path, umask):
+    # a temporary file is private; renamed into place it must read as a file the user wrote
+    from beefilter.params import atomic_write_text
+
+    old = os.umask(umask)
+    try:
+        with atomic_h5(tmp_path / "a.h5") as f:
+            f["x"] = np.zeros(3)
+        atomic_write_text(tmp_path / "a.json", "{}")
+        (tmp_path / "plain").write_text("")
+    finally:
+        os.umask(old)
+    want = (tmp_path / "plain").stat().st_mode & 0o777
+    assert want == 0o666 & ~umask
+    for name in ("a.h5", "a.json"):
+        assert (tmp_path / name).stat().st_mode & 0o777 == want
+
+
 def test_daily_counts_fill_of_cells_not_yet_observed():
     from beefilter import Observations
     from beefilter.replay import UNOBSERVED_FILLS

@@ -23,6 +23,7 @@ rules; they live in ``Gates`` and are never differentiated.
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import importlib.abc
 import importlib.util
@@ -32,7 +33,7 @@ import os
 import sys
 import tempfile
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterator
 
 
 _NOISE_B = 0.2
@@ -390,15 +391,24 @@ def new_file_mode() -> int:
     return 0o666 & ~mask
 
 
-def atomic_write_text(path: Path, text: str) -> None:
-    """Write text to ``path`` through a temporary file in the same folder, then rename."""
+@contextlib.contextmanager
+def atomic_path(path: str | os.PathLike) -> Iterator[str]:
+    """A temporary name in ``path``'s folder to write, renamed to ``path`` (with a plain
+    write's permissions) when the block ends, removed if it raises: nothing half-written."""
+    path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
     try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
+        yield tmp
         os.chmod(tmp, new_file_mode())
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    """Write text to ``path`` through a temporary file in the same folder, then rename."""
+    with atomic_path(path) as tmp, open(tmp, "w") as f:
+        f.write(text)

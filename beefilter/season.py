@@ -14,7 +14,6 @@ import contextlib
 import dataclasses
 import json
 import os
-import tempfile
 from pathlib import Path
 from typing import Iterator
 
@@ -22,7 +21,7 @@ import h5py
 import numpy as np
 
 from .observations import Observations
-from .params import new_file_mode
+from .params import atomic_path
 from .untracked import UNTRACKED_GAP_DAYS
 
 SEASON_FORMAT = "beefilter.season"
@@ -68,18 +67,8 @@ class Season:
 @contextlib.contextmanager
 def atomic_h5(path: str | os.PathLike) -> Iterator[h5py.File]:
     """An HDF5 file opened for writing at a temporary name, renamed to ``path`` on success."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        with h5py.File(tmp, "w") as f:
-            yield f
-        os.chmod(tmp, new_file_mode())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_path(path) as tmp, h5py.File(tmp, "w") as f:
+        yield f
 
 
 def write_season(path: str | os.PathLike, season: Season) -> None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import time
 import warnings
@@ -31,12 +32,21 @@ def _detector(args):
     if args.detector == "hough":
         return lambda image, mapping_only=True: detect_cells_hough(image, hough)
     config = LatticeConfig(hough=hough)
+    if args.min_sharpness is not None:
+        config = dataclasses.replace(config, min_sharpness=args.min_sharpness)
 
     def lattice(image, mapping_only=True):
         cells = detect_cells_lattice(image, config)
         return seen_only(cells) if mapping_only else cells
 
     return lattice
+
+
+def _non_negative(text: str) -> float:
+    value = float(text)
+    if not value >= 0:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a number of at least 0")
+    return value
 
 
 def _add_detector_options(p: argparse.ArgumentParser) -> None:
@@ -52,6 +62,10 @@ def _add_detector_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--pitch", type=float, help="lattice, hough: cell pitch in pixels (default: estimated from each image)")
     p.add_argument("--border", choices=("keep", "drop"), default="keep",
                    help="lattice, hough: cells cut by the image border: keep them, labelled partially_occluded, or drop them")
+    p.add_argument("--min-sharpness", type=_non_negative, metavar="SHARE",
+                   help="lattice: drop cells where the image holds less than SHARE of its typical cell's fine detail, "
+                        "parts of the comb out of focus (default: LatticeConfig.min_sharpness, 0.5; 0 keeps them; "
+                        "detection.focus)")
 
 
 def _cmd_detect(args) -> int:

@@ -26,7 +26,12 @@ lattice step off.  So, from one CHT pass at thresholds low enough to find faint 
    cells come closer than ``conflict`` pitches.  Growth repeats until nothing changes.
 5. **Rejection.**  A circle that growth never reached is off the lattice (between two cells,
    on wax, wood or the frame) and dropped.
-6. **Centres from the lattice.**  On light capped brood a circle's centre is often a third of
+6. **Out of focus.**  Where the comb leaves the camera's depth of field its cells blur into
+   soft blobs that still give circles and still form a lattice; the real-comb annotators left
+   such parts unmarked.  A cell whose surroundings hold less than ``min_sharpness`` of the
+   image's typical share of fine detail (``detection.focus``, over ``focus_window`` pitches) is
+   dropped.  An image in focus all over loses nothing.
+7. **Centres from the lattice.**  On light capped brood a circle's centre is often a third of
    a pitch off its cell's (the cell wall is faint, the circle catches one side of it).  So the
    centres are solved together by least squares (``refine_centres``): each stays near its own
    circle (weight 1, ``faint_weight`` for a faint circle, ``inferred_weight`` for an inferred
@@ -53,6 +58,7 @@ from .hough import (BORDER_MODES, FULLY_VISIBLE, PARTIALLY_OCCLUDED, Detections,
 
 FAINT = "faint"  # a weak circle (below the candidates' thinning) at a lattice site
 INFERRED = "inferred"  # a lattice site with no circle, between seen cells
+from .focus import relative_sharpness
 from .pitch import estimate_pitch
 
 _DIRECTIONS = np.arange(6) * (np.pi / 3.0)
@@ -79,9 +85,11 @@ class LatticeConfig:
     min_votes: int = 3
     field_radius: float = 4.0
     max_rounds: int = 60
-    centre_pull: float = 1.0  # step 6; 0: the circles' own centres
+    centre_pull: float = 1.0  # step 7; 0: the circles' own centres
     faint_weight: float = 0.5
     inferred_weight: float = 0.05
+    min_sharpness: float = 0.5  # step 6, of the median cell's; 0: keep blurred parts
+    focus_window: float = 3.0
 
 
 def orientation(points: np.ndarray, pitch: float, neighbour_range=(0.75, 1.3)) -> float:
@@ -332,6 +340,9 @@ def detect_cells_lattice(image: np.ndarray, config: LatticeConfig = LatticeConfi
     weight = np.where(~seen, config.inferred_weight, np.where(faint, config.faint_weight, 1.0))
     cells = refine_centres(cells, weight, pitch, orientation(cells, pitch, config.neighbour_range), config)
     cells = np.clip(cells, 0.0, [width - 1.0, height - 1.0])  # a cell's centre lies inside the image
+    if config.min_sharpness > 0:
+        sharp = relative_sharpness(gray, cells, pitch, config.focus_window) >= config.min_sharpness
+        cells, radius, score, seen, faint = cells[sharp], radius[sharp], score[sharp], seen[sharp], faint[sharp]
     crossing = crosses_border(cells[:, 0], cells[:, 1], radius, gray.shape)
     label = np.where(~seen, INFERRED, np.where(faint, FAINT, np.where(crossing, PARTIALLY_OCCLUDED, FULLY_VISIBLE)))
     keep = np.flatnonzero(~crossing if border == "drop" else np.ones(len(cells), bool))

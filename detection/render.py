@@ -22,7 +22,10 @@ class Condition:
     Attributes:
         pitch: cell spacing in pixels; angle: the lattice's rotation in degrees;
         gain, offset: exposure (``gain * image + offset``, clipped to 0-255);
-        bees: how many bees cover the comb; capped_share: the capped cells' share.
+        bees: how many bees cover the comb; capped_share: the capped cells' share;
+        out_of_focus: the share of the image's height, from its top, where the comb lies
+            outside the depth of field (a Gaussian blur of 0.15 pitch before the sensor's
+            noise); the real-comb annotators leave such cells unmarked.
     """
 
     pitch: float = 45.0
@@ -32,6 +35,7 @@ class Condition:
     bees: int = 6
     capped_share: float = 0.15
     size: tuple[int, int] = (600, 800)  # (height, width)
+    out_of_focus: float = 0.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -42,12 +46,14 @@ class RenderedComb:
         image: ``(H, W)`` uint8.
         centres: ``(K, 2)`` every cell whose centre lies in the image (x, y pixels).
         capped, visible: ``(K,)`` bool: capped cells; cells no bee covers, even in part.
+        in_focus: ``(K,)`` bool: cells outside the blurred band (``Condition.out_of_focus``).
     """
 
     image: np.ndarray
     centres: np.ndarray
     capped: np.ndarray
     visible: np.ndarray
+    in_focus: np.ndarray
 
 
 def lattice_centres(pitch: float, angle_deg: float, size: tuple[int, int], rng) -> np.ndarray:
@@ -81,10 +87,13 @@ def render_comb(condition: Condition = Condition(), seed: int = 0) -> RenderedCo
         cx, cy = rng.uniform(0, w), rng.uniform(0, h)
         cv2.ellipse(bee_mask, (int(cx), int(cy)), (int(2 * pitch), int(pitch)), rng.uniform(0, 180), 0, 360, 1, -1)
     img[bee_mask > 0] = 120
+    band = int(round(condition.out_of_focus * h))
+    if band > 0:
+        img[:band] = cv2.GaussianBlur(img, (0, 0), 0.15 * pitch)[:band]
     noisy = img.astype(np.float32) + rng.normal(0, 8, (h, w))
     img = np.clip(condition.gain * noisy + condition.offset, 0, 255).astype(np.uint8)
     # a cell a bee covers even in part is not visible: the bees dilated by a cell
     near_bee = cv2.dilate(bee_mask, np.ones((int(pitch * 0.9),) * 2, np.uint8))
     cx = centres[:, 0].astype(int).clip(0, w - 1)
     cy = centres[:, 1].astype(int).clip(0, h - 1)
-    return RenderedComb(img, centres, capped, near_bee[cy, cx] == 0)
+    return RenderedComb(img, centres, capped, near_bee[cy, cx] == 0, centres[:, 1] >= band)

@@ -1,5 +1,5 @@
 """Cell detection on the real observation-hive images of shared/data/real-comb (MIT, see its
-LICENSE; read in place, never copied) and on rendered combs.  Centres matched one-to-one
+LICENSE; read in place) and on rendered combs.  Centres matched one-to-one
 (Hungarian) within 15 px on the real images, within a quarter pitch on rendered ones.
 
     python -m experiments.detection
@@ -10,12 +10,16 @@ cross-validated honestly: a grid of its parameters is scored on one image, the b
 is applied to the other, both ways (``cross_validate``).  On rendered combs
 (``detection.render``) both are scored at 0.5x-2x zoom, rotated, under- and over-exposed,
 with more bees and more capped cells, 3 seeds each.  Writes experiments/results/detection.md
-(no image is written: the images stay in shared/).
+(no image is written there: the images stay in shared/).  ``--overlay DIR`` draws, for each real
+image, where the lattice detector at its defaults agrees with the marks and where it errs, into
+DIR, a folder of the user's, with the images' LICENSE beside the drawings (they show the images).
 """
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import itertools
+import shutil
 import json
 import time
 from pathlib import Path
@@ -24,7 +28,7 @@ import cv2
 import numpy as np
 from scipy.spatial import cKDTree
 
-from detection.evaluate import match_centres
+from detection.evaluate import match_centres, matched_pairs
 from detection.hough import HoughConfig, detect_cells_hough
 from detection.lattice import FAINT, INFERRED, LatticeConfig, detect_cells_lattice
 from detection.pitch import estimate_pitch
@@ -39,6 +43,9 @@ HOUGH_GRID = {"canny_high": (30.0, 40.0, 50.0), "accumulator_fraction": (0.06, 0
               "min_distance": (0.7, 0.75, 0.8)}
 LATTICE_GRID = {"accumulator_fraction": (0.04, 0.05, 0.06), "seed_neighbours": (3, 4, 5), "weak_snap": (0.2, 0.25, 0.3),
                 "centre_pull": (0.0, 1.0, 3.0)}
+# the out-of-focus gate (detection.focus) set by hand, and the same grid with the gate tuned too:
+# an image sharp all over cannot tell its value
+GATE_GRID = {**LATTICE_GRID, "min_sharpness": (0.0, 0.5)}
 
 CONDITIONS = {
     "base (45 px, 6 bees)": Condition(),
@@ -51,6 +58,7 @@ CONDITIONS = {
     "no bees": Condition(bees=0),
     "15 bees": Condition(bees=15),
     "half the cells capped": Condition(capped_share=0.5),
+    "top quarter out of focus": Condition(out_of_focus=0.25),
 }
 
 
@@ -62,7 +70,8 @@ def _lattice(config: dict, pitch: float):
     return lambda image: detect_cells_lattice(image, LatticeConfig(hough=HoughConfig(pitch_px=pitch), **config))
 
 
-DETECTORS = {"hough": (_hough, HOUGH_GRID), "lattice": (_lattice, LATTICE_GRID)}
+DETECTORS = {"hough": (_hough, HOUGH_GRID), "lattice": (_lattice, LATTICE_GRID),
+             "lattice, out-of-focus gate tuned too": (_lattice, GATE_GRID)}
 
 
 def _centres(det) -> np.ndarray:
@@ -94,7 +103,9 @@ def real_image_rows(images, border: str = "keep") -> list[dict]:
         pitch = estimate_pitch(img)
         hough = HoughConfig(border=border)
         for detector, fn in (("hough", lambda im: detect_cells_hough(im, hough)),
-                             ("lattice", lambda im: detect_cells_lattice(im, LatticeConfig(hough=hough)))):
+                             ("lattice", lambda im: detect_cells_lattice(im, LatticeConfig(hough=hough))),
+                             ("lattice, no out-of-focus gate",
+                              lambda im: detect_cells_lattice(im, LatticeConfig(hough=hough, min_sharpness=0.0)))):
             start = time.perf_counter()
             det = fn(img)
             seconds = time.perf_counter() - start
@@ -107,8 +118,9 @@ def real_image_rows(images, border: str = "keep") -> list[dict]:
 
 
 def synthetic_rows(seeds: int = 3) -> list[dict]:
-    """Both detectors at their defaults on every rendered condition: recall of the cells no bee
-    covers, precision against every cell (a detection at a covered cell's centre is a cell)."""
+    """Both detectors at their defaults on every rendered condition: recall of the cells in focus
+    that no bee covers, precision against every cell in focus (a detection at a covered cell's
+    centre is a cell; one in the blurred band is not, as the real images are marked)."""
     rows = []
     for name, condition in CONDITIONS.items():
         for detector, fn in (("hough", detect_cells_hough), ("lattice", detect_cells_lattice)):
@@ -117,8 +129,8 @@ def synthetic_rows(seeds: int = 3) -> list[dict]:
                 comb = render_comb(condition, seed)
                 found = _centres(fn(comb.image))
                 tolerance = 0.25 * condition.pitch
-                recall.append(match_centres(found, comb.centres[comb.visible], tolerance)["recall"])
-                precision.append(match_centres(found, comb.centres, tolerance)["precision"])
+                recall.append(match_centres(found, comb.centres[comb.visible & comb.in_focus], tolerance)["recall"])
+                precision.append(match_centres(found, comb.centres[comb.in_focus], tolerance)["precision"])
             r, p = float(np.mean(recall)), float(np.mean(precision))
             rows.append({"condition": name, "detector": detector, "recall": r, "precision": p,
                          "f1": 2 * r * p / (r + p) if r + p else 0.0, **dataclasses.asdict(condition)})
@@ -141,7 +153,7 @@ def report(images) -> list[str]:
              "| image | detector | marked | detected | recall | precision | F1 | error (px) | false, > 0.75 pitch from "
              "every marked cell | faint / inferred | seconds |", "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in real_image_rows(images):
-        extra = f"{r[FAINT]} / {r[INFERRED]}" if r["detector"] == "lattice" else ""
+        extra = f"{r[FAINT]} / {r[INFERRED]}" if r["detector"].startswith("lattice") else ""
         false = r["detected"] - r["true_positives"]
         lines.append(f"| {r['image']} | {r['detector']} | {r['marked']} | {r['detected']} | {r['recall']:.3f} | "
                      f"{r['precision']:.3f} | {r['f1']:.3f} | {r['mean_error_px']:.1f} | {r['far_from_marked']} of "
@@ -163,7 +175,7 @@ def report(images) -> list[str]:
             lines.append(f"| {r['tuned_on']} | {r['scored_on']} | {values} | {r['recall']:.3f} | {r['precision']:.3f} | "
                          f"{r['f1']:.3f} |")
     lines += ["", "## Rendered combs (`detection.render`), 3 seeds, each detector at its defaults", "",
-              "Recall of the cells no bee covers; precision against every cell.", "",
+              "Recall of the cells in focus that no bee covers; precision against every cell in focus.", "",
               "| condition | CHT recall / precision / F1 | lattice recall / precision / F1 |", "|---|---|---|"]
     rows = synthetic_rows()
     for name in CONDITIONS:
@@ -173,8 +185,50 @@ def report(images) -> list[str]:
     return lines + [""]
 
 
-def main() -> None:
-    lines = report(_read_images())
+# BGR colours of the overlay
+MATCHED, FALSE, MISSED = (255, 0, 0), (0, 0, 255), (0, 255, 255)
+
+
+def error_overlay(image: np.ndarray, detected: np.ndarray, marked: np.ndarray, tolerance: float = 15.0,
+                  scale: float = 0.6) -> np.ndarray:
+    """``image`` (grey, ``(H, W)``) in colour, scaled by ``scale``: a blue ring at each detection
+    matched to a marked cell, a red ring at each false detection, a yellow dot at each marked
+    cell no detection matched.  ``detected``: ``(D, 2)``; ``marked``: ``(G, 2)`` pixel centres."""
+    det_i, mark_i = matched_pairs(detected, marked, tolerance)
+    out = cv2.cvtColor(image, cv2.COLOR_GRAY2BGR)
+    radius = max(int(round(0.35 * estimate_pitch(image))), 4)
+    matched = np.zeros(len(detected), bool)
+    matched[det_i] = True
+    for xy, ok in zip(np.asarray(detected), matched):
+        cv2.circle(out, tuple(int(round(v)) for v in xy), radius, MATCHED if ok else FALSE, 3)
+    for j in sorted(set(range(len(marked))) - set(mark_i)):
+        cv2.circle(out, tuple(int(round(v)) for v in marked[j]), max(radius // 3, 3), MISSED, -1)
+    return cv2.resize(out, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+
+
+def write_overlays(images, folder: Path) -> list[Path]:
+    """``error_overlay`` of the lattice detector at its defaults for each real image, as
+    ``folder/<image>_errors.png``, with the images' LICENSE.txt copied beside them."""
+    folder.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(REAL / "LICENSE.txt", folder / "LICENSE.txt")
+    paths = []
+    for name, img, marked in images:
+        path = folder / f"{Path(name).stem}_errors.png"
+        cv2.imwrite(str(path), error_overlay(img, _centres(detect_cells_lattice(img)), marked))
+        paths.append(path)
+    return paths
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--overlay", type=Path, metavar="DIR",
+                        help="also draw each real image's matched, false and missed cells into DIR")
+    args = parser.parse_args(argv)
+    images = _read_images()
+    if args.overlay is not None:
+        for path in write_overlays(images, args.overlay):
+            print(f"wrote {path}")
+    lines = report(images)
     RESULTS.mkdir(exist_ok=True)
     (RESULTS / "detection.md").write_text("\n".join(lines))
     print("\n".join(lines))

@@ -8,7 +8,7 @@ import pytest
 from scipy.spatial import cKDTree
 
 from beefilter.cli import main
-from detection.evaluate import match_centres
+from detection.evaluate import match_centres, matched_pairs
 from detection.hough import FULLY_VISIBLE, PARTIALLY_OCCLUDED, HoughConfig, detect_cells_hough
 from detection.lattice import (FAINT, INFERRED, LatticeConfig, detect_cells_lattice, grow, orientation,
                                refine_centres, seen_only)
@@ -152,6 +152,25 @@ def test_match_centres_is_one_to_one():
     marked = np.array([[0, 0], [100, 0]])
     m = match_centres(np.array([[1, 0], [2, 0], [100, 5]]), marked, tolerance=15)
     assert m["true_positives"] == 2 and m["precision"] == 2 / 3 and m["recall"] == 1.0
+    det_i, mark_i = matched_pairs(np.array([[1, 0], [2, 0], [100, 5]]), marked, tolerance=15)
+    assert sorted(zip(det_i.tolist(), mark_i.tolist())) in ([(0, 0), (2, 1)], [(1, 0), (2, 1)])
+    assert len(matched_pairs(np.zeros((0, 2)), marked)[0]) == 0
+
+
+def test_error_overlay_marks_each_kind_of_error(tmp_path):
+    from experiments.detection import FALSE, MATCHED, MISSED, error_overlay
+    comb = render_comb(Condition(bees=0), 0)
+    marked = comb.centres[:3]
+    # one detection on a marked cell, one far from every cell; the other two marked cells missed
+    detected = np.array([marked[0] + 2.0, [5.0, 5.0]])
+    out = error_overlay(comb.image, detected, marked, scale=1.0)
+    assert out.shape == (*comb.image.shape[:2], 3)
+    colours = {tuple(int(v) for v in c) for c in out.reshape(-1, 3)}
+    assert {MATCHED, FALSE, MISSED} <= colours
+    # the missed cells' dots sit at their centres
+    for centre in marked[1:]:
+        x, y = (int(round(v)) for v in centre)
+        assert tuple(int(v) for v in out[y, x]) == MISSED
 
 
 @pytest.mark.skipif(not REAL.exists(), reason="shared/data/real-comb not present")
@@ -168,3 +187,44 @@ def test_real_comb_images_beat_the_untuned_recipe(tmp_path):
             det = np.array([[c["center_x"], c["center_y"]] for c in found[str(image)]])
             m = match_centres(det, marked, tolerance=15)
             assert m["recall"] > recall and m["precision"] > precision, (detector, image.name, m)
+
+
+def test_relative_sharpness_finds_the_blurred_band():
+    from detection.focus import relative_sharpness
+    sharp = render_comb(Condition(bees=0), 0)
+    rel = relative_sharpness(sharp.image, sharp.centres, 45.0)
+    assert abs(np.median(rel) - 1.0) < 1e-9 and np.percentile(rel, 5) > 0.5
+    blurred = render_comb(Condition(bees=0, out_of_focus=0.4), 0)
+    rel = relative_sharpness(blurred.image, blurred.centres, 45.0)
+    deep = blurred.centres[:, 1] < 0.4 * 600 - 1.5 * 45.0  # the window (3 pitches) lies inside the band
+    assert np.all(rel[deep] < 0.5) and np.percentile(rel[blurred.centres[:, 1] > 0.4 * 600 + 1.5 * 45.0], 5) > 0.5
+
+
+def test_lattice_detector_drops_the_out_of_focus_band():
+    comb = render_comb(Condition(out_of_focus=0.3), 1)
+    deep = lambda xy: xy[:, 1] < 0.3 * 600 - 1.5 * 45.0
+    band_cells = int(deep(comb.centres).sum())
+    kept = detect_cells_lattice(comb.image)
+    found = np.stack([kept.center_x, kept.center_y], 1)
+    every = detect_cells_lattice(comb.image, LatticeConfig(min_sharpness=0.0))
+    assert deep(np.stack([every.center_x, every.center_y], 1)).sum() > 0.7 * band_cells  # the CHT finds the blobs
+    assert deep(found).sum() <= 0.1 * band_cells
+    tolerance = 0.25 * 45.0
+    assert match_centres(found, comb.centres[comb.visible & comb.in_focus], tolerance)["recall"] > 0.97
+    assert match_centres(found, comb.centres[comb.in_focus], tolerance)["precision"] > 0.9
+
+
+def test_detect_reads_the_out_of_focus_gate(tmp_path):
+    comb = render_comb(Condition(out_of_focus=0.3), 1)
+    image = tmp_path / "comb.png"
+    import cv2
+    cv2.imwrite(str(image), comb.image)
+    counts = {}
+    for share in ("0", "0.5"):
+        out = tmp_path / f"{share}.json"
+        assert main(["detect", str(image), "-o", str(out), "--min-sharpness", share]) == 0
+        counts[share] = len(json.loads(out.read_text())[str(image)])
+    assert counts["0"] > counts["0.5"] + 20
+    with pytest.raises(SystemExit):
+        main(["detect", str(image), "-o", str(tmp_path / "x.json"), "--min-sharpness", "-1"])
+    assert LatticeConfig().min_sharpness == 0.5  # the value detect's help names

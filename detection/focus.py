@@ -13,8 +13,8 @@ each pixel, over a window of ``window`` pitches:
 (about the width of a cell wall and of a cell's interior).  Its level depends on the camera
 and the comb, so a detection is judged against the image's own: ``relative_sharpness`` is
 the sharpness at each point over its median at every point, and the lattice detector drops
-the cells below ``LatticeConfig.min_sharpness`` of the median (an image sharp all over loses
-nothing).
+the cells below ``LatticeConfig.min_sharpness`` of the median: an image sharp all over loses
+nothing, and one mostly out of focus keeps its blurred cells, since its typical cell is one.
 """
 from __future__ import annotations
 

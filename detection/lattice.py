@@ -26,18 +26,18 @@ lattice step off.  So, from one CHT pass at thresholds low enough to find faint 
    cells come closer than ``conflict`` pitches.  Growth repeats until nothing changes.
 5. **Rejection.**  A circle that growth never reached is off the lattice (between two cells,
    on wax, wood or the frame) and dropped.
-6. **Out of focus.**  Where the comb leaves the camera's depth of field its cells blur into
-   soft blobs that still give circles and still form a lattice; the real-comb annotators left
-   such parts unmarked.  A cell whose surroundings hold less than ``min_sharpness`` of the
-   image's typical share of fine detail (``detection.focus``, over ``focus_window`` pitches) is
-   dropped.  An image in focus all over loses nothing.
-7. **Centres from the lattice.**  On light capped brood a circle's centre is often a third of
+6. **Centres from the lattice.**  On light capped brood a circle's centre is often a third of
    a pitch off its cell's (the cell wall is faint, the circle catches one side of it).  So the
    centres are solved together by least squares (``refine_centres``): each stays near its own
    circle (weight 1, ``faint_weight`` for a faint circle, ``inferred_weight`` for an inferred
    site) while every pair of neighbours is pulled toward the local lattice vector between them
    (weight ``centre_pull``; 0 keeps the circles' centres).  Where the circles are good the
    lattice agrees with them and nothing moves; where one is off, its six neighbours outvote it.
+7. **Out of focus.**  Where the comb leaves the camera's depth of field its cells blur into
+   soft blobs that still give circles and still form a lattice; the real-comb annotators left
+   such parts unmarked.  A cell whose surroundings hold less than ``min_sharpness`` of the
+   image's typical share of fine detail (``detection.focus``, over ``focus_window`` pitches) is
+   dropped.  An image in focus all over loses nothing.
 
 A cell's centre lies inside the image; a cell whose circle crosses the border is labelled
 ``partially_occluded`` (or dropped with ``HoughConfig(border="drop")``, as the CHT detector does).  The
@@ -85,10 +85,10 @@ class LatticeConfig:
     min_votes: int = 3
     field_radius: float = 4.0
     max_rounds: int = 60
-    centre_pull: float = 1.0  # step 7; 0: the circles' own centres
+    centre_pull: float = 1.0  # step 6; 0: the circles' own centres
     faint_weight: float = 0.5
     inferred_weight: float = 0.05
-    min_sharpness: float = 0.5  # step 6, of the median cell's; 0: keep blurred parts
+    min_sharpness: float = 0.5  # step 7, of the median cell's; 0: keep blurred parts
     focus_window: float = 3.0
 
 

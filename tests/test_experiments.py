@@ -168,3 +168,30 @@ def test_recovery_counts_intervals_that_hold_the_truth():
     assert row == f"| `{RATES[0]}` | 0 / 2 | 1 / 2 | 1 / 2 | 1 / 1 |"
     per_world = next(line for line in lines if line.startswith(f"| `{RATES[0]}` |"))
     assert "(1)*~ |" in per_world
+
+
+def test_backfill_diagnosis_table_means_over_seeds():
+    from experiments.backfill_diagnosis import SHOWN, report
+    fitted = {k: 0.1 for k in SHOWN}
+    rows = [{"seed": s, "variant": "the backfill world", "moved": m, "fitted": {**fitted, "egg_emergence": e},
+             "filtered": [f, 2.0, 3.0], "smoothed": [1.0, 1.0, 1.0], "f1": [90.0, 60.0 + s, 80.0, 95.0]}
+            for s, (f, e) in enumerate(((10.0, 0.4), (12.0, 0.2))) for m in ("", "backfill_share 0.2")]
+    lines = report(rows, 2, 1.0)
+    own = next(line for line in lines if "its own fit" in line)
+    moved = next(line for line in lines if "its fit, backfill_share 0.2" in line)
+    assert "| 0.300 |" in own and "11.0 / 2.0 / 3.0" in own and "90.0 / 60.5 / 80.0 / 95.0" in own
+    assert moved.count("|") == own.count("|")
+
+
+def test_egg_rows_know_whether_their_laying_was_seen():
+    from experiments.egg_recall import egg_scores, laying_seen_rows
+    layings = {"cell": np.array([1, 0, 1]), "t_lay": np.array([5.0, 2.0, 1.0]), "detected": np.array([False, True, True])}
+    cell = np.array([0, 0, 1, 1, 1, 2])
+    t = np.array([1.0, 3.0, 2.0, 5.0, 7.5, 4.0])
+    # cell 0 before its laying; after it (seen); cell 1 after its first (seen), at and after its second (unseen); cell 2 none
+    np.testing.assert_array_equal(laying_seen_rows(layings, cell, t), [False, True, True, False, False, False])
+    true = np.array([S.EGG, S.EGG, S.EGG, S.OTHER])
+    prob = np.eye(4)[[S.EGG, S.OTHER, S.EGG, S.EGG]]
+    m = egg_scores(true, prob, np.array([True, True, False, False]))
+    assert m["recall_seen"] == 50.0 and m["recall_unseen"] == 100.0 and abs(m["precision"] - 200 / 3) < 1e-9
+    assert abs(m["seen_share"] - 200 / 3) < 1e-9

@@ -12,14 +12,18 @@ each pixel, over a window of ``window`` pitches:
 
 (about the width of a cell wall and of a cell's interior).  Its level depends on the camera
 and the comb, so a detection is judged against the image's own: ``relative_sharpness`` is
-the sharpness at each point over its median at every point, and the lattice detector drops
-the cells below ``LatticeConfig.min_sharpness`` of the median: an image sharp all over loses
-nothing, and one mostly out of focus keeps its blurred cells, since its typical cell is one.
+the sharpness at each point over its median at every point.  Blur is a property of a region
+of the comb, not of one cell: a dark open cell in focus holds little fine detail of its own, and
+two such cells of one real image fell below half the median.  So ``regional_sharpness`` judges
+a cell by the median over it and its lattice neighbours, and the lattice detector drops the
+cells where that is below ``LatticeConfig.min_sharpness``: an image sharp all over loses nothing,
+and one mostly out of focus keeps its blurred cells, since its typical cell is one.
 """
 from __future__ import annotations
 
 import cv2
 import numpy as np
+from scipy.spatial import cKDTree
 
 FINE, COARSE = 1.0 / 27.0, 1.0 / 6.0  # the two Laplacian scales, in pitches
 
@@ -49,3 +53,15 @@ def relative_sharpness(gray: np.ndarray, points: np.ndarray, pitch: float, windo
     y = np.clip(np.rint(points[:, 1]).astype(int), 0, gray.shape[0] - 1)
     at = s[y, x].astype(float)
     return at / max(float(np.median(at)), 1e-12)
+
+
+def regional_sharpness(gray: np.ndarray, points: np.ndarray, pitch: float, window: float = 1.5,
+                       radius: float = 1.3) -> np.ndarray:
+    """``(K,)`` the median ``relative_sharpness`` over each of ``points`` ``(K, 2)`` and the
+    points within ``radius`` pitches of it (a cell and its lattice neighbours)."""
+    points = np.asarray(points, float).reshape(-1, 2)
+    rel = relative_sharpness(gray, points, pitch, window)
+    if len(points) == 0:
+        return rel
+    near = cKDTree(points).query_ball_point(points, radius * pitch)
+    return np.array([np.median(rel[group]) for group in near])

@@ -36,8 +36,9 @@ lattice step off.  So, from one CHT pass at thresholds low enough to find faint 
 7. **Out of focus.**  Where the comb leaves the camera's depth of field its cells blur into
    soft blobs that still give circles and still form a lattice; the real-comb annotators left
    such parts unmarked.  A cell whose surroundings hold less than ``min_sharpness`` of the
-   image's typical share of fine detail (``detection.focus``, over ``focus_window`` pitches) is
-   dropped.  An image in focus all over loses nothing.
+   image's typical share of fine detail (``detection.focus``, over ``focus_window`` pitches;
+   the median over the cell and its lattice neighbours) is dropped.  An image in focus all
+   over loses nothing.
 
 A cell's centre lies inside the image; a cell whose circle crosses the border is labelled
 ``partially_occluded`` (or dropped with ``HoughConfig(border="drop")``, as the CHT detector does).  The
@@ -58,7 +59,7 @@ from .hough import (BORDER_MODES, FULLY_VISIBLE, PARTIALLY_OCCLUDED, Detections,
 
 FAINT = "faint"  # a weak circle (below the candidates' thinning) at a lattice site
 INFERRED = "inferred"  # a lattice site with no circle, between seen cells
-from .focus import relative_sharpness
+from .focus import regional_sharpness
 from .pitch import estimate_pitch
 
 _DIRECTIONS = np.arange(6) * (np.pi / 3.0)
@@ -341,7 +342,8 @@ def detect_cells_lattice(image: np.ndarray, config: LatticeConfig = LatticeConfi
     cells = refine_centres(cells, weight, pitch, orientation(cells, pitch, config.neighbour_range), config)
     cells = np.clip(cells, 0.0, [width - 1.0, height - 1.0])  # a cell's centre lies inside the image
     if config.min_sharpness > 0:
-        sharp = relative_sharpness(gray, cells, pitch, config.focus_window) >= config.min_sharpness
+        sharp = regional_sharpness(gray, cells, pitch, config.focus_window,
+                                   config.neighbour_range[1]) >= config.min_sharpness
         cells, radius, score, seen, faint = cells[sharp], radius[sharp], score[sharp], seen[sharp], faint[sharp]
     crossing = crosses_border(cells[:, 0], cells[:, 1], radius, gray.shape)
     label = np.where(~seen, INFERRED, np.where(faint, FAINT, np.where(crossing, PARTIALLY_OCCLUDED, FULLY_VISIBLE)))

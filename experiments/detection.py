@@ -79,9 +79,11 @@ def _centres(det) -> np.ndarray:
 
 
 def cross_validate(images: list[tuple[str, np.ndarray, np.ndarray]], detector: str) -> list[dict]:
-    """For each image: the grid's best configuration on every other image (by F1), scored on
-    this one.  ``images``: ``(name, grey image, marked centres (K, 2))``."""
+    """For each image: the grid's best configuration on every other image (by F1; of equal F1, the
+    one with more parameters at their defaults: a value the tuning image cannot tell apart stays
+    the default), scored on this one.  ``images``: ``(name, grey image, marked centres (K, 2))``."""
     make, grid = DETECTORS[detector]
+    defaults = HoughConfig() if detector == "hough" else LatticeConfig()
     pitches = {name: estimate_pitch(img) for name, img, _ in images}
     configs = [dict(zip(grid, values)) for values in itertools.product(*grid.values())]
     scores = {(name, i): match_centres(_centres(make(c, pitches[name])(img)), marked, tolerance=15)
@@ -90,7 +92,8 @@ def cross_validate(images: list[tuple[str, np.ndarray, np.ndarray]], detector: s
     for name, _, _ in images:
         for train, _, _ in images:
             if train != name:
-                best = max(range(len(configs)), key=lambda i: scores[(train, i)]["f1"])
+                best = max(range(len(configs)), key=lambda i: (
+                    scores[(train, i)]["f1"], sum(v == getattr(defaults, k) for k, v in configs[i].items())))
                 out.append({"tuned_on": train, "scored_on": name, "config": configs[best], **scores[(name, best)]})
     return out
 

@@ -228,3 +228,19 @@ def test_detect_reads_the_out_of_focus_gate(tmp_path):
     with pytest.raises(SystemExit):
         main(["detect", str(image), "-o", str(tmp_path / "x.json"), "--min-sharpness", "-1"])
     assert LatticeConfig().min_sharpness == 0.5  # the value detect's help names
+
+
+def test_regional_sharpness_judges_a_cell_by_its_neighbourhood(monkeypatch):
+    import detection.focus as focus
+    cells = lattice_centres(45.0, 0.0, (600, 800), np.random.default_rng(0))
+    centre = int(np.argmin(np.linalg.norm(cells - [400, 300], axis=1)))
+    rel = np.ones(len(cells))
+    rel[centre] = 0.1  # one cell poor in fine detail among sharp neighbours
+    band = cells[:, 1] < 150
+    rel[band] = 0.2  # a blurred band
+    monkeypatch.setattr(focus, "relative_sharpness", lambda gray, points, pitch, window: rel[:len(points)])
+    regional = focus.regional_sharpness(np.zeros((600, 800), np.uint8), cells, 45.0, radius=1.3)
+    assert regional[centre] == 1.0  # its six neighbours outvote it
+    inside = band & (cells[:, 1] < 150 - 1.3 * 45.0)
+    assert np.all(regional[inside] == 0.2)  # a region keeps its own level
+    assert len(focus.regional_sharpness(np.zeros((600, 800), np.uint8), np.zeros((0, 2)), 45.0)) == 0

@@ -12,7 +12,7 @@ each pixel, over a window of ``window`` pitches:
 
 (about the width of a cell wall and of a cell's interior).  Its level depends on the camera
 and the comb, so a detection is judged against the image's own: ``relative_sharpness`` is
-the sharpness at each point over its median at every point.  Blur is a property of a region
+the sharpness at each point over its median over all the points.  Blur is a property of a region
 of the comb, not of one cell: a dark open cell in focus holds little fine detail of its own, and
 two such cells of one real image fell below half the median.  So ``regional_sharpness`` judges
 a cell by the median over it and its lattice neighbours, and the lattice detector drops the

@@ -220,15 +220,27 @@ def _develop(cfg, rng, cell, t, is_drone):
     return (cell, t, is_drone, t_larva, t_capped, t_end, fate)
 
 
-def class_at(layings: dict, cell: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """True class of ``cell`` at time ``t`` (vectorised over rows)."""
+def latest_laying(layings: dict, cell: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each row's latest laying on its cell at or before its time (vectorised over rows).
+
+    Args:
+        layings: ``truth.layings``; cell, t: ``(M,)`` the rows' cells and times.
+
+    Returns:
+        ``(M,)`` indices into ``layings`` and ``(M,)`` bool: whether the row has such a laying
+        (where not, its index is some other laying's).
+    """
     key_l = layings["cell"] * 1e4 + (layings["t_lay"] + 1e3)
     order = np.argsort(key_l)
     idx = np.searchsorted(key_l[order], cell * 1e4 + (t + 1e3), side="right") - 1
-    cls = np.full(t.shape, S.OTHER, dtype=np.uint8)
-    ok = idx >= 0
     j = order[np.clip(idx, 0, None)]
-    ok &= layings["cell"][j] == cell
+    return j, (idx >= 0) & (layings["cell"][j] == cell)
+
+
+def class_at(layings: dict, cell: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """True class of ``cell`` at time ``t`` (vectorised over rows)."""
+    j, ok = latest_laying(layings, cell, t)
+    cls = np.full(t.shape, S.OTHER, dtype=np.uint8)
     lay, larva, capped, end = (layings[k][j] for k in ("t_lay", "t_larva", "t_capped", "t_end"))
     alive = ok & (t >= lay) & (t < end)
     cls[alive & (t < larva)] = S.EGG

@@ -54,13 +54,13 @@ from scipy import sparse
 from scipy.sparse.linalg import splu
 from scipy.spatial import cKDTree
 
+from .focus import regional_sharpness
 from .hough import (BORDER_MODES, FULLY_VISIBLE, PARTIALLY_OCCLUDED, Detections, HoughConfig, crosses_border,
                     detect_cells_hough, to_gray)
+from .pitch import estimate_pitch
 
 FAINT = "faint"  # a weak circle (below the candidates' thinning) at a lattice site
 INFERRED = "inferred"  # a lattice site with no circle, between seen cells
-from .focus import regional_sharpness
-from .pitch import estimate_pitch
 
 _DIRECTIONS = np.arange(6) * (np.pi / 3.0)
 

@@ -69,16 +69,14 @@ def run(seeds: int) -> list[dict]:
     for seed in range(seeds):
         for variant, changes in VARIANTS.items():
             season, truth = simulate_season(dataclasses.replace(world_config(WORLD), **changes), seed=seed)
-            start = time.perf_counter()
             params = self_fit(season.observations, season.num_cells, get_model("generative").default_params())
-            fit_s = time.perf_counter() - start
-            rows.append({"seed": seed, "variant": variant, "moved": "", "fit_seconds": fit_s,
+            rows.append({"seed": seed, "variant": variant, "moved": "",
                          "fitted": {k: float(getattr(params, k)) for k in SHOWN},
                          **replay_scores(season, truth, params)})
             if not changes:
                 for moved in MOVED:
                     label = ", ".join(f"{k} {v:g}" for k, v in moved.items())
-                    rows.append({"seed": seed, "variant": variant, "moved": label, "fit_seconds": 0.0,
+                    rows.append({"seed": seed, "variant": variant, "moved": label,
                                  "fitted": {k: float(getattr(params, k)) for k in SHOWN} | moved,
                                  **replay_scores(season, truth, params.replace(**moved))})
             print(f"seed {seed}: {variant} done", flush=True)

@@ -19,8 +19,8 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import itertools
-import shutil
 import json
+import shutil
 import time
 from pathlib import Path
 

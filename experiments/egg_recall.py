@@ -27,10 +27,11 @@ from beefilter.model import get_model
 from beefilter.params import PAPER_GATES, atomic_write_text
 from beefilter.premap import first_beliefs
 from beefilter.schedule import default_days, plan_replay
-from beefilter.simulate import simulate_season
+from beefilter.simulate import latest_laying, simulate_season
 from beefilter.smoother import run_smoother
 from beefilter.worlds import WORLD_NAMES, world_config
 
+from .metrics import per_class_metrics
 from .robustness import self_fit
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -39,15 +40,10 @@ WAYS = ("default route", "paper filter, paper gates")
 
 def laying_seen_rows(layings: dict, cell: np.ndarray, t: np.ndarray) -> np.ndarray:
     """``(M,)`` bool: whether the laying behind each row (the cell's latest laying at or before
-    ``t``) gave an E row.  ``cell``, ``t``: ``(M,)``; rows with no laying before them are False."""
-    order = np.lexsort((layings["t_lay"], layings["cell"]))
-    lay_cell, lay_t = layings["cell"][order], layings["t_lay"][order]
-    seen = np.asarray(layings["detected"], bool)[order]
-    # the index of the last laying of the row's cell at or before the row
-    key_lay = lay_cell * 1e4 + lay_t
-    j = np.searchsorted(key_lay, np.asarray(cell) * 1e4 + np.asarray(t), side="right") - 1
-    ok = (j >= 0) & (lay_cell[np.maximum(j, 0)] == cell)
-    return ok & seen[np.maximum(j, 0)]
+    ``t``, ``simulate.latest_laying``) gave an E row.  ``cell``, ``t``: ``(M,)``; rows with no
+    laying before them are False."""
+    j, ok = latest_laying(layings, np.asarray(cell), np.asarray(t))
+    return ok & np.asarray(layings["detected"], bool)[j]
 
 
 def egg_scores(true_class: np.ndarray, prob: np.ndarray, seen: np.ndarray) -> dict[str, float]:
@@ -55,13 +51,12 @@ def egg_scores(true_class: np.ndarray, prob: np.ndarray, seen: np.ndarray) -> di
     ``true_class``: ``(M,)``; ``prob``: ``(M, 4)``; ``seen``: ``(M,)`` bool."""
     pred_egg = np.argmax(prob, axis=1) == S.EGG
     egg = true_class == S.EGG
-    recall = float((pred_egg & egg).sum() / max(egg.sum(), 1))
-    precision = float((pred_egg & egg).sum() / max(pred_egg.sum(), 1))
+    whole = per_class_metrics(true_class, prob)
     return {"seen_share": float(seen[egg].mean()) * 100,
             "recall_seen": float(pred_egg[egg & seen].mean()) * 100,
             "recall_unseen": float(pred_egg[egg & ~seen].mean()) * 100,
-            "precision": precision * 100,
-            "f1": 2 * recall * precision / max(recall + precision, 1e-12) * 100}
+            "precision": float(whole["precision"][S.EGG]) * 100,
+            "f1": float(whole["f1"][S.EGG]) * 100}
 
 
 def run_world(world: str, seed: int) -> list[dict]:

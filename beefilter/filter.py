@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 
 from . import states as S
-from .generative import OPEN_STORAGE
+from .generative import BACKFILLED
 from .transition import Chain, predict_one_day
 
 _TINY = 1e-30
@@ -86,19 +86,19 @@ def predict_days_storage(beliefs: jnp.ndarray, storage: jnp.ndarray, days: jnp.n
     """``predict_days`` for beliefs with the storage lanes beside them (``beefilter.generative``).
 
     Each day the brood states take their step (times ``day_weight``), and ``backfill`` of the
-    mass the step moved from brood states into *other* (cells emptied that day) goes to open
-    storage instead, weighted like *other*; the storage lanes take their own step
-    ``storage_step`` (open storage capped as honey, both weighted by a storage cell's day
-    weight).  ``backfill = 0`` and an identity step give exactly ``predict_days``.  On an
+    mass the step moved from brood states into *other* (cells emptied that day) goes to the
+    back-filled lane instead, weighted like *other*; the storage lanes take their own step
+    ``storage_step`` (open storage and back-filled nectar capped as honey, all weighted by a
+    storage cell's day weight).  ``backfill = 0`` and an identity step give exactly ``predict_days``.  On an
     untracked day (``untracked``) nothing is weighted and the lanes take ``untracked_step``.
 
     Args:
-        beliefs: ``(K, 43)``; storage: ``(K, 2)``; days: ``(K,)``; storage_step: ``(2, 2)``
+        beliefs: ``(K, 43)``; storage: ``(K, 3)``; days: ``(K,)``; storage_step: ``(3, 3)``
             (None: the identity); backfill: a scalar; untracked: ``(K, U)`` bool or None;
-            untracked_step: ``(2, 2)``, the storage step without its weight (None: ``storage_step``).
+            untracked_step: ``(3, 3)``, the storage step without its weight (None: ``storage_step``).
 
     Returns:
-        ``(K, 43)`` predicted beliefs and ``(K, 2)`` storage lanes.
+        ``(K, 43)`` predicted beliefs and ``(K, 3)`` storage lanes.
     """
     emptying = emptied_rates(chain)
     step = jnp.eye(storage.shape[-1], dtype=storage.dtype) if storage_step is None else storage_step
@@ -114,7 +114,7 @@ def predict_days_storage(beliefs: jnp.ndarray, storage: jnp.ndarray, days: jnp.n
         nb = nb if w is None else nb * w
         nb = nb.at[:, S.OTHER].add(-flow)
         ns = s @ step if flag is None else jnp.where(flag[:, None], s @ free_step, s @ step)
-        ns = ns.at[:, OPEN_STORAGE].add(flow)
+        ns = ns.at[:, BACKFILLED].add(flow)
         live = d < days
         return jnp.where(live[:, None], nb, b), jnp.where(live[:, None], ns, s)
 

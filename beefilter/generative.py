@@ -59,24 +59,32 @@ paper's chain and sensor tables and adds what they leave out, each needed on tho
   So a mapped cell is a nest cell with probability ``nest_share``, and otherwise a *storage*
   cell: *other* all season, detected with ``storage_detection``, scored as *other* by every
   sensor.  The filter carries the storage hypothesis as weights per cell beside the ``(43,)``
-  belief, in effect absorbing states 44 and 45 (``first_mixture``, ``storage_rows``, and the
+  belief, in effect absorbing states 44-46 (``first_mixture``, ``storage_rows``, and the
   next point); a reported belief folds them into *other* (``fold_storage``).
 - **... whose honey is capped.**  A storage cell holds nectar or pollen, open and detected
   like an open cell; bees cap ripe honey, and a capped honey cell is never detected again, like
   capped brood.  Without a capped state a long run of misses on such a cell can only be capped
   brood (when C says so now and then) or an open storage cell missed again and again, and a fit
   bent the brood rates to explain it (``experiments/README.md``, self-fitted parameters: capped
-  F1 94.8 -> 76.0 in the ``field`` world).  So the storage hypothesis has two lanes: open
-  storage, and *capped honey*, which open storage enters at ``honey_capping`` per day and never
+  F1 94.8 -> 76.0 in the ``field`` world).  So the storage hypothesis has a lane of open
+  storage and one of *capped honey*, which open storage enters at ``honey_capping`` per day and never
   leaves (``storage_matrix``).  Capped honey is detected as rarely as capped brood
   (``2 * b_given_capped``), and C scores its caps as it scores any cell that is not capped brood
   (Table 7's *other* column): its "capped" rate on honey is not published, and the run of
   misses with C rarely positive is what tells honey from brood.
 - **... which emptied nest cells can join.**  Bees back-fill cells emptied of brood with nectar
   at the rim of a shrinking nest and cap the honey later.  Of the cells a day's step empties
-  (a brood state to *other*), ``backfill_share`` go to the storage lane instead
-  (``backfilled_lanes``; ``filter.predict_days_storage`` in the kernels).  Without it, a cell
-  seen just emerged and never detected again can only be explained by a new laying.
+  (a brood state to *other*), ``backfill_share`` go to a third lane, *back-filled nectar*,
+  instead (``backfilled_lanes``; ``filter.predict_days_storage`` in the kernels).  Without it, a
+  cell seen just emerged and never detected again can only be explained by a new laying.
+- **... with their own capping rate.**  Back-filled nectar is capped days later
+  (``backfill_capping`` per day, into the capped-honey lane), while the comb's old storage
+  cells stay open all season.  With one ``honey_capping`` for both, the open storage cells held
+  that rate near 0, so a back-filled cell's silence after its capping could only be brood laid
+  unseen: the fit of the ``backfill`` world took a nest laying rate of 0.41 (0.08 where that
+  honey is never capped) and over-counted eggs (``experiments/backfill_diagnosis.py``).  A
+  back-filled cell lies in the nest's rim, so it is detected like an open nest cell
+  (``open_detection``) and scored as *other* by every sensor (*other*'s entry of the nest rows).
 
 ``open_detection``, ``storage_detection``, ``laying_seen``, ``false_candidate_rate`` and
 ``nest_share`` describe how rows arise, not the brood; the paper's filter never reads them.
@@ -108,13 +116,15 @@ _ONE_HOT_OTHER = np.eye(S.NUM_STATES, dtype=np.float32)[S.OTHER]
 NEST_EGG_EMERGENCE = 0.15
 
 
-# The storage hypothesis' lanes beside the 43 brood states: open storage (nectar or pollen) and
-# capped honey; every kernel carries them as a ``(..., STORAGE_LANES)`` weight per cell.
-STORAGE_LANES = 2
-OPEN_STORAGE, CAPPED_HONEY = 0, 1  # within the storage weights
+# The storage hypothesis' lanes beside the 43 brood states: open storage (nectar or pollen),
+# capped honey and back-filled nectar; every kernel carries them as a ``(..., STORAGE_LANES)``
+# weight per cell.
+STORAGE_LANES = 3
+OPEN_STORAGE, CAPPED_HONEY, BACKFILLED = 0, 1, 2  # within the storage weights
 NUM_LANES = S.NUM_STATES + STORAGE_LANES
-# the same lanes beside the brood states, where kernels carry all 45 in one array
-STORAGE_LANE, HONEY_LANE = S.NUM_STATES + OPEN_STORAGE, S.NUM_STATES + CAPPED_HONEY
+# the same lanes beside the brood states, where kernels carry all 46 in one array
+STORAGE_LANE, HONEY_LANE, BACKFILL_LANE = (S.NUM_STATES + OPEN_STORAGE, S.NUM_STATES + CAPPED_HONEY,
+                                           S.NUM_STATES + BACKFILLED)
 _CAPPED_STATE = S.CAPPED_FIRST[S.WORKER]  # any capped state: B and C read only the class
 
 
@@ -134,16 +144,17 @@ def outcome_rows(params: ModelParams, sensor: jnp.ndarray, score: jnp.ndarray, c
 
 def storage_rows(params: ModelParams, sensor: jnp.ndarray, score: jnp.ndarray, confidence: jnp.ndarray,
                  gates: Gates = Gates(), dtype=jnp.float32) -> jnp.ndarray:
-    """``(K, 2)`` likelihood of every row's outcome for a storage cell: open storage, *other*'s
+    """``(K, 3)`` likelihood of every row's outcome for a storage cell: open storage, *other*'s
     entry of ``outcome_rows`` with ``storage_detection`` for its detection factor; capped honey,
-    detected like capped brood and scored by C as *other*."""
+    detected like capped brood and scored by C as *other*; back-filled nectar, *other*'s entry of
+    ``outcome_rows`` itself (a nest cell's detection)."""
     return nest_and_storage_rows(params, sensor, score, confidence, gates, dtype)[1]
 
 
 def nest_and_storage_rows(params: ModelParams, sensor: jnp.ndarray, score: jnp.ndarray,
                           confidence: jnp.ndarray, gates: Gates = Gates(),
                           dtype=jnp.float32, repeat: jnp.ndarray | None = None) -> tuple[jnp.ndarray, jnp.ndarray]:
-    """``outcome_rows`` ``(K, 43)`` and ``storage_rows`` ``(K, 2)`` from one table of Tables 6-8.
+    """``outcome_rows`` ``(K, 43)`` and ``storage_rows`` ``(K, 3)`` from one table of Tables 6-8.
 
     ``repeat``: ``(K,)`` int codes (None: all 0).  On a positive E row, 1 marks one after
     another in the same clock step (``schedule.repeated_layings``): the step's laying was seen
@@ -201,7 +212,10 @@ def _independent_rows(params, sensor, score, confidence, gates, dtype, repeat):
     other = rows[:, S.OTHER]
     store = jnp.where(is_b, params.storage_detection, jnp.where(is_c, 1.0 - params.storage_detection, store_e))
     honey = jnp.where(is_b, rows[:, _CAPPED_STATE], other * jnp.where(is_c, capped_miss, store_e))
-    return rows * factor.astype(dtype), jnp.stack([other * store.astype(dtype), honey.astype(dtype)], axis=-1)
+    nest = rows * factor.astype(dtype)
+    # back-filled nectar: an open nest cell that is *other*, but never laid in (no egg day 1 to swap)
+    filled = other * jnp.where(is_b, params.open_detection, jnp.where(is_c, 1.0 - params.open_detection, store_e))
+    return nest, jnp.stack([other * store.astype(dtype), honey.astype(dtype), filled.astype(dtype)], axis=-1)
 
 
 def day_weights(params: ModelParams, dtype=jnp.float32) -> jnp.ndarray:
@@ -222,14 +236,16 @@ def first_belief(params: ModelParams, matrix: jnp.ndarray) -> jnp.ndarray:
 
 def first_mixture(params: ModelParams, matrix: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:
     """A cell's joint belief at its first row: ``(43,)`` nest states (``first_belief``
-    times ``nest_share``) and ``(2,)`` the storage lanes: the rest, all open (a cell enters the
-    map at a detection, and capped honey is not detected)."""
+    times ``nest_share``) and ``(3,)`` the storage lanes: the rest, all open storage (a cell
+    enters the map at a detection, and capped honey is not detected; back-filled nectar is
+    entered only from the nest's brood states)."""
     share = jnp.asarray(params.nest_share, matrix.dtype)
-    return share * first_belief(params, matrix), jnp.stack([1.0 - share, jnp.zeros((), matrix.dtype)])
+    zero = jnp.zeros((), matrix.dtype)
+    return share * first_belief(params, matrix), jnp.stack([1.0 - share, zero, zero])
 
 
 def first_step_weights(params: ModelParams, dtype=jnp.float32) -> jnp.ndarray:
-    """``(45,)`` the day weights of a cell's first clock step, brood states then storage lanes.
+    """``(46,)`` the day weights of a cell's first clock step, brood states then storage lanes.
 
     A cell's first belief holds layings as of its first row (egg day 1), and no whole day is
     predicted before the first step's rows, so without this no day weight ever reached them:
@@ -246,25 +262,33 @@ def storage_day_weight(params: ModelParams, dtype=jnp.float32) -> jnp.ndarray:
     return day_weights(params, dtype)[S.OTHER]
 
 
-def storage_matrix(capping, keep, xp=np, dtype=np.float64):
-    """``(2, 2)`` one day of the storage lanes (rows from, columns to): open storage is capped
-    with probability ``capping``, capped honey stays, and both are weighted by ``keep`` (the day
-    weight of a storage cell, 1 where the caller has none).  ``xp`` as ``backfilled_lanes``'."""
+def storage_matrix(capping, keep, xp=np, dtype=np.float64, backfill_capping=0.0):
+    """``(3, 3)`` one day of the storage lanes (rows from, columns to): open storage is capped
+    with probability ``capping``, back-filled nectar with ``backfill_capping``, capped honey stays,
+    and all are weighted by ``keep`` (the day weight of a storage cell, 1 where the caller has
+    none).  ``xp`` as ``backfilled_lanes``'."""
     h, k = xp.asarray(capping, dtype), xp.asarray(keep, dtype)
+    f = xp.asarray(backfill_capping, dtype)
     one, zero = xp.ones_like(h), xp.zeros_like(h)
-    return k * xp.stack([xp.stack([one - h, h]), xp.stack([zero, one])])
+    return k * xp.stack([xp.stack([one - h, h, zero]), xp.stack([zero, one, zero]), xp.stack([zero, f, one - f])])
+
+
+def storage_step_of(params: ModelParams, keep=1.0, xp=np, dtype=np.float64):
+    """``storage_matrix`` at ``params``' capping rates (``honey_capping``, ``backfill_capping``)."""
+    return storage_matrix(params.honey_capping, keep, xp, dtype, params.backfill_capping)
 
 
 def backfilled_lanes(matrix, backfill, storage, xp=np):
-    """``(45, 45)`` one day of a model with storage cells from the brood states' ``(43, 43)``
+    """``(46, 46)`` one day of a model with storage cells from the brood states' ``(43, 43)``
     ``matrix`` (day weights included where the caller has them) and the storage lanes'
-    ``(2, 2)`` ``storage`` (``storage_matrix``): of the cells a step empties (brood state to
-    *other*), ``backfill`` go to open storage instead.  ``xp``: ``numpy`` (float64 callers) or
-    ``jax.numpy`` (differentiable)."""
+    ``(3, 3)`` ``storage`` (``storage_matrix``): of the cells a step empties (brood state to
+    *other*), ``backfill`` go to back-filled nectar instead.  ``xp``: ``numpy`` (float64 callers)
+    or ``jax.numpy`` (differentiable)."""
     lanes = xp.arange(S.NUM_STATES)
     to_storage = xp.where(lanes != S.OTHER, backfill * matrix[:, S.OTHER], 0.0)
     nest = matrix - to_storage[:, None] * (lanes == S.OTHER)[None, :]
-    inflow = xp.stack([to_storage, xp.zeros_like(to_storage)], axis=1)
+    none = xp.zeros_like(to_storage)
+    inflow = xp.stack([none, none, to_storage], axis=1)
     storage = xp.asarray(storage, nest.dtype)
     return xp.concatenate([xp.concatenate([nest, inflow], axis=1),
                            xp.concatenate([xp.zeros((STORAGE_LANES, S.NUM_STATES), nest.dtype), storage], axis=1)],
@@ -273,7 +297,7 @@ def backfilled_lanes(matrix, backfill, storage, xp=np):
 
 def fold_storage(nest, storage):
     """``(..., 43)`` state belief of cells whose nest belief is ``nest`` ``(..., 43)`` and whose
-    storage lanes are ``storage`` ``(..., 2)``: a storage cell is *other*, normalised.  Numpy
+    storage lanes are ``storage`` ``(..., 3)``: a storage cell is *other*, normalised.  Numpy
     or JAX arrays in, the same kind out."""
     b = nest + storage.sum(axis=-1)[..., None] * _ONE_HOT_OTHER
     return b / b.sum(axis=-1, keepdims=True).clip(min=1e-30)

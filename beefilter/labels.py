@@ -38,6 +38,7 @@ import numpy as np
 
 from . import states as S
 from .annotate import ANY_OPEN, CAPPED, EGG, LARVA, OTHER, SEQUENCE_GAP
+from .generative import STORAGE_LANES
 from .observations import Observations
 from .sensors import SENSOR_B, SENSOR_C, SENSOR_E
 
@@ -130,7 +131,7 @@ def capping_chances(params, dtype):
 
 def label_table(params, storage: bool, visibility, lag_rate, dtype):
     """``(NUM_CODES, L)`` probability of each code at each lane (43 states, and the open
-    storage and capped honey lanes for a model with storage cells): a B code given the row is
+    storage, capped honey and back-filled lanes for a model with storage cells): a B code given the row is
     labelled under its rule and horizon, a C code given the row is a C row of an annotated cell."""
     import jax.numpy as jnp
 
@@ -152,7 +153,7 @@ def label_table(params, storage: bool, visibility, lag_rate, dtype):
     c_capped = jnp.where(capped, visibility, HUMAN_ERROR).astype(dtype)
     table = jnp.concatenate([unseen, seen, jnp.stack([c_capped, 1.0 - c_capped])])  # (NUM_CODES, 43)
     if storage:  # a storage cell is *other* to a B label and no capped brood to a C label
-        store = np.zeros((NUM_CODES, 2))
+        store = np.zeros((NUM_CODES, STORAGE_LANES))
         store[:SEEN_FIRST] = LABEL_NOISE / NUM_LABELS
         store[:SEEN_FIRST][np.arange(SEEN_FIRST) % NUM_LABELS == OTHER] += 1.0 - LABEL_NOISE
         store[SEEN_FIRST:C_CAPPED] = LABEL_NOISE / 2

@@ -15,9 +15,9 @@ do B and C rows that follow one of their sensor in the same scan (``beefilter.ec
 says whether a model's ``rows`` reads the latter (the generative model's, with ``scan_echo``).
 
 A model may also carry a *storage* hypothesis: a cell that is honey or pollen, *other* to every
-sensor and never laid in, as two weights beside the ``(43,)`` belief (``beefilter.generative``):
-open storage, which each day gains ``backfill`` of the day's *other* mass (a nest cell
-back-filled with nectar), and capped honey, which open storage enters by ``storage_step``.
+sensor and never laid in, as three weights beside the ``(43,)`` belief (``beefilter.generative``):
+open storage; back-filled nectar, which each day gains ``backfill`` of the cells the day empties
+of brood; and capped honey, which the other two enter by ``storage_step``.
 ``storage`` says whether it does.  ``gated`` picks the
 integration rule: the paper's gates and uniform mixture (§5.5) or every row counted.  The
 compiled replay runs these two rules only, which is why ``integrate`` is not overridden.
@@ -46,7 +46,7 @@ import jax.numpy as jnp
 from . import states as S
 from .choices import DEFAULT_MODEL, MODEL_NAMES  # noqa: F401 (names of MODELS, re-exported)
 from .generative import (NEST_EGG_EMERGENCE, STORAGE_LANES, day_weights, first_belief, first_mixture,
-                         first_step_weights, nest_and_storage_rows, storage_day_weight, storage_matrix)
+                         first_step_weights, nest_and_storage_rows, storage_day_weight, storage_step_of)
 from .params import Gates, ModelParams
 from .sensors import integrate_mask, likelihood_rows
 
@@ -62,7 +62,7 @@ class BroodModel:
     echoes: ClassVar[bool] = False  # whether ``rows`` scores echoes (``beefilter.echo``)
 
     def first(self, params: ModelParams, matrix: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:
-        """``(43,)`` belief of a cell at its first row and the ``(2,)`` storage lanes beside it."""
+        """``(43,)`` belief of a cell at its first row and the ``(3,)`` storage lanes beside it."""
         return jnp.full((S.NUM_STATES,), 1.0 / S.NUM_STATES, matrix.dtype), jnp.zeros(STORAGE_LANES, matrix.dtype)
 
     def day_weight(self, params: ModelParams, dtype) -> jnp.ndarray | None:
@@ -71,23 +71,23 @@ class BroodModel:
         return None
 
     def first_weight(self, params: ModelParams, dtype) -> jnp.ndarray | None:
-        """``(45,)`` weight of a cell's first clock step, already in ``first``; the kernels
+        """``(46,)`` weight of a cell's first clock step, already in ``first``; the kernels
         multiply a first belief given per cell (``premap.first_beliefs``) by it too.  None for none."""
         return None
 
     def storage_step(self, params: ModelParams, dtype, tracked: bool = True) -> jnp.ndarray:
-        """``(2, 2)`` one whole day of the storage lanes (``generative.storage_matrix``); on an
+        """``(3, 3)`` one whole day of the storage lanes (``generative.storage_matrix``); on an
         untracked day (``tracked`` False, ``beefilter.untracked``) without the day weight."""
         return jnp.eye(STORAGE_LANES, dtype=dtype)
 
     def backfill(self, params: ModelParams, dtype) -> jnp.ndarray:
         """Share of each day's cells emptied of brood (emerged or removed) that move to the
-        storage lane, back-filled with nectar; 0 for a model without storage cells."""
+        back-filled lane, filled with nectar; 0 for a model without storage cells."""
         return jnp.zeros((), dtype)
 
     def rows(self, params: ModelParams, sensor: jnp.ndarray, score: jnp.ndarray, confidence: jnp.ndarray,
              gates: Gates, dtype, repeat: jnp.ndarray | None = None) -> tuple[jnp.ndarray, jnp.ndarray]:
-        """Likelihood ``(K, 43)`` of each row for the brood states and ``(K, 2)`` for the storage
+        """Likelihood ``(K, 43)`` of each row for the brood states and ``(K, 3)`` for the storage
         lanes; ``repeat`` ``(K,)`` int codes: 1 on a positive E row after another in the same
         clock step (``schedule.repeated_layings``), the echo code on a B or C row
         (``beefilter.echo``); Table 8 alone scores a repeat as any other row, and the paper's
@@ -150,7 +150,7 @@ class GenerativeModel(BroodModel):
 
     def storage_step(self, params, dtype, tracked=True):
         keep = storage_day_weight(params, dtype) if tracked else jnp.ones((), dtype)
-        return storage_matrix(params.honey_capping, keep, jnp, dtype)
+        return storage_step_of(params, keep, jnp, dtype)
 
     def backfill(self, params, dtype):
         return jnp.asarray(params.backfill_share, dtype)
@@ -173,7 +173,7 @@ def rows_per_setting(model: BroodModel, params: ModelParams, sensor: jnp.ndarray
     """``model.rows`` of the outcomes ``sensor``, ``score`` ``(K,)`` at each of ``settings``,
     ``[(confidence, codes (K,))]``, in one call over that many copies of them (a row is scored
     on its own), so that a program and its derivatives compile one table's graph, not one per
-    setting.  Returns ``[(nest (K, 43), store (K, 2))]`` in the settings' order."""
+    setting.  Returns ``[(nest (K, 43), store (K, 3))]`` in the settings' order."""
     k, n = sensor.shape[0], len(settings)
     confidence = jnp.repeat(jnp.asarray([c for c, _ in settings], dtype), k)
     codes = jnp.concatenate([jnp.asarray(c) for _, c in settings])

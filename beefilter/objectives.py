@@ -56,9 +56,10 @@ def _powers(matrix: jnp.ndarray, num_bits: int):
 
 
 def _day_powers(params: ModelParams, model: BroodModel, num_bits: int, dtype):
-    """The model's first belief ``((43,), (2,) storage lanes)``, its day weight (or None),
+    """The model's first belief ``((43,), (3,) storage lanes)``, its day weight (or None),
     ``T^(2^j)`` for ``j < num_bits`` of its one-day step (the chain times the day weights,
-    over 45 lanes, open storage fed by back-filling, capped honey by open storage, for a model
+    over 46 lanes, the back-filled lane fed by emptied brood, capped honey by open storage and
+    back-filled nectar, for a model
     with storage cells), and the one-day step of an untracked day (``beefilter.untracked``: no
     day weight)."""
     chain_matrix = transition_matrix(build_chain(params, dtype))
@@ -67,7 +68,7 @@ def _day_powers(params: ModelParams, model: BroodModel, num_bits: int, dtype):
 
     def one_day(tracked: bool):
         matrix = chain_matrix * weight if weight is not None and tracked else chain_matrix
-        if model.storage:  # one day of the 45 lanes: back-filled cells go from emptied brood to storage
+        if model.storage:  # one day of the 46 lanes: back-filled cells go from emptied brood to storage
             matrix = backfilled_lanes(matrix, model.backfill(params, dtype),
                                       model.storage_step(params, dtype, tracked=tracked), jnp)
         return matrix
@@ -124,7 +125,7 @@ def filter_sequences(params: ModelParams, seq: Sequences, num_bits: int, gates: 
         cls = jnp.argmax(S.class_probs(b), axis=-1)
         integrate = model.integrate(sensor, score, cls, gates) & valid
         nest_lik, store_lik = model.rows(params, sensor, score, conf, gates, dtype, repeat)
-        if model.storage:  # the storage hypothesis is two more states
+        if model.storage:  # the storage hypothesis is three more states
             lik = jnp.concatenate([nest_lik, store_lik], axis=-1)
             post, log_z, _ = update(jnp.concatenate([b, store], axis=-1), lik, integrate,
                                     model.uncertainty(params))
@@ -145,7 +146,7 @@ def filter_sequences(params: ModelParams, seq: Sequences, num_bits: int, gates: 
 
 def day_step_log_likelihood(params: ModelParams, steps: DaySteps, model: BroodModel, gates: Gates, dtype):
     """``(S, T, L)`` log-likelihood of each day step's rows over the model's lanes (43, and the
-    two storage lanes for a model with them).  A row's likelihood is its outcome's row
+    three storage lanes for a model with them).  A row's likelihood is its outcome's row
     (``model.rows`` at each outcome of ``outcomes.OUTCOMES``, the echoes of ``beefilter.echo``
     included), but for a positive E row's egg-day-1 entry, affine in its confidence; a step's
     second and later positive E rows are repeats (``schedule.repeated_layings``: no whole day

@@ -124,6 +124,12 @@ class ModelParams:
         honey_capping: probability per day that the bees cap an open storage cell's honey
             (generative model only, ``generative.storage_matrix``).  Capped honey is not
             detected again, and C scores it as any cell that is not capped brood.
+        backfill_capping: probability per day that the bees cap a back-filled cell's nectar
+            (generative model only, ``generative.storage_matrix``).  Apart from
+            ``honey_capping``: the comb's old storage cells stay open for weeks while nectar
+            back-filled at the nest rim is capped days later, and one rate for both made a
+            back-filled cell's silence look like brood laid unseen.  Default 0; the
+            unsupervised fit learns it.
         scan_echo: probability that a B or C row repeats the outcome of the previous row of
             its sensor on the same cell in the same scan (less than ``echo.SCAN_DAYS`` before)
             instead of a fresh draw from Table 6 or 7 (generative model only,
@@ -157,6 +163,7 @@ class ModelParams:
     storage_detection: Any = 0.6
     backfill_share: Any = 0.0
     honey_capping: Any = 0.0
+    backfill_capping: Any = 0.0
     scan_echo: Any = 0.0
 
     def replace(self, **changes: Any) -> "ModelParams":
@@ -254,6 +261,7 @@ _RANGES: dict[str, tuple[float, float, bool, bool]] = {
     "storage_detection": (0.0, 1.0, True, True),
     "backfill_share": (0.0, 1.0, True, False),
     "honey_capping": (0.0, 1.0, True, False),
+    "backfill_capping": (0.0, 1.0, True, False),
     "scan_echo": (0.0, 1.0, True, False),
 }
 PARAM_NAMES = tuple(f.name for f in dataclasses.fields(ModelParams))

@@ -9,13 +9,15 @@ paper's chain and Tables 6-8 plus how rows arise) with a season's parameters:
    filtering and backward sampling over the whole days of each cell's own clock, as the
    filters count them (``cell_clock``: day 0 starts at the cell's first row, an integrated E
    restarts the clock at its time), parallel over cells.  Day 0 holds the model's first
-   belief (``generative.first_mixture``); lanes 43 and 44 are the storage hypothesis (a cell
-   that is honey or pollen all season: open, then perhaps capped honey).  A day's evidence is the product of its rows' likelihoods
+   belief (``generative.first_mixture``); lanes 43-45 are the storage hypothesis (a cell
+   that is honey or pollen all season: open, then perhaps capped honey; or a nest cell
+   back-filled with nectar when its brood left, then perhaps capped).  A day's evidence is the product of its rows' likelihoods
    (``generative.nest_and_storage_rows``) times the day weight of no E row (none on a day
    that starts a clock step the robot was down for, ``beefilter.untracked``).
 2. **Rows** from those paths.  Every image of the season (its B and C rows, at their times and
    cells) is imaged again: the cell is detected with ``open_detection`` when open,
-   ``2 b_given_capped`` when capped (brood or honey), ``storage_detection`` when open storage, and a detection is a
+   ``2 b_given_capped`` when capped (brood or honey), ``storage_detection`` when open storage
+   (back-filled nectar is a nest cell: ``open_detection``), and a detection is a
    B row and a miss a C row, each with its outcome drawn from Table 6 or 7, or, with
    probability ``scan_echo``, the outcome of the cell's previous row of the same sensor in the
    scan (``beefilter.echo``).  E rows come from
@@ -35,8 +37,8 @@ import dataclasses
 import numpy as np
 
 from . import states as S
-from .generative import (HONEY_LANE, NUM_LANES, STORAGE_LANE, backfilled_lanes, day_weights, first_mixture, nest_and_storage_rows,
-                         storage_day_weight, storage_matrix)
+from .generative import (HONEY_LANE, NUM_LANES, STORAGE_LANE, STORAGE_LANES, backfilled_lanes, day_weights, first_mixture,
+                         nest_and_storage_rows, storage_day_weight, storage_step_of)
 from .observations import Observations
 from .params import Gates, ModelParams
 from .echo import REPEATED_LAYING, echo_codes, previous_in_scan
@@ -45,9 +47,9 @@ from .sensors import SENSOR_B, SENSOR_C, SENSOR_E, b_table, c_table, positive_ou
 from .transition import build_chain, transition_matrix
 from .untracked import UNTRACKED_GAP_DAYS, UNTRACKED_STEP, in_windows, untracked_windows
 
-STORAGE, HONEY = STORAGE_LANE, HONEY_LANE  # lanes 43 and 44: open storage, capped honey
+STORAGE, HONEY = STORAGE_LANE, HONEY_LANE  # lanes 43 and 44: open storage, capped honey (45: back-filled)
 UNMAPPED = -1  # a day after the cell's last row
-_CELL_BLOCK = 8192  # cells per forward pass: bounds the (cells, days, 45) evidence array
+_CELL_BLOCK = 8192  # cells per forward pass: bounds the (cells, days, 46) evidence array
 
 
 @dataclasses.dataclass(frozen=True)
@@ -103,7 +105,7 @@ class Paths:
     """Hidden paths drawn from the posterior, per day of each cell's clock (``CellClock``).
 
     Attributes:
-        state: ``(draws, N, D)`` int8 state per day (0-42, ``STORAGE`` or ``HONEY``); days at or beyond
+        state: ``(draws, N, D)`` int8 lane per day (0-42, then the storage lanes 43-45); days at or beyond
             a cell's ``clock.num_days`` are ``UNMAPPED``.
         clock: the season's ``CellClock``.
         untracked: ``(N, D)`` bool, the days that start a clock step the robot was down for
@@ -116,16 +118,16 @@ class Paths:
 
 
 def lane_transition(params: ModelParams) -> np.ndarray:
-    """``(45, 45)`` float64 one-day transition: the chain's ``(43, 43)``, open storage fed by
-    back-filling (``backfill_share`` of the cells emptied that day) and capped as honey
-    (``honey_capping``), capped honey absorbing."""
+    """``(46, 46)`` float64 one-day transition: the chain's ``(43, 43)``, the back-filled lane
+    fed by ``backfill_share`` of the cells emptied that day, open storage and back-filled nectar
+    capped as honey (``honey_capping``, ``backfill_capping``), capped honey absorbing."""
     t = backfilled_lanes(np.asarray(transition_matrix(build_chain(params)), np.float64),
-                         float(params.backfill_share), storage_matrix(float(params.honey_capping), 1.0))
+                         float(params.backfill_share), storage_step_of(params))
     return t / t.sum(axis=1, keepdims=True)
 
 
 def lane_prior(params: ModelParams) -> np.ndarray:
-    """``(45,)`` a cell's belief on the day of its first row (``generative.first_mixture``)."""
+    """``(46,)`` a cell's belief on the day of its first row (``generative.first_mixture``)."""
     nest, store = first_mixture(params, transition_matrix(build_chain(params)))
     p = np.append(np.asarray(nest, np.float64), np.asarray(store, np.float64))
     return p / p.sum()
@@ -152,7 +154,7 @@ def untracked_cell_days(clock: CellClock, sorted_cell: np.ndarray, windows: np.n
 def log_evidence(obs: Observations, cells: np.ndarray, day: np.ndarray, num_cells: int, num_days: int,
                  params: ModelParams, gates: Gates = Gates(), untracked: np.ndarray | None = None,
                  untracked_rows: np.ndarray | None = None) -> np.ndarray:
-    """``(num_cells, D, 45)`` float64 log-likelihood of each cell-day's rows per lane, the day
+    """``(num_cells, D, 46)`` float64 log-likelihood of each cell-day's rows per lane, the day
     weight of no E row included but on untracked days (``untracked`` ``(num_cells, D)``, None:
     none); ``obs`` and ``day`` are the rows of the cells ``cells`` (local indices
     ``0..num_cells-1``), ``untracked_rows`` ``(M,)`` those in an untracked clock step
@@ -172,7 +174,7 @@ def log_evidence(obs: Observations, cells: np.ndarray, day: np.ndarray, num_cell
     if untracked_rows is not None:
         repeat = np.where(untracked_rows[order] & (sensor == SENSOR_E), (repeat & REPEATED_LAYING) | UNTRACKED_STEP,
                           repeat)
-    for lo in range(0, len(obs), 1 << 18):  # the (K, 45) rows in pieces, summed per cell-day
+    for lo in range(0, len(obs), 1 << 18):  # the (K, 46) rows in pieces, summed per cell-day
         part = order[lo:lo + (1 << 18)]
         nest, store = nest_and_storage_rows(params, obs.sensor[part], obs.score[part],
                                             obs.position_confidence[part], gates, repeat=repeat[lo:lo + (1 << 18)])
@@ -180,7 +182,7 @@ def log_evidence(obs: Observations, cells: np.ndarray, day: np.ndarray, num_cell
         k = key[part]
         starts = np.flatnonzero(np.r_[True, k[1:] != k[:-1]])
         out[k[starts]] += np.add.reduceat(np.log(np.maximum(rows, 1e-300)), starts, axis=0)
-    weight = np.append(np.asarray(day_weights(params), np.float64), [float(storage_day_weight(params))] * 2)
+    weight = np.append(np.asarray(day_weights(params), np.float64), [float(storage_day_weight(params))] * STORAGE_LANES)
     log_w = np.broadcast_to(np.log(np.maximum(weight, 1e-300)), (num_cells, num_days, NUM_LANES))
     if untracked is not None:
         log_w = np.where(untracked[..., None], 0.0, log_w)
@@ -288,7 +290,7 @@ def draw_rows(obs: Observations, paths: Paths, draw: int, params: ModelParams = 
     """One replicate season's rows from path ``draw`` of ``paths`` (module docstring), time-sorted."""
     rng = np.random.default_rng([seed, draw])
     state, clock = paths.state[draw], paths.clock
-    lane_class = np.append(S.STATE_CLASS, [S.OTHER, S.OTHER])
+    lane_class = np.append(S.STATE_CLASS, [S.OTHER] * STORAGE_LANES)
     capped_detection = min(2.0 * float(params.b_given_capped), 1.0)
     detect = np.where(lane_class == S.CAPPED, capped_detection, float(params.open_detection))
     detect[STORAGE], detect[HONEY] = float(params.storage_detection), capped_detection

@@ -14,7 +14,7 @@ whole days on the model's chain (the storage lanes beside it for models with the
   for a model with storage, split by ``nest_share``);
 - each day's images without a detection: ``(1 - open_detection) ** k`` for the open states,
   ``(1 - 2 b_given_capped) ** k`` for capped brood and capped honey, ``(1 - storage_detection) ** k``
-  for open storage, where ``k`` is the day's images per mapped cell (the robot scans the whole comb);
+  for open storage (back-filled nectar, in the nest, as the open states), where ``k`` is the day's images per mapped cell (the robot scans the whole comb);
 - *filtered* (causal): the belief on day ``d`` given no detection up to ``d``;
 - *smoothed*: also given the detection in the interval where the cell's first row falls
   (``1 - (1 - q) ** k`` for each state's detection rate ``q``).  Later rows are not used:
@@ -24,7 +24,7 @@ The same filter gives a cell's own belief at its first row (``first_beliefs``), 
 kernels take as ``first=`` in place of the model's fixed first belief (``BroodModel.first``):
 ``beefilter replay --first-belief premap``.
 
-The pass runs in float64 numpy: it is ``D`` steps of a ``(45, 45)`` matrix, whatever the
+The pass runs in float64 numpy: it is ``D`` steps of a ``(46, 46)`` matrix, whatever the
 number of cells.  Cells are grouped by the snapshot at which they are first observed, so the
 result is one table ``(D + 1, D, 4)`` for all cells.
 """
@@ -37,7 +37,7 @@ import numpy as np
 
 from . import states as S
 from .choices import FIRST_BELIEFS
-from .generative import NUM_LANES, backfilled_lanes, storage_matrix
+from .generative import NUM_LANES, backfilled_lanes, storage_step_of
 from .model import BroodModel, get_model
 from .observations import Observations
 from .params import ModelParams
@@ -81,8 +81,8 @@ _matrix_and_prior_jit = jax.jit(_matrix_and_prior)
 
 def _chain(model: BroodModel, params: ModelParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The daily transition matrix ``(L, L)``, the long-run prior ``(L,)`` and each lane's
-    per-image detection rate ``(L,)``: 43 brood states, and the two storage lanes (open,
-    capped honey) for models with them."""
+    per-image detection rate ``(L,)``: 43 brood states, and the three storage lanes (open,
+    capped honey, back-filled) for models with them."""
     kept = kept_tables(key_of({"kind": "premap", "params": params_record(params)}),
                        lambda: dict(zip(("a", "prior"), (np.asarray(x) for x in _matrix_and_prior_jit(params)))))
     a, prior = (np.asarray(kept[k], dtype=np.float64) for k in ("a", "prior"))
@@ -90,9 +90,10 @@ def _chain(model: BroodModel, params: ModelParams) -> tuple[np.ndarray, np.ndarr
     detect = np.where(capped, min(2.0 * float(params.b_given_capped), 1.0), float(params.open_detection))
     if model.storage:
         share = float(params.nest_share)
-        a = backfilled_lanes(a, float(params.backfill_share), storage_matrix(float(params.honey_capping), 1.0))
-        prior = np.r_[share * prior, 1.0 - share, 0.0]
-        detect = np.r_[detect, float(params.storage_detection), min(2.0 * float(params.b_given_capped), 1.0)]
+        a = backfilled_lanes(a, float(params.backfill_share), storage_step_of(params))
+        prior = np.r_[share * prior, 1.0 - share, 0.0, 0.0]
+        detect = np.r_[detect, float(params.storage_detection), min(2.0 * float(params.b_given_capped), 1.0),
+                       float(params.open_detection)]
     return a, prior / prior.sum(), detect
 
 
@@ -193,7 +194,7 @@ def resolve_fill(fill: str, obs: Observations, days: np.ndarray, daily_observed:
 
 def first_table(days: np.ndarray, images: np.ndarray, params: ModelParams | None = None,
                 model: str | BroodModel = "paper", start: float | None = None) -> np.ndarray:
-    """``(D + 1, 45)`` float32 belief of a cell on the day of its first row, by the interval the
+    """``(D + 1, 46)`` float32 belief of a cell on the day of its first row, by the interval the
     row falls in (``first_beliefs``; arguments as ``unmapped_tables``'): row 0 the prior, row
     ``j`` the belief on snapshot ``j - 1`` given no detection, carried one day further."""
     model = get_model(model)
@@ -213,8 +214,8 @@ class FirstBeliefs(NamedTuple):
     """Each cell's belief at its first row, for the kernels' ``first`` argument.
 
     Attributes:
-        table: ``(G, 45)`` float32 rows: the 43 brood states, then the storage lanes (open,
-            capped honey; 0 for a model without storage cells); each row sums to 1.
+        table: ``(G, 46)`` float32 rows: the 43 brood states, then the storage lanes (open,
+            capped honey, back-filled; 0 for a model without storage cells); each row sums to 1.
         group: ``(N,)`` int32, the row of ``table`` each cell starts from.
     """
 

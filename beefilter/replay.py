@@ -71,13 +71,13 @@ def _scan_chunks(params: ModelParams, gates: Gates, beliefs: jnp.ndarray, chunks
                  storage: jnp.ndarray | None = None, first: tuple[jnp.ndarray, jnp.ndarray] | None = None):
     """Walk the chunks under ``model`` (``beefilter.model``); per slot: class probs,
     integrated, log normaliser, likelihood used (and, with ``keep_beliefs``, the ``(43,)``
-    belief right after the event and its ``(2,)`` storage lanes, for smoothing).
+    belief right after the event and its ``(3,)`` storage lanes, for smoothing).
 
-    ``first``: each cell's belief at its first row, ``(table (G, 45), group (rows,))`` as
+    ``first``: each cell's belief at its first row, ``(table (G, 46), group (rows,))`` as
     ``premap.FirstBeliefs`` indexed by belief row; None for the model's own (``BroodModel.first``).
 
     The carry is the pair ``(beliefs, storage)``: beside each cell's belief the weights of the
-    storage lanes, ``(rows, 2)`` (zeros where None; they stay 0 for models without them).
+    storage lanes, ``(rows, 3)`` (zeros where None; they stay 0 for models without them).
     With a day weight (the generative model's "no E row" days) predictions are
     sub-stochastic; a snapshot stores its prediction unnormalised, so that the next
     observation's normaliser keeps the whole likelihood, and reports it normalised.  The mass
@@ -99,7 +99,7 @@ def _scan_chunks(params: ModelParams, gates: Gates, beliefs: jnp.ndarray, chunks
         beliefs, storage = carry
         start, store0 = start_of(ch.cell)
         b = jnp.where(ch.first[:, None], start, beliefs[ch.cell])
-        if model.storage:  # the storage hypothesis: two more lanes, fed by back-filling
+        if model.storage:  # the storage hypothesis: three more lanes, one fed by back-filling
             prior, store = predict_days_storage(b, jnp.where(ch.first[:, None], store0, storage[ch.cell]), ch.days,
                                                 chain, max_days, weight, storage_step, backfill, ch.untracked,
                                                 free_step)
@@ -131,9 +131,9 @@ def _scan_chunks(params: ModelParams, gates: Gates, beliefs: jnp.ndarray, chunks
 def first_rows(start: jnp.ndarray, store0: jnp.ndarray, first: tuple[jnp.ndarray, jnp.ndarray] | None, dtype,
                weight: jnp.ndarray | None = None):
     """A function of the ``(K,)`` belief rows of a chunk giving their first beliefs ``(K, 43)``
-    (or ``(43,)``) and storage lanes ``(K, 2)`` (or ``(2,)``): the model's own ``start`` and
+    (or ``(43,)``) and storage lanes ``(K, 3)`` (or ``(3,)``): the model's own ``start`` and
     ``store0`` where ``first`` is None, else the rows of its table times the model's first-step
-    ``weight`` ``(45,)`` (``BroodModel.first_weight``, already in ``start``; None: 1)."""
+    ``weight`` ``(46,)`` (``BroodModel.first_weight``, already in ``start``; None: 1)."""
     if first is None:
         return lambda cell: (start, store0)
     table, group = first

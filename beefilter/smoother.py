@@ -14,8 +14,8 @@ over the same waves in reverse order, and the smoothed marginal at an event is
 
 Every model of ``beefilter.model`` runs here.  A model with a day weight ``w`` (the
 generative model's days without an E row) predicts by ``T diag(w)`` per day, so its backward
-step is ``diag(w) T`` per day; its storage hypothesis is two more lanes beside the brood
-states (open storage and capped honey), weighted by the storage rows and stepped by
+step is ``diag(w) T`` per day; its storage hypothesis is three more lanes beside the brood
+states (open storage, capped honey and back-filled nectar), weighted by the storage rows and stepped by
 ``storage_step`` per day.  The generative
 model integrates every row and mixes in no uniform jumps (``u = 0``).
 
@@ -26,8 +26,8 @@ observations the filter gated out carry no likelihood in either pass.  The same 
 the rare observation whose likelihood is zero under every state with mass (the filter
 ignores it, so does the smoother).
 
-Memory: the forward pass keeps the ``(43,)`` belief and the two storage weights of every
-event, i.e. ``180 bytes x (observations + snapshots)``, on top of the filter's working set.
+Memory: the forward pass keeps the ``(43,)`` belief and the three storage weights of every
+event, i.e. ``184 bytes x (observations + snapshots)``, on top of the filter's working set.
 """
 from __future__ import annotations
 
@@ -43,7 +43,7 @@ from .echo import REPEATED_LAYING
 from .observations import Observations
 from .params import Gates, ModelParams
 from .sensors import resets_clock
-from .generative import NUM_LANES, OPEN_STORAGE, STORAGE_LANES, fold_storage
+from .generative import BACKFILLED, NUM_LANES, STORAGE_LANES, fold_storage
 from .filter import emptied_rates, untracked_flag, weight_on
 from .model import PAPER, BroodModel, get_model
 from .replay import ReplayResult, _scan_chunks_jit, final_beliefs, first_by_row, result_from_slots, scatter_slots, snapshot_days
@@ -93,11 +93,11 @@ def retrodict_days_storage(values: jnp.ndarray, storage_values: jnp.ndarray, day
                            backfill, untracked: jnp.ndarray | None = None,
                            untracked_step: jnp.ndarray | None = None) -> tuple[jnp.ndarray, jnp.ndarray]:
     """The backward messages ``days`` earlier of the brood states ``(K, 43)`` and the storage
-    lanes ``(K, 2)`` (``values``, ``storage_values`` at the end), for a model whose open storage
-    takes in ``backfill`` of the cells emptied each day and whose lanes step by ``storage_step``
-    ``(2, 2)`` (``untracked_step`` on untracked days): the transpose of
+    lanes ``(K, 3)`` (``values``, ``storage_values`` at the end), for a model whose back-filled
+    lane takes in ``backfill`` of the cells emptied each day and whose lanes step by
+    ``storage_step`` ``(3, 3)`` (``untracked_step`` on untracked days): the transpose of
     ``filter.predict_days_storage``.  A day back, a brood state's emptying leads to *other* with
-    ``1 - backfill`` and to open storage with ``backfill``."""
+    ``1 - backfill`` and to back-filled nectar with ``backfill``."""
     emptying = emptied_rates(chain)
     free_step = storage_step if untracked_step is None else untracked_step
 
@@ -107,7 +107,7 @@ def retrodict_days_storage(values: jnp.ndarray, storage_values: jnp.ndarray, day
         w = weight_on(day_weight, flag)
         w_other = 1.0 if w is None else w[..., S.OTHER]
         a = v if w is None else v * w
-        back = retrodict_one_day(a, chain) + (backfill * w_other * (vs[:, OPEN_STORAGE] - v[:, S.OTHER]))[:, None] * emptying
+        back = retrodict_one_day(a, chain) + (backfill * w_other * (vs[:, BACKFILLED] - v[:, S.OTHER]))[:, None] * emptying
         back_s = vs @ storage_step.T if flag is None else jnp.where(flag[:, None], vs @ free_step.T, vs @ storage_step.T)
         live = d < days
         return jnp.where(live[:, None], back, v), jnp.where(live[:, None], back_s, vs)
@@ -127,10 +127,10 @@ def _backward(params: ModelParams, gates: Gates, messages: jnp.ndarray, chunks: 
               filtered: jnp.ndarray, integrated: jnp.ndarray, used: jnp.ndarray, model: BroodModel = PAPER):
     """Backward pass over chunks given in reverse order; per slot the smoothed class probs.
 
-    ``messages``: ``(rows, 45)``, the brood states' backward message and, in lanes 43-44, the
+    ``messages``: ``(rows, 46)``, the brood states' backward message and, in lanes 43-45, the
     storage lanes' (0 for a model without them, whose forward weight there is 0), with ``(rows,)``
     the ``laid_by_e_row`` of an E row later in the same clock step (0 where none); ``filtered``:
-    ``(slots, 45)`` likewise, the forward pass's belief right after each event.
+    ``(slots, 46)`` likewise, the forward pass's belief right after each event.
 
     The chain's state holds over a clock step, and an integrated E row starts a new step
     (§5.5.3): a laying the row sees at ``t`` enters ``egg_d1`` at the old step's start, up to a

@@ -4,15 +4,16 @@ The chain is the smoother's (see ``smoother``): whole-day steps of ``T``, the un
 mixture before each integrated observation, the observation's likelihood; gate decisions
 from the forward filter.  The forward max-product pass runs in the batched chunks on
 log-scores.  A one-day step needs a back-pointer only for *other* (every other state has
-a single predecessor; open storage's, where it is back-filled, and capped honey's are packed
-beside it), and the mixture needs one argmax and a "jumped" flag per state, so the pass keeps
-``2 max_days + 45`` bytes per event.  Backtracking walks the waves in reverse
+a single predecessor; back-filled nectar's and capped honey's are packed beside it), and the
+mixture needs one argmax and a "jumped" flag per state, so the pass keeps ``2 max_days + 46``
+bytes per event.  Backtracking walks the waves in reverse
 on the host, vectorised over the cells of each chunk.  The model (``beefilter.model``)
-gives the first belief, the day weights and, for a model with storage cells, a 44th lane
-(open storage) that only back-filling enters (a cell emptied of brood, ``BroodModel.backfill``)
-and a 45th (capped honey) that only open storage enters and nothing leaves; a day's back-pointer
-then also says whether, and from which state, open storage's best path was back-filled that
-day, and whether capped honey's was capped that day.
+gives the first belief, the day weights and, for a model with storage cells, three more lanes:
+open storage, which nothing enters; back-filled nectar, which only back-filling enters (a cell
+emptied of brood, ``BroodModel.backfill``); and capped honey, which the other two enter and
+nothing leaves.  A day's back-pointer then also says whether, and from which state, the
+back-filled lane's best path was filled that day, and whether, and from which lane, capped
+honey's was capped that day.
 
 ``timeline`` turns the daily path into brood episodes: laying, capping and end times, sex
 and fate, the per-cell table a finished season is summarised by.
@@ -28,24 +29,25 @@ import numpy as np
 from . import states as S
 from .params import Gates, ModelParams
 from .filter import untracked_flag
-from .generative import HONEY_LANE, NUM_LANES, STORAGE_LANE, STORAGE_LANES
+from .generative import BACKFILL_LANE, HONEY_LANE, NUM_LANES, STORAGE_LANE, STORAGE_LANES
 from .model import PAPER, BroodModel, get_model
 from .replay import _scan_chunks_jit, first_by_row, first_rows
 from .schedule import Chunks, Plan, belief_rows
 from .transition import PREDECESSOR, build_chain, transition_matrix
 
 _NEG = -1e30
-STORAGE, HONEY = STORAGE_LANE, HONEY_LANE  # lanes of open storage and capped honey
-# A day's back-pointer (int16): *other*'s predecessor, plus BACKFILLED where open storage's best
-# path was back-filled that day, plus FILL_FROM times the brood state it was emptied from (< 43),
-# plus CAPPED_TODAY where capped honey's best path was open storage the day before.
-BACKFILLED, FILL_FROM, CAPPED_TODAY = 64, 128, 8192
+STORAGE, HONEY, FILLED = STORAGE_LANE, HONEY_LANE, BACKFILL_LANE  # open storage, capped honey, back-filled
+# A day's back-pointer (int16): *other*'s predecessor, plus BACKFILLED where the back-filled lane's
+# best path was filled that day, plus FILL_FROM times the brood state it was emptied from (< 43),
+# plus CAPPED_TODAY where capped honey's best path was open storage the day before, or
+# CAPPED_FILLED where it was back-filled nectar.
+BACKFILLED, FILL_FROM, CAPPED_TODAY, CAPPED_FILLED = 64, 128, 8192, 16384
 
 
 def _viterbi_forward(params: ModelParams, gates: Gates, scores: jnp.ndarray, chunks: Chunks,
                      integrated: jnp.ndarray, used: jnp.ndarray, max_days: int, model: BroodModel = PAPER,
                      first: tuple[jnp.ndarray, jnp.ndarray] | None = None):
-    """Max-product over 45 lanes: the 43 states and, in lanes 43-44, the storage lanes of a
+    """Max-product over 46 lanes: the 43 states and, in lanes 43-45, the storage lanes of a
     model that has them (``_NEG`` for a model without); ``first`` as ``replay._scan_chunks``'."""
     dtype = jnp.float32
     chain = build_chain(params, dtype)
@@ -56,7 +58,7 @@ def _viterbi_forward(params: ModelParams, gates: Gates, scores: jnp.ndarray, chu
     log_to_other = jnp.maximum(jnp.log(chain.to_other), _NEG)
     weight = model.day_weight(params, dtype)
     log_w = jnp.zeros(S.NUM_STATES, dtype) if weight is None else jnp.maximum(jnp.log(weight), _NEG)
-    log_store = jnp.maximum(jnp.log(model.storage_step(params, dtype)), _NEG)  # (2, 2)
+    log_store = jnp.maximum(jnp.log(model.storage_step(params, dtype)), _NEG)  # (3, 3)
     log_free_store = jnp.maximum(jnp.log(model.storage_step(params, dtype, tracked=False)), _NEG)
     start_of = first_rows(*model.first(params, transition_matrix(chain)), first, dtype,
                           model.first_weight(params, dtype))
@@ -87,15 +89,20 @@ def _viterbi_forward(params: ModelParams, gates: Gates, scores: jnp.ndarray, chu
         bp = jnp.argmax(to_other, axis=-1)
         new = jnp.take(nest, pred, axis=-1) + log_step
         new = new.at[:, S.OTHER].set(jnp.max(to_other, axis=-1)) + lw
-        # open storage stays, or takes in a cell emptied and back-filled this day
+        # open storage stays; back-filled nectar stays, or takes in a cell emptied and back-filled this day
         fill = jnp.where(emptied, cand, _NEG)
-        stay, filled = delta[:, STORAGE] + ls[..., 0, 0], jnp.max(fill, axis=-1) + log_fill + log_w_other
-        # capped honey stays, or open storage is capped this day
+        stay, filled = delta[:, FILLED] + ls[..., 2, 2], jnp.max(fill, axis=-1) + log_fill + log_w_other
+        # capped honey stays, or open storage or back-filled nectar is capped this day
         kept, capped = delta[:, HONEY] + ls[..., 1, 1], delta[:, STORAGE] + ls[..., 0, 1]
-        new = jnp.concatenate([new, jnp.maximum(stay, filled)[:, None], jnp.maximum(kept, capped)[:, None]], axis=-1)
+        capped_filled = delta[:, FILLED] + ls[..., 2, 1]
+        honey = jnp.maximum(kept, jnp.maximum(capped, capped_filled))
+        new = jnp.concatenate([new, (delta[:, STORAGE] + ls[..., 0, 0])[:, None], honey[:, None],
+                               jnp.maximum(stay, filled)[:, None]], axis=-1)
         delta = jnp.where((d < days)[:, None], new, delta)
+        from_storage = (capped > kept) & (capped >= capped_filled)
+        from_filled = (capped_filled > kept) & (capped_filled > capped)
         packed = (bp + jnp.where(filled > stay, BACKFILLED, 0) + FILL_FROM * jnp.argmax(fill, axis=-1)
-                  + jnp.where(capped > kept, CAPPED_TODAY, 0))
+                  + jnp.where(from_storage, CAPPED_TODAY, 0) + jnp.where(from_filled, CAPPED_FILLED, 0))
         return (delta, days, untracked), packed.astype(jnp.int16)
 
     def step(scores, x):
@@ -172,10 +179,10 @@ def viterbi(plan: Plan, params: ModelParams | None = None, gates: Gates = Gates(
     cell, days = plan.chunks.cell, plan.chunks.days
     c_count, k_size = cell.shape
     grid = plan.grid_start.reshape(c_count, k_size)
-    current = np.argmax(final, axis=1)  # state at each cell's last event (STORAGE, HONEY: a storage cell)
+    current = np.argmax(final, axis=1)  # state at each cell's last event (43-45: a storage lane)
     node_state = np.full(cell.shape, -1, np.int64)
     out_cell, out_t, out_state = [], [], []
-    pred = np.append(PREDECESSOR, [STORAGE, HONEY])  # a storage cell stays one
+    pred = np.append(PREDECESSOR, [STORAGE, HONEY, FILLED])  # a storage lane stays one
     cell_of_row = plan.cell_of_row()
     for c in range(c_count - 1, -1, -1):
         live = cell[c] < n
@@ -197,10 +204,12 @@ def viterbi(plan: Plan, params: ModelParams | None = None, gates: Gates = Gates(
                 out_t.append(grid[c][live][active] + d + 1)
                 out_state.append(s[active])
             bp = bp_days[c][live][:, d].astype(np.int64)
-            filled = (s == STORAGE) & ((bp & BACKFILLED) > 0)  # back-filled this day: from a brood state
+            filled = (s == FILLED) & ((bp & BACKFILLED) > 0)  # back-filled this day: from a brood state
             capped = (s == HONEY) & ((bp & CAPPED_TODAY) > 0)  # capped this day: open storage before
+            capped_filled = (s == HONEY) & ((bp & CAPPED_FILLED) > 0)  # or back-filled nectar
             back = np.where(s == S.OTHER, bp % BACKFILLED,
-                            np.where(filled, (bp % CAPPED_TODAY) // FILL_FROM, np.where(capped, STORAGE, pred[s])))
+                            np.where(filled, (bp % CAPPED_TODAY) // FILL_FROM,
+                                     np.where(capped, STORAGE, np.where(capped_filled, FILLED, pred[s]))))
             s = np.where(active, back, s)
         current[cc] = s
     cell_a = np.concatenate(out_cell) if out_cell else np.zeros(0, np.int64)

@@ -1,13 +1,15 @@
-"""Why the default route over-counts eggs in the ``backfill`` world: the season's own fit, and
-replays at that fit with one rate moved, on seasons of the world with one departure changed.
+"""What the default route's egg total in the ``backfill`` world comes from: the season's own fit
+on seasons of the world with one departure changed, and the fit without back-filled nectar's own
+capping rate.
 
     python -m experiments.backfill_diagnosis [--seeds 1]
 
 Each variant simulates the ``backfill`` world (``docs/worlds.md``) with one of its departures
 changed, fits the generative model to the season as ``beefilter replay`` does by default
 (``experiments.robustness.self_fit``), and replays it from each cell's premap first belief. The
-world itself is also replayed at its fit with ``backfill_share`` or ``egg_emergence`` set by
-hand, the fit otherwise kept: how far the totals move if the fit had found other rates. Scores
+world itself is also fitted with ``backfill_capping`` frozen at 0 (``beefilter fit --freeze
+backfill_capping``): back-filled nectar never capped, so only ``honey_capping``, the rate of the
+comb's old storage cells, can explain a back-filled cell that is no longer detected. Scores
 are those of ``experiments.robustness`` (totals error over days >= 3, % of the mean true total;
 F1 of the filtered pass). Writes experiments/results/backfill_diagnosis.md.
 """
@@ -43,9 +45,9 @@ VARIANTS = {
     "no cleaning time before a cell is laid in again": {"cleaning_extra_days": 0.0},
     "back-filling anywhere in the nest, not only at its rim": {"backfill_rim": 0.0},
 }
-# the world's own fit with one rate set by hand
-MOVED = ({"backfill_share": 0.2}, {"backfill_share": 0.35}, {"egg_emergence": 0.25})
-SHOWN = ("egg_emergence", "backfill_share", "honey_capping", "nest_share", "laying_seen")
+# the world's own fit with these parameters frozen at their defaults (``beefilter fit --freeze``)
+FROZEN = ("backfill_capping",)
+SHOWN = ("egg_emergence", "backfill_share", "backfill_capping", "honey_capping", "nest_share", "laying_seen")
 
 
 def replay_scores(season, truth, params) -> dict:
@@ -69,33 +71,29 @@ def run(seeds: int) -> list[dict]:
     for seed in range(seeds):
         for variant, changes in VARIANTS.items():
             season, truth = simulate_season(dataclasses.replace(world_config(WORLD), **changes), seed=seed)
-            params = self_fit(season.observations, season.num_cells, get_model("generative").default_params())
-            rows.append({"seed": seed, "variant": variant, "moved": "",
-                         "fitted": {k: float(getattr(params, k)) for k in SHOWN},
-                         **replay_scores(season, truth, params)})
-            if not changes:
-                for moved in MOVED:
-                    label = ", ".join(f"{k} {v:g}" for k, v in moved.items())
-                    rows.append({"seed": seed, "variant": variant, "moved": label,
-                                 "fitted": {k: float(getattr(params, k)) for k in SHOWN} | moved,
-                                 **replay_scores(season, truth, params.replace(**moved))})
+            for frozen in ((), FROZEN) if not changes else ((),):
+                params = self_fit(season.observations, season.num_cells, get_model("generative").default_params(),
+                                  frozen)
+                rows.append({"seed": seed, "variant": variant, "frozen": ", ".join(frozen),
+                             "fitted": {k: float(getattr(params, k)) for k in SHOWN},
+                             **replay_scores(season, truth, params)})
             print(f"seed {seed}: {variant} done", flush=True)
     return rows
 
 
 def report(rows: list[dict], seeds: int, minutes: float) -> list[str]:
-    lines = ["# The default route's egg over-count in the backfill world", "",
+    lines = ["# The default route in the backfill world", "",
              f"Command: `python -m experiments.backfill_diagnosis --seeds {seeds}`; {time.strftime('%Y-%m-%d')}, "
              f"{platform.machine()}, {minutes:.1f} minutes. Means over seeds 0-{seeds - 1}.", "",
              "| season | rates | " + " | ".join(SHOWN) + " | filtered totals error % egg / larva / capped | "
              "smoothed | filtered F1 other / egg / larva / capped |",
              "|---|---|" + "---|" * len(SHOWN) + "---|---|---|"]
-    keys = list(dict.fromkeys((r["variant"], r["moved"]) for r in rows))
-    for variant, moved in keys:
-        group = [r for r in rows if (r["variant"], r["moved"]) == (variant, moved)]
+    keys = list(dict.fromkeys((r["variant"], r["frozen"]) for r in rows))
+    for variant, frozen in keys:
+        group = [r for r in rows if (r["variant"], r["frozen"]) == (variant, frozen)]
         mean = lambda key: np.mean([r[key] for r in group], axis=0)
         rates = " | ".join(f"{np.mean([r['fitted'][k] for r in group]):.3f}" for k in SHOWN)
-        lines.append(f"| {variant} | {('its fit, ' + moved) if moved else 'its own fit'} | {rates} | "
+        lines.append(f"| {variant} | {('its own fit, ' + frozen + ' frozen at 0') if frozen else 'its own fit'} | {rates} | "
                      + " / ".join(f"{v:.1f}" for v in mean("filtered")) + " | "
                      + " / ".join(f"{v:.1f}" for v in mean("smoothed")) + " | "
                      + " / ".join(f"{v:.1f}" for v in mean("f1")) + " |")

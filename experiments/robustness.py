@@ -213,16 +213,18 @@ def summarise(rows: list[dict], worlds: list[str]) -> list[str]:
 
 
 # what the self-fitted table shows of each fit: the rates the worlds' departures bear on
-FITTED_SHOWN = ("honey_capping", "nest_share", "open_detection", "storage_detection", "c_capped_given_capped",
-                "c_capped_given_other", "egg_emergence", "egg_cannibalism", "laying_seen", "scan_echo")
+FITTED_SHOWN = ("honey_capping", "backfill_share", "backfill_capping", "nest_share", "open_detection",
+                "storage_detection", "c_capped_given_capped", "c_capped_given_other", "egg_emergence",
+                "egg_cannibalism", "laying_seen", "scan_echo")
 
 
 def fitted_table(rows: list[dict], worlds: list[str]) -> list[str]:
-    """The self-fitted way's fitted values of ``FITTED_SHOWN``, means over seeds."""
+    """The season's one fit (shared by the ``FITTED_WAYS``): values of ``FITTED_SHOWN``, means over seeds."""
     out = ["| world | " + " | ".join(f"`{n}`" for n in FITTED_SHOWN) + " | fit s |",
            "|---|" + "---|" * (len(FITTED_SHOWN) + 1)]
     for w in worlds:
-        sel = [r for r in rows if r["world"] == w and r["method"] == FITTED and "fitted" in r]
+        fits = {r["seed"]: r for r in rows if r["world"] == w and r["method"] in FITTED_WAYS and "fitted" in r}
+        sel = list(fits.values())
         if sel:
             vals = " | ".join(f"{np.mean([r['fitted'][n] for r in sel]):.3g}" for n in FITTED_SHOWN)
             out.append(f"| {w} | {vals} | {_mean(sel, 'fit_seconds'):.0f} |")
@@ -317,8 +319,8 @@ def main(argv: list[str] | None = None) -> None:
     for w in args.worlds:
         lines.append(f"| {w} | {_mean([r for r in rows if r['world'] == w], 'rows_per_cell'):.0f} | {describe(w)} |")
     lines += ["", "## Scores", ""] + summarise(rows, args.worlds)
-    if FITTED in args.methods:
-        lines += ["", f"## Fitted parameters, {FITTED}", ""] + fitted_table(rows, args.worlds)
+    if FITTED_WAYS & set(args.methods):
+        lines += ["", "## Fitted parameters, the season's own fit", ""] + fitted_table(rows, args.worlds)
     for m in args.methods:
         lines += ["", f"## Totals error (egg / larva / capped, %) by the fill of cells not yet observed, {m}",
                   ""] + fill_table(rows, args.worlds, m)

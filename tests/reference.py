@@ -178,9 +178,10 @@ def first_belief(p: dict, T: np.ndarray) -> np.ndarray:
 
 
 def storage_likelihood(p, sensor: int, score: np.float32, conf: float, untracked: bool = False) -> np.ndarray:
-    """p(row | storage cell), (open storage, capped honey): *other*'s entry of
-    generative_likelihood, detected with storage_detection when open and as rarely as capped
-    brood when capped; C scores capped honey as *other*, B as capped brood."""
+    """p(row | storage cell), (open storage, capped honey, back-filled nectar): *other*'s entry
+    of generative_likelihood, detected with storage_detection when open storage, with
+    open_detection when back-filled (a nest cell), and as rarely as capped brood when capped;
+    C scores capped honey as *other*, B as capped brood."""
     other = START["other"]
     open_ = generative_likelihood({**p, "open_detection": p["storage_detection"]}, sensor, score, conf,
                                   untracked=untracked)[other]
@@ -190,28 +191,32 @@ def storage_likelihood(p, sensor: int, score: np.float32, conf: float, untracked
         honey = likelihood(p, 1, score, conf)[other] * max(1 - 2 * p["b_given_capped"], 0.0)
     else:
         honey = generative_likelihood(p, 2, score, conf, untracked=untracked)[other]
-    return np.array([open_, honey])
+    filled = generative_likelihood(p, sensor, score, conf, untracked=untracked)[other]
+    return np.array([open_, honey, filled])
 
 
 class GenerativeCell(ReferenceCell):
     """A cell under beefilter.generative: a nest cell with probability nest_share, whose first
     belief is the long-run distribution mixed with *other* (new_cell_empty), each whole day
     weighted by "no E row" (1 - laying_seen entering egg day 1, 1 - false_candidate_rate
-    elsewhere); or else a storage cell, *other* for ever: open, detected with
-    storage_detection, which each day takes in backfill_share of the nest cells emptied that
-    day and is capped as honey with honey_capping (capped honey stays capped).
+    elsewhere); or else a storage cell, *other* for ever: open storage, detected with
+    storage_detection and capped as honey with honey_capping; or back-filled nectar, which each
+    day takes in backfill_share of the nest cells emptied that day and is capped as honey with
+    backfill_capping (capped honey stays capped).
     Every row integrated, no uniform mixture; a positive E resets the clock.  ``belief`` and
-    ``store`` are the joint weights of the nest states and of the storage lanes (open, honey)."""
+    ``store`` are the joint weights of the nest states and of the storage lanes (open, honey,
+    back-filled)."""
 
     def __init__(self, p, start: np.ndarray | None = None, windows=()):
         super().__init__()
         self.windows = list(windows)  # (start, end) of the robot's down-times: untracked days
-        self.first = start  # (45,) nest states and storage lanes at the first row, or None for the model's
+        self.first = start  # (46,) nest states and storage lanes at the first row, or None for the model's
         self.w = np.full(N_STATES, 1 - p["false_candidate_rate"])
         self.w[START["egg"]] = 1 - p["laying_seen"]
         self.keep = 1 - p["false_candidate_rate"]
         self.fill = p.get("backfill_share", 0.0)
         self.capping = p.get("honey_capping", 0.0)
+        self.filled_capping = p.get("backfill_capping", 0.0)
         self.echo = p.get("scan_echo", 0.0)
         self.last = {}  # sensor (B 0, C 1) -> (time, positive) of the cell's last row of it
 
@@ -224,16 +229,19 @@ class GenerativeCell(ReferenceCell):
     def day(self, b: np.ndarray, store: np.ndarray, T: np.ndarray, untracked: bool = False
             ) -> tuple[np.ndarray, np.ndarray]:
         """One whole day: the nest's step and weight (none on an untracked day); of the cells
-        it empties (a brood state to *other*), the back-filled share goes to open storage
-        instead, weighted like *other*; open storage is capped as honey with honey_capping."""
+        it empties (a brood state to *other*), the back-filled share goes to the back-filled
+        lane instead, weighted like *other*; open storage is capped as honey with honey_capping,
+        back-filled nectar with backfill_capping."""
         o = START["other"]
         w = np.ones(N_STATES) if untracked else self.w
         keep = 1.0 if untracked else self.keep
         flow = self.fill * w[o] * (b @ T[:, o] - b[o] * T[o, o])
         b = (b @ T) * w
         b[o] -= flow
-        open_, honey = store
-        return b, np.array([open_ * (1 - self.capping) * keep + flow, (honey + open_ * self.capping) * keep])
+        open_, honey, filled = store
+        h, f = self.capping, self.filled_capping
+        return b, np.array([open_ * (1 - h) * keep, (honey + open_ * h + filled * f) * keep,
+                            filled * (1 - f) * keep + flow])
 
     def folded(self, nest: np.ndarray, store: np.ndarray) -> np.ndarray:
         b = nest.copy()
@@ -253,9 +261,9 @@ class GenerativeCell(ReferenceCell):
         if self.belief is None:
             if self.first is None:
                 self.belief = p["nest_share"] * first_belief(p, T)
-                self.store = np.array([1 - p["nest_share"], 0.0])
+                self.store = np.array([1 - p["nest_share"], 0.0, 0.0])
             else:
-                self.belief, self.store = self.first[:N_STATES].copy(), self.first[N_STATES:N_STATES + 2].copy()
+                self.belief, self.store = self.first[:N_STATES].copy(), self.first[N_STATES:N_STATES + 3].copy()
             # the first clock step is weighted like any day: no E row, but for the step's own
             self.belief, self.store = self.belief * self.w, self.store * self.keep
             self.anchor, self.days_done, self.first_t, self.laid = t, 0, t, False
@@ -305,7 +313,7 @@ def reference_replay(p: dict, num_cells: int, t, cell, sensor, score, conf, days
     observation's log normaliser is returned as a fourth output.  ``c_if_capped``: C's gate
     when the estimate is capped (``math.inf`` for the paper's gates).  ``long_run``: the paper's
     filter with ``first_belief`` as a new cell's belief (beefilter.model's ``long_run``).
-    ``first``: ``(table (G, 45), group (N,))``, cell i's first belief is ``table[group[i]]``
+    ``first``: ``(table (G, 46), group (N,))``, cell i's first belief is ``table[group[i]]``
     (its 43 brood states for the paper's filter)."""
     T = transition_matrix(p)
     start = first_belief(p, T) if long_run else None

@@ -75,8 +75,8 @@ def test_cell_clock_matches_a_row_by_row_clock(rows):
 
 def test_paths_match_enumerated_posterior():
     """One cell over three days: the sampled states' frequencies against the exact marginals
-    from all 45**3 paths (float64), the storage lanes' honey capping included."""
-    params = ModelParams(honey_capping=0.3)
+    from all 46**3 paths (float64), the storage lanes' honey capping and back-filling included."""
+    params = ModelParams(honey_capping=0.3, backfill_share=0.3, backfill_capping=0.4)
     obs = Observations.from_arrays(t=[0.2, 0.4, 1.3, 2.1, 2.6], cell=[0] * 5, sensor=[B, E, B, C, B],
                                    score=[0.9, 0.9, 0.7, 0.4, 0.8], position_confidence=[1, 0.9, 1, 1, 1])
     clock = cell_clock(obs, 1)
@@ -107,7 +107,7 @@ def test_replicates_keep_the_images_and_draw_the_rest():
     # as many B rows as the sampled states' detection probabilities give (within 5 sd)
     params = ModelParams()
     lane = paths.state[1][obs.cell[images], paths.clock.day[images]].astype(np.int64)
-    detect = np.where(np.append(S.STATE_CLASS, [S.OTHER, S.OTHER]) == S.CAPPED, 2 * params.b_given_capped,
+    detect = np.where(np.append(S.STATE_CLASS, [S.OTHER] * 3) == S.CAPPED, 2 * params.b_given_capped,
                       params.open_detection)
     detect[S.NUM_STATES], detect[S.NUM_STATES + 1] = params.storage_detection, 2 * params.b_given_capped
     p = detect[lane]

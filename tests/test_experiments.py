@@ -173,14 +173,14 @@ def test_recovery_counts_intervals_that_hold_the_truth():
 def test_backfill_diagnosis_table_means_over_seeds():
     from experiments.backfill_diagnosis import SHOWN, report
     fitted = {k: 0.1 for k in SHOWN}
-    rows = [{"seed": s, "variant": "the backfill world", "moved": m, "fitted": {**fitted, "egg_emergence": e},
+    rows = [{"seed": s, "variant": "the backfill world", "frozen": f_, "fitted": {**fitted, "egg_emergence": e},
              "filtered": [f, 2.0, 3.0], "smoothed": [1.0, 1.0, 1.0], "f1": [90.0, 60.0 + s, 80.0, 95.0]}
-            for s, (f, e) in enumerate(((10.0, 0.4), (12.0, 0.2))) for m in ("", "backfill_share 0.2")]
+            for s, (f, e) in enumerate(((10.0, 0.4), (12.0, 0.2))) for f_ in ("", "backfill_capping")]
     lines = report(rows, 2, 1.0)
-    own = next(line for line in lines if "its own fit" in line)
-    moved = next(line for line in lines if "its fit, backfill_share 0.2" in line)
+    own = next(line for line in lines if "its own fit |" in line)
+    frozen = next(line for line in lines if "its own fit, backfill_capping frozen at 0" in line)
     assert "| 0.300 |" in own and "11.0 / 2.0 / 3.0" in own and "90.0 / 60.5 / 80.0 / 95.0" in own
-    assert moved.count("|") == own.count("|")
+    assert frozen.count("|") == own.count("|")
 
 
 def test_egg_rows_know_whether_their_laying_was_seen():

@@ -15,7 +15,7 @@ from beefilter.season import Annotations
 
 def test_unconstrained_round_trip_and_frozen_fields():
     p = ModelParams(egg_cannibalism=0.3, worker_drone_ratio=7.0, early_emergence=0.1, e_correct=0.7, e_incorrect=0.2,
-                    honey_capping=0.05, scan_echo=0.3, backfill_share=0.1)
+                    honey_capping=0.05, scan_echo=0.3, backfill_share=0.1, backfill_capping=0.2)
     back = from_unconstrained(to_unconstrained(p), p.replace(b_noise=0.2))
     for name in DEFAULT_TRAINABLE:
         assert np.isclose(float(getattr(back, name)), float(getattr(p, name)), rtol=1e-5), name
@@ -56,8 +56,9 @@ FD_SCRIPT = textwrap.dedent("""
     labels = rng.integers(-1, 5, m).astype(np.int8)
     seq = build_sequences(obs, n, np.arange(n), labels)
     bits = int(seq.days.max()).bit_length()
-    base = ModelParams(egg_cannibalism=0.2, egg_emergence=0.1, early_emergence=0.1, backfill_share=0.1)
-    free = to_unconstrained(base, DEFAULT_TRAINABLE + ("backfill_share",))  # frozen by default
+    base = ModelParams(egg_cannibalism=0.2, egg_emergence=0.1, early_emergence=0.1, backfill_share=0.1,
+                       backfill_capping=0.1)
+    free = to_unconstrained(base, DEFAULT_TRAINABLE)
     names = sorted(free)
     x0 = jnp.asarray([free[k] for k in names], jnp.float64)
     for loss in (supervised_loss, unsupervised_loss):

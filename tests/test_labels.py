@@ -168,7 +168,7 @@ JOINT_SCRIPT = textwrap.dedent("""
     want = {c: 0.0 for c in cells}
     for m in np.flatnonzero(np.isin(obs.cell, cells)):
         c = int(obs.cell[m])
-        col = table[row_codes[m]] if row_codes[m] >= 0 else np.ones(45)
+        col = table[row_codes[m]] if row_codes[m] >= 0 else np.ones(46)
         factor["nest"], factor["store"] = col[:43], col[43:]
         ref[c].observe(d, T, obs.t[m], int(obs.sensor[m]), np.float32(obs.score[m]), float(obs.position_confidence[m]))
         want[c] += ref[c].log_z

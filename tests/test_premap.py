@@ -112,7 +112,7 @@ def test_first_table_matches_an_event_by_event_simulation(model):
     days, n = 6, 200_000
     images = np.array([1, 2, 1, 1, 2, 1], float)
     table = first_table(np.arange(1.0, days + 1), images, PARAMS, model, start=0.0)
-    assert table.shape == (days + 1, 45)
+    assert table.shape == (days + 1, 46)
     np.testing.assert_allclose(table.sum(1), 1.0, atol=1e-6)
     lanes = table.astype(np.float64)
     cls = lanes[:, :S.NUM_STATES] @ S.CLASS_MATRIX
@@ -162,13 +162,17 @@ def test_backfilling_moves_a_share_of_the_emptied_cells_into_the_storage_lane():
     a, prior, _ = _chain(get_model("generative"), PARAMS.replace(backfill_share=0.25))
     np.testing.assert_allclose(a.sum(axis=1), 1.0, atol=1e-6)
     brood = np.arange(S.NUM_STATES) != S.OTHER
-    store, honey = S.NUM_STATES, S.NUM_STATES + 1
+    store, honey, filled = S.NUM_STATES, S.NUM_STATES + 1, S.NUM_STATES + 2
     nest = slice(0, S.NUM_STATES)
-    np.testing.assert_allclose(a[nest, store][brood], 0.25 * base[nest, S.OTHER][brood], atol=1e-7)
+    np.testing.assert_allclose(a[nest, filled][brood], 0.25 * base[nest, S.OTHER][brood], atol=1e-7)
     np.testing.assert_allclose(a[nest, S.OTHER][brood], 0.75 * base[nest, S.OTHER][brood], atol=1e-7)
-    assert a[S.OTHER, store] == 0 and a[S.OTHER, S.OTHER] == base[S.OTHER, S.OTHER]  # an empty cell is not emptied
+    assert a[S.OTHER, filled] == 0 and a[S.OTHER, S.OTHER] == base[S.OTHER, S.OTHER]  # an empty cell is not emptied
     np.testing.assert_allclose(a[:, 1:store], base[:, 1:store], atol=1e-7)
-    # the storage lanes: open storage capped as honey at honey_capping, honey kept; neither laid in
-    np.testing.assert_allclose(a[store:, store:], [[0.9, 0.1], [0.0, 1.0]], atol=1e-7)
+    # the storage lanes: open storage capped as honey at honey_capping, back-filled nectar at
+    # backfill_capping, honey kept; none laid in, and open storage entered by no nest cell
+    np.testing.assert_allclose(a[store:, store:], [[0.9, 0.1, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]], atol=1e-7)
+    a2, _, _ = _chain(get_model("generative"), PARAMS.replace(backfill_share=0.25, backfill_capping=0.2))
+    np.testing.assert_allclose(a2[filled, store:], [0.0, 0.2, 0.8], atol=1e-7)
     np.testing.assert_array_equal(a[store:, nest], 0.0)
     np.testing.assert_array_equal(a[nest, honey], 0.0)
+    np.testing.assert_array_equal(a[nest, store], 0.0)

@@ -58,12 +58,13 @@ def test_replay_matches_reference(backend, stream, chunk, segments, gates, model
        st.sampled_from([0.0, 0.6]), st.sampled_from([1, 3]))
 def test_generative_replay_matches_reference(backend, stream, chunk, backfill, capping, echo, segments):
     """The generative model's filter (beefilter.generative) against its own per-cell reference,
-    log normalisers included, with and without back-filling, honey capping and echoes within a
+    log normalisers included, with and without back-filling, capping of honey and of back-filled
+    nectar, and echoes within a
     scan (``scan_echo``), the compiled replay in one piece of the stream or three."""
     num_cells, obs = stream
     params = ModelParams(egg_cannibalism=0.3, egg_emergence=0.1, early_emergence=0.2, open_detection=0.6, laying_seen=0.5,
                          false_candidate_rate=0.02, nest_share=0.7, storage_detection=0.85, backfill_share=backfill,
-                         honey_capping=capping, scan_echo=echo)
+                         honey_capping=capping, backfill_capping=0.5 * capping, scan_echo=echo)
     result = replay(obs, num_cells, params, chunk_size=chunk, filter="generative", backend=backend,
                     segments=segments)
     posts, daily, final, log_z = reference_replay(params.to_dict(), num_cells, obs.t, obs.cell, obs.sensor,
@@ -86,10 +87,11 @@ def test_replay_with_first_beliefs_per_cell_matches_reference(backend, stream, m
     num_cells, obs = stream
     rng = np.random.default_rng(seed)
     storage = model == "generative"
-    table = rng.dirichlet(np.full(45 if storage else 43, 0.3), size=3).astype(np.float32)
-    table = np.pad(table, ((0, 0), (0, 45 - table.shape[1])))
+    table = rng.dirichlet(np.full(46 if storage else 43, 0.3), size=3).astype(np.float32)
+    table = np.pad(table, ((0, 0), (0, 46 - table.shape[1])))
     first = FirstBeliefs(table, rng.integers(0, 3, num_cells).astype(np.int32))
-    params = ModelParams(open_detection=0.7, honey_capping=0.2) if storage else ModelParams()
+    params = (ModelParams(open_detection=0.7, honey_capping=0.2, backfill_share=0.3, backfill_capping=0.4) if storage
+              else ModelParams())
     result = replay(obs, num_cells, params, filter=model, backend=backend, first=first)
     out = reference_replay(params.to_dict(), num_cells, obs.t, obs.cell, obs.sensor, obs.score,
                            obs.position_confidence, result.daily_t, generative=storage, first=first)
@@ -110,7 +112,7 @@ def test_generative_replay_and_objective_agree_on_a_season():
     season, _ = simulate_season(SeasonConfig(days=6.0, full_scans=12), seed=3)
     obs, n = season.observations, season.num_cells
     params = ModelParams(egg_cannibalism=0.3, open_detection=0.7, nest_share=0.6, storage_detection=0.8,
-                         backfill_share=0.1, honey_capping=0.1)
+                         backfill_share=0.1, honey_capping=0.1, backfill_capping=0.2)
     total = replay(obs, n, params, filter="generative").log_normalizer.astype(np.float64).sum()
     seq = build_sequences(obs, n, np.arange(n), np.full(len(obs), -1, np.int8))
     cls, log_z = filter_sequences(params, seq, max(1, int(seq.days.max()).bit_length()), model="generative")
@@ -135,6 +137,26 @@ def test_a_storage_cell_whose_detections_stop_is_capped_honey():
     assert results[0.1].final_state[0, S.OTHER] > 0.99  # capped honey is *other* to every sensor
 
 
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_a_backfilled_cell_whose_detections_stop_is_capped_nectar(backend):
+    """Capped brood for six days, then emerged and seen open for six, then only misses for two
+    weeks: with back-filled nectar capped at its own rate (``backfill_capping``), the misses are a
+    back-filled cell capped, far likelier than brood laid unseen and capped, which the model is
+    left with where that rate is 0 (the comb's open storage never caps it)."""
+    brood, empty, capped = (np.arange(d * 3) / 3.0 for d in (6, 6, 14))
+    t = np.concatenate([brood, 6 + empty, 12 + capped]) + 0.1
+    sensor = np.r_[np.ones(len(brood), int), np.zeros(len(empty), int), np.ones(len(capped), int)]
+    score = np.r_[np.full(len(brood), 0.9), np.full(len(empty) + len(capped), 0.2)].astype(np.float32)
+    obs = Observations.from_arrays(t, np.zeros(len(t), int), sensor, score, np.ones(len(t), np.float32))
+    base = get_model("generative").default_params().replace(backfill_share=0.3)
+    results = {f: replay(obs, 1, base.replace(backfill_capping=f), filter="generative", backend=backend)
+               for f in (0.0, 0.15)}
+    log_lik = {f: float(r.log_normalizer.astype(np.float64).sum()) for f, r in results.items()}
+    assert log_lik[0.15] > log_lik[0.0] + 20
+    assert results[0.0].final_state[0, S.OTHER] < 0.95  # brood laid unseen keeps its mass
+    assert results[0.15].final_state[0, S.OTHER] > 0.999
+
+
 def test_every_model_speaks_the_kernels_shapes():
     """Each model's first belief, storage lanes, day step and rows have the shapes every kernel
     reads; the compiled replay refuses a model that does not (it would read past its tables)."""
@@ -148,11 +170,11 @@ def test_every_model_speaks_the_kernels_shapes():
     for model in MODELS.values():
         params = model.default_params()
         start, store = model.first(params, transition_matrix(build_chain(params)))
-        assert start.shape == (S.NUM_STATES,) and store.shape == (2,), model.name
-        assert model.storage_step(params, jnp.float32).shape == (2, 2)
+        assert start.shape == (S.NUM_STATES,) and store.shape == (3,), model.name
+        assert model.storage_step(params, jnp.float32).shape == (3, 3)
         nest, storage = model.rows(params, jnp.asarray([0, 1, 2]), jnp.full(3, 0.7), jnp.ones(3), Gates(),
                                    jnp.float32)
-        assert nest.shape == (3, S.NUM_STATES) and storage.shape == (3, 2), model.name
+        assert nest.shape == (3, S.NUM_STATES) and storage.shape == (3, 3), model.name
     if not native.available():
         return
     from beefilter.native.replay import model_tables

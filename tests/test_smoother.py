@@ -115,9 +115,10 @@ def test_smoothed_marginals_equal_enumeration(data):
 
 
 def generative_brute_force(p: dict, t, sensor, score, conf, days, start=None):
-    """The same for the generative model (beefilter.generative): 45 states, the nest's 43, open
-    storage, which back-filling feeds from *other*, and capped honey, which open storage enters
-    with honey_capping; each whole day weighs by "no E row" (nest) or keep (storage); every row
+    """The same for the generative model (beefilter.generative): 46 states, the nest's 43, open
+    storage, capped honey and back-filled nectar, which back-filling feeds from *other*; honey
+    is entered from open storage with honey_capping and from back-filled nectar with
+    backfill_capping; each whole day weighs by "no E row" (nest) or keep (storage); every row
     integrated with its generative likelihood; the joint of every path built outright."""
     T = transition_matrix(p)
     w = np.full(N_STATES, 1 - p["false_candidate_rate"])
@@ -132,15 +133,17 @@ def generative_brute_force(p: dict, t, sensor, score, conf, days, start=None):
     windows = [(t[m - 1], t[m]) for m in range(1, len(t)) if t[m] - t[m - 1] > UNTRACKED_GAP_DAYS]
 
     def one_day(w, keep):
-        day = np.zeros((N_STATES + 2, N_STATES + 2))
+        store, honey, filled = N_STATES, N_STATES + 1, N_STATES + 2
+        day = np.zeros((N_STATES + 3, N_STATES + 3))
         day[:N_STATES, :N_STATES] = T * w
-        fill = p.get("backfill_share", 0.0)  # back-filled: that share of the cells emptied goes to storage
+        fill = p.get("backfill_share", 0.0)  # back-filled: that share of the cells emptied goes to nectar
         emptied = np.arange(N_STATES) != START["other"]
-        day[:N_STATES, N_STATES] = np.where(emptied, fill * day[:N_STATES, START["other"]], 0.0)
-        day[:N_STATES, START["other"]] -= day[:N_STATES, N_STATES]
-        h = p.get("honey_capping", 0.0)
-        day[N_STATES, N_STATES], day[N_STATES, N_STATES + 1] = keep * (1 - h), keep * h
-        day[N_STATES + 1, N_STATES + 1] = keep
+        day[:N_STATES, filled] = np.where(emptied, fill * day[:N_STATES, START["other"]], 0.0)
+        day[:N_STATES, START["other"]] -= day[:N_STATES, filled]
+        h, f = p.get("honey_capping", 0.0), p.get("backfill_capping", 0.0)
+        day[store, store], day[store, honey] = keep * (1 - h), keep * h
+        day[filled, filled], day[filled, honey] = keep * (1 - f), keep * f
+        day[honey, honey] = keep
         return day
 
     tracked_day, untracked_day = one_day(w, keep), one_day(np.ones(N_STATES), 1.0)
@@ -149,7 +152,7 @@ def generative_brute_force(p: dict, t, sensor, score, conf, days, start=None):
         if anchor is None:
             anchor, done = time, 0
         k = math.floor(time - anchor) - done
-        A = np.eye(N_STATES + 2)
+        A = np.eye(N_STATES + 3)
         for j in range(done, done + k):  # the prediction into the step from anchor + j + 1
             mid = anchor + j + 1.5
             A = A @ (untracked_day if any(a <= mid < b for a, b in windows) else tracked_day)
@@ -158,7 +161,7 @@ def generative_brute_force(p: dict, t, sensor, score, conf, days, start=None):
         first_step = first_step and k == 0
         step_mid = anchor + done + 0.5  # an E row in an untracked step: a sighting, nothing to swap
         untracked = sensor[i] == 2 and is_obs and not first_step and any(a <= step_mid < b for a, b in windows)
-        lik = np.ones(N_STATES + 2)
+        lik = np.ones(N_STATES + 3)
         ks.append(k)
         laid.append(None)
         if is_obs:
@@ -175,8 +178,8 @@ def generative_brute_force(p: dict, t, sensor, score, conf, days, start=None):
         mats.append(A)
         liks.append(lik)
         kinds.append((is_obs, i))
-    prior = np.append(p["nest_share"] * first_belief(p, T), [1 - p["nest_share"], 0.0]) if start is None else start
-    prior = prior * np.append(w, [keep, keep])  # the first clock step's day weight
+    prior = np.append(p["nest_share"] * first_belief(p, T), [1 - p["nest_share"], 0.0, 0.0]) if start is None else start
+    prior = prior * np.append(w, [keep] * 3)  # the first clock step's day weight
     joint = (prior @ mats[0]) * liks[0]  # axis e: the state at event e
     for A, lik in zip(mats[1:], liks[1:]):
         joint = joint[..., None] * A[(None,) * (joint.ndim - 1)] * lik
@@ -198,13 +201,14 @@ def test_generative_smoothed_marginals_equal_enumeration(data):
     p = ModelParams(egg_emergence=0.2, egg_cannibalism=0.3, laying_seen=0.5, false_candidate_rate=0.05,
                     nest_share=0.6, storage_detection=0.7, open_detection=0.8,
                     backfill_share=data.draw(st.sampled_from([0.0, 0.5])),
-                    honey_capping=data.draw(st.sampled_from([0.0, 0.3])))
+                    honey_capping=data.draw(st.sampled_from([0.0, 0.3])),
+                    backfill_capping=data.draw(st.sampled_from([0.0, 0.2])))
     obs = Observations.from_arrays(t, np.zeros(m, int), sensor, score, conf)
     first = None
     if data.draw(st.booleans()):  # the cell's own first belief (premap.FirstBeliefs)
         from beefilter.premap import FirstBeliefs
 
-        start = np.random.default_rng(m).dirichlet(np.full(N_STATES + 2, 0.5)).astype(np.float32)
+        start = np.random.default_rng(m).dirichlet(np.full(N_STATES + 3, 0.5)).astype(np.float32)
         first = FirstBeliefs(start[None], np.zeros(1, np.int32))
     r = smooth(obs, 1, p, days=days, filter="generative", first=first)
     own = None if first is None else first.table[0].astype(np.float64)

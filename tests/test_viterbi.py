@@ -91,22 +91,25 @@ def test_viterbi_path_is_optimal(data):
 
 
 def generative_node_model(p, t, sensor, score, conf, start=None):
-    """The same for the generative model: 45 states (lane 43 open storage, which only
-    back-filling from *other* enters, lane 44 capped honey, which only open storage enters, with
-    honey_capping, and nothing leaves), days weighted by "no E row", every row integrated, a log
-    prior (``start`` ``(45,)``, else the model's first belief)."""
+    """The same for the generative model: 46 states (lane 43 open storage, which nothing
+    enters; lane 45 back-filled nectar, which only back-filling from *other* enters; lane 44
+    capped honey, which open storage enters with honey_capping and back-filled nectar with
+    backfill_capping, and nothing leaves), days weighted by "no E row", every row integrated, a
+    log prior (``start`` ``(46,)``, else the model's first belief)."""
     w = np.full(N_STATES, 1 - p["false_candidate_rate"])
     w[START["egg"]] = 1 - p["laying_seen"]
-    keep, h = 1 - p["false_candidate_rate"], p.get("honey_capping", 0.0)
+    keep, h, f = 1 - p["false_candidate_rate"], p.get("honey_capping", 0.0), p.get("backfill_capping", 0.0)
+    store, honey, filled = N_STATES, N_STATES + 1, N_STATES + 2
 
     def log_day(w, keep):
-        day = np.zeros((N_STATES + 2, N_STATES + 2))
+        day = np.zeros((N_STATES + 3, N_STATES + 3))
         day[:N_STATES, :N_STATES] = transition_matrix(p) * w
-        fill = p.get("backfill_share", 0.0)  # back-filled: that share of the cells emptied goes to storage
+        fill = p.get("backfill_share", 0.0)  # back-filled: that share of the cells emptied goes to nectar
         emptied = np.arange(N_STATES) != START["other"]
-        day[:N_STATES, N_STATES] = np.where(emptied, fill * day[:N_STATES, START["other"]], 0.0)
-        day[:N_STATES, START["other"]] -= day[:N_STATES, N_STATES]
-        day[N_STATES, N_STATES], day[N_STATES, N_STATES + 1], day[N_STATES + 1, N_STATES + 1] = keep * (1 - h), keep * h, keep
+        day[:N_STATES, filled] = np.where(emptied, fill * day[:N_STATES, START["other"]], 0.0)
+        day[:N_STATES, START["other"]] -= day[:N_STATES, filled]
+        day[store, store], day[store, honey], day[honey, honey] = keep * (1 - h), keep * h, keep
+        day[filled, filled], day[filled, honey] = keep * (1 - f), keep * f
         return np.where(day > 0, np.log(np.maximum(day, 1e-300)), -np.inf)
 
     # a day whose midpoint lies in a gap of over UNTRACKED_GAP_DAYS between rows (the robot down) has no weight
@@ -136,8 +139,8 @@ def generative_node_model(p, t, sensor, score, conf, start=None):
         mats.append(A)
         liks.append(lik)
     if start is None:
-        start = np.append(p["nest_share"] * first_belief(p, transition_matrix(p)), [1 - p["nest_share"], 0.0])
-    start = start * np.append(w, [keep, keep])  # the first clock step's day weight
+        start = np.append(p["nest_share"] * first_belief(p, transition_matrix(p)), [1 - p["nest_share"], 0.0, 0.0])
+    start = start * np.append(w, [keep] * 3)  # the first clock step's day weight
     liks[0] = liks[0] + np.log(np.maximum(start, 1e-300))
     return mats, liks
 
@@ -152,13 +155,14 @@ def test_generative_viterbi_path_is_optimal(data):
     if start == "own":
         from beefilter.premap import FirstBeliefs
 
-        start = np.random.default_rng(m).dirichlet(np.full(N_STATES + 2, 0.5))
+        start = np.random.default_rng(m).dirichlet(np.full(N_STATES + 3, 0.5))
         first = FirstBeliefs(start[None].astype(np.float32), np.zeros(1, np.int32))
     # sharp day weights (an unseen laying costs 0.1, a day without a false candidate 0.6),
     # so that they decide the path
     p = ModelParams(egg_emergence=0.4, laying_seen=0.9, false_candidate_rate=0.4, nest_share=0.6,
                     storage_detection=0.7, open_detection=0.8, backfill_share=data.draw(st.sampled_from([0.0, 0.5])),
-                    honey_capping=data.draw(st.sampled_from([0.0, 0.4])))
+                    honey_capping=data.draw(st.sampled_from([0.0, 0.4])),
+                    backfill_capping=data.draw(st.sampled_from([0.0, 0.3])))
     obs = Observations.from_arrays(t, np.zeros(m, int), sensor, score, conf)
     plan = plan_replay(obs, 1, None)
     path = viterbi(plan, p, filter="generative", first=first)
@@ -166,10 +170,11 @@ def test_generative_viterbi_path_is_optimal(data):
     got = path.node_state[live][np.argsort(plan.out_index[live])]
     mats, liks = generative_node_model(p.to_dict(), t, sensor, score, conf,
                                        None if first is None else first.table[0].astype(np.float64))
-    best = max(path_score(mats, liks, s) for s in itertools.product(range(N_STATES + 2), repeat=m))
+    best = max(path_score(mats, liks, s) for s in itertools.product(range(N_STATES + 3), repeat=m))
     # storage is reported as *other*; once storage, always, and once honey, always: any all-*other*
-    # suffix can be open storage, then capped honey
-    candidates = [np.r_[got[:k], np.full(j - k, N_STATES), np.full(m - j, N_STATES + 1)]
+    # suffix can be open storage or back-filled nectar, then capped honey
+    candidates = [np.r_[got[:k], np.full(j - k, lane), np.full(m - j, N_STATES + 1)]
+                  for lane in (N_STATES, N_STATES + 2)
                   for k in range(m + 1) for j in range(k, m + 1) if (got[k:] == START["other"]).all()]
     assert np.isclose(max(path_score(mats, liks, c) for c in candidates), best, atol=1e-3)
 

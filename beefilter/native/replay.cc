@@ -28,7 +28,7 @@ struct Model {
   const float* to_other;     // (43,)
   const float* entry;        // (43,)
   const float* start;        // (G, 43) first beliefs: row start_group[cell] (row 0 without groups)
-  const float* storage_start;   // (G, 2) the storage lanes' weights beside each (generative)
+  const float* storage_start;   // (G, 3) the storage lanes' weights beside each (generative)
   const int32_t* start_group;   // (N,) a cell's row of start, or null for row 0 for every cell
   const float* day_weight;   // (43,) per-day weight, or null
   const float* rows;         // (18, 43) likelihood of each outcome of beefilter/outcomes.py's
@@ -39,14 +39,15 @@ struct Model {
                              // after an E+ in the same clock step (a repeat) in a tracked and in
                              // an untracked step, at position confidence 0
   const float* egg_slope;    // (18,) d(egg day 1's likelihood)/d(confidence): it is affine in it
-  const float* storage_rows; // (18, 2) likelihood of each outcome for a storage cell, or null
-  const float* storage_step; // (2, 2) one day of the storage lanes (open storage, capped honey)
-  const float* free_storage_step;  // (2, 2) the same on an untracked day, without its day weight
+  const float* storage_rows; // (18, 3) likelihood of each outcome for a storage cell, or null
+  const float* storage_step; // (3, 3) one day of the storage lanes (open storage, capped honey,
+                             // back-filled nectar), rows from, columns to
+  const float* free_storage_step;  // (3, 3) the same on an untracked day, without its day weight
   const double* untracked_start;   // (U,) sorted starts of the robot's down-times (beefilter/untracked.py)
   const double* untracked_end;     // (U,) their ends: a clock step whose midpoint lies in one has no day weight
   int64_t num_untracked;
   float uncertainty;
-  float backfill;       // share of each day's emptied cells moved to storage (generative)
+  float backfill;       // share of each day's emptied cells back-filled with nectar (generative)
   float b_positive, c_positive, c_if_larva, c_otherwise, c_if_capped, e_positive;
   double scan_days;     // a B or C row this soon after one of its sensor on the cell is an echo
   int32_t gated;        // 1: the paper's gates and mixture; 0: every row integrated (generative)
@@ -76,11 +77,12 @@ struct Outputs {
   int64_t* next_day;     // (1,) the first snapshot not yet taken
   double* echo;          // (N, 4) each cell's last B row's time and outcome (1 positive), then
                          // its last C row's (time -inf before any), or null: no echoes scored
+  float* filled;         // (N,) each cell's back-filled lane (generative): its 48-float row is full
 };
 
 // Class sums for the state order of states.py (checked by replay.py): other = 0, egg = 1-3,
 // larva = 4-15, capped = 16-42.
-// A storage cell (generative filter), open or capped honey, is *other*.
+// A storage cell (generative filter), open, capped honey or back-filled, is *other*.
 inline void ClassProbs(const Vec& b, float storage, bool normalise, float* out) {
   V larva = b.v[0];
   for (int l = 0; l < W; ++l)
@@ -121,21 +123,23 @@ inline bool Untracked(const Model& md, double mid) {
 // storage) and 47 (capped honey), and the clock in the other pad lanes (the anchor, a double,
 // in lanes 44-45, the days done, an int32, in 46, times 4, plus 2 while in the cell's first
 // clock step, plus 1 where an E row above its gate came since the clock's last whole day), so an
-// event touches three cache lines.
+// event touches three cache lines; the back-filled lane is the cell's float in Outputs::filled.
 struct CellState {
   Vec b;
   double anchor;
   int32_t done;
-  float storage, honey;
+  float storage, honey, filled;
   bool laid;  // a positive E row came in the current clock step: the next one is a repeat
   bool first;  // still in the cell's first clock step (its weight is in the first belief)
 
-  // one day of the storage lanes, open storage taking in `flow` back-filled cells (as
+  // one day of the storage lanes, the back-filled lane taking in `flow` emptied cells (as
   // beefilter.filter.predict_days_storage)
   inline void StorageDay(const float* step, float flow) {
-    const float s = storage * step[0] + honey * step[2] + flow;
-    honey = storage * step[1] + honey * step[3];
+    const float s = storage * step[0] + honey * step[3] + filled * step[6];
+    const float h = storage * step[1] + honey * step[4] + filled * step[7];
+    filled = storage * step[2] + honey * step[5] + filled * step[8] + flow;
     storage = s;
+    honey = h;
   }
 
   inline void AdvanceTo(double t, const ChainV& chain, const Vec* weight, const Model& md) {
@@ -143,7 +147,7 @@ struct CellState {
     const bool tracking = weight && md.num_untracked > 0;
     if (md.backfill > 0.f || tracking) {
       // day by day: of the cells emptied each day (brood state to *other*, lane 0), the
-      // back-filled share goes to open storage; an untracked day carries no day weight
+      // back-filled share goes to the back-filled lane; an untracked day carries no day weight
       Vec m;
       const double grid = anchor + done;
       for (int32_t d = 0; d < k; ++d) {
@@ -163,7 +167,7 @@ struct CellState {
       }
     } else {
       PredictDays(b, k, chain, weight);
-      if (storage != 0.f || honey != 0.f)
+      if (storage != 0.f || honey != 0.f || filled != 0.f)
         for (int32_t d = 0; d < k; ++d) StorageDay(md.storage_step, 0.f);
     }
     done += k;
@@ -173,9 +177,9 @@ struct CellState {
 
 constexpr int kRow = NV * W;  // floats per state row
 
-inline CellState Load(const float* state, int64_t cell) {
+inline CellState Load(const Outputs& o, int64_t cell) {
   CellState c;
-  std::memcpy(&c.b, state + cell * kRow, sizeof(Vec));
+  std::memcpy(&c.b, o.state + cell * kRow, sizeof(Vec));
   std::memcpy(&c.anchor, &c.b.v[2][12], sizeof(double));
   std::memcpy(&c.done, &c.b.v[2][14], sizeof(int32_t));
   c.laid = c.done & 1;
@@ -183,17 +187,19 @@ inline CellState Load(const float* state, int64_t cell) {
   c.done >>= 2;
   c.storage = c.b.v[2][K - 2 * W];
   c.honey = c.b.v[2][15];
+  c.filled = o.filled[cell];
   for (int l = K - 2 * W; l < W; ++l) c.b.v[2][l] = 0.f;
   return c;
 }
 
-inline void Store(CellState c, float* state, int64_t cell) {
+inline void Store(CellState c, const Outputs& o, int64_t cell) {
   c.b.v[2][K - 2 * W] = c.storage;
   std::memcpy(&c.b.v[2][12], &c.anchor, sizeof(double));
   const int32_t clock = c.done * 4 + (c.first ? 2 : 0) + (c.laid ? 1 : 0);
   std::memcpy(&c.b.v[2][14], &clock, sizeof(int32_t));
   c.b.v[2][15] = c.honey;
-  std::memcpy(state + cell * kRow, &c.b, sizeof(Vec));
+  std::memcpy(o.state + cell * kRow, &c.b, sizeof(Vec));
+  o.filled[cell] = c.filled;
 }
 
 // Observation m on its cell (a cell's first starts from its row of md.start).
@@ -201,10 +207,11 @@ void Observe(int64_t m, const Model& md, const ChainV& chain, const Vec* weight,
              const Outputs& o) {
   const int64_t cell = s.cell[m];
   const double t = s.t[m];
-  CellState c = Load(o.state, cell);
+  CellState c = Load(o, cell);
   if (std::isnan(c.anchor)) {
     const int64_t g = md.start_group ? md.start_group[cell] : 0;
-    c = {LoadRow(md.start + g * K), t, 0, md.storage_start[2 * g], md.storage_start[2 * g + 1], false, true};
+    const float* store = md.storage_start + 3 * g;
+    c = {LoadRow(md.start + g * K), t, 0, store[0], store[1], store[2], false, true};
   }
   c.AdvanceTo(t, chain, weight, md);
   const int sensor = s.sensor[m];
@@ -251,20 +258,23 @@ void Observe(int64_t m, const Model& md, const ChainV& chain, const Vec* weight,
       joint.v[k] = mixed.v[k] * lik.v[k];
       zv += joint.v[k];
     }
-    const float joint_storage = md.storage_rows ? c.storage * md.storage_rows[2 * outcome] : 0.f;
-    const float joint_honey = md.storage_rows ? c.honey * md.storage_rows[2 * outcome + 1] : 0.f;
-    const float z = Sum(zv) + joint_storage + joint_honey;
+    const float* store = md.storage_rows ? md.storage_rows + 3 * outcome : nullptr;
+    const float joint_storage = store ? c.storage * store[0] : 0.f;
+    const float joint_honey = store ? c.honey * store[1] : 0.f;
+    const float joint_filled = store ? c.filled * store[2] : 0.f;
+    const float z = Sum(zv) + joint_storage + joint_honey + joint_filled;
     if (std::isfinite(z) && z > 1e-30f) {
       const float inv = 1.f / z;
       for (int k = 0; k < NV; ++k) c.b.v[k] = joint.v[k] * inv;
       c.storage = joint_storage * inv;
       c.honey = joint_honey * inv;
+      c.filled = joint_filled * inv;
       log_z = std::log(z);
     } else {
       c.b = mixed;
     }
   }
-  ClassProbs(c.b, c.storage + c.honey, md.normalise_class, o.posterior + m * 4);
+  ClassProbs(c.b, c.storage + c.honey + c.filled, md.normalise_class, o.posterior + m * 4);
   o.integrated[m] = integrate;
   o.log_normalizer[m] = log_z;
   if (sensor == kSensorE && score > md.e_positive) {
@@ -273,7 +283,7 @@ void Observe(int64_t m, const Model& md, const ChainV& chain, const Vec* weight,
     c.done = 0;
     c.laid = true;
   }
-  Store(c, o.state, cell);
+  Store(c, o, cell);
 }
 
 // Day d's snapshot of the observed cells in [lo, hi): their prediction, written back.
@@ -281,16 +291,16 @@ void Snapshot(int64_t d, int64_t lo, int64_t hi, const Model& md, const ChainV& 
               const Stream& s, const Outputs& o) {
   const int64_t n = s.num_cells;
   for (int64_t cell = lo; cell < hi; ++cell) {
-    CellState c = Load(o.state, cell);
+    CellState c = Load(o, cell);
     if (std::isnan(c.anchor)) {  // not observed before this day: uniform over the classes
       std::fill(o.daily + (d * n + cell) * 4, o.daily + (d * n + cell) * 4 + 4, 0.25f);
       o.daily_observed[d * n + cell] = 0;
       continue;
     }
     c.AdvanceTo(s.days[d], chain, weight, md);
-    ClassProbs(c.b, c.storage + c.honey, md.normalise_class, o.daily + (d * n + cell) * 4);
+    ClassProbs(c.b, c.storage + c.honey + c.filled, md.normalise_class, o.daily + (d * n + cell) * 4);
     o.daily_observed[d * n + cell] = 1;
-    Store(c, o.state, cell);
+    Store(c, o, cell);
   }
 }
 
@@ -322,6 +332,7 @@ void beefilter_replay_piece(const Model* md, const Stream* s, const Outputs* o, 
         if (c >= lo && c < hi) {
           const char* row = reinterpret_cast<const char*>(o->state + c * kRow);
           for (int line = 0; line < kRow * 4; line += 64) __builtin_prefetch(row + line, 1);
+          __builtin_prefetch(o->filled + c, 1);
           if (o->echo) __builtin_prefetch(o->echo + c * 4, 1);
         }
       }
@@ -342,9 +353,9 @@ void beefilter_replay_piece(const Model* md, const Stream* s, const Outputs* o, 
   *o->next_day = d;
 }
 
-// The initial state rows (N, 48): uniform belief lanes (the final state of a cell never
-// observed), NaN anchor (a cell takes `start` at its first event).
-void beefilter_replay_init(float* state, int64_t n) {
+// The initial state rows (N, 48) and back-filled lanes (N,): uniform belief lanes (the final
+// state of a cell never observed), NaN anchor (a cell takes `start` at its first event).
+void beefilter_replay_init(float* state, float* filled, int64_t n) {
   CellState c;
   c.b = Zero();
   for (int i = 0; i < K; ++i) c.b.v[i / W][i % W] = 1.f / K;
@@ -352,9 +363,13 @@ void beefilter_replay_init(float* state, int64_t n) {
   c.done = 0;
   c.storage = 0.f;
   c.honey = 0.f;
+  c.filled = 0.f;
   c.laid = false;
   c.first = false;
-  for (int64_t i = 0; i < n; ++i) Store(c, state, i);
+  Outputs o{};
+  o.state = state;
+  o.filled = filled;
+  for (int64_t i = 0; i < n; ++i) Store(c, o, i);
 }
 
 int64_t beefilter_replay_abi() { return (sizeof(Model) << 16) | (sizeof(Stream) << 8) | sizeof(Outputs); }

@@ -8,7 +8,7 @@ that day: no host plan, no sort, no padding.  The model's tables (chain, likelih
 outcome, first belief, day weights) are built here with the same JAX functions the jitted
 replay uses, so both read one definition of the model.  ctypes releases the GIL for the call;
 a replay split into ``segments`` pieces of the stream reports progress and can be interrupted
-between them.  Working memory beyond the outputs: one 192-byte row per cell.
+between them.  Working memory beyond the outputs: one 192-byte row and one float per cell.
 """
 from __future__ import annotations
 
@@ -58,7 +58,7 @@ class _Stream(ctypes.Structure):
 
 class _Outputs(ctypes.Structure):
     _fields_ = [("posterior", _F), ("integrated", _U8), ("log_normalizer", _F), ("daily", _F),
-                ("daily_observed", _U8), ("state", _F), ("next_day", _I64), ("echo", _D)]
+                ("daily_observed", _U8), ("state", _F), ("next_day", _I64), ("echo", _D), ("filled", _F)]
 
 
 def _aligned_rows(n: int, width: int) -> np.ndarray:
@@ -120,9 +120,9 @@ def model_tables(params: ModelParams, gates: Gates, model: BroodModel) -> dict[s
     (``beefilter.model``, as the jitted replay reads them): the likelihood row of each
     outcome (``replay.cc``: ``Model::rows``) at position confidence 0, the slope in the confidence of its egg-day-1 entry (the
     only entry that reads it, affinely), the first belief, the day weight, and for a model
-    with storage cells a storage cell's likelihood of each outcome ``(18, 2)``, its first
-    weights and its day step ``(2, 2)`` (and the same without its day weight, for untracked days) (the first belief as a one-row table: ``start``
-    ``(1, 43)``, ``storage_start`` ``(1, 2)``).  Kept on disk for the next run at the same
+    with storage cells a storage cell's likelihood of each outcome ``(18, 3)``, its first
+    weights and its day step ``(3, 3)`` (and the same without its day weight, for untracked days) (the first belief as a one-row table: ``start``
+    ``(1, 43)``, ``storage_start`` ``(1, 3)``).  Kept on disk for the next run at the same
     parameters (``beefilter.tables_cache``)."""
     return kept_tables(tables_key(model, params, gates), lambda: _built_tables(params, gates, model))
 
@@ -193,13 +193,14 @@ def replay_native(obs: Observations, num_cells: int, days: np.ndarray, params: M
     daily = np.empty((d, n, S.NUM_CLASSES), np.float32)  # every entry written by the kernel's cores
     observed = np.empty((d, n), np.uint8)
     state = _aligned_rows(n, 48)  # each cell's belief and clock (replay.cc: CellState)
-    lib.beefilter_replay_init(_ptr(state, _F), ctypes.c_int64(n))
+    filled = np.empty(n, np.float32)  # each cell's back-filled lane
+    lib.beefilter_replay_init(_ptr(state, _F), _ptr(filled, _F), ctypes.c_int64(n))
     next_day = np.zeros(1, np.int64)
     # each cell's last B and C row (time, outcome), kept only where the model scores echoes
     echo = np.full((n, 4), -np.inf) if model.echoes and float(params.scan_echo) != 0.0 else None
     out = _Outputs(_ptr(posterior, _F), _ptr(integrated, _U8), _ptr(log_norm, _F), _ptr(daily, _F),
                    _ptr(observed, _U8), _ptr(state, _F), _ptr(next_day, _I64),
-                   _ptr(echo, _D) if echo is not None else None)
+                   _ptr(echo, _D) if echo is not None else None, _ptr(filled, _F))
     segments = max(1, min(segments, m))
     edges = np.linspace(0, m, segments + 1).astype(np.int64)
     for s in range(segments):
@@ -209,13 +210,13 @@ def replay_native(obs: Observations, num_cells: int, days: np.ndarray, params: M
             progress((s + 1) / segments)
     # The rows hold the belief in lanes 0-42, open storage in 43, the clock in 44-46 and capped
     # honey in 47 (replay.cc: CellState; lane 46 the days done times 4, plus 2 in the first step,
-    # plus 1 after an E row in the step); the final state is a view of them, not a copy (fresh memory is slow to fault in
+    # plus 1 after an E row in the step), the back-filled lane apart; the final state is a view of them, not a copy (fresh memory is slow to fault in
     # on this VM).
     final = state[:, :S.NUM_STATES]
     anchor = np.ascontiguousarray(state[:, 44:46]).view(np.float64)[:, 0]
     done = np.ascontiguousarray(state[:, 46:47]).view(np.int32)[:, 0] >> 2
     clock = anchor + done  # NaN where never observed
     if model.storage:  # the storage lanes folded into *other*, the last prediction normalised
-        final = np.asarray(fold_storage(final, state[:, [S.NUM_STATES, 47]]))
+        final = np.asarray(fold_storage(final, np.column_stack([state[:, S.NUM_STATES], state[:, 47], filled])))
     return ReplayResult(posterior, integrated.astype(bool), log_norm, days, daily, observed.astype(bool),
                         final, clock)

@@ -213,9 +213,8 @@ def _independent_rows(params, sensor, score, confidence, gates, dtype, repeat):
     store = jnp.where(is_b, params.storage_detection, jnp.where(is_c, 1.0 - params.storage_detection, store_e))
     honey = jnp.where(is_b, rows[:, _CAPPED_STATE], other * jnp.where(is_c, capped_miss, store_e))
     nest = rows * factor.astype(dtype)
-    # back-filled nectar: an open nest cell that is *other*, but never laid in (no egg day 1 to swap)
-    filled = other * jnp.where(is_b, params.open_detection, jnp.where(is_c, 1.0 - params.open_detection, store_e))
-    return nest, jnp.stack([other * store.astype(dtype), honey.astype(dtype), filled.astype(dtype)], axis=-1)
+    # back-filled nectar: an open nest cell that is *other* (never laid in, so never egg day 1's row)
+    return nest, jnp.stack([other * store.astype(dtype), honey.astype(dtype), nest[:, S.OTHER]], axis=-1)
 
 
 def day_weights(params: ModelParams, dtype=jnp.float32) -> jnp.ndarray:
@@ -262,7 +261,7 @@ def storage_day_weight(params: ModelParams, dtype=jnp.float32) -> jnp.ndarray:
     return day_weights(params, dtype)[S.OTHER]
 
 
-def storage_matrix(capping, keep, xp=np, dtype=np.float64, backfill_capping=0.0):
+def storage_matrix(capping, backfill_capping, keep, xp=np, dtype=np.float64):
     """``(3, 3)`` one day of the storage lanes (rows from, columns to): open storage is capped
     with probability ``capping``, back-filled nectar with ``backfill_capping``, capped honey stays,
     and all are weighted by ``keep`` (the day weight of a storage cell, 1 where the caller has
@@ -275,7 +274,17 @@ def storage_matrix(capping, keep, xp=np, dtype=np.float64, backfill_capping=0.0)
 
 def storage_step_of(params: ModelParams, keep=1.0, xp=np, dtype=np.float64):
     """``storage_matrix`` at ``params``' capping rates (``honey_capping``, ``backfill_capping``)."""
-    return storage_matrix(params.honey_capping, keep, xp, dtype, params.backfill_capping)
+    return storage_matrix(params.honey_capping, params.backfill_capping, keep, xp, dtype)
+
+
+def lane_detection(params: ModelParams) -> np.ndarray:
+    """``(46,)`` float64 probability that one image of a cell in each lane is a detection (a B
+    row): ``open_detection`` for the open brood states, *other* and back-filled nectar (nest
+    cells), ``2 b_given_capped`` (at most 1) for capped brood and capped honey, and
+    ``storage_detection`` for open storage."""
+    capped = min(2.0 * float(params.b_given_capped), 1.0)
+    detect = np.where(S.CLASS_MATRIX[:, S.CAPPED] > 0, capped, float(params.open_detection))
+    return np.r_[detect, float(params.storage_detection), capped, float(params.open_detection)]
 
 
 def backfilled_lanes(matrix, backfill, storage, xp=np):

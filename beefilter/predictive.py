@@ -37,8 +37,8 @@ import dataclasses
 import numpy as np
 
 from . import states as S
-from .generative import (HONEY_LANE, NUM_LANES, STORAGE_LANE, STORAGE_LANES, backfilled_lanes, day_weights, first_mixture,
-                         nest_and_storage_rows, storage_day_weight, storage_step_of)
+from .generative import (NUM_LANES, STORAGE_LANES, backfilled_lanes, day_weights, first_mixture,
+                         lane_detection, nest_and_storage_rows, storage_day_weight, storage_step_of)
 from .observations import Observations
 from .params import Gates, ModelParams
 from .echo import REPEATED_LAYING, echo_codes, previous_in_scan
@@ -47,7 +47,6 @@ from .sensors import SENSOR_B, SENSOR_C, SENSOR_E, b_table, c_table, positive_ou
 from .transition import build_chain, transition_matrix
 from .untracked import UNTRACKED_GAP_DAYS, UNTRACKED_STEP, in_windows, untracked_windows
 
-STORAGE, HONEY = STORAGE_LANE, HONEY_LANE  # lanes 43 and 44: open storage, capped honey (45: back-filled)
 UNMAPPED = -1  # a day after the cell's last row
 _CELL_BLOCK = 8192  # cells per forward pass: bounds the (cells, days, 46) evidence array
 
@@ -291,9 +290,7 @@ def draw_rows(obs: Observations, paths: Paths, draw: int, params: ModelParams = 
     rng = np.random.default_rng([seed, draw])
     state, clock = paths.state[draw], paths.clock
     lane_class = np.append(S.STATE_CLASS, [S.OTHER] * STORAGE_LANES)
-    capped_detection = min(2.0 * float(params.b_given_capped), 1.0)
-    detect = np.where(lane_class == S.CAPPED, capped_detection, float(params.open_detection))
-    detect[STORAGE], detect[HONEY] = float(params.storage_detection), capped_detection
+    detect = lane_detection(params)
     b_pos = np.asarray(b_table(params), np.float64)
     b_pos = b_pos[0] / (b_pos[0] + b_pos[1])  # an outcome given a detection
     c_pos = np.asarray(c_table(params), np.float64)[0]

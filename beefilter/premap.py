@@ -37,7 +37,7 @@ import numpy as np
 
 from . import states as S
 from .choices import FIRST_BELIEFS
-from .generative import NUM_LANES, backfilled_lanes, storage_step_of
+from .generative import NUM_LANES, backfilled_lanes, lane_detection, storage_step_of
 from .model import BroodModel, get_model
 from .observations import Observations
 from .params import ModelParams
@@ -86,15 +86,12 @@ def _chain(model: BroodModel, params: ModelParams) -> tuple[np.ndarray, np.ndarr
     kept = kept_tables(key_of({"kind": "premap", "params": params_record(params)}),
                        lambda: dict(zip(("a", "prior"), (np.asarray(x) for x in _matrix_and_prior_jit(params)))))
     a, prior = (np.asarray(kept[k], dtype=np.float64) for k in ("a", "prior"))
-    capped = S.CLASS_MATRIX[:, S.CAPPED] > 0
-    detect = np.where(capped, min(2.0 * float(params.b_given_capped), 1.0), float(params.open_detection))
+    detect = lane_detection(params)
     if model.storage:
         share = float(params.nest_share)
         a = backfilled_lanes(a, float(params.backfill_share), storage_step_of(params))
         prior = np.r_[share * prior, 1.0 - share, 0.0, 0.0]
-        detect = np.r_[detect, float(params.storage_detection), min(2.0 * float(params.b_given_capped), 1.0),
-                       float(params.open_detection)]
-    return a, prior / prior.sum(), detect
+    return a, prior / prior.sum(), detect[:len(prior)]
 
 
 def _class_probs(lanes: np.ndarray, storage: bool) -> np.ndarray:

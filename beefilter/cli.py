@@ -304,6 +304,10 @@ def build_parser() -> argparse.ArgumentParser:
                    f"{', '.join(DEFAULT_FROZEN)})")
     f.add_argument("--steps", type=int, default=300)
     f.add_argument("--patience", type=int, default=40, help="early stopping on the validation loss")
+    f.add_argument("--min-gain", type=float, metavar="NATS",
+                   help="a step that lowers the validation loss per row by no more than this is no progress "
+                        "for --patience (default 1e-5 for the likelihood objectives, whose Newton step crosses "
+                        "the flat valleys the optimiser crawls along; 1e-6 for the supervised one)")
     f.add_argument("--optimizer", choices=("adam", "lbfgs"),
                    help="adam (configurable step size) or lbfgs (optax.lbfgs: far fewer steps on one season); "
                         "default lbfgs for the unsupervised objective, adam for the supervised one")

@@ -9,13 +9,18 @@ from .cli import DEFAULT_BLOCK_MM
 
 def fit_config(args, trainable: tuple[str, ...]):
     """The ``FitConfig`` of ``beefilter fit``'s arguments (with none, ``fit.season_fit_config``)."""
-    from .fit import FitConfig
+    from .fit import SEASON_MIN_GAIN, FitConfig
 
     # L-BFGS for the unsupervised objective unless told otherwise: a dozen smooth parameters,
     # where it reached a better likelihood in under half Adam's time (benchmarks/fit.py)
     optimizer = args.optimizer or ("lbfgs" if args.objective in LIKELIHOOD_OBJECTIVES else "adam")
+    if args.min_gain is not None and not args.min_gain >= 0:
+        raise ValueError(f"--min-gain {args.min_gain:g}: expected a gain >= 0")
+    min_gain = args.min_gain if args.min_gain is not None else (
+        SEASON_MIN_GAIN if args.objective in LIKELIHOOD_OBJECTIVES else FitConfig.min_gain)
     return FitConfig(objective=args.objective, trainable=trainable, steps=args.steps, patience=args.patience,
-                     learning_rate=args.learning_rate, optimizer="lbfgs" if optimizer == "lbfgs" else None,
+                     min_gain=min_gain, learning_rate=args.learning_rate,
+                     optimizer="lbfgs" if optimizer == "lbfgs" else None,
                      val_fraction=args.val_fraction, class_weighted=args.class_weighted, seed=args.seed,
                      newton_steps=args.newton_steps, standard_errors=args.standard_errors,
                      **({} if args.down_time_gap is None else {"down_time_gap": args.down_time_gap}))

@@ -3,10 +3,10 @@
 ``fit`` splits each season's cells into training and validation sequences (by cell, seeded),
 lays them out with ``sequences.build_sequences`` and minimises the chosen objective
 (``objectives``) over the unconstrained parameters (``constrain``) with any optax
-optimiser (Adam by default), stopping early when the validation loss has not improved for
-``patience`` steps and keeping the best parameters seen.  Optionally it then takes a few
-Newton steps on the training loss from there (``newton``): the unsupervised objective's
-valleys are too flat for early stopping to end anywhere in particular.  Deterministic under
+optimiser (Adam by default), stopping early when the validation loss has not improved by more
+than ``min_gain`` for ``patience`` steps and keeping the best parameters seen.  Optionally it
+then takes a few Newton steps on the training loss from there (``newton``): the unsupervised
+objective's valleys are too flat for early stopping to end anywhere in particular.  Deterministic under
 its seed.
 """
 from __future__ import annotations
@@ -52,6 +52,10 @@ class FitConfig:
             sensor of the true state, ``beefilter.labels``).
         trainable: parameter names to fit; every other keeps its initial value.
         steps: maximum optimiser steps; patience: early-stopping window (validation loss).
+        min_gain: a step is progress when it lowers the validation loss (a mean per row) by
+            more than this below the best so far; the fit stops after ``patience`` steps
+            without progress.  Gains far below the validation loss's sampling error are the
+            optimiser crawling along a flat valley, which the Newton steps cross at once.
         learning_rate: Adam's step size (ignored when ``optimizer`` is given).
         optimizer: any ``optax.GradientTransformation``, or ``"lbfgs"``: ``optax.lbfgs`` with
             its zoom line search.  The loss is deterministic and full-batch over a couple of
@@ -77,6 +81,7 @@ class FitConfig:
     trainable: tuple[str, ...] = DEFAULT_TRAINABLE
     steps: int = 300
     patience: int = 40
+    min_gain: float = 1e-6
     learning_rate: float = 0.05
     optimizer: optax.GradientTransformation | str | None = None
     val_fraction: float = 0.3
@@ -87,11 +92,18 @@ class FitConfig:
     down_time_gap: float = UNTRACKED_GAP_DAYS
 
 
+# per row of the validation loss: about 2 nats over a season's 200 000 validation rows, where
+# the L-BFGS crawl along the flat valleys gains a few 1e-7 a step (benchmarks/README.md, fit)
+SEASON_MIN_GAIN = 1e-5
+
+
 def season_fit_config(trainable: tuple[str, ...] = DEFAULT_TRAINABLE, standard_errors: bool = True) -> FitConfig:
     """What ``beefilter fit S.h5 -o P.json`` runs with no options (``replay --fit`` too): the
     unsupervised objective (the generative model's likelihood, no labels needed) by L-BFGS,
-    300 steps at most with early stopping after 40, one Newton step, and standard errors."""
-    return FitConfig(objective="unsupervised", trainable=trainable, steps=300, patience=40, optimizer="lbfgs",
+    300 steps at most with early stopping after 40 without a gain of ``SEASON_MIN_GAIN``, one
+    Newton step, and standard errors."""
+    return FitConfig(objective="unsupervised", trainable=trainable, steps=300, patience=40,
+                     min_gain=SEASON_MIN_GAIN, optimizer="lbfgs",
                      newton_steps=1, standard_errors=standard_errors)
 
 
@@ -108,10 +120,12 @@ class FitResult:
 
 def fit_summary(result: FitResult, config: FitConfig) -> dict:
     """What a parameter file's ``fit`` (``beefilter fit``) and a beliefs file's ``fit``
-    (``replay --fit``) record of a fit: its objective, best step, validation scores and the gap
-    that read the seasons' down-times (null: none, ``inf``)."""
+    (``replay --fit``) record of a fit: its objective, best step and the validation gain that
+    counted as progress towards it, validation scores and the gap that read the seasons'
+    down-times (null: none, ``inf``)."""
     gap = config.down_time_gap
-    return {"objective": config.objective, "best_step": result.best_step, "validation_before": result.before,
+    return {"objective": config.objective, "best_step": result.best_step, "min_gain": config.min_gain,
+            "validation_before": result.before,
             "validation_after": result.after, "down_time_gap": None if gap == float("inf") else float(gap)}
 
 
@@ -272,7 +286,7 @@ def fit(seasons: list[tuple[Observations, int, np.ndarray]], config: FitConfig =
         history.append({"step": i, "train_loss": float(loss), "val_loss": v})
         if callback:
             callback(i, history[-1])
-        if v < best_loss - 1e-6:
+        if v < best_loss - config.min_gain:
             best, best_loss, best_step = free, v, i
         bar.set_postfix(train=f"{float(loss):.4f}", val=f"{v:.4f}")
         if i - best_step >= config.patience:

@@ -22,28 +22,59 @@ import jax.numpy as jnp
 import numpy as np
 
 
-def hessian_fn(fn: Callable[..., jnp.ndarray], chunk: int = 7) -> Callable[..., np.ndarray]:
-    """``(x (P,), data=()) -> (P, P)`` Hessian in ``x`` of the scalar ``fn(x, *data)`` in
-    float64, symmetrised: one Hessian-vector product (forward over reverse) per parameter, at
-    most ``chunk`` at a time under ``vmap`` (fewer, wider passes over the data; a chunk holds
-    that many copies of the tangents in memory).  The passes are made equally wide, so padding
-    costs at most one product per pass (19 parameters: 3 passes of 7).  Compiled once, on first
-    use; ``data`` (a season's arrays) is an argument of the compiled program, never a constant
-    folded into it, so one compilation serves every season of the same shapes."""
-    grad = jax.grad(fn)
-    hvps = jax.jit(jax.vmap(lambda y, v, data: jax.jvp(lambda z: grad(z, *data), (y,), (v,))[1],
-                            in_axes=(None, 0, None)))
+class Derivatives:
+    """Value, gradient and Hessian in ``x`` ``(P,)`` of the scalar ``fn(x, *data)``, from one
+    compiled program: forward over reverse of ``value_and_grad``, whose primal outputs are
+    the value and the gradient and whose tangents are Hessian-vector products, at most
+    ``chunk`` at a time under ``vmap`` (fewer, wider passes over the data; a chunk holds that
+    many copies of the tangents in memory).  The passes are made equally wide, so padding
+    costs at most one product per pass (19 parameters: 3 passes of 7).
 
-    def at(x: jnp.ndarray, data: tuple = ()) -> np.ndarray:
-        p = x.size
-        passes = -(-p // chunk)
+    One program, not a gradient program beside a Hessian one: on a season of 650 000 rows
+    each takes seconds to compile, and the gradient comes with the Hessian's first pass at no
+    cost, since that pass evaluates the primal anyway.  ``value_and_grad(x)`` runs that pass
+    and keeps its products, which ``hessian(x)`` at the same ``x`` then reuses.
+
+    Compiled once, on first use; ``data`` (a season's arrays) is an argument of the compiled
+    program, never a constant folded into it, so one compilation serves every season of the
+    same shapes."""
+
+    def __init__(self, fn: Callable[..., jnp.ndarray], chunk: int = 7):
+        value_and_grad = jax.value_and_grad(fn)
+        self._chunk = chunk
+        self._passes = jax.jit(jax.vmap(lambda y, v, data: jax.jvp(lambda z: value_and_grad(z, *data), (y,), (v,)),
+                                        in_axes=(None, 0, None)))
+        self._kept = None  # (x, data, first pass's products) of the last value_and_grad
+
+    def _basis(self, p: int, dtype) -> np.ndarray:
+        passes = -(-p // self._chunk)
         width = -(-p // passes)
-        basis = np.eye(passes * width, p, dtype=x.dtype)  # zero rows pad the last pass
-        h = np.concatenate([np.asarray(hvps(x, jnp.asarray(basis[i:i + width]), tuple(data)), np.float64)
-                            for i in range(0, len(basis), width)])[:p]
+        return np.eye(passes * width, p, dtype=dtype).reshape(passes, width, p)  # zero rows pad the last pass
+
+    def value_and_grad(self, x: jnp.ndarray, data: tuple = ()) -> tuple[jnp.ndarray, jnp.ndarray]:
+        """``fn(x, *data)`` and its gradient ``(P,)``."""
+        (f, g), (_, hv) = self._passes(x, jnp.asarray(self._basis(x.size, x.dtype)[0]), tuple(data))
+        self._kept = (x, data, hv)
+        return f[0], g[0]
+
+    def hessian(self, x: jnp.ndarray, data: tuple = ()) -> np.ndarray:
+        """``(P, P)`` Hessian at ``x`` in float64, symmetrised."""
+        basis = self._basis(x.size, x.dtype)
+        kept = self._kept
+        first = kept[2] if kept is not None and kept[0] is x and kept[1] is data else None
+        chunks = [np.asarray(first if (i == 0 and first is not None)
+                             else self._passes(x, jnp.asarray(b), tuple(data))[1][1], np.float64)
+                  for i, b in enumerate(basis)]
+        h = np.concatenate(chunks)[:x.size]
         return 0.5 * (h + h.T)
 
-    return at
+    __call__ = hessian
+
+
+def hessian_fn(fn: Callable[..., jnp.ndarray], chunk: int = 7) -> Derivatives:
+    """``(x (P,), data=()) -> (P, P)`` Hessian in ``x`` of the scalar ``fn(x, *data)`` in
+    float64, symmetrised (``Derivatives``)."""
+    return Derivatives(fn, chunk)
 
 
 def hessian(fn: Callable[..., jnp.ndarray], x: jnp.ndarray, data: tuple = ()) -> np.ndarray:
@@ -116,14 +147,13 @@ def newton_polish(fn: Callable[..., jnp.ndarray], x: jnp.ndarray, max_steps: int
     standard errors at that point).  ``on_step(k, loss)`` is called after the ``k``-th
     accepted step (progress: a Hessian costs as much as several optimiser steps).
     """
-    compiled = jax.jit(jax.value_and_grad(fn))
-    hessian_at = hessian_fn(fn)
+    derivatives = Derivatives(fn)
 
     def value_and_grad(y):
-        return compiled(y, *data)
+        return derivatives.value_and_grad(y, data)
 
     def hess(y):
-        return hessian_at(y, data)
+        return derivatives.hessian(y, data)
 
     f, g = value_and_grad(x)
     losses, decrements = [float(f)], []

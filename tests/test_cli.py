@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from beefilter.cli import main
+from beefilter.fit import SEASON_MIN_GAIN
 from beefilter.season import read_beliefs
 
 
@@ -155,13 +156,15 @@ def test_fit_by_default_is_unsupervised_with_block_errors(tmp_path, capsys):
     q = tmp_path / "unsupervised.json"
     assert main(["fit", str(s), "-o", str(q), "--no-standard-errors", "--block-mm", "40"]) == 2  # blocks need them
     assert main(["fit", str(s), "-o", str(q), "--block-mm", "-1"]) == 2
+    assert main(["fit", str(s), "-o", str(q), "--min-gain=-1e-5"]) == 2
+    assert "--min-gain" in capsys.readouterr().err
     assert not q.exists()
     assert main(["fit", str(s), "-o", str(q), "--steps", "30", "-q", "--block-mm", "40"]) == 0
     out = capsys.readouterr().out  # standard errors by default
     assert "robust standard error" in out and "on 40 mm blocks" in out and "--filter generative" in out
     fitted = json.loads(q.read_text())
     assert fitted["filter"] == "generative" and fitted["fit"]["objective"] == "unsupervised"  # the default
-    assert fitted["fit"]["down_time_gap"] == 0.75
+    assert fitted["fit"]["down_time_gap"] == 0.75 and fitted["fit"]["min_gain"] == SEASON_MIN_GAIN
     nest_rate = fitted["parameters"]["egg_emergence"]
     assert 0 < fitted["fit"]["pooled_egg_emergence"] < nest_rate  # spread over storage cells too
     newton = fitted["fit"]["newton_train_losses"]  # one Newton step by default, never uphill

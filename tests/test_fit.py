@@ -1,5 +1,6 @@
 """Fitting: the parameter transform, gradients of both objectives against finite differences,
 and recovery of transition parameters from sequences sampled from the model itself."""
+import dataclasses
 import textwrap
 
 from jax import monitoring
@@ -222,6 +223,21 @@ DAY_STEPS_SCRIPT = textwrap.dedent("""
 def test_day_steps_give_the_events_likelihood_and_gradient():
     # the unsupervised objective runs by day step (sequences.group_days): exactly the events' terms
     run_in_float64(DAY_STEPS_SCRIPT)
+
+
+def test_min_gain_sets_what_counts_as_progress_for_early_stopping():
+    """A step is progress only when it lowers the validation loss per row by more than
+    ``min_gain``: with a gain no step can reach the fit stops after ``patience`` steps and keeps
+    its start; with none it keeps the best step it took."""
+    obs = sample_from_model(ModelParams(egg_cannibalism=0.35).to_dict(), 80, 30.0, np.random.default_rng(1))
+    labels = np.full(len(obs), -1, np.int8)
+    base = FitConfig(objective="unsupervised", trainable=("egg_cannibalism",), steps=12, patience=4,
+                     optimizer="lbfgs")
+    stuck = fit([(obs, 80, labels)], dataclasses.replace(base, min_gain=1.0), ModelParams(), progress=False)
+    assert len(stuck.history) == 4 and stuck.best_step == 0
+    assert abs(stuck.params.egg_cannibalism - ModelParams().egg_cannibalism) < 1e-6
+    free = fit([(obs, 80, labels)], dataclasses.replace(base, min_gain=0.0), ModelParams(), progress=False)
+    assert free.best_step > 0 and free.after["loglik_per_obs"] > stuck.after["loglik_per_obs"]
 
 
 def test_a_boundary_start_no_step_moved_gets_its_given_value_back():

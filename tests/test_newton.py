@@ -2,6 +2,7 @@
 directions and non-convex functions, and its use in ``fit`` (the standard errors it shares)."""
 import dataclasses
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 from hypothesis import example, given, settings
@@ -10,7 +11,7 @@ from test_fit import sample_from_model
 
 from beefilter import ModelParams
 from beefilter.fit import FitConfig, fit, split_cells
-from beefilter.newton import hessian_fn, newton_direction, newton_polish
+from beefilter.newton import Derivatives, hessian_fn, newton_direction, newton_polish
 from beefilter.sequences import build_sequences
 from beefilter.uncertainty import standard_errors
 
@@ -27,6 +28,28 @@ def test_hessian_matches_the_closed_form_whatever_the_chunk():
     for chunk in (1, 3, 5, 7, 10):  # 3 and 5 pad the last pass; 10 is wider than the parameters
         got = hessian_fn(f, chunk)(jnp.asarray(x, jnp.float32))
         np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-4)
+
+
+def test_value_gradient_and_hessian_come_from_one_program_and_never_go_stale():
+    """The gradient is the first Hessian pass's primal; its products are reused only at the
+    very point (and data) they were computed at."""
+    rng = np.random.default_rng(3)
+    c = jnp.asarray(rng.normal(size=(40, 5)), jnp.float32)
+
+    def f(y, c):
+        return jnp.sum(jnp.log1p(jnp.exp(c @ y))) + 0.1 * jnp.sum(y**4)
+
+    d = Derivatives(f, chunk=2)
+    x0, x1 = (jnp.asarray(rng.normal(size=5), jnp.float32) for _ in range(2))
+    data = (c,)
+    for x in (x0, x1):
+        want_f, want_g = jax.value_and_grad(f)(x, c)
+        got_f, got_g = d.value_and_grad(x, data)
+        np.testing.assert_allclose(got_f, want_f, rtol=1e-5)
+        np.testing.assert_allclose(got_g, want_g, rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(d.hessian(x1, data), jax.hessian(f)(x1, c), rtol=1e-3, atol=1e-4)  # reused
+    np.testing.assert_allclose(d.hessian(x0, data), jax.hessian(f)(x0, c), rtol=1e-3, atol=1e-4)
+    np.testing.assert_allclose(d.hessian(x1, (2 * c,)), jax.hessian(f)(x1, 2 * c), rtol=1e-3, atol=1e-4)
 
 
 def test_the_data_is_an_argument_of_the_hessian_and_of_the_steps():

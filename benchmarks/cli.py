@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import pstats
 import shutil
 import subprocess
@@ -41,7 +40,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from common import best_of, machine  # noqa: E402
+from common import best_of, command_seconds, machine  # noqa: E402
 from reference import reference_replay  # noqa: E402
 from replay import stream  # noqa: E402
 
@@ -68,12 +67,7 @@ def synthetic_season(n: int, per_cell: int) -> Season:
 def run_cli(season: Path, out: Path, env: dict, profile: Path | None = None, fit: bool = False) -> float:
     cmd = [sys.executable] + (["-m", "cProfile", "-o", str(profile)] if profile else []) + \
           ["-m", "beefilter.cli", "replay", str(season), "-o", str(out), "-q"] + ([] if fit else ["--no-fit"])
-    t = time.perf_counter()
-    done = subprocess.run(cmd, env={**os.environ, **env}, capture_output=True, text=True)
-    wall = time.perf_counter() - t
-    if done.returncode != 0:
-        raise RuntimeError(f"{' '.join(cmd)} failed: {done.stderr}")
-    return wall
+    return command_seconds(cmd, env)
 
 
 def breakdown(profile: Path, wall: float) -> dict[str, float]:

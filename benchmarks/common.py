@@ -1,8 +1,9 @@
-"""Shared helpers of the benchmark scripts: the machine's description and a timer."""
+"""Shared helpers of the benchmark scripts: the machine's description and timers."""
 from __future__ import annotations
 
 import os
 import platform
+import subprocess
 import time
 
 import jax
@@ -31,3 +32,14 @@ def best_of(fn, repeats: int = 3) -> float:
         fn()
         best = min(best, time.perf_counter() - t)
     return best
+
+
+def command_seconds(cmd: list[str], env: dict) -> float:
+    """Wall seconds of ``cmd`` in a fresh process, with ``env`` over this one's environment;
+    a failed command raises with its stderr."""
+    t = time.perf_counter()
+    done = subprocess.run(cmd, env={**os.environ, **env}, capture_output=True, text=True)
+    wall = time.perf_counter() - t
+    if done.returncode != 0:
+        raise RuntimeError(f"{' '.join(cmd)} failed: {done.stderr}")
+    return wall

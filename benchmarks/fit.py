@@ -29,8 +29,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import os
-import subprocess
 import sys
 import tempfile
 import time
@@ -44,7 +42,7 @@ ROOT = Path(__file__).resolve().parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT.parent))
 from cli import fresh_cache  # noqa: E402
-from common import best_of, machine  # noqa: E402
+from common import best_of, command_seconds, machine  # noqa: E402
 
 from beefilter import ModelParams  # noqa: E402
 from beefilter.constrain import from_unconstrained, to_unconstrained  # noqa: E402
@@ -172,12 +170,7 @@ def dynamax_gradient(real: np.ndarray, rows: int) -> dict | None:
 
 def fit_command(season: Path, out: Path, env: dict) -> float:
     """Wall seconds of ``beefilter fit SEASON -o OUT -q`` in a fresh process."""
-    cmd = [sys.executable, "-m", "beefilter.cli", "fit", str(season), "-o", str(out), "-q"]
-    t = time.perf_counter()
-    done = subprocess.run(cmd, env={**os.environ, **env}, capture_output=True, text=True)
-    if done.returncode != 0:
-        raise RuntimeError(f"{' '.join(cmd)} failed: {done.stderr}")
-    return time.perf_counter() - t
+    return command_seconds([sys.executable, "-m", "beefilter.cli", "fit", str(season), "-o", str(out), "-q"], env)
 
 
 def main() -> None:

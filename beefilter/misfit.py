@@ -13,9 +13,10 @@ one ``share`` per way of replaying (filter, default or fitted parameters), pass 
 smoothed), class and part of the season: the first ``EARLY_DAYS`` after the season's first row,
 while the brood in the comb was laid before the robot began and the filter knows its stage only
 from its first belief, and the rest.  ``experiments.misfit`` calibrates each share as the smallest
-that puts the truth inside ±2 sd on at least ``COVERAGE`` of the days of that part in every world
-of the family (``calibrate_share``) and stores them in ``misfit.json`` beside this module, with
-the command, date and machine that made them.  Its leave-one-world-out table (experiments/README.md) measures the
+that puts the truth inside ±2 sd on at least ``COVERAGE`` of the days of that part in every season
+of every world of the family (``calibrate_share``; each season on its own, since the bands are
+to hold for each season a user replays, not for a world's seasons pooled) and stores them in
+``misfit.json`` beside this module, with the command, date and machine that made them.  Its leave-one-world-out table (experiments/README.md) measures the
 coverage a season of a world outside the calibration gets.  A hive further from the family than
 its worlds are from each other may need more: the shares are the family's, not the hive's.
 """
@@ -155,9 +156,10 @@ def calibrate_share(blocks: list[np.ndarray], coverage: float = COVERAGE) -> np.
     """``(4,)`` the smallest share that covers the truth on at least ``coverage`` of the days of
     every block.
 
-    blocks: one ``(3, D, 4)`` per calibration world (its seeds' days pooled): the estimated totals,
-    their Eq. 8 sd and the true totals.  Within a block the ``ceil(coverage · D)``-th smallest
-    ``needed_share`` of each class is the least share covering that many days."""
+    blocks: one ``(3, D, 4)`` per calibration season (``experiments.misfit``: every season of
+    every world): the estimated totals, their Eq. 8 sd and the true totals.  Within a block the
+    ``ceil(coverage · D)``-th smallest ``needed_share`` of each class is the least share covering
+    that many days."""
     if not 0 < coverage <= 1:
         raise ValueError(f"coverage {coverage}: expected a share in (0, 1]")
     if not blocks:
@@ -191,6 +193,8 @@ def misfit_file_record(shares: dict[str, dict[str, list]], command: str, machine
         if way not in WAYS or set(by_pass) != set(PASSES):
             raise ValueError(f"misfit shares: unexpected way {way!r} or passes {sorted(by_pass)}")
     return {"source": f"`{command}`, {time.strftime('%Y-%m-%d')}, {machine}", "coverage": COVERAGE,
+            "calibration": "each share the least covering the truth on `coverage` of the days of every season "
+                           "of every world, each season on its own",
             "early_days": EARLY_DAYS, "worlds": list(worlds), "seeds": dict(seeds),
             "ways": {w: {p: np.asarray(s, dtype=np.float64).reshape(2, 4).tolist() for p, s in v.items()}
                      for w, v in shares.items()}}

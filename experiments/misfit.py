@@ -8,8 +8,10 @@ the generative filter at the season's own fit with each cell's first belief from
 on every world and seed.  For each (way, pass, class, part of the season: the first
 ``misfit.EARLY_DAYS`` after the season's first row, and the rest) the misfit share is the smallest
 sd, as a share of the estimated total, that puts the truth within ±2
-``sqrt(Eq. 8² + (share · total)²)`` on at least 90 % of that part's days >= 3 in every
-calibration world (``misfit.calibrate_split``).
+``sqrt(Eq. 8² + (share · total)²)`` on at least 90 % of that part's days >= 3 in every season
+of every calibration world (``misfit.calibrate_split``, each season a block: the bands are to
+hold for each season, so a world's seeds are not pooled, where one seed's misses would hide
+behind another's margin).
 
 Coverage is scored leave-one-world-out: the share that scores a world is calibrated on the other
 worlds only, so it measures what a season of a hive outside the calibration gets.  ``--write``
@@ -108,8 +110,9 @@ def halfwidth(block: np.ndarray, share: np.ndarray) -> np.ndarray:
 
 
 def analyse(data: dict, worlds: list[str]) -> dict:
-    """Shares calibrated on every world, and per (way, pass, world) the coverage and half-width
-    with the share calibrated on the other worlds (leave-one-world-out) and with Eq. 8 alone.
+    """Shares calibrated on every season of every world, and per (way, pass, world) the coverage
+    (its seeds' days pooled, and each season's) and half-width with the share calibrated on the
+    seasons of the other worlds (leave-one-world-out) and with Eq. 8 alone.
 
     ``data[way][world]``: a list over seeds of ``season_totals``' dicts."""
     shares, scores = {}, []
@@ -117,15 +120,22 @@ def analyse(data: dict, worlds: list[str]) -> dict:
         shares[way] = {}
         present = [w for w in worlds if w in by_world]
         since = {w: np.concatenate([s["since"] for s in by_world[w]]) for w in present}
+
+        def calibrate(on: list[str], p: str) -> np.ndarray:
+            # every season a block of its own: the bands are to cover each season, not a world's pool
+            seasons = [s for v in on for s in by_world[v]]
+            return calibrate_split([s[p] for s in seasons], [s["since"] for s in seasons])
+
         for p in PASSES:
             blocks = {w: np.concatenate([s[p] for s in by_world[w]], axis=1) for w in present}
-            shares[way][p] = calibrate_split(list(blocks.values()), list(since.values()))
+            shares[way][p] = calibrate(present, p)
             for w, block in blocks.items():
                 others = [v for v in present if v != w]
-                held_out = calibrate_split([blocks[v] for v in others], [since[v] for v in others]) \
-                    if others else shares[way][p]
+                held_out = calibrate(others, p) if others else shares[way][p]
                 scores.append({"way": way, "pass": p, "world": w, "held_out_share": held_out.tolist(),
                                "coverage_pct": coverage(block, shares_by_day(held_out, since[w])).tolist(),
+                               "season_coverage_pct": [coverage(s[p], shares_by_day(held_out, s["since"])).tolist()
+                                                       for s in by_world[w]],
                                "eq8_coverage_pct": coverage(block, np.zeros(4)).tolist(),
                                "halfwidth_pct": halfwidth(block, shares_by_day(held_out, since[w])).tolist(),
                                "eq8_halfwidth_pct": halfwidth(block, np.zeros(4)).tolist()})
@@ -141,8 +151,11 @@ def score_new_seeds(shares: dict, data: dict, worlds: list[str]) -> list[dict]:
             since = np.concatenate([s["since"] for s in by_world[w]])
             for p in PASSES:
                 block = np.concatenate([s[p] for s in by_world[w]], axis=1)
-                daily = shares_by_day(np.asarray(shares[way][p]), since)
-                scores.append({"way": way, "pass": p, "world": w, "coverage_pct": coverage(block, daily).tolist()})
+                share = np.asarray(shares[way][p])
+                scores.append({"way": way, "pass": p, "world": w,
+                               "coverage_pct": coverage(block, shares_by_day(share, since)).tolist(),
+                               "season_coverage_pct": [coverage(s[p], shares_by_day(share, s["since"])).tolist()
+                                                       for s in by_world[w]]})
     return scores
 
 
@@ -150,15 +163,19 @@ def new_seeds_table(scores: list[dict], seeds: str) -> list[str]:
     """Markdown: per way how many (world, pass) rows and (world, pass, class) cells of the new
     seeds are covered on >= COVERAGE of days, and the rows that are not."""
     out = [f"## Seasons outside the calibration: seed(s) {seeds}, the shares calibrated on every world", "",
-           "| way | rows with every brood class ≥ 90 % | cells ≥ 90 % | rows that miss (egg / larva / capped %) |",
-           "|---|---|---|---|"]
+           "| way | rows with every brood class ≥ 90 % | cells ≥ 90 % "
+           "| season × pass rows with every brood class ≥ 90 % | rows that miss (egg / larva / capped %) |",
+           "|---|---|---|---|---|"]
     for way in dict.fromkeys(r["way"] for r in scores):
         rows = [r for r in scores if r["way"] == way]
         ok = [all(r["coverage_pct"][k] >= COVERAGE * 100 for k in BROOD) for r in rows]
         cells = sum(r["coverage_pct"][k] >= COVERAGE * 100 for r in rows for k in BROOD)
         miss = "; ".join(f"{r['world']} {r['pass']} " + " / ".join(f"{r['coverage_pct'][k]:.0f}" for k in BROOD)
                          for r, good in zip(rows, ok) if not good)
-        out.append(f"| {way} | {sum(ok)} of {len(rows)} | {cells} of {3 * len(rows)} | {miss or 'none'} |")
+        seasons = [c for r in rows for c in r.get("season_coverage_pct", [r["coverage_pct"]])]
+        met_seasons = sum(all(c[k] >= COVERAGE * 100 for k in BROOD) for c in seasons)
+        out.append(f"| {way} | {sum(ok)} of {len(rows)} | {cells} of {3 * len(rows)} | {met_seasons} of {len(seasons)} "
+                   f"| {miss or 'none'} |")
     return out
 
 
@@ -172,8 +189,10 @@ def tables(result: dict, worlds: list[str]) -> list[str]:
     for way in result["shares"]:
         rows = [r for r in result["scores"] if r["way"] == way]
         met = sum(all(r["coverage_pct"][k] >= COVERAGE * 100 for k in BROOD) for r in rows)
+        seasons = [c for r in rows for c in r["season_coverage_pct"]]
+        met_seasons = sum(all(c[k] >= COVERAGE * 100 for k in BROOD) for c in seasons)
         out += ["", f"**{way}** ({met} of {len(rows)} world × pass rows with every brood class covered on "
-                f"≥ {COVERAGE:.0%} of days, held out):", "",
+                f"≥ {COVERAGE:.0%} of days, held out; {met_seasons} of {len(seasons)} season × pass rows):", "",
                 "| world | pass | coverage %, held out | coverage %, Eq. 8 | 2 sd as % of the total, held out "
                 "| the same, Eq. 8 | held-out shares egg / larva / capped, early; late |", "|---|---|---|---|---|---|---|"]
         for w in worlds:
@@ -231,8 +250,8 @@ def main(argv: list[str] | None = None) -> None:
              + (f" ({read} of {len(jobs) + len(new_jobs)} seasons' totals read from `--cache`)" if read else "") + f". Days ≥ {FIRST_DAY:g}; "
              f"bands ±2 sqrt(Eq. 8² + (share · total)²); each share (one for the days before {EARLY_DAYS:g} d "
              f"after the season's first row, one after) the smallest that covers the truth on ≥ {COVERAGE:.0%} "
-             "of those days in every calibration world; coverage of each world with the shares calibrated on "
-             "the others.", ""] + tables(result, args.worlds)
+             "of those days in every season of every calibration world; coverage of each world with the shares "
+             "calibrated on the others.", ""] + tables(result, args.worlds)
     if new_data:
         seeds = ", ".join((f"{calibrated[way]}" if args.new_seeds == 1 else
                            f"{calibrated[way]}-{calibrated[way] + args.new_seeds - 1}") + f" ({way})" for way in args.ways)

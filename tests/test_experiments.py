@@ -195,3 +195,36 @@ def test_egg_rows_know_whether_their_laying_was_seen():
     m = egg_scores(true, prob, np.array([True, True, False, False]))
     assert m["recall_seen"] == 50.0 and m["recall_unseen"] == 100.0 and abs(m["precision"] - 200 / 3) < 1e-9
     assert abs(m["seen_share"] - 200 / 3) < 1e-9
+
+
+def test_stress_variants_lie_beyond_field_and_scores_read_the_beliefs_file():
+    from types import SimpleNamespace
+
+    from beefilter.worlds import world_config
+    from experiments.stress import VARIANTS, acceptance, beliefs_scores, covered_seasons, variant_config
+
+    field = world_config("field")
+    for name, variant in VARIANTS.items():
+        cfg = variant_config(name)
+        assert any(getattr(cfg, k) != getattr(field, k) for k in variant.changes), name
+        assert cfg.backfill_share == field.backfill_share  # field's departures kept
+    # days 2-4, day 2 before FIRST_DAY; one observation of each class
+    days = np.array([2.0, 3.0, 4.0])
+    true = np.array([[0.0, 0, 0, 0], [10.0, 10, 20, 40], [10.0, 10, 20, 40]])
+    counts = np.array([[5.0, 5, 5, 5], [10.0, 11, 20, 40], [10.0, 9, 26, 40]])
+    std = np.array([[1.0] * 4, [0.1, 0.5, 1.0, 0.1], [0.1, 0.5, 1.0, 0.1]])
+    post = np.eye(4)[[0, 1, 1, 3]]
+    beliefs = SimpleNamespace(daily_t=days, posterior_class_prob=post, counts=counts, counts_std=std,
+                              smoothed={"class_prob": np.eye(4), "daily_counts": true, "daily_counts_std": std})
+    truth = SimpleNamespace(daily_t=days, daily_counts=true, obs_class=np.arange(4))
+    got = beliefs_scores(beliefs, truth)
+    np.testing.assert_allclose(got["filtered"]["totals_error_pct"], [0.0, 10.0, 15.0, 0.0])
+    np.testing.assert_allclose(got["filtered"]["band_coverage_pct"], [100.0, 100.0, 50.0, 100.0])  # day 4: 6 > 2 sd
+    np.testing.assert_allclose(got["filtered"]["f1"], [1.0, 2 / 3, np.nan, 1.0])  # larva never called: no precision
+    np.testing.assert_allclose(got["smoothed"]["totals_error_pct"], 0.0)
+    way = {"seconds": 1.0, **got}
+    rows = [{"variant": "v", "seed": 0, "ways": {"default route": way, "paper filter": way}}]
+    assert acceptance(rows) == {"filtered totals <= 8 %": ["v"], "smoothed totals <= 6 %": [],
+                                "smoothed F1 >= filtered - 0.5": [], "bands cover >= 90 % of days": ["v"],
+                                "filtered F1 >= paper filter's - 1": []}
+    assert covered_seasons(rows) == (1, 2)  # the smoothed pass covers every day

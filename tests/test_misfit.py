@@ -165,4 +165,25 @@ def test_experiment_scores_each_world_with_the_others_shares():
     # a new season of world b, scored with the shares calibrated on all three: 0.2 covers 30 % off
     new = score_new_seeds(result["shares"], {"generative": {"b": [season(0.3)]}}, ["a", "b"])
     assert [r["coverage_pct"] for r in new] == [[100.0] * 4] * 2
-    assert "| generative | 1 of 2 |" in "\n".join(new_seeds_table(new[:1] + [{**new[1], "coverage_pct": [0.0] * 4}], "3"))
+    missed = {**new[1], "coverage_pct": [0.0] * 4, "season_coverage_pct": [[0.0] * 4]}
+    assert "| generative | 1 of 2 | 3 of 6 | 1 of 2 |" in "\n".join(new_seeds_table(new[:1] + [missed], "3"))
+
+
+def test_experiment_calibrates_on_each_season_not_a_worlds_pool():
+    from experiments.misfit import analyse
+
+    days = np.arange(3.0, 23.0)  # 20 days
+    est = np.full((days.size, 4), 100.0)
+
+    def season(off):
+        block = _block(est, np.zeros_like(est), est * (1 + off[:, None]))
+        return {"filtered": block, "smoothed": block, "since": days}
+
+    steady = season(np.full(days.size, 0.04))
+    bad_days = season(np.where(np.arange(days.size) % 5 == 0, 0.3, 0.0))  # 20 % of its days 30 % off
+    # pooled, 90 % of the world's days need 0.02 at most; the second season alone needs 0.15
+    result = analyse({"generative": {"a": [steady, bad_days], "b": [season(np.zeros(days.size))]}}, ["a", "b"])
+    np.testing.assert_allclose(result["shares"]["generative"]["filtered"], [[0.15] * 4] * 2, rtol=1e-6)
+    score = {r["world"]: r for r in result["scores"] if r["pass"] == "filtered"}
+    assert score["a"]["season_coverage_pct"] == [[0.0] * 4, [80.0] * 4]  # held out: b's shares, 0
+    assert score["b"]["season_coverage_pct"] == [[100.0] * 4]

@@ -17,8 +17,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import time
 from pathlib import Path
 
@@ -37,6 +35,7 @@ from beefilter.simulate import simulate_season
 from beefilter.smoother import run_smoother
 from beefilter.worlds import WORLD_NAMES, world_config
 
+from .provenance import host
 from .robustness import BROOD, FIRST_DAY, default_fit
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -134,7 +133,7 @@ def main(argv: list[str] | None = None) -> None:
     for w, s in tqdm([(w, s) for w in args.worlds for s in range(args.seeds)], desc="world x seed"):
         rows += run_season(w, s, args.sets, not args.filtered_only, args.fitted)
     wall = time.perf_counter() - t0
-    machine = f"{platform.machine()}, {platform.processor() or 'cpu'}, {len(os.sched_getaffinity(0))} cores"
+    machine = host()
     command = (f"python -m experiments.bands --seeds {args.seeds} --sets {args.sets}"
                + ("" if args.worlds == list(WORLD_NAMES) else " --worlds " + " ".join(args.worlds))
                + (" --filtered-only" if args.filtered_only else "") + (" --fitted" if args.fitted else ""))

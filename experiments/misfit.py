@@ -30,7 +30,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import time
 from pathlib import Path
 
@@ -50,6 +49,7 @@ from beefilter.smoother import run_smoother
 from beefilter.worlds import WORLD_NAMES, world_config
 
 from .bands import aligned
+from .provenance import host
 from .robustness import BROOD, FIRST_DAY, default_fit
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -240,7 +240,7 @@ def main(argv: list[str] | None = None) -> None:
     if new_data:
         result["new_seed_scores"] = score_new_seeds(result["shares"], new_data, args.worlds)
     wall = time.perf_counter() - t0
-    machine = f"{platform.machine()}, {platform.processor() or 'cpu'}, {len(os.sched_getaffinity(0))} cores"
+    machine = host()
     command = (f"python -m experiments.misfit --seeds {args.seeds} --fitted-seeds {args.fitted_seeds}"
                + ("" if args.worlds == list(WORLD_NAMES) else " --worlds " + " ".join(args.worlds))
                + ("" if args.ways == list(WAYS) else " --ways " + " ".join(f"'{w}'" for w in args.ways))

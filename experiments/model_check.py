@@ -14,8 +14,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import time
 from pathlib import Path
 
@@ -26,6 +24,8 @@ from beefilter.model import get_model
 from beefilter.params import ModelParams, atomic_write_text, load_params
 from beefilter.simulate import simulate_season
 from beefilter.worlds import WORLD_NAMES, world_config
+
+from .provenance import host
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
@@ -70,7 +70,7 @@ def main(argv: list[str] | None = None) -> None:
     jobs = [(w, s) for w in args.worlds for s in range(args.seeds)]
     results = [check_world(w, s, params, args.draws) for w, s in tqdm(jobs, desc="world x seed")]
     wall = time.perf_counter() - t0
-    machine = f"{platform.machine()}, {platform.processor() or 'cpu'}, {len(os.sched_getaffinity(0))} cores"
+    machine = host()
     command = ("python -m experiments.model_check" + (f" --params {args.params}" if args.params else "")
                + f" --seeds {args.seeds}" + ("" if args.worlds == list(WORLD_NAMES) else " --worlds " + " ".join(args.worlds)))
     misfits = {w: sorted({n for r in results if r["world"] == w for n, s in r["statistics"].items() if s["misfit"]})

@@ -35,7 +35,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import time
 from pathlib import Path
 
@@ -58,6 +57,7 @@ from beefilter.worlds import WORLD_NAMES, describe, world_config
 from .cannibalism import cannibalism_rate, classify_layings, timeline_cannibalism_rate
 from .evaluation import capping_delay
 from .metrics import per_class_metrics
+from .provenance import host
 from .smoothing import capping_errors
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -301,7 +301,7 @@ def main(argv: list[str] | None = None) -> None:
     for w, s in tqdm(jobs, desc="world x seed"):
         rows += run_season(w, s, changes, tuple(args.methods), tuple(args.freeze), tuple(args.train))
     wall = time.perf_counter() - t0
-    machine = f"{platform.machine()}, {platform.processor() or 'cpu'}, {len(__import__('os').sched_getaffinity(0))} cores"
+    machine = host()
     lines = [f"# Robustness across simulated worlds ({args.seeds} seeds each)", "",
              f"Command: `python -m experiments.robustness --seeds {args.seeds}"
              + ("" if args.worlds == list(WORLD_NAMES) else " --worlds " + " ".join(args.worlds))

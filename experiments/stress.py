@@ -27,8 +27,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import subprocess
 import sys
 import tempfile
@@ -45,6 +43,7 @@ from beefilter.simulate import simulate_season
 from beefilter.worlds import WORLDS, world_config
 
 from .metrics import per_class_metrics
+from .provenance import host
 from .robustness import BROOD, FIRST_DAY
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -199,7 +198,7 @@ def main(argv: list[str] | None = None) -> None:
         for name, seed in tqdm([(v, s) for v in args.variants for s in range(args.seeds)], desc="variant x seed"):
             rows.append(run_variant(name, seed, folder))
     wall = time.perf_counter() - t0
-    machine = f"{platform.machine()}, {platform.processor() or 'cpu'}, {len(os.sched_getaffinity(0))} cores"
+    machine = host()
     checks = acceptance(rows)
     covered, seasons = covered_seasons(rows)
     lines = ["# Seasons beyond the family of worlds", "",

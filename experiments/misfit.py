@@ -109,6 +109,17 @@ def halfwidth(block: np.ndarray, share: np.ndarray) -> np.ndarray:
     return 2 * misfit_sd(sd, est, share).mean(axis=0) / np.maximum(true.mean(axis=0), 1.0) * 100
 
 
+def signed_error(block: np.ndarray, since: np.ndarray) -> list[list[float]]:
+    """``(2, 4)`` mean of estimate minus truth as % of the mean true total, over the days before
+    ``EARLY_DAYS`` after the season's first row and over those after (NaN where there are none);
+    ``block`` ``(3, D, 4)`` as ``season_totals`` gives, ``since`` ``(D,)``."""
+    est, _, true = block
+    scale = np.maximum(true.mean(axis=0), 1.0)
+    early = np.asarray(since) < EARLY_DAYS
+    return [((est - true)[m].mean(axis=0) / scale * 100).tolist() if m.any() else [float("nan")] * 4
+            for m in (early, ~early)]
+
+
 def analyse(data: dict, worlds: list[str]) -> dict:
     """Shares calibrated on every season of every world, and per (way, pass, world) the coverage
     (its seeds' days pooled, and each season's) and half-width with the share calibrated on the
@@ -136,6 +147,7 @@ def analyse(data: dict, worlds: list[str]) -> dict:
                                "coverage_pct": coverage(block, shares_by_day(held_out, since[w])).tolist(),
                                "season_coverage_pct": [coverage(s[p], shares_by_day(held_out, s["since"])).tolist()
                                                        for s in by_world[w]],
+                               "signed_error_pct": signed_error(block, since[w]),
                                "eq8_coverage_pct": coverage(block, np.zeros(4)).tolist(),
                                "halfwidth_pct": halfwidth(block, shares_by_day(held_out, since[w])).tolist(),
                                "eq8_halfwidth_pct": halfwidth(block, np.zeros(4)).tolist()})
@@ -194,13 +206,15 @@ def tables(result: dict, worlds: list[str]) -> list[str]:
         out += ["", f"**{way}** ({met} of {len(rows)} world × pass rows with every brood class covered on "
                 f"≥ {COVERAGE:.0%} of days, held out; {met_seasons} of {len(seasons)} season × pass rows):", "",
                 "| world | pass | coverage %, held out | coverage %, Eq. 8 | 2 sd as % of the total, held out "
-                "| the same, Eq. 8 | held-out shares egg / larva / capped, early; late |", "|---|---|---|---|---|---|---|"]
+                "| the same, Eq. 8 | held-out shares egg / larva / capped, early; late "
+                "| signed error % egg / larva / capped, early; late |", "|---|---|---|---|---|---|---|---|"]
         for w in worlds:
             for r in (r for r in rows if r["world"] == w):
                 cells = [" / ".join(f"{r[key][k]:.{d}f}" for k in BROOD) for key, d in
                          (("coverage_pct", 0), ("eq8_coverage_pct", 0), ("halfwidth_pct", 1),
                           ("eq8_halfwidth_pct", 1))]
                 cells.append("; ".join(" / ".join(f"{row[k]:.3f}" for k in BROOD) for row in r["held_out_share"]))
+                cells.append("; ".join(" / ".join(f"{row[k]:+.1f}" for k in BROOD) for row in r["signed_error_pct"]))
                 out.append(f"| {w} | {r['pass']} | " + " | ".join(cells) + " |")
     return out
 

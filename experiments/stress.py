@@ -37,6 +37,7 @@ from typing import NamedTuple
 import numpy as np
 from tqdm import tqdm
 
+from beefilter.misfit import EARLY_DAYS
 from beefilter.params import atomic_write_text
 from beefilter.season import read_beliefs, write_season
 from beefilter.simulate import simulate_season
@@ -93,12 +94,23 @@ def replay_file(season_path: Path, out: Path, extra: list[str]) -> float:
     return time.perf_counter() - t0
 
 
-def beliefs_scores(beliefs, truth) -> dict:
-    """Per pass: F1 per class, totals error % and reported-band coverage % per class (days >= 3)."""
+def signed_error(est: np.ndarray, true: np.ndarray, days: np.ndarray) -> list[float]:
+    """``(4,)`` mean of ``est - true`` over ``days`` (a ``(D,)`` mask), as % of the mean true
+    total over all ``D`` days; NaN where no day is in the mask."""
+    if not days.any():
+        return [float("nan")] * 4
+    return ((est - true)[days].mean(axis=0) / np.maximum(true.mean(axis=0), 1.0) * 100).tolist()
+
+
+def beliefs_scores(beliefs, truth, start: float) -> dict:
+    """Per pass: F1 per class, totals error % and reported-band coverage % per class (days >= 3),
+    and the totals' signed error % in the first ``misfit.EARLY_DAYS`` after ``start`` (the
+    season's first row) and after."""
     out = {}
     days, i_est, i_true = np.intersect1d(beliefs.daily_t, truth.daily_t, return_indices=True)
     keep = days >= FIRST_DAY
     true = truth.daily_counts[i_true][keep]
+    early = days[keep] - start < EARLY_DAYS
     passes = {"filtered": (beliefs.posterior_class_prob, beliefs.counts, beliefs.counts_std),
               "smoothed": (beliefs.smoothed["class_prob"], beliefs.smoothed["daily_counts"],
                            beliefs.smoothed["daily_counts_std"])}
@@ -107,7 +119,9 @@ def beliefs_scores(beliefs, truth) -> dict:
         err = np.abs(est - true).mean(axis=0) / np.maximum(true.mean(axis=0), 1.0) * 100
         inside = (np.abs(est - true) <= 2 * sd).mean(axis=0) * 100
         out[name] = {"f1": per_class_metrics(truth.obs_class, post)["f1"].tolist(),
-                     "totals_error_pct": err.tolist(), "band_coverage_pct": inside.tolist()}
+                     "totals_error_pct": err.tolist(), "band_coverage_pct": inside.tolist(),
+                     "signed_error_early_pct": signed_error(est, true, early),
+                     "signed_error_late_pct": signed_error(est, true, ~early)}
     return out
 
 
@@ -121,7 +135,8 @@ def run_variant(name: str, seed: int, folder: Path) -> dict:
     for way, extra in WAYS.items():
         out = folder / f"{name}-{seed}-{way.replace(' ', '_')}.h5"
         seconds = replay_file(path, out, extra)
-        row["ways"][way] = {"seconds": seconds, **beliefs_scores(read_beliefs(out), truth)}
+        start = float(np.min(season.observations.t))
+        row["ways"][way] = {"seconds": seconds, **beliefs_scores(read_beliefs(out), truth, start)}
     return row
 
 
@@ -168,17 +183,20 @@ def covered_seasons(rows: list[dict], way: str = "default route") -> tuple[int, 
 def table(rows: list[dict]) -> list[str]:
     """Markdown: per variant and way, means over seeds of F1, totals error and band coverage."""
     out = ["| variant | way | pass | F1 other / egg / larva / capped | totals err % egg / larva / capped "
-           "| reported ±2 sd coverage % egg / larva / capped | replay s |", "|---|---|---|---|---|---|---|"]
+           f"| signed err % egg / larva / capped, first {EARLY_DAYS:g} d; after "
+           "| reported ±2 sd coverage % egg / larva / capped | replay s |", "|---|---|---|---|---|---|---|---|"]
     for v in dict.fromkeys(r["variant"] for r in rows):
         vr = [r for r in rows if r["variant"] == v]
         for way in WAYS:
             for p in ("filtered", "smoothed"):
                 f1 = _mean(vr, "ways", way, p, "f1") * 100
                 err = _mean(vr, "ways", way, p, "totals_error_pct")
+                signed = [_mean(vr, "ways", way, p, f"signed_error_{part}_pct") for part in ("early", "late")]
                 cov = _mean(vr, "ways", way, p, "band_coverage_pct")
                 secs = _mean(vr, "ways", way, "seconds")
                 out.append(f"| {v} | {way} | {p} | " + " / ".join(f"{x:.1f}" for x in f1) + " | "
                            + " / ".join(f"{err[k]:.1f}" for k in BROOD) + " | "
+                           + "; ".join(" / ".join(f"{e[k]:+.1f}" for k in BROOD) for e in signed) + " | "
                            + " / ".join(f"{cov[k]:.0f}" for k in BROOD) + f" | {secs:.0f} |")
     return out
 

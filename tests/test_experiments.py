@@ -217,8 +217,10 @@ def test_stress_variants_lie_beyond_field_and_scores_read_the_beliefs_file():
     beliefs = SimpleNamespace(daily_t=days, posterior_class_prob=post, counts=counts, counts_std=std,
                               smoothed={"class_prob": np.eye(4), "daily_counts": true, "daily_counts_std": std})
     truth = SimpleNamespace(daily_t=days, daily_counts=true, obs_class=np.arange(4))
-    got = beliefs_scores(beliefs, truth)
+    got = beliefs_scores(beliefs, truth, start=-5.0)  # day 3 in the first 8.3 d, day 4 after
     np.testing.assert_allclose(got["filtered"]["totals_error_pct"], [0.0, 10.0, 15.0, 0.0])
+    np.testing.assert_allclose(got["filtered"]["signed_error_early_pct"], [0.0, 10.0, 0.0, 0.0])
+    np.testing.assert_allclose(got["filtered"]["signed_error_late_pct"], [0.0, -10.0, 30.0, 0.0])
     np.testing.assert_allclose(got["filtered"]["band_coverage_pct"], [100.0, 100.0, 50.0, 100.0])  # day 4: 6 > 2 sd
     np.testing.assert_allclose(got["filtered"]["f1"], [1.0, 2 / 3, np.nan, 1.0])  # larva never called: no precision
     np.testing.assert_allclose(got["smoothed"]["totals_error_pct"], 0.0)

@@ -162,6 +162,7 @@ def test_experiment_scores_each_world_with_the_others_shares():
     np.testing.assert_allclose(score["a"]["held_out_share"], [[0.03] * 4] * 2, rtol=1e-6)  # from c
     assert score["a"]["coverage_pct"] == [0.0] * 4 and score["b"]["coverage_pct"] == [100.0] * 4
     assert score["a"]["eq8_coverage_pct"] == [0.0] * 4
+    np.testing.assert_allclose(score["a"]["signed_error_pct"], [[-40.0 / 1.4] * 4] * 2)  # 100 against 140: % of the true total
     # a new season of world b, scored with the shares calibrated on all three: 0.2 covers 30 % off
     new = score_new_seeds(result["shares"], {"generative": {"b": [season(0.3)]}}, ["a", "b"])
     assert [r["coverage_pct"] for r in new] == [[100.0] * 4] * 2

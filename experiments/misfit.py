@@ -184,7 +184,7 @@ def new_seeds_table(scores: list[dict], seeds: str) -> list[str]:
         cells = sum(r["coverage_pct"][k] >= COVERAGE * 100 for r in rows for k in BROOD)
         miss = "; ".join(f"{r['world']} {r['pass']} " + " / ".join(f"{r['coverage_pct'][k]:.0f}" for k in BROOD)
                          for r, good in zip(rows, ok) if not good)
-        seasons = [c for r in rows for c in r.get("season_coverage_pct", [r["coverage_pct"]])]
+        seasons = [c for r in rows for c in r["season_coverage_pct"]]
         met_seasons = sum(all(c[k] >= COVERAGE * 100 for k in BROOD) for c in seasons)
         out.append(f"| {way} | {sum(ok)} of {len(rows)} | {cells} of {3 * len(rows)} | {met_seasons} of {len(seasons)} "
                    f"| {miss or 'none'} |")

@@ -44,11 +44,11 @@ from beefilter.simulate import simulate_season
 from beefilter.worlds import WORLDS, world_config
 
 from .metrics import per_class_metrics
+from .misfit import coverage, signed_error
 from .provenance import host
 from .robustness import BROOD, FIRST_DAY
 
 RESULTS = Path(__file__).resolve().parent / "results"
-CLASS_NAMES = ("other", "egg", "larva", "capped")
 
 
 class Variant(NamedTuple):
@@ -94,14 +94,6 @@ def replay_file(season_path: Path, out: Path, extra: list[str]) -> float:
     return time.perf_counter() - t0
 
 
-def signed_error(est: np.ndarray, true: np.ndarray, days: np.ndarray) -> list[float]:
-    """``(4,)`` mean of ``est - true`` over ``days`` (a ``(D,)`` mask), as % of the mean true
-    total over all ``D`` days; NaN where no day is in the mask."""
-    if not days.any():
-        return [float("nan")] * 4
-    return ((est - true)[days].mean(axis=0) / np.maximum(true.mean(axis=0), 1.0) * 100).tolist()
-
-
 def beliefs_scores(beliefs, truth, start: float) -> dict:
     """Per pass: F1 per class, totals error % and reported-band coverage % per class (days >= 3),
     and the totals' signed error % in the first ``misfit.EARLY_DAYS`` after ``start`` (the
@@ -110,18 +102,17 @@ def beliefs_scores(beliefs, truth, start: float) -> dict:
     days, i_est, i_true = np.intersect1d(beliefs.daily_t, truth.daily_t, return_indices=True)
     keep = days >= FIRST_DAY
     true = truth.daily_counts[i_true][keep]
-    early = days[keep] - start < EARLY_DAYS
     passes = {"filtered": (beliefs.posterior_class_prob, beliefs.counts, beliefs.counts_std),
               "smoothed": (beliefs.smoothed["class_prob"], beliefs.smoothed["daily_counts"],
                            beliefs.smoothed["daily_counts_std"])}
     for name, (post, counts, std) in passes.items():
-        est, sd = counts[i_est][keep], std[i_est][keep]
-        err = np.abs(est - true).mean(axis=0) / np.maximum(true.mean(axis=0), 1.0) * 100
-        inside = (np.abs(est - true) <= 2 * sd).mean(axis=0) * 100
+        block = np.stack([counts[i_est][keep], std[i_est][keep], true])
+        err = np.abs(block[0] - true).mean(axis=0) / np.maximum(true.mean(axis=0), 1.0) * 100
+        early, late = signed_error(block, days[keep] - start)
         out[name] = {"f1": per_class_metrics(truth.obs_class, post)["f1"].tolist(),
-                     "totals_error_pct": err.tolist(), "band_coverage_pct": inside.tolist(),
-                     "signed_error_early_pct": signed_error(est, true, early),
-                     "signed_error_late_pct": signed_error(est, true, ~early)}
+                     "totals_error_pct": err.tolist(),
+                     "band_coverage_pct": coverage(block, np.zeros(4)).tolist(),  # the sd as reported
+                     "signed_error_early_pct": early, "signed_error_late_pct": late}
     return out
 
 
@@ -132,10 +123,10 @@ def run_variant(name: str, seed: int, folder: Path) -> dict:
     write_season(path, season)
     row = {"variant": name, "seed": seed, "cells": season.num_cells,
            "rows_per_cell": len(season.observations) / season.num_cells, "ways": {}}
+    start = float(np.min(season.observations.t))
     for way, extra in WAYS.items():
         out = folder / f"{name}-{seed}-{way.replace(' ', '_')}.h5"
         seconds = replay_file(path, out, extra)
-        start = float(np.min(season.observations.t))
         row["ways"][way] = {"seconds": seconds, **beliefs_scores(read_beliefs(out), truth, start)}
     return row
 

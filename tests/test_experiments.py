@@ -230,3 +230,58 @@ def test_stress_variants_lie_beyond_field_and_scores_read_the_beliefs_file():
                                 "smoothed F1 >= filtered - 0.5": [], "bands cover >= 90 % of days": ["v"],
                                 "filtered F1 >= paper filter's - 1": []}
     assert covered_seasons(rows) == (1, 2)  # the smoothed pass covers every day
+
+
+def test_totals_error_splits_exactly_into_mapped_cells_and_fill():
+    from beefilter.replay import expected_totals
+    from experiments.totals_sources import capped_age, held_elsewhere, mass_by_truth, split_error, summarise
+
+    rng = np.random.default_rng(3)
+    n = 50
+    prob = rng.dirichlet(np.ones(4), n)
+    fill = rng.dirichlet(np.ones(4), n)
+    observed = rng.random(n) < 0.7
+    true_class = rng.integers(0, 4, n)
+    true_counts = np.bincount(true_class, minlength=4).astype(float)
+    mapped, unmapped = split_error(prob, observed, fill, true_class, true_counts)
+    est, _ = expected_totals(prob[None], observed[None], fill=fill[None])
+    np.testing.assert_allclose(mapped + unmapped, est[0] - true_counts, atol=1e-9)
+    m = mass_by_truth(prob, observed, true_class)
+    np.testing.assert_allclose(m.sum(0) - m.sum(1), mapped, atol=1e-9)
+    # a perfectly known map leaves only the fill's error, and the fill's is its own sum minus the rest
+    exact = np.eye(4)[true_class]
+    mapped, unmapped = split_error(exact, observed, fill, true_class, true_counts)
+    np.testing.assert_allclose(mapped, 0.0, atol=1e-12)
+    np.testing.assert_allclose(unmapped, fill[~observed].sum(0) - np.bincount(true_class[~observed], minlength=4))
+
+    layings = {"cell": np.array([0, 1, 2]), "t_capped": np.array([4.0, 5.5, 9.0]), "t_end": np.array([20.0, 6.0, 21.0])}
+    np.testing.assert_allclose(capped_age(layings, 4, 5.75), [1.75, 0.25, np.nan, np.nan])
+    cls = np.array([S.CAPPED, S.CAPPED, S.LARVA, S.OTHER])
+    p = np.array([[0, 0, 0.4, 0.6], [0, 0, 0.9, 0.1], [0, 0, 1, 0], [1, 0, 0, 0]], float)
+    assert held_elsewhere(p, np.array([True, True, True, True]), cls, capped_age(layings, 4, 5.75)) == (1, 0.25)
+    assert held_elsewhere(p, np.array([True, False, True, True]), cls, capped_age(layings, 4, 5.75))[0] == 0
+
+    confusion = np.zeros((4, 4, 4))
+    confusion[:, S.EGG, S.EGG] = 90.0  # 100 true eggs: 90 of them held as eggs, 10 as larvae
+    confusion[:, S.EGG, S.LARVA] = 10.0
+    confusion[:, S.LARVA, S.EGG] = 12.0  # and 12 eggs' worth on young larvae
+    block = {"since": np.array([1.0, 2.0, 10.0, 12.0]), "true": np.full((4, 4), 100.0), "confusion": confusion,
+             "mapped": np.array([[0, 2, 0, -4]] * 2 + [[0, 0, 1, 1]] * 2, float), "fill": np.zeros((4, 4)),
+             "held": np.array([2, 0, 1, 1.0]), "held_age": np.array([0.5, np.nan, 0.2, 0.3])}
+    s = summarise(block)
+    assert s["mapped_early"] == [2.0, 0.0, -4.0] and s["mapped_late"] == [0.0, 1.0, 1.0]
+    assert s["held"] == 1.0 and abs(s["held_age"] - (0.5 + 0.2 + 0.3) / 3) < 1e-12
+    np.testing.assert_allclose(s["egg_early"], [0.0, 12.0, 0.0, -10.0])  # +2 % egg mapped: 12 over, 10 missed
+
+
+def test_totals_sources_names_each_season_and_its_changes():
+    from experiments.totals_sources import parse_set, sources
+
+    assert parse_set(["occlusion_persistence=0", "full_scans=37"]) == {"occlusion_persistence": 0, "full_scans": 37}
+    got = dict(sources(["paper"], ["busy_comb"], {"occlusion_persistence": 0.0}))
+    assert set(got) == {"paper, occlusion_persistence=0.0", "stress busy_comb, occlusion_persistence=0.0"}
+    busy = got["stress busy_comb, occlusion_persistence=0.0"]
+    assert busy.occlusion_nest == 0.75 and busy.occlusion_persistence == 0.0
+    import pytest
+    with pytest.raises(SystemExit, match="NAME=VALUE"):
+        parse_set(["occlusion"])

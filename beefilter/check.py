@@ -21,7 +21,11 @@ The statistics (rows are read as thresholded scores, as the filters read them):
 - of a cell's consecutive B rows less than ``PAIR_DAYS`` apart (the overlapping images of one
   scan), the share whose outcomes differ: at ``scan_echo`` 0 a model takes a cell's rows as
   independent given its state, and a classifier that repeats its error on the cell's look
-  makes them agree more often than that (``beefilter.echo``).
+  makes them agree more often than that (``beefilter.echo``);
+- of a cell's consecutive B or C rows less than ``PAIR_DAYS`` apart, the share of different
+  sensors (detected open in one image, missed in the other): the models draw each image's
+  detection afresh given the state, and a bee that stays on a cell for a scan's images makes them
+  agree more often than that.
 """
 from __future__ import annotations
 
@@ -101,6 +105,14 @@ STATISTICS: tuple[Statistic, ...] = (
               "a scan's B rows of a cell agree more often than the model's do: the classifier repeats its "
               "error on the cell's look more than the model's scan_echo says (at 0 each row is new evidence; "
               "beefilter fit learns it, beefilter.echo)"),
+    Statistic("detection_pair_switch", f"share of a cell's consecutive B or C rows under {PAIR_DAYS} d apart (one "
+              "scan's images) of different sensors: detected in one image, missed in the other", "share", 0.02,
+              "a scan's images of a cell switch between detected and missed more often than the model's "
+              "detection rates explain",
+              "a scan's images of a cell agree on whether it was detected more often than the model's do: bees "
+              "that stay on a cell for the scan's images (the models draw each image's detection afresh, and "
+              "scan_echo echoes only the outcome); the filters then read a run of misses as no open brood "
+              "(experiments/README.md, 'Where the totals' error comes from')"),
 )
 
 
@@ -170,7 +182,17 @@ def season_statistics(obs: Observations, num_days: int, gates: Gates = Gates()) 
     code = echo_codes(np.r_[True, cell[1:] != cell[:-1]], obs.t[b][order], obs.sensor[b][order], positive[b][order])
     pair = code != FRESH
     out["B_pair_disagreement"] = float((code[pair] == DIFFERS).mean()) if pair.any() else float("nan")
+    out["detection_pair_switch"] = _detection_switch(obs)
     return out
+
+
+def _detection_switch(obs: Observations) -> float:
+    """``detection_pair_switch`` (module docstring); NaN where no two images are that close."""
+    imaged = obs.sensor != SENSOR_E
+    order = np.lexsort((obs.t[imaged], obs.cell[imaged]))
+    cell, t, sensor = obs.cell[imaged][order], obs.t[imaged][order], obs.sensor[imaged][order]
+    pair = (cell[1:] == cell[:-1]) & (t[1:] - t[:-1] < PAIR_DAYS)
+    return float((sensor[1:] != sensor[:-1])[pair].mean()) if pair.any() else float("nan")
 
 
 @dataclasses.dataclass(frozen=True)

@@ -209,3 +209,27 @@ def test_check_reads_the_down_time_gap_the_beliefs_were_replayed_with(tmp_path, 
     check_files(s, b, quiet=True)
     check_files(s, b, quiet=True, down_time_gap=0.5)
     assert gaps == [3.0, 0.5]
+
+
+def test_detection_pair_switch_in_closed_form():
+    # cell 0: B 0.00, C 0.01, C 0.02, B 1.0; cell 1: C 0.00, E 0.01 (not an image), B 0.03
+    obs = Observations.from_arrays(t=[0.0, 0.01, 0.02, 1.0, 0.0, 0.01, 0.03], cell=[0, 0, 0, 0, 1, 1, 1],
+                                   sensor=[B, C, C, B, C, E, B], score=[0.9, 0.1, 0.8, 0.9, 0.2, 0.9, 0.7])
+    # pairs under 0.05 d: (B, C) switch, (C, C) not, (C, B) on cell 1 switch; 0.02 -> 1.0 is no pair
+    assert season_statistics(obs, num_days=2)["detection_pair_switch"] == pytest.approx(2 / 3)
+
+
+def test_flags_bees_kept_between_a_scans_images():
+    # bees on 60 % of cells at a look: the model's detection rate is the detector's on a free cell
+    busy = dict(MATCHED, occlusion_nest=0.6, occlusion_elsewhere=0.6, days=10.0, burn_in_days=24.0, full_scans=30)
+    params = dataclasses.replace(MATCHED_PARAMS, open_detection=0.905 * 0.4, storage_detection=0.905 * 0.4)
+
+    def flags(persistence):
+        season, _ = simulate_season(world_config("overlap", **{**busy, "occlusion_persistence": persistence}), seed=0)
+        rows = check_season(season.observations, season.num_cells, params, seed=0)
+        return {r.statistic.name: r for r in rows if r.flagged}
+
+    kept = flags(0.6)
+    assert "detection_pair_switch" in kept and "bees that stay" in kept["detection_pair_switch"].reading
+    assert kept["detection_pair_switch"].season < kept["detection_pair_switch"].model_low
+    assert "detection_pair_switch" not in flags(0.0)

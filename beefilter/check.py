@@ -133,13 +133,18 @@ def _next_after(key_from: np.ndarray, key_to: np.ndarray, cell_from: np.ndarray,
     return np.where(found, t_to[j] - t_from, np.nan)
 
 
-def _capped_runs(obs: Observations) -> tuple[np.ndarray, np.ndarray]:
-    """Rows and duration (days, first to last row) of every run of capped C rows: a cell's C
-    rows scored capped between two of its B rows (module docstring)."""
+def _images_by_cell(obs: Observations) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``(cell, t, sensor, score)`` of the B and C rows (a scan's images), sorted by cell, then time."""
     imaged = obs.sensor != SENSOR_E
     order = np.lexsort((obs.t[imaged], obs.cell[imaged]))
-    cell, t = obs.cell[imaged][order], obs.t[imaged][order]
-    sensor, score = obs.sensor[imaged][order], obs.score[imaged][order]
+    return tuple(a[imaged][order] for a in (obs.cell, obs.t, obs.sensor, obs.score))
+
+
+def _capped_runs(images: tuple[np.ndarray, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """Rows and duration (days, first to last row) of every run of capped C rows: a cell's C
+    rows scored capped between two of its B rows (module docstring).  ``images``:
+    ``_images_by_cell``'s."""
+    cell, t, sensor, score = images
     capped = (sensor == SENSOR_C) & positive_outcome(sensor, score)
     run = np.cumsum(np.r_[True, cell[1:] != cell[:-1]] | (sensor == SENSOR_B))
     run_of, rows = np.unique(run[capped], return_counts=True)
@@ -162,7 +167,8 @@ def season_statistics(obs: Observations, num_days: int, gates: Gates = Gates()) 
         hits = int((mine & positive).sum())
         out[f"{pos}_per_day"] = hits / max(num_days, 1)
         out[f"{neg}_per_day"] = (int(mine.sum()) - hits) / max(num_days, 1)
-    rows, duration = _capped_runs(obs)
+    images = _images_by_cell(obs)
+    rows, duration = _capped_runs(images)
     out["capped_run_rows"] = float(rows.mean()) if rows.size else float("nan")
     out["capped_run_mean"] = float(duration.mean()) if duration.size else float("nan")
     out["capped_run_p90"] = _quantile(duration, 0.9)
@@ -182,15 +188,14 @@ def season_statistics(obs: Observations, num_days: int, gates: Gates = Gates()) 
     code = echo_codes(np.r_[True, cell[1:] != cell[:-1]], obs.t[b][order], obs.sensor[b][order], positive[b][order])
     pair = code != FRESH
     out["B_pair_disagreement"] = float((code[pair] == DIFFERS).mean()) if pair.any() else float("nan")
-    out["detection_pair_switch"] = _detection_switch(obs)
+    out["detection_pair_switch"] = _detection_switch(images)
     return out
 
 
-def _detection_switch(obs: Observations) -> float:
-    """``detection_pair_switch`` (module docstring); NaN where no two images are that close."""
-    imaged = obs.sensor != SENSOR_E
-    order = np.lexsort((obs.t[imaged], obs.cell[imaged]))
-    cell, t, sensor = obs.cell[imaged][order], obs.t[imaged][order], obs.sensor[imaged][order]
+def _detection_switch(images: tuple[np.ndarray, ...]) -> float:
+    """``detection_pair_switch`` (module docstring) of ``_images_by_cell``'s rows; NaN where no
+    two images are that close."""
+    cell, t, sensor, _ = images
     pair = (cell[1:] == cell[:-1]) & (t[1:] - t[:-1] < PAIR_DAYS)
     return float((sensor[1:] != sensor[:-1])[pair].mean()) if pair.any() else float("nan")
 

@@ -58,12 +58,16 @@ KEYS = PASSES + ("since",)
 CLASS_NAMES = ("other", "egg", "larva", "capped")
 
 
-def season_totals(world: str, seed: int, way: str) -> dict[str, np.ndarray]:
-    """Per pass ``(3, D, 4)``: the estimated totals, their Eq. 8 sd and the true totals, on the
-    days >= 3 that both have, of one season replayed the way ``way`` (``misfit.WAYS``); and
-    ``"since"`` ``(D,)``: each of those days' time since the season's first row."""
+def replay_way(season, way: str) -> tuple[np.ndarray, object, dict[str, tuple[np.ndarray, np.ndarray]]]:
+    """``season`` replayed the way ``way`` (``misfit.WAYS``; ``"generative, fitted"`` is the
+    default route: the season's own fit, premap first beliefs).
+
+    Returns:
+        ``(days, smoothed, passes)``: the daily snapshot times ``(D,)``, ``run_smoother``'s result,
+        and per pass (``"filtered"``, ``"smoothed"``) its daily class probabilities ``(D, N, 4)``
+        and the fill of the cells not yet observed ``(D, N, 4)`` (``premap.model_fill``).
+    """
     filter, fitted = WAYS[way]
-    season, truth = simulate_season(world_config(world), seed=seed)
     obs, n = season.observations, season.num_cells
     params = get_model(filter).default_params()
     if fitted:
@@ -72,9 +76,21 @@ def season_totals(world: str, seed: int, way: str) -> dict[str, np.ndarray]:
     days = default_days(obs.t)
     sm = run_smoother(plan_replay(obs, n, days), params, filter=filter, first=first)
     observed = sm.filtered.daily_observed
-    out = {"since": aligned(days, truth.daily_t, truth.daily_counts, days)[1] - float(np.min(obs.t))}
-    for name, daily in (("filtered", sm.filtered.daily_class_prob), ("smoothed", sm.smoothed_daily_class_prob)):
-        fill = model_fill(obs, days, observed, params, filter, smoothed=name == "smoothed")
+    passes = {name: (daily, model_fill(obs, days, observed, params, filter, smoothed=name == "smoothed"))
+              for name, daily in (("filtered", sm.filtered.daily_class_prob),
+                                  ("smoothed", sm.smoothed_daily_class_prob))}
+    return days, sm, passes
+
+
+def season_totals(world: str, seed: int, way: str) -> dict[str, np.ndarray]:
+    """Per pass ``(3, D, 4)``: the estimated totals, their Eq. 8 sd and the true totals, on the
+    days >= 3 that both have, of one season replayed the way ``way`` (``misfit.WAYS``); and
+    ``"since"`` ``(D,)``: each of those days' time since the season's first row."""
+    season, truth = simulate_season(world_config(world), seed=seed)
+    days, sm, passes = replay_way(season, way)
+    observed = sm.filtered.daily_observed
+    out = {"since": aligned(days, truth.daily_t, truth.daily_counts, days)[1] - float(np.min(season.observations.t))}
+    for name, (daily, fill) in passes.items():
         est, sd = expected_totals(daily, observed, fill=fill)
         true, est, sd = aligned(days, truth.daily_t, truth.daily_counts, est, sd)
         out[name] = np.stack([est, sd, true])

@@ -73,8 +73,8 @@ def main(argv: list[str] | None = None) -> None:
     machine = host()
     command = ("python -m experiments.model_check" + (f" --params {args.params}" if args.params else "")
                + f" --seeds {args.seeds}" + ("" if args.worlds == list(WORLD_NAMES) else " --worlds " + " ".join(args.worlds))
-               + ("" if args.draws == 20 else f" --draws {args.draws}")
-               + ("" if args.out == RESULTS / "model_check.md" else f" --out {args.out}"))
+               + ("" if args.draws == ap.get_default("draws") else f" --draws {args.draws}")
+               + ("" if args.out == ap.get_default("out") else f" --out {args.out}"))
     misfits = {w: sorted({n for r in results if r["world"] == w for n, s in r["statistics"].items() if s["misfit"]})
                for w in args.worlds}
     lines = [f"# Model check across simulated worlds ({args.seeds} seeds each)", "",

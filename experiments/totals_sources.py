@@ -15,8 +15,9 @@ truly capped but that the pass holds as another class (P(capped) < 0.5), and how
 that day they were capped: a recently capped cell held as larva is the delay of C's evidence that
 §4.4.3 describes, not a miscount of the chain.
 
-Every season is replayed the default route's way (``experiments.misfit``'s ``"generative,
-fitted"``: the season's own fit, premap first beliefs, the generative filter and its smoother).
+Every season is replayed the default route's way (``experiments.misfit.replay_way``'s
+``"generative, fitted"``: the season's own fit, premap first beliefs, the generative filter and its
+smoother).
 Seasons: the worlds of ``beefilter.worlds`` (``--worlds``) and the variants of
 ``experiments.stress`` (``--variants``), each with ``--set`` changes to the simulator on top, so
 one departure can be removed to see what it costs (e.g. ``--variants busy_comb --set
@@ -40,16 +41,13 @@ from tqdm import tqdm
 from beefilter import states as S
 from beefilter.cache import enable_compilation_cache
 from beefilter.misfit import EARLY_DAYS
-from beefilter.model import get_model
 from beefilter.params import atomic_write_text
-from beefilter.premap import model_fill, resolve_first
-from beefilter.schedule import default_days, plan_replay
 from beefilter.simulate import class_at, simulate_season
-from beefilter.smoother import run_smoother
 from beefilter.worlds import WORLD_NAMES, world_config
 
+from .misfit import replay_way
 from .provenance import host
-from .robustness import BROOD, FIRST_DAY, default_fit
+from .robustness import BROOD, FIRST_DAY
 from .stress import VARIANTS
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -110,27 +108,26 @@ def season_sources(config, seed: int) -> dict:
     ``(D, 4, 4)`` (``mass_by_truth``), ``held`` and ``held_age`` ``(D,)`` (``held_elsewhere``); over
     the days >= 3 the truth has."""
     season, truth = simulate_season(config, seed=seed)
-    obs, n = season.observations, season.num_cells
-    params = default_fit(obs, n, get_model("generative").default_params()).params
-    first = resolve_first("premap", obs, n, params, "generative")
-    days = default_days(obs.t)
-    sm = run_smoother(plan_replay(obs, n, days), params, filter="generative", first=first)
+    n = season.num_cells
+    days, sm, passes = replay_way(season, "generative, fitted")
     observed = sm.filtered.daily_observed
-    start = float(np.min(obs.t))
+    start = float(np.min(season.observations.t))
+    # the truth of each scored day, shared by both passes: (snapshot, true totals, classes, capped ages)
+    scored = []
+    for d, t in enumerate(days):
+        j = np.flatnonzero(truth.daily_t == t)
+        if t >= FIRST_DAY and j.size:
+            scored.append((d, t, truth.daily_counts[j[0]], class_at(truth.layings, np.arange(n), np.full(n, t)),
+                           capped_age(truth.layings, n, t)))
     out = {}
-    for name, daily in (("filtered", sm.filtered.daily_class_prob), ("smoothed", sm.smoothed_daily_class_prob)):
-        fill = model_fill(obs, days, observed, params, "generative", smoothed=name == "smoothed")
+    for name, (daily, fill) in passes.items():
         rows = {k: [] for k in ("since", "mapped", "fill", "true", "confusion", "held", "held_age")}
-        for d, t in enumerate(days):
-            j = np.flatnonzero(truth.daily_t == t)
-            if t < FIRST_DAY or not j.size:
-                continue
-            true_class = class_at(truth.layings, np.arange(n), np.full(n, t))
+        for d, t, true_counts, true_class, age in scored:
             prob = np.asarray(daily[d])
-            mapped, unmapped = split_error(prob, observed[d], fill[d], true_class, truth.daily_counts[j[0]])
-            held, age = held_elsewhere(prob, observed[d], true_class, capped_age(truth.layings, n, t))
+            mapped, unmapped = split_error(prob, observed[d], fill[d], true_class, true_counts)
+            held, held_age = held_elsewhere(prob, observed[d], true_class, age)
             confusion = mass_by_truth(prob, observed[d], true_class)
-            for k, v in zip(rows, (t - start, mapped, unmapped, truth.daily_counts[j[0]], confusion, held, age)):
+            for k, v in zip(rows, (t - start, mapped, unmapped, true_counts, confusion, held, held_age)):
                 rows[k].append(v)
         out[name] = {k: np.asarray(v, np.float64) for k, v in rows.items()}
     return out
